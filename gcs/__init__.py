@@ -1,0 +1,1 @@
+"""Ground station: the ``sailplane`` command (later: Zenoh bridge, station, sequences)."""

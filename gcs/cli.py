@@ -1,0 +1,59 @@
+"""The ``sailplane`` command: the operator's single entry point.
+
+It runs the other packages' programs as processes (``python -m sitl ...``) and never
+imports them (shared/DESIGN.md): the plant and the flight software stay separate
+programs exactly as they are on a real bench.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+
+__all__ = ["main"]
+
+BENCHMARKS = {
+    # name -> the program that measures it
+    "plant": ["-m", "sitl", "bench"],
+}
+
+
+def _exec(module_args: list[str]) -> int:
+    """Replace this process by ``python <module_args>`` (signals go straight to it)."""
+    argv = [sys.executable, *module_args]
+    if os.name == "posix":
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execv(sys.executable, argv)
+    return subprocess.call(argv)  # pragma: no cover (non-POSIX)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(
+        prog="sailplane", description="Mars sailplane HIL/SITL stack",
+        epilog="Run 'sailplane COMMAND --help' for a command's options.")
+    sub = parser.add_subparsers(dest="cmd", metavar="COMMAND")
+    sub.add_parser("sitl", add_help=False,
+                   help="run the plant (default: deploy scenario, lockstep HIL on tcp:127.0.0.1:4560)")
+    b = sub.add_parser("bench", help="benchmarks: " + ", ".join(BENCHMARKS))
+    b.add_argument("name", choices=sorted(BENCHMARKS))
+    b.add_argument("--json", action="store_true", help="print one JSON report")
+    b.add_argument("--steps", type=int, default=None, help="steps per measurement")
+    sub.add_parser("demo", add_help=False, help="the demo flight with a summary")
+    if argv and argv[0] == "sitl":
+        return _exec(["-m", "sitl", "run", *argv[1:]])
+    if argv and argv[0] == "demo":
+        return _exec(["-m", "sitl", "demo", *argv[1:]])
+    args = parser.parse_args(argv)
+    if args.cmd == "bench":
+        extra = ["--json"] if args.json else []
+        if args.steps is not None:
+            if args.steps <= 0:
+                parser.error(f"--steps must be > 0, got {args.steps}")
+            extra += ["--steps", str(args.steps)]
+        return _exec([*BENCHMARKS[args.name], *extra])
+    parser.print_help()
+    return 2

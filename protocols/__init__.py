@@ -1,0 +1,30 @@
+"""Wire contracts shared by ``sitl``, ``flight_sw`` and ``gcs``.
+
+- :mod:`protocols.mavlink`: the sailplane MAVLink dialect (``dialect/sailplane.xml``,
+  including ``common.xml``) and its generated, cached pymavlink bindings.
+- :mod:`protocols.link`: :func:`open_link`, the one MAVLink connection helper
+  (TCP, UDP, serial).
+- :mod:`protocols.zenoh_net`: Zenoh session configuration (loopback peers), key
+  expressions and payload formats, default endpoints.
+
+``python -m protocols`` prints the dialect, its hash, the cached bindings and the ids.
+The Zenoh module is imported lazily (``protocols.zenoh_net``) so that a flight-software
+process does not load Zenoh.
+"""
+
+from protocols.link import Link, LinkStats, open_link, parse_address
+from protocols.mavlink import DIALECT_XML, FrameParser, bindings_path, cache_dir, dialect, dialect_hash, new_mav
+
+__all__ = [
+    "DIALECT_XML",
+    "FrameParser",
+    "Link",
+    "LinkStats",
+    "bindings_path",
+    "cache_dir",
+    "dialect",
+    "dialect_hash",
+    "new_mav",
+    "open_link",
+    "parse_address",
+]

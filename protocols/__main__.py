@@ -1,0 +1,72 @@
+"""``python -m protocols``: show the sailplane MAVLink dialect and its generated bindings."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import xml.etree.ElementTree as ET
+
+from protocols import mavlink
+
+
+def _summary() -> dict:
+    """What the dialect XML itself defines (beyond common.xml), checked against the bindings."""
+    root = ET.parse(mavlink.DIALECT_XML).getroot()
+    d = mavlink.dialect()
+    messages = {m.get("name"): int(m.get("id")) for m in root.iter("message")}
+    commands: dict[str, int] = {}
+    enums: dict[str, dict[str, int]] = {}
+    for enum in root.iter("enum"):
+        entries = {e.get("name"): int(e.get("value")) for e in enum.iter("entry")}
+        if enum.get("name") == "MAV_CMD":
+            commands.update(entries)
+        else:
+            enums[enum.get("name")] = entries
+    for name, msg_id in messages.items():
+        if getattr(d, f"MAVLINK_MSG_ID_{name}", None) != msg_id:
+            raise RuntimeError(f"bindings {mavlink.bindings_path()} do not match the XML for {name}")
+    return {
+        "dialect_xml": str(mavlink.DIALECT_XML),
+        "sha256": mavlink.dialect_hash(),
+        "bindings": str(mavlink.bindings_path()),
+        "message_count": len(d.mavlink_map),
+        "messages": messages,
+        "commands": commands,
+        "enums": enums,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m protocols",
+        description="Generate (if needed) and describe the sailplane MAVLink dialect bindings.",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    args = parser.parse_args(argv)
+    try:
+        info = _summary()
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"dialect XML : {info['dialect_xml']}")
+    print(f"sha256      : {info['sha256']}")
+    print(f"bindings    : {info['bindings']}")
+    print(f"messages    : {info['message_count']} in dialect; sailplane's own:")
+    for name, msg_id in info["messages"].items():
+        print(f"  {msg_id:>6}  {name}")
+    print("commands:")
+    for name, value in info["commands"].items():
+        print(f"  {value:>6}  {name}")
+    for enum, entries in info["enums"].items():
+        print(f"{enum}:")
+        for name, value in entries.items():
+            print(f"  {value:>6}  {name}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""MAVLink dialect XML of the sailplane (``sailplane.xml``), shipped as package data."""

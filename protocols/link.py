@@ -1,0 +1,549 @@
+"""The one MAVLink connection helper every process uses.
+
+A :class:`Link` carries MAVLink frames on one address, encoded and decoded with
+the sailplane dialect (:mod:`protocols.mavlink`). It is built for the lockstep
+HIL loop (thousands of frames per second): raw sockets or a raw serial fd, one
+``epoll`` per link, and :class:`protocols.mavlink.FrameParser` (no
+``mavutil.recv_match``).
+
+Addresses
+---------
+``tcp:HOST:PORT``
+    ``listen=True``: bind and listen on HOST:PORT, serve one client at a time;
+    when it disconnects (counted in ``stats.disconnects``) the next one is
+    accepted. ``listen=False``: connect, retrying until ``connect_timeout_s``;
+    no reconnection after the server goes away (open a new link).
+``udp:HOST:PORT``
+    ``listen=True``: bind there and send to the last peer heard from.
+    ``listen=False``: send to HOST:PORT from an ephemeral port, receive replies.
+``serial:/dev/PATH:BAUD``
+    A tty in raw mode at BAUD (a standard termios rate), non-blocking reads.
+    Works on a pseudo-terminal from ``os.openpty()``.
+
+HOST is used exactly as given (``127.0.0.1`` binds loopback only; never widened
+to all interfaces); IPv6 literals go in brackets (``tcp:[::1]:4560``). PORT 0
+lets the OS choose when listening; :attr:`Link.local_port` reports it.
+
+Bad input never raises: garbage bytes and frames failing their CRC are counted
+in ``stats.rx_bad`` (one count per run of rejected bytes) and the good frames
+around them are delivered. Sending with no peer (TCP server without a client,
+UDP server before the first datagram, closed TCP client) drops the bytes and
+counts them in ``stats.tx_dropped``.
+
+Timeouts here are wall clock: they bound I/O polling, they do not model the
+world (that runs on simulation time).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import socket
+import termios
+import time
+import tty
+from dataclasses import dataclass
+from typing import Any
+
+from protocols.mavlink import FrameParser, new_mav
+
+__all__ = ["Link", "LinkStats", "open_link", "parse_address"]
+
+_READ_CHUNK = 65536
+#: Longest a send may wait for a peer that does not read before the peer is dropped.
+SEND_TIMEOUT_S = 5.0
+#: Quiet time after which a partial frame is re-scanned for a later good frame.
+STALL_S = 0.2
+_CONNECT_RETRY_S = 0.05
+
+_ADDR_RE = re.compile(r"^(?P<scheme>tcp|udp):(?:\[(?P<host6>[^\]]+)\]|(?P<host>[^:\[\]]+)):(?P<port>\d{1,5})$")
+_SERIAL_RE = re.compile(r"^serial:(?P<path>/[^:]+):(?P<baud>\d+)$")
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Mutable counters of one link (since it was opened)."""
+
+    rx_frames: int = 0
+    #: Runs of rejected received bytes: garbage, CRC errors, truncated or unparseable frames.
+    rx_bad: int = 0
+    rx_bad_bytes: int = 0
+    rx_bytes: int = 0
+    tx_frames: int = 0
+    tx_bytes: int = 0
+    #: Bytes (or frames, for ``send``) dropped because no peer was there.
+    tx_dropped: int = 0
+    connects: int = 0
+    disconnects: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class _Address:
+    scheme: str  # "tcp", "udp" or "serial"
+    host: str = ""
+    port: int = 0
+    family: int = socket.AF_INET
+    path: str = ""
+    baud: int = 0
+
+
+def parse_address(address: str) -> _Address:
+    """Parse ``tcp:HOST:PORT``, ``udp:HOST:PORT`` or ``serial:/dev/PATH:BAUD``.
+
+    Raises
+    ------
+    ValueError
+        If the address is malformed; the message names it and the expected forms.
+    """
+    if not isinstance(address, str):
+        raise ValueError(f"link address must be a string, got {address!r}")
+    m = _ADDR_RE.match(address)
+    if m:
+        port = int(m["port"])
+        if port > 65535:
+            raise ValueError(f"bad link address {address!r}: port {port} > 65535")
+        host = m["host6"] or m["host"]
+        family = socket.AF_INET6 if m["host6"] else socket.AF_INET
+        return _Address(m["scheme"], host=host, port=port, family=family)
+    m = _SERIAL_RE.match(address)
+    if m:
+        baud = int(m["baud"])
+        if not hasattr(termios, f"B{baud}"):
+            raise ValueError(f"bad link address {address!r}: unsupported baud rate {baud}")
+        return _Address("serial", path=m["path"], baud=baud)
+    raise ValueError(
+        f"bad link address {address!r}: expected tcp:HOST:PORT, udp:HOST:PORT "
+        "or serial:/dev/PATH:BAUD (IPv6 hosts in brackets)"
+    )
+
+
+class _FrameWriter:
+    """``file`` for the dialect ``MAVLink`` object: ``mav.xxx_send(...)`` goes out on the link."""
+
+    __slots__ = ("_link",)
+
+    def __init__(self, link: Link) -> None:
+        self._link = link
+
+    def write(self, data: bytes) -> None:
+        self._link._write(data, frames=1)
+
+
+class Link:
+    """A MAVLink message link on one address; create with :func:`open_link`.
+
+    Attributes
+    ----------
+    address : str
+        The address it was opened on.
+    mav : MAVLink
+        Dialect encoder/decoder stamping our source ids; ``mav.heartbeat_send(...)``
+        and friends write to this link.
+    stats : LinkStats
+        Counters.
+    """
+
+    def __init__(self, address: str, addr: _Address, listen: bool, source_system: int, source_component: int) -> None:
+        self.address = address
+        self.stats = LinkStats()
+        self.mav = new_mav(source_system, source_component)
+        self.mav.file = _FrameWriter(self)
+        self._addr = addr
+        self._listen = listen
+        self._parser = FrameParser(self.mav)
+        self._epoll = select.epoll()
+        self._listener: socket.socket | None = None  # TCP server
+        self._sock: socket.socket | None = None  # TCP connection or UDP socket
+        self._fd: int | None = None  # serial
+        self._peer: Any = None  # UDP destination
+        self._local_port: int | None = None
+        self._closed = False
+        self._last_rx = time.monotonic()
+        #: Busy-poll this long (wall seconds) in :meth:`recv` before sleeping in epoll.
+        #: Waking from epoll costs ~100 us on a virtual machine, which a lockstep pair
+        #: pays twice per step; spinning briefly first makes it several times faster at
+        #: the price of CPU while waiting. 0 (the default) never spins.
+        self.spin_s = 0.0
+
+    # -- public API ---------------------------------------------------------------
+
+    def send(self, msg: Any) -> None:
+        """Pack ``msg`` with :attr:`mav` (sequence number, signing) and write it."""
+        self.mav.send(msg)
+
+    def send_bytes(self, data: bytes) -> None:
+        """Write already packed bytes (counted in ``tx_bytes``, not ``tx_frames``)."""
+        self._write(data, frames=0)
+
+    def recv(self, timeout_s: float | None = 0.0) -> list[Any]:
+        """Messages parsed from what arrives within ``timeout_s``.
+
+        Parameters
+        ----------
+        timeout_s : float or None
+            Wall-clock wait for at least one message; ``0`` polls, ``None`` blocks
+            until a message arrives (returns ``[]`` at once on a closed link or a
+            TCP client whose server went away).
+
+        Returns
+        -------
+        list
+            Decoded messages in arrival order; ``[]`` on timeout.
+        """
+        if self._closed:
+            return []
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        if self.spin_s > 0.0:
+            spin_end = time.monotonic() + self.spin_s
+            if deadline is not None:
+                spin_end = min(spin_end, deadline)
+            while time.monotonic() < spin_end:
+                out = self._read_available()
+                if out:
+                    return out
+        while True:
+            out = self._read_available()
+            if out:
+                return out
+            now = time.monotonic()
+            if self._parser.pending and now - self._last_rx > STALL_S:
+                out = self._parser.resync()
+                self._sync_parser_stats()
+                if out:
+                    return out
+            if self._dead_client():
+                return []
+            if deadline is None:
+                wait_s = -1.0 if not self._parser.pending else STALL_S
+            else:
+                wait_s = deadline - now
+                if wait_s <= 0:
+                    return []
+            self._epoll.poll(wait_s)
+
+    def connected(self) -> bool:
+        """True if sending now reaches a peer (TCP connection up, UDP peer known, serial open)."""
+        if self._closed:
+            return False
+        if self._addr.scheme == "udp":
+            return self._peer is not None
+        if self._addr.scheme == "serial":
+            return self._fd is not None
+        return self._sock is not None
+
+    def fileno(self) -> int:
+        """A stable fd (an epoll fd) that polls readable when the link has input to process."""
+        return self._epoll.fileno()
+
+    @property
+    def local_port(self) -> int | None:
+        """Bound local port (the real one when listening on port 0); None for serial."""
+        return self._local_port
+
+    def close(self) -> None:
+        """Close every fd; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        for s in (self._sock, self._listener):
+            if s is not None:
+                s.close()
+        self._sock = self._listener = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        self._epoll.close()
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Link({self.address!r}, listen={self._listen}, connected={self.connected()})"
+
+    # -- opening ------------------------------------------------------------------
+
+    def _open(self, connect_timeout_s: float) -> None:
+        a = self._addr
+        if a.scheme == "tcp" and self._listen:
+            s = socket.socket(a.family, socket.SOCK_STREAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((a.host, a.port))
+            s.listen(1)
+            s.setblocking(False)
+            self._listener = s
+            self._local_port = s.getsockname()[1]
+            self._epoll.register(s.fileno(), select.EPOLLIN)
+        elif a.scheme == "tcp":
+            self._set_conn(self._connect_tcp(connect_timeout_s))
+        elif a.scheme == "udp":
+            s = socket.socket(a.family, socket.SOCK_DGRAM)
+            if self._listen:
+                s.bind((a.host, a.port))
+            else:
+                s.bind(("::1" if a.family == socket.AF_INET6 else "127.0.0.1", 0) if _is_loopback(a.host) else ("", 0))
+                self._peer = (a.host, a.port)
+            s.setblocking(False)
+            self._sock = s
+            self._local_port = s.getsockname()[1]
+            self._epoll.register(s.fileno(), select.EPOLLIN)
+        else:
+            fd = os.open(a.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+            try:
+                tty.setraw(fd)
+                attrs = termios.tcgetattr(fd)
+                speed = getattr(termios, f"B{a.baud}")
+                attrs[4] = attrs[5] = speed
+                attrs[2] |= termios.CLOCAL | termios.CREAD
+                termios.tcsetattr(fd, termios.TCSANOW, attrs)
+            except BaseException:
+                os.close(fd)
+                raise
+            self._fd = fd
+            self.stats.connects += 1
+            self._epoll.register(fd, select.EPOLLIN)
+
+    def _connect_tcp(self, connect_timeout_s: float) -> socket.socket:
+        a = self._addr
+        deadline = time.monotonic() + connect_timeout_s
+        while True:
+            s = socket.socket(a.family, socket.SOCK_STREAM)
+            s.settimeout(max(0.05, min(1.0, deadline - time.monotonic())))
+            try:
+                s.connect((a.host, a.port))
+                return s
+            except OSError as exc:
+                s.close()
+                if time.monotonic() + _CONNECT_RETRY_S >= deadline:
+                    raise ConnectionError(f"could not connect to {self.address} within {connect_timeout_s} s: {exc}") from exc
+                time.sleep(_CONNECT_RETRY_S)
+
+    def _set_conn(self, s: socket.socket) -> None:
+        s.setblocking(False)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # lockstep latency
+        self._sock = s
+        self._local_port = s.getsockname()[1]
+        self._parser.reset()
+        self.stats.connects += 1
+        if self._listener is not None:
+            # Further clients wait in the backlog; stop polling the listener meanwhile.
+            self._epoll.unregister(self._listener.fileno())
+        self._epoll.register(s.fileno(), select.EPOLLIN)
+
+    # -- I/O ----------------------------------------------------------------------
+
+    def _dead_client(self) -> bool:
+        """True if nothing can ever arrive again (closed TCP client, vanished serial device)."""
+        if self._addr.scheme == "serial":
+            return self._fd is None
+        return self._addr.scheme == "tcp" and not self._listen and self._sock is None
+
+    def _drop_serial(self) -> None:
+        if self._fd is not None:
+            self._epoll.unregister(self._fd)
+            os.close(self._fd)
+            self._fd = None
+            self.stats.disconnects += 1
+
+    def _drop_conn(self) -> None:
+        s = self._sock
+        if s is None:
+            return
+        self._epoll.unregister(s.fileno())
+        s.close()
+        self._sock = None
+        self._parser.reset()
+        self.stats.disconnects += 1
+        if self._listener is not None:
+            self._epoll.register(self._listener.fileno(), select.EPOLLIN)
+
+    def _sync_parser_stats(self) -> None:
+        p = self._parser
+        self.stats.rx_bad = p.bad
+        self.stats.rx_bad_bytes = p.bad_bytes
+
+    def _read_available(self) -> list[Any]:
+        """Read whatever is ready now (no waiting) and parse it."""
+        scheme = self._addr.scheme
+        out: list[Any] = []
+        if scheme == "tcp":
+            if self._listen and self._sock is None:
+                self._accept()
+            s = self._sock
+            while s is not None:
+                try:
+                    data = s.recv(_READ_CHUNK)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    data = b""
+                if not data:
+                    self._drop_conn()
+                    if self._listen:
+                        self._accept()
+                        s = self._sock
+                        continue
+                    break
+                self._got(len(data))
+                out += self._parser.feed(data)
+                if len(data) < _READ_CHUNK:
+                    break
+        elif scheme == "udp":
+            s = self._sock
+            assert s is not None
+            while True:
+                try:
+                    data, peer = s.recvfrom(_READ_CHUNK)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. a pending ICMP error: report nothing, poll again later
+                    break
+                if self._listen and peer != self._peer:
+                    self._peer = peer
+                    self.stats.connects += 1
+                self._got(len(data))
+                out += self._parser.feed_datagram(data)
+        else:
+            fd = self._fd
+            while fd is not None:
+                try:
+                    data = os.read(fd, _READ_CHUNK)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # EIO: device unplugged, or the pty's other side closed
+                    data = b""
+                if not data:
+                    self._drop_serial()
+                    break
+                self._got(len(data))
+                out += self._parser.feed(data)
+        self.stats.rx_frames = self._parser.frames
+        self._sync_parser_stats()
+        return out
+
+    def _got(self, n: int) -> None:
+        self.stats.rx_bytes += n
+        self._last_rx = time.monotonic()
+
+    def _accept(self) -> None:
+        assert self._listener is not None
+        try:
+            conn, _ = self._listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        self._set_conn(conn)
+
+    def _write(self, data: bytes, frames: int) -> None:
+        if self._closed:
+            self.stats.tx_dropped += len(data)
+            return
+        scheme = self._addr.scheme
+        try:
+            if scheme == "udp":
+                if self._peer is None:
+                    self.stats.tx_dropped += len(data)
+                    return
+                try:
+                    self._sock.sendto(data, self._peer)  # type: ignore[union-attr]
+                except OSError:  # refused (ICMP), buffer full, unreachable
+                    self.stats.tx_dropped += len(data)
+                    return
+            elif scheme == "tcp":
+                if self._sock is None and self._listen:
+                    self._accept()
+                if self._sock is None:
+                    self.stats.tx_dropped += len(data)
+                    return
+                try:
+                    _write_all(lambda b: self._sock.send(b), self._sock.fileno(), data)  # type: ignore[union-attr]
+                except OSError:  # reset, broken pipe, or a peer not reading for SEND_TIMEOUT_S
+                    self._drop_conn()
+                    self.stats.tx_dropped += len(data)
+                    return
+            else:
+                fd = self._fd
+                if fd is None:
+                    self.stats.tx_dropped += len(data)
+                    return
+                _write_all(lambda b: os.write(fd, b), fd, data)
+        except OSError:  # serial: not draining for SEND_TIMEOUT_S, or the device went away
+            self.stats.tx_dropped += len(data)
+            return
+        self.stats.tx_bytes += len(data)
+        self.stats.tx_frames += frames
+
+
+def _write_all(write: Any, fd: int, data: bytes) -> None:
+    """Write all of ``data`` to a non-blocking fd, waiting at most SEND_TIMEOUT_S for room."""
+    view = memoryview(data)
+    deadline = None
+    while view:
+        try:
+            n = write(view)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        view = view[n:]
+        if view:
+            now = time.monotonic()
+            deadline = deadline or now + SEND_TIMEOUT_S
+            if now >= deadline:
+                raise TimeoutError("peer is not reading")
+            select.select([], [fd], [], deadline - now)
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def open_link(
+    address: str,
+    *,
+    listen: bool,
+    source_system: int,
+    source_component: int,
+    connect_timeout_s: float = 10.0,
+) -> Link:
+    """Open a MAVLink link on ``address`` (see the module docstring for the forms).
+
+    Parameters
+    ----------
+    address : str
+        ``tcp:HOST:PORT``, ``udp:HOST:PORT`` or ``serial:/dev/PATH:BAUD``.
+    listen : bool
+        Server side (bind/listen) or client side (connect/send to). Ignored for serial.
+    source_system, source_component : int
+        Our MAVLink ids (0..255), stamped on frames sent with :meth:`Link.send`.
+    connect_timeout_s : float
+        TCP client only: keep retrying the connection this long (wall clock).
+
+    Returns
+    -------
+    Link
+
+    Raises
+    ------
+    ValueError
+        Malformed address or ids.
+    ConnectionError
+        TCP client could not connect within ``connect_timeout_s``.
+    OSError
+        Bind failure (port in use), serial device missing, and the like.
+    """
+    addr = parse_address(address)
+    link = Link(address, addr, listen, source_system, source_component)
+    try:
+        link._open(connect_timeout_s)
+    except BaseException:
+        link.close()
+        raise
+    return link

@@ -1,0 +1,414 @@
+"""Python bindings of the sailplane MAVLink dialect, and a resynchronising frame parser.
+
+The dialect is ``protocols/dialect/sailplane.xml`` (it includes pymavlink's
+``common.xml``). Its bindings are never written by hand: on first use
+:func:`dialect` runs pymavlink's ``mavgen`` (wire protocol 2.0, Python3, XML
+validation) and caches the result under
+
+    ``$SAILPLANE_CACHE_DIR`` or ``~/.cache/sailplane/mavlink``
+
+in a file named after the SHA-256 of the dialect XML and the pymavlink version
+(:func:`dialect_hash`), so editing the XML or upgrading pymavlink regenerates it.
+Several processes (pytest-xdist workers, a launcher's children) may generate at
+once: each builds in its own temporary folder inside the cache folder and
+atomically renames the result into place, so a reader never sees a partial file.
+
+Importing this module sets ``MAVLINK20=1`` (if unset) so that any later
+``pymavlink.mavutil`` import also speaks MAVLink 2.
+
+:class:`FrameParser` turns a byte stream into messages. Unlike pymavlink's own
+``parse_buffer`` it never loses good frames next to bad bytes: a candidate frame
+that fails its length, flags or CRC check is skipped one byte at a time, so a
+good frame that starts inside the rejected bytes is still found. It is what
+:mod:`protocols.link` uses; it is pure (no I/O).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.metadata
+import importlib.util
+import io
+import marshal
+import os
+import shutil
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+__all__ = [
+    "DIALECT_NAME",
+    "DIALECT_XML",
+    "FrameParser",
+    "bindings_path",
+    "cache_dir",
+    "dialect",
+    "dialect_hash",
+    "new_mav",
+]
+
+DIALECT_NAME = "sailplane"
+DIALECT_XML = Path(__file__).resolve().parent / "dialect" / f"{DIALECT_NAME}.xml"
+
+#: XML files our dialect includes (directly or not), copied from pymavlink's v20 dialects.
+_INCLUDED_XML = ("common.xml", "standard.xml", "minimal.xml")
+#: Bump when the generation recipe changes in a way that alters the output.
+_RECIPE_VERSION = "1"
+
+_lock = threading.Lock()
+_module: ModuleType | None = None
+
+
+def cache_dir() -> Path:
+    """Folder holding generated bindings: ``$SAILPLANE_CACHE_DIR`` or ``~/.cache/sailplane/mavlink``."""
+    env = os.environ.get("SAILPLANE_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "sailplane" / "mavlink"
+
+
+def _pymavlink_version() -> str:
+    try:
+        return importlib.metadata.version("pymavlink")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - vendored copy
+        import pymavlink
+
+        return getattr(pymavlink, "__version__", "unknown")
+
+
+def dialect_hash(xml_path: Path = DIALECT_XML) -> str:
+    """SHA-256 (hex) of the dialect XML, the pymavlink version and the generation recipe.
+
+    Parameters
+    ----------
+    xml_path : Path
+        Dialect XML; the package's own by default.
+
+    Returns
+    -------
+    str
+        64 hex digits naming the cached bindings.
+    """
+    h = hashlib.sha256()
+    h.update(Path(xml_path).read_bytes())
+    h.update(b"\0pymavlink=" + _pymavlink_version().encode())
+    h.update(b"\0recipe=" + _RECIPE_VERSION.encode())
+    return h.hexdigest()
+
+
+def bindings_path(xml_path: Path = DIALECT_XML) -> Path:
+    """Path of the cached generated module for ``xml_path`` (it may not exist yet)."""
+    return cache_dir() / f"{DIALECT_NAME}_{dialect_hash(xml_path)[:24]}.py"
+
+
+def _generate(xml_path: Path, target: Path) -> None:
+    """Run mavgen on ``xml_path`` in a private temp folder and rename the result to ``target``."""
+    from pymavlink import dialects as _dialects
+    from pymavlink.generator import mavgen
+
+    v20 = Path(_dialects.__file__).resolve().parent / "v20"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    build = Path(tempfile.mkdtemp(prefix=".build-", dir=target.parent))
+    try:
+        # mavgen resolves <include> relative to the XML's folder.
+        for name in _INCLUDED_XML:
+            shutil.copyfile(v20 / name, build / name)
+        xml_copy = build / f"{DIALECT_NAME}.xml"
+        shutil.copyfile(xml_path, xml_copy)
+        out = build / f"{DIALECT_NAME}.py"
+        opts = mavgen.Opts(str(out), wire_protocol="2.0", language="Python3", validate=True)
+        log = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+                ok = mavgen.mavgen(opts, [str(xml_copy)])
+        except SystemExit:  # mavgen calls exit(1) on validation errors
+            ok = False
+        if not ok or not out.is_file():
+            raise RuntimeError(f"mavgen failed on {xml_path}:\n{log.getvalue()}")
+        os.replace(out, target)  # atomic on one filesystem: readers see all or nothing
+    finally:
+        shutil.rmtree(build, ignore_errors=True)
+
+
+def _code(path: Path) -> Any:
+    """The compiled bindings, cached beside them with marshal.
+
+    The generated module is ~1 MB of Python; compiling it costs ~0.5 s, which every
+    process would pay where bytecode caching is off (PYTHONDONTWRITEBYTECODE). The cache
+    file is named by the interpreter's cache tag and sits next to the hash-named source,
+    so it can never be stale.
+    """
+    cpath = path.with_name(f"{path.stem}.{sys.implementation.cache_tag}.marshal")
+    try:
+        return marshal.loads(cpath.read_bytes())
+    except (OSError, ValueError, EOFError, TypeError):
+        pass
+    code = compile(path.read_bytes(), str(path), "exec")
+    tmp = cpath.with_name(f"{cpath.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(marshal.dumps(code))
+        os.replace(tmp, cpath)  # atomic: concurrent readers see all or nothing
+    except OSError:
+        tmp.unlink(missing_ok=True)
+    return code
+
+
+def _load(path: Path, digest: str) -> ModuleType:
+    name = f"protocols._generated.{DIALECT_NAME}_{digest[:24]}"
+    module = ModuleType(name)
+    module.__file__ = str(path)
+    sys.modules[name] = module
+    try:
+        exec(_code(path), module.__dict__)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
+    return module
+
+
+def dialect() -> ModuleType:
+    """The generated sailplane dialect module, generating and caching it on first use.
+
+    Returns
+    -------
+    module
+        pymavlink-generated module: ``MAVLink`` class, ``MAVLINK_MSG_ID_*``,
+        enums such as ``SAILPLANE_MODE_SOAR``, ``MAV_CMD_SAILPLANE_DYNAMIC_SOARING``,
+        message classes such as ``MAVLink_soaring_status_message``.
+
+    Raises
+    ------
+    RuntimeError
+        If mavgen rejects the dialect XML.
+    """
+    global _module
+    if _module is not None:
+        return _module
+    with _lock:
+        if _module is None:
+            digest = dialect_hash()
+            path = bindings_path()
+            if not path.is_file():
+                _generate(DIALECT_XML, path)
+            _module = _load(path, digest)
+    return _module
+
+
+def new_mav(source_system: int, source_component: int) -> Any:
+    """A dialect ``MAVLink`` encoder/decoder with our source ids and robust parsing.
+
+    Parameters
+    ----------
+    source_system, source_component : int
+        MAVLink system and component ids stamped on packed frames (0..255).
+
+    Returns
+    -------
+    MAVLink
+        ``file`` is ``None``: pack with ``msg.pack(mav)`` or give it a ``file``
+        with a ``write(bytes)`` method (as :class:`protocols.link.Link` does).
+        ``robust_parsing`` is on, so its own ``parse_buffer`` yields
+        ``MAVLink_bad_data`` for garbage instead of raising.
+    """
+    for name, value in (("source_system", source_system), ("source_component", source_component)):
+        if not (isinstance(value, int) and 0 <= value <= 255):
+            raise ValueError(f"{name} must be an int in 0..255, got {value!r}")
+    mav = dialect().MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+    mav.robust_parsing = True
+    return mav
+
+
+def _max_payload_lengths(d: ModuleType) -> dict[int, int]:
+    """Full payload length (extensions included) of every message id of the dialect."""
+    cached = getattr(d, "_sailplane_max_payload", None)
+    if cached is None:
+        cached = {msg_id: cls.unpacker.size for msg_id, cls in d.mavlink_map.items()}
+        d._sailplane_max_payload = cached
+    return cached
+
+
+_STX_V1 = 0xFE
+_STX_V2 = 0xFD
+_V1_OVERHEAD = 8  # 6 header + 2 CRC
+_V2_OVERHEAD = 12  # 10 header + 2 CRC
+_SIGNATURE_LEN = 13
+_IFLAG_SIGNED = 0x01
+
+
+class FrameParser:
+    """Byte stream to MAVLink messages, resynchronising after bad bytes.
+
+    Counters (cumulative): ``frames`` accepted, ``bad`` runs of rejected bytes
+    between accepted frames (garbage, frames failing length/flags/CRC/signature
+    checks; one run counts once however many bytes it holds), ``bad_bytes``.
+
+    A candidate frame must carry a message id of the dialect with a payload no
+    longer than that message's: ids outside the dialect cannot be CRC-checked
+    (their CRC_EXTRA is unknown), so they are rejected like garbage rather than
+    letting random bytes pass as ``MAVLink_unknown`` messages.
+
+    While out of sync (after rejected bytes, or at the start), an incomplete
+    candidate frame is abandoned as soon as a complete, valid frame is found
+    further on in the buffer, so a lockstep peer is not stalled waiting for
+    bytes that will never come. In sync, a partial frame with a plausible header
+    is waited for; :meth:`resync` forces the search (use it when the stream has
+    gone quiet).
+
+    Parameters
+    ----------
+    mav : MAVLink
+        Dialect instance used to decode (and check signatures, if set up).
+    """
+
+    __slots__ = ("_mav", "_unknown_type", "_max_len", "_buf", "_synced", "_in_bad", "frames", "bad", "bad_bytes")
+
+    def __init__(self, mav: Any) -> None:
+        d = dialect()
+        self._mav = mav
+        self._unknown_type = d.MAVLink_unknown
+        self._max_len = _max_payload_lengths(d)
+        self._buf = bytearray()
+        self._synced = False
+        self._in_bad = False
+        self.frames = 0
+        self.bad = 0
+        self.bad_bytes = 0
+
+    @property
+    def pending(self) -> int:
+        """Bytes buffered that do not yet form a complete frame."""
+        return len(self._buf)
+
+    def reset(self) -> None:
+        """Drop buffered bytes without counting them (new connection)."""
+        self._buf.clear()
+        self._synced = False
+        self._in_bad = False
+
+    def _reject(self, n: int) -> None:
+        self.bad_bytes += n
+        if not self._in_bad:
+            self._in_bad = True
+            self.bad += 1
+        self._synced = False
+
+    def _check_header(self, buf: bytearray, i: int, n: int) -> int:
+        """Total length of the candidate frame at ``i``.
+
+        0 while its header is incomplete; -1 if the header cannot be a frame of
+        the dialect (bad incompat flags, unknown id, payload too long).
+        """
+        if buf[i] == _STX_V2:
+            if n - i < 10:
+                return 0 if n - i < 3 or not buf[i + 2] & ~_IFLAG_SIGNED else -1
+            flags = buf[i + 2]
+            msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            overhead = _V2_OVERHEAD + (_SIGNATURE_LEN if flags & _IFLAG_SIGNED else 0)
+            if flags & ~_IFLAG_SIGNED:
+                return -1
+        else:
+            if n - i < 6:
+                return 0
+            msg_id = buf[i + 5]
+            overhead = _V1_OVERHEAD
+        max_len = self._max_len.get(msg_id)
+        if max_len is None or buf[i + 1] > max_len:
+            return -1
+        return buf[i + 1] + overhead
+
+    def _try_decode(self, frame: bytearray) -> Any:
+        try:
+            msg = self._mav.decode(frame)
+        except Exception:  # MAVError, struct errors, bad signatures: all are bad bytes
+            return None
+        if type(msg) is self._unknown_type:  # cannot happen after the id check; belt and braces
+            return None
+        return msg
+
+    def _find_later_frame(self, buf: bytearray, start: int, n: int) -> int:
+        """Index at or after ``start`` of the first complete, valid frame; -1 if none."""
+        j = start
+        while j < n:
+            v2 = buf.find(_STX_V2, j)
+            v1 = buf.find(_STX_V1, j)
+            k = min(x for x in (v1, v2, n) if x >= 0)
+            if k >= n:
+                return -1
+            length = self._check_header(buf, k, n)
+            if length > 0 and k + length <= n and self._try_decode(buf[k : k + length]) is not None:
+                return k
+            j = k + 1
+        return -1
+
+    def feed(self, data: bytes | bytearray | memoryview) -> list[Any]:
+        """Add bytes; return the messages completed by them (possibly none).
+
+        Never raises on bad input; rejected bytes are counted in ``bad``/``bad_bytes``.
+        """
+        buf = self._buf
+        if data:
+            buf += data
+        out: list[Any] = []
+        n = len(buf)
+        i = 0
+        while i < n:
+            b = buf[i]
+            if b != _STX_V2 and b != _STX_V1:
+                v2 = buf.find(_STX_V2, i)
+                v1 = buf.find(_STX_V1, i)
+                j = min(x for x in (v1, v2, n) if x >= 0)
+                self._reject(j - i)
+                i = j
+                continue
+            length = self._check_header(buf, i, n)
+            if length < 0:
+                self._reject(1)
+                i += 1
+                continue
+            if length == 0 or i + length > n:
+                # A partial frame in sync with a plausible header is most likely real: wait.
+                # Otherwise give up on it as soon as a good frame shows up further on.
+                if self._synced:
+                    break
+                k = self._find_later_frame(buf, i + 1, n)
+                if k < 0:
+                    break
+                self._reject(k - i)
+                i = k
+                continue
+            msg = self._try_decode(buf[i : i + length])
+            if msg is None:
+                self._reject(1)
+                i += 1
+                continue
+            out.append(msg)
+            self.frames += 1
+            self._synced = True
+            self._in_bad = False
+            i += length
+        if i:
+            del buf[:i]
+        return out
+
+    def resync(self) -> list[Any]:
+        """Treat the stream as out of sync and re-scan the buffer; return messages found."""
+        self._synced = False
+        return self.feed(b"")
+
+    def feed_datagram(self, data: bytes | bytearray | memoryview) -> list[Any]:
+        """Parse one datagram: it starts on a frame boundary and frames never span datagrams.
+
+        Bytes left over at its end (a truncated frame) are rejected.
+        """
+        self._buf.clear()
+        self._synced = True
+        self._in_bad = False
+        out = self.feed(data)
+        if self._buf:
+            self._reject(len(self._buf))
+            self._buf.clear()
+        return out

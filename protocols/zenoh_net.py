@@ -1,0 +1,247 @@
+"""Zenoh ground network: session configuration, key expressions, payload formats.
+
+Sessions are peers on loopback only: :func:`session_config` refuses any
+non-loopback endpoint, turns multicast scouting and gossip off, and listens on
+nothing unless told (a default Zenoh peer listens on every interface and
+scouts the LAN: never use the defaults). One process listens, the others
+connect to it.
+
+Key expressions (:class:`Keys`), ``<id>`` being the vehicle id:
+
+==============================  ====================================================
+``sailplane/<id>/radio/down``   bytes the emulated radio delivered to the ground: one
+                                or more packed MAVLink 2 frames, as received
+``sailplane/<id>/radio/up``     bytes the ground hands the radio for the vehicle:
+                                one or more packed MAVLink 2 frames
+``sailplane/<id>/sim/clock``    simulation time, :func:`encode_clock` (8-byte
+                                little-endian uint64, microseconds)
+``sailplane/<id>/sim/truth``    plant ground truth: exactly one packed MAVLink 2
+                                ``HIL_STATE_QUATERNION`` frame (:func:`decode_truth`);
+                                for oracles and plots, never for the flight software
+``sailplane/<id>/link/stats``   radio link emulator statistics
+==============================  ====================================================
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import re
+import socket
+import struct
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import zenoh
+
+from protocols.mavlink import FrameParser, dialect, new_mav
+
+__all__ = [
+    "DEFAULT_HIL_ADDRESS",
+    "DEFAULT_RADIO_ADDRESS",
+    "DEFAULT_VEHICLE_ID",
+    "DEFAULT_ZENOH_ENDPOINT",
+    "KEY_PREFIX",
+    "Keys",
+    "check_endpoint",
+    "decode_clock",
+    "decode_truth",
+    "encode_clock",
+    "encode_truth",
+    "free_tcp_endpoint",
+    "session_config",
+]
+
+#: Zenoh endpoint the plant listens on by default.
+DEFAULT_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
+#: Lockstep HIL link: the plant listens, the flight software connects (PX4 convention).
+DEFAULT_HIL_ADDRESS = "tcp:127.0.0.1:4560"
+#: Radio port of the emulated IRIS radio: the plant listens, the flight software connects.
+DEFAULT_RADIO_ADDRESS = "tcp:127.0.0.1:4561"
+DEFAULT_VEHICLE_ID = "sp1"
+KEY_PREFIX = "sailplane"
+
+_VEHICLE_ID_RE = re.compile(r"^[a-z0-9_-]+$")
+_ENDPOINT_RE = re.compile(r"^(?P<proto>tcp|udp|tls|quic)/(?:\[(?P<host6>[^\]]+)\]|(?P<host>[^:/\[\]]+)):(?P<port>\d{1,5})(?P<rest>[?#].*)?$")
+_CLOCK = struct.Struct("<Q")
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    """Zenoh key expressions of one vehicle.
+
+    Parameters
+    ----------
+    vehicle_id : str
+        Lowercase letters, digits, ``-`` and ``_`` only.
+
+    Raises
+    ------
+    ValueError
+        If ``vehicle_id`` is empty or has other characters.
+    """
+
+    vehicle_id: str
+    radio_down: str = field(init=False)
+    radio_up: str = field(init=False)
+    sim_clock: str = field(init=False)
+    sim_truth: str = field(init=False)
+    link_stats: str = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.vehicle_id, str) or not _VEHICLE_ID_RE.match(self.vehicle_id):
+            raise ValueError(f"bad vehicle id {self.vehicle_id!r}: use lowercase letters, digits, '-' and '_'")
+        base = f"{KEY_PREFIX}/{self.vehicle_id}"
+        for name, suffix in (
+            ("radio_down", "radio/down"),
+            ("radio_up", "radio/up"),
+            ("sim_clock", "sim/clock"),
+            ("sim_truth", "sim/truth"),
+            ("link_stats", "link/stats"),
+        ):
+            object.__setattr__(self, name, f"{base}/{suffix}")
+
+    @property
+    def all(self) -> str:
+        """Key expression matching every key of this vehicle."""
+        return f"{KEY_PREFIX}/{self.vehicle_id}/**"
+
+
+def check_endpoint(endpoint: str) -> str:
+    """Return ``endpoint`` if it is a loopback ``tcp|udp|tls|quic/HOST:PORT`` endpoint.
+
+    Raises
+    ------
+    ValueError
+        For any other endpoint (non-loopback host, unknown protocol, bad syntax).
+    """
+    m = _ENDPOINT_RE.match(endpoint) if isinstance(endpoint, str) else None
+    if not m or int(m["port"]) > 65535:
+        raise ValueError(f"bad Zenoh endpoint {endpoint!r}: expected PROTO/HOST:PORT with PROTO tcp, udp, tls or quic")
+    host = m["host6"] or m["host"]
+    if host != "localhost":
+        try:
+            loopback = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = False
+        if not loopback:
+            raise ValueError(f"refusing non-loopback Zenoh endpoint {endpoint!r}: only 127.0.0.0/8, ::1 or localhost")
+    return endpoint
+
+
+def session_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+    """Zenoh peer configuration on loopback endpoints, with scouting off.
+
+    Parameters
+    ----------
+    listen : sequence of str
+        Endpoints to listen on, e.g. ``("tcp/127.0.0.1:7447",)``; none by default
+        (explicitly: a default peer would listen on all interfaces).
+    connect : sequence of str
+        Endpoints to connect to (retried in the background until they answer).
+
+    Returns
+    -------
+    zenoh.Config
+        Pass to ``zenoh.open``.
+
+    Raises
+    ------
+    ValueError
+        If an endpoint is not loopback (see :func:`check_endpoint`), or a bare
+        string is passed instead of a sequence.
+    """
+    for name, value in (("listen", listen), ("connect", connect)):
+        if isinstance(value, str):
+            raise ValueError(f"{name} must be a sequence of endpoints, not the string {value!r}")
+    listen = [check_endpoint(e) for e in listen]
+    connect = [check_endpoint(e) for e in connect]
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("listen/endpoints", _json_list(listen))
+    config.insert_json5("connect/endpoints", _json_list(connect))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    return config
+
+
+def _json_list(items: Sequence[str]) -> str:
+    import json
+
+    return json.dumps(list(items))
+
+
+def free_tcp_endpoint() -> str:
+    """A ``tcp/127.0.0.1:PORT`` endpoint on a port the OS just reported free (for tests, launchers).
+
+    Another process may take the port before it is used; listeners that can
+    report their own port should bind port 0 instead.
+    """
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return f"tcp/127.0.0.1:{port}"
+
+
+def _as_bytes(payload: Any) -> bytes:
+    if isinstance(payload, (bytes, bytearray, memoryview)):
+        return bytes(payload)
+    to_bytes = getattr(payload, "to_bytes", None)  # zenoh.ZBytes
+    if to_bytes is not None:
+        return to_bytes()
+    raise ValueError(f"expected a bytes payload, got {type(payload).__name__}")
+
+
+def encode_clock(time_usec: int) -> bytes:
+    """``sim/clock`` payload: simulation time in microseconds as 8-byte little-endian uint64."""
+    if not isinstance(time_usec, int) or isinstance(time_usec, bool) or not 0 <= time_usec < 2**64:
+        raise ValueError(f"time_usec must be an int in [0, 2**64), got {time_usec!r}")
+    return _CLOCK.pack(time_usec)
+
+
+def decode_clock(payload: Any) -> int:
+    """Simulation time in microseconds from a ``sim/clock`` payload (bytes or ``zenoh.ZBytes``).
+
+    Raises
+    ------
+    ValueError
+        If the payload is not exactly 8 bytes.
+    """
+    data = _as_bytes(payload)
+    if len(data) != _CLOCK.size:
+        raise ValueError(f"sim/clock payload must be {_CLOCK.size} bytes, got {len(data)}")
+    return _CLOCK.unpack(data)[0]
+
+
+def encode_truth(msg: Any, mav: Any) -> bytes:
+    """``sim/truth`` payload: ``msg`` (a HIL_STATE_QUATERNION) packed as one MAVLink 2 frame by ``mav``."""
+    d = dialect()
+    if not isinstance(msg, d.MAVLink_hil_state_quaternion_message):
+        raise ValueError(f"sim/truth carries HIL_STATE_QUATERNION, got {type(msg).__name__}")
+    return bytes(msg.pack(mav))
+
+
+_truth_mav: Any = None
+
+
+def decode_truth(payload: Any) -> Any:
+    """The ``HIL_STATE_QUATERNION`` message in a ``sim/truth`` payload.
+
+    Raises
+    ------
+    ValueError
+        Unless the payload is exactly one valid (CRC-checked) HIL_STATE_QUATERNION frame.
+    """
+    global _truth_mav
+    data = _as_bytes(payload)
+    if _truth_mav is None:
+        _truth_mav = new_mav(0, 0)
+    parser = FrameParser(_truth_mav)
+    msgs = parser.feed_datagram(data)
+    d = dialect()
+    if parser.bad or len(msgs) != 1 or msgs[0].get_msgId() != d.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+        names = [m.get_type() for m in msgs]
+        raise ValueError(
+            f"sim/truth payload must be exactly one valid HIL_STATE_QUATERNION frame; "
+            f"got {len(data)} bytes: {names} and {parser.bad_bytes} bad bytes"
+        )
+    return msgs[0]

@@ -1,0 +1,111 @@
+"""``python -m sitl``: run the plant, its benchmark or the open-loop demo.
+
+Machine-readable events (``listening``, ``finished``) go to stdout as one JSON object per
+line so launchers and tests can read the bound ports; logs go to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+from sitl.config import ConfigError
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the plant as a lockstep HIL server (default)")
+    p.add_argument("--scenario", default="deploy", help="scenario name or path (default: deploy)")
+    p.add_argument("--hil", default=None,
+                   help="HIL address the plant listens on: tcp:HOST:PORT, udp:HOST:PORT or "
+                        "serial:/dev/X:BAUD (default tcp:127.0.0.1:4560; port 0 = any free)")
+    p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to")
+    p.add_argument("--no-zenoh", action="store_true", help="do not open a Zenoh session")
+    p.add_argument("--vehicle-id", default="sp1", help="vehicle id in Zenoh key expressions")
+    p.add_argument("--duration", type=float, default=None, help="sim seconds (default: scenario)")
+    p.add_argument("--steps", type=int, default=None, help="stop after this many HIL steps")
+    p.add_argument("--realtime", action="store_true", help="pace to the wall clock (no lockstep)")
+    p.add_argument("--spin-us", type=float, default=1000.0,
+                   help="lockstep: busy-poll this long for the answer before sleeping (0 = never)")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from protocols.link import open_link
+    from protocols.zenoh_net import DEFAULT_HIL_ADDRESS, DEFAULT_ZENOH_ENDPOINT, session_config
+    from sitl.hil import HIL_COMPONENT_ID, HIL_SYSTEM_ID, HilServer
+    from sitl.plant import Plant
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError("--duration", "", f"must be > 0, got {args.duration}")
+    plant = Plant(scenario)
+    session = None
+    zenoh_listen: list[str] = []
+    if not args.no_zenoh:
+        import zenoh
+        zenoh_listen = args.zenoh_listen if args.zenoh_listen is not None else (
+            [] if args.zenoh_connect else [DEFAULT_ZENOH_ENDPOINT])
+        session = zenoh.open(session_config(listen=zenoh_listen, connect=args.zenoh_connect))
+    link = open_link(args.hil or DEFAULT_HIL_ADDRESS, listen=True,
+                     source_system=HIL_SYSTEM_ID, source_component=HIL_COMPONENT_ID)
+    server = HilServer(plant, link, zenoh_session=session, vehicle_id=args.vehicle_id,
+                       realtime=args.realtime, spin_s=max(0.0, args.spin_us) * 1e-6)
+    address = link.address
+    if link.local_port is not None and address.rsplit(":", 1)[-1] == "0":
+        address = f"{address.rsplit(':', 1)[0]}:{link.local_port}"
+    print(json.dumps({"event": "listening", "hil": address, "zenoh": zenoh_listen,
+                      "scenario": scenario.name, "rate_hz": scenario.hil.rate_hz}), flush=True)
+    try:
+        summary = server.run(args.duration, args.steps)
+    finally:
+        link.close()
+        if session is not None:
+            session.close()
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="python -m sitl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="cmd")
+    _add_run(sub)
+    b = sub.add_parser("bench", help="plant steps per second, alone and in lockstep")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--steps", type=int, default=20_000)
+    b.add_argument("--scenario", default="deploy")
+    d = sub.add_parser("demo", help="open-loop scripted flight of a scenario, with a summary")
+    d.add_argument("--scenario", default="deploy")
+    d.add_argument("--duration", type=float, default=240.0)
+    if not argv or argv[0] not in {"run", "bench", "demo", "-h", "--help"}:
+        argv.insert(0, "run")
+    args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    try:
+        if args.cmd == "run":
+            return cmd_run(args)
+        if args.cmd == "bench":
+            from sitl.bench import main as bench_main
+            return bench_main(args)
+        if args.cmd == "demo":
+            from sitl.demo import main as demo_main
+            return demo_main(args)
+    except ConfigError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    parser.print_help()
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

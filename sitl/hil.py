@@ -1,0 +1,224 @@
+"""Lockstep HIL server: the plant's one I/O layer (PX4 simulator convention).
+
+The plant listens (TCP 127.0.0.1:4560 by default; UDP or a serial device also work), and
+for each step ``t_k``:
+
+1. sends ``HIL_SENSOR`` stamped ``time_usec = t_k`` (and ``HIL_GPS`` when a navigation fix
+   is due), publishes ``sim/clock`` and ``sim/truth`` on Zenoh at their own sim-time rates;
+2. waits for ``HIL_ACTUATOR_CONTROLS`` carrying the same stamp. Frames with another stamp,
+   frames of other types and bytes that do not parse are counted and ignored;
+3. applies the controls and integrates to ``t_k+1``.
+
+Simulation time advances only in step 3, so the run is as fast as both ends allow and is
+deterministic for a seed. Nothing here times out on the model: while waiting, the server
+polls its socket; if nothing has arrived for ``resend_idle_s`` of wall time (a client that
+connected late, a lost UDP datagram) or a new client connects, it re-sends the *same*
+stamped frame. That is a transport retry; the simulation does not move.
+
+Real-time mode paces each step to the wall clock and applies the latest controls received
+without waiting (non-lockstep HIL, for real hardware).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+from protocols.link import Link
+from protocols.mavlink import dialect, new_mav
+from protocols.zenoh_net import Keys, encode_clock
+from sitl.plant import ControlInput, Plant, SensorFrame, Truth
+
+__all__ = ["FIELDS_UPDATED", "HIL_COMPONENT_ID", "HIL_SYSTEM_ID", "HilServer", "HilStats",
+           "encode_sensor_frame", "encode_truth_frame"]
+
+HIL_SYSTEM_ID = 1
+HIL_COMPONENT_ID = 51  # the simulator; the autopilot is component 1
+
+# HIL_SENSOR fields_updated: accel 0x7, gyro 0x38, abs_pressure|pressure_alt|temperature
+# 0x1A00, diff_pressure 0x400. Mars has no global magnetic field and the vehicle carries no
+# magnetometer, so the mag bits 0x1C0 are never set and xmag..zmag are 0.
+FIELDS_UPDATED = 0x7 | 0x38 | 0x1A00 | 0x400
+
+_MG_M_S2 = 9.80665e-3  # one milli-g (Earth g) in m/s^2, the unit of HIL_STATE_QUATERNION acc
+_RHO_SEA_LEVEL_EARTH = 1.225  # equivalent airspeed reference density, kg/m^3
+
+
+@dataclass
+class HilStats:
+    steps: int = 0
+    controls_accepted: int = 0
+    wrong_stamp: int = 0
+    other_messages: int = 0
+    bad_frames: int = 0
+    resends: int = 0
+    client_connects: int = 0
+    nav_fixes_sent: int = 0
+    truth_published: int = 0
+    clock_published: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def encode_sensor_frame(mav, plant: Plant, f: SensorFrame) -> bytes:
+    """HIL_SENSOR (and HIL_GPS when a navigation fix is due) frames for one sample."""
+    ax, ay, az = f.accel_body_m_s2
+    gx, gy, gz = f.gyro_body_rad_s
+    data = mav.hil_sensor_encode(
+        f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
+        f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,
+        f.temperature_k - 273.15, FIELDS_UPDATED, 0).pack(mav)
+    if f.nav is not None:
+        nav = f.nav
+        n, e, d = nav.pos_ned_m
+        vn, ve, vd = nav.vel_ned_m_s
+        lat, lon = plant.lat_lon_rad(n, e)
+        ground = math.hypot(vn, ve)
+        cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0
+        data += mav.hil_gps_encode(
+            f.time_us, 3, round(math.degrees(lat) * 1e7), round(math.degrees(lon) * 1e7),
+            round(-d * 1000.0), 100, 100, min(65534, round(ground * 100.0)),
+            _cm_s(vn), _cm_s(ve), _cm_s(vd), round(cog) % 36000, 255, 0, 0).pack(mav)
+    return data
+
+
+def encode_truth_frame(mav, plant: Plant, truth: Truth) -> bytes:
+    """HIL_STATE_QUATERNION frame of a truth sample (the ``sim/truth`` payload)."""
+    out = truth.out
+    n, e, d = truth.pos_ned_m
+    lat, lon = plant.lat_lon_rad(n, e)
+    p, q, r = truth.rates_body_rad_s
+    vn, ve, vd = truth.vel_ned_m_s
+    eas = out.airspeed_m_s * math.sqrt(out.density_kg_m3 / _RHO_SEA_LEVEL_EARTH)
+    ax, ay, az = (max(-32767, min(32767, round(a / _MG_M_S2))) for a in out.specific_force_body_m_s2)
+    return mav.hil_state_quaternion_encode(
+        truth.time_us, list(truth.quat), p, q, r,
+        round(math.degrees(lat) * 1e7), round(math.degrees(lon) * 1e7), round(-d * 1000.0),
+        _cm_s(vn), _cm_s(ve), _cm_s(vd), min(65535, round(eas * 100.0)),
+        min(65535, round(out.airspeed_m_s * 100.0)), ax, ay, az).pack(mav)
+
+
+class HilServer:
+    """Runs a :class:`Plant` against one HIL client over a :class:`protocols.link.Link`."""
+
+    def __init__(self, plant: Plant, link: Link, *, zenoh_session=None, vehicle_id: str = "sp1",
+                 realtime: bool = False, resend_idle_s: float = 1.0, spin_s: float = 0.001) -> None:
+        self.plant = plant
+        self.link = link
+        if not realtime:
+            link.spin_s = spin_s  # lockstep: busy-poll briefly for the answer (see Link)
+        self.realtime = realtime
+        self.resend_idle_s = resend_idle_s
+        self.stats = HilStats()
+        self._mod = dialect()
+        self._truth_mav = new_mav(HIL_SYSTEM_ID, HIL_COMPONENT_ID)
+        self._clock_pub = self._truth_pub = None
+        if zenoh_session is not None:
+            keys = Keys(vehicle_id)
+            self._clock_pub = zenoh_session.declare_publisher(keys.sim_clock)
+            self._truth_pub = zenoh_session.declare_publisher(keys.sim_truth)
+        hil = plant.scenario.hil
+        self._truth_every = _every(hil.truth_rate_hz, hil.rate_hz)
+        self._clock_every = _every(hil.clock_rate_hz, hil.rate_hz)
+        self._frame: bytes = b""
+
+    # -- the loop -------------------------------------------------------------------------
+    def _publish(self, step: int) -> None:
+        plant = self.plant
+        if self._clock_pub is not None and step % self._clock_every == 0:
+            self._clock_pub.put(encode_clock(plant.time_us))
+            self.stats.clock_published += 1
+        if self._truth_pub is not None and step % self._truth_every == 0:
+            self._truth_pub.put(encode_truth_frame(self._truth_mav, plant, plant.truth()))
+            self.stats.truth_published += 1
+
+    def _await_controls(self, stamp: int) -> ControlInput:
+        link, stats = self.link, self.stats
+        connects = link.stats.connects
+        id_controls = self._mod.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+        last_activity = time.monotonic()
+        while True:
+            msgs = link.recv(self.resend_idle_s)
+            now = time.monotonic()
+            if link.stats.connects != connects or (not msgs and now - last_activity >= self.resend_idle_s):
+                # A (new) client may not have seen this step's frame: send it again.
+                connects = link.stats.connects
+                link.send_bytes(self._frame)
+                stats.resends += 1
+                last_activity = now
+                continue
+            if msgs:
+                last_activity = now
+            for msg in msgs:
+                if msg.get_msgId() != id_controls:
+                    stats.other_messages += 1
+                    continue
+                if msg.time_usec != stamp:
+                    stats.wrong_stamp += 1
+                    continue
+                c = msg.controls
+                stats.controls_accepted += 1
+                return ControlInput(roll=c[0], pitch=c[1], yaw=c[2])
+
+    def _latest_controls(self) -> ControlInput | None:
+        latest = None
+        id_controls = self._mod.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+        for msg in self.link.recv(0.0):
+            if msg.get_msgId() == id_controls:
+                c = msg.controls
+                latest = ControlInput(roll=c[0], pitch=c[1], yaw=c[2])
+                self.stats.controls_accepted += 1
+            else:
+                self.stats.other_messages += 1
+        return latest
+
+    def run(self, duration_s: float | None = None, max_steps: int | None = None) -> dict:
+        """Run until the duration (sim time), ``max_steps`` or the end of the flight."""
+        plant = self.plant
+        end_us = round((duration_s if duration_s is not None else plant.scenario.duration_s) * 1e6)
+        wall0 = time.monotonic()
+        step = 0
+        while plant.ended is None and plant.time_us < end_us and (max_steps is None or step < max_steps):
+            out = plant.current_outputs()
+            frame = plant.sample_sensors(out)
+            self._frame = encode_sensor_frame(self.link.mav, plant, frame)
+            self.stats.nav_fixes_sent += frame.nav is not None
+            self._publish(step)
+            if self.realtime:
+                delay = wall0 + plant.time_us * 1e-6 - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                self.link.send_bytes(self._frame)
+                command = self._latest_controls()
+                if command is not None:
+                    plant.set_controls(command)
+            else:
+                self.link.send_bytes(self._frame)
+                plant.set_controls(self._await_controls(frame.time_us))
+            plant.step()
+            step += 1
+            self.stats.steps = step
+        self.stats.bad_frames = self.link.stats.rx_bad
+        self.stats.client_connects = self.link.stats.connects
+        wall = time.monotonic() - wall0
+        return {
+            "event": "finished",
+            "sim_time_s": plant.time_us * 1e-6,
+            "wall_time_s": wall,
+            "real_time_factor": plant.time_us * 1e-6 / wall if wall > 0 else math.inf,
+            "ended": plant.ended,
+            "max_load_factor": plant.max_load_factor,
+            "final_altitude_m": -plant.state[2],
+            "stats": {k: v for k, v in asdict(self.stats).items() if k != "extra"},
+        }
+
+
+def _every(rate_hz: float, step_hz: float) -> int:
+    """Publish every N steps for a rate (0 = never: a huge N)."""
+    if rate_hz <= 0:
+        return 1 << 62
+    return max(1, round(step_hz / rate_hz))
+
+
+def _cm_s(v_m_s: float) -> int:
+    return max(-32767, min(32767, round(v_m_s * 100.0)))

@@ -1,0 +1,215 @@
+"""The plant: airframe + atmosphere + wind + actuators + sensors, stepped in sim time.
+
+Time is an integer count of microseconds (``time_us``), advanced by exactly one HIL step
+per :meth:`Plant.step`. Step convention (PX4 lockstep): sensors are sampled at ``t_k``,
+the controller answers for ``t_k``, the surfaces are driven by that answer over
+``[t_k, t_k+1)`` and the state is integrated to ``t_k+1``.
+
+No sockets, no clocks, no files beyond construction: the I/O layer is :mod:`sitl.hil`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sitl.atmosphere import atmosphere, density_kg_m3
+from sitl.airframe import ActuatorSpec
+from sitl.dynamics import (AeroScale, Environment, Outputs, euler_from_quat, inertia_inverse,
+                           outputs, quat_from_euler, rk4_step)
+from sitl.scenario import Scenario
+from sitl.sensors import NavFix, SensorSuite
+from sitl.wind import WindField
+
+__all__ = ["ControlInput", "Plant", "SensorFrame", "Truth", "pressure_altitude_m"]
+
+
+@dataclass(frozen=True)
+class ControlInput:
+    """Normalised commands in [-1, 1] (PX4 HIL_ACTUATOR_CONTROLS controls[0..2]).
+
+    Positive roll = right wing down, positive pitch = nose up, positive yaw = nose right.
+    """
+
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """One HIL sensor sample at ``time_us`` (what crosses the HIL link, in SI units)."""
+
+    time_us: int
+    accel_body_m_s2: tuple[float, float, float]
+    gyro_body_rad_s: tuple[float, float, float]
+    abs_pressure_pa: float
+    diff_pressure_pa: float
+    pressure_alt_m: float
+    temperature_k: float
+    nav: NavFix | None
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth at ``time_us``: test oracles, scoring and plots only."""
+
+    time_us: int
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    euler_rad: tuple[float, float, float]
+    rates_body_rad_s: tuple[float, float, float]
+    surfaces_rad: tuple[float, float, float]
+    out: Outputs
+
+    @property
+    def altitude_m(self) -> float:
+        return -self.pos_ned_m[2]
+
+
+def pressure_altitude_m(pressure_pa: float) -> float:
+    """Altitude from pressure by inverting the Glenn model's p = 0.699 exp(-0.00009 h) kPa."""
+    return math.log(699.0 / max(pressure_pa, 1e-6)) / 0.00009
+
+
+class Plant:
+    """A deterministic simulation of one scenario."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.af = scenario.airframe
+        self.dt_us = scenario.hil.dt_us
+        self.dt_s = self.dt_us * 1e-6
+        self.time_us = 0
+        self.wind = WindField(scenario.wind, scenario.seed, self.dt_s)
+        self.sensors = SensorSuite(scenario.sensors, scenario.seed, self.dt_s)
+        atm = scenario.atmosphere
+        self.env = Environment(
+            g_m_s2=scenario.planet.g_m_s2,
+            density_kg_m3=lambda h, _atm=atm: density_kg_m3(_atm, h),
+            wind_ned_m_s=self._wind_at,
+        )
+        self._t_s = 0.0
+        self._inertia_inv = inertia_inverse(self.af)
+        self._specs: tuple[ActuatorSpec, ActuatorSpec, ActuatorSpec] = (
+            self.af.aileron, self.af.elevator, self.af.rudder)
+        self.surfaces = (0.0, 0.0, 0.0)
+        self.command = ControlInput()
+        self.ended: str | None = None
+        self.max_load_factor = 0.0
+        self.min_load_factor = 0.0
+        self.state = self._initial_state()
+
+    # -- construction -------------------------------------------------------------------
+    def _wind_at(self, altitude_m: float) -> tuple[float, float, float]:
+        return self.wind.wind_ned(self._t_s, altitude_m)
+
+    def _initial_state(self) -> tuple[float, ...]:
+        ini = self.scenario.initial
+        gamma, psi, phi = ini.flight_path_rad, ini.heading_rad, ini.roll_rad
+        # Body pitch = flight path + alpha (wings level); the roll is about the velocity.
+        q0, q1, q2, q3 = quat_from_euler(phi, gamma + ini.alpha_rad, psi)
+        va = ini.airspeed_m_s
+        wn, we, wd = self.wind.wind_ned(0.0, ini.altitude_m)
+        vn = va * math.cos(gamma) * math.cos(psi) + wn
+        ve = va * math.cos(gamma) * math.sin(psi) + we
+        vd = -va * math.sin(gamma) + wd
+        p, q, r = ini.rates_rad_s
+        n0, e0 = ini.position_ne_m
+        return (n0, e0, -ini.altitude_m, vn, ve, vd, q0, q1, q2, q3, p, q, r)
+
+    # -- deployment -----------------------------------------------------------------------
+    def aero_scale(self) -> AeroScale:
+        if self.scenario.initial.deployed or self.af.inflation_s <= 0.0:
+            return AeroScale(1.0)
+        return AeroScale(min(1.0, self._t_s / self.af.inflation_s))
+
+    def controls_active(self) -> bool:
+        return self.scenario.initial.deployed or self._t_s >= self.af.controls_active_s
+
+    # -- stepping -------------------------------------------------------------------------
+    def set_controls(self, command: ControlInput) -> None:
+        self.command = command
+
+    def _surface_targets(self) -> tuple[float, float, float]:
+        if not self.controls_active():
+            return (0.0, 0.0, 0.0)
+        c = self.command
+        clip = lambda u: max(-1.0, min(1.0, u)) if math.isfinite(u) else 0.0  # noqa: E731
+        a, e, r = self._specs
+        # Standard surface signs: +aileron rolls right, +elevator (TE down) pitches down,
+        # +rudder (TE left) yaws left.
+        return (clip(c.roll) * a.limit_rad, -clip(c.pitch) * e.limit_rad, -clip(c.yaw) * r.limit_rad)
+
+    def _advance_actuators(self) -> None:
+        targets = self._surface_targets()
+        dt = self.dt_s
+        new = []
+        for pos, target, spec in zip(self.surfaces, targets, self._specs):
+            if spec.time_constant_s > 0.0:
+                step = (target - pos) * (1.0 - math.exp(-dt / spec.time_constant_s))
+            else:
+                step = target - pos
+            max_step = spec.rate_rad_s * dt
+            step = max(-max_step, min(max_step, step))
+            new.append(max(-spec.limit_rad, min(spec.limit_rad, pos + step)))
+        self.surfaces = tuple(new)
+
+    def step(self) -> None:
+        """Integrate one HIL step with the current command. No-op once the flight ended."""
+        if self.ended is not None:
+            return
+        self._advance_actuators()
+        x = self.state
+        wn, we, wd = self._wind_at(-x[2])
+        self.wind.advance(self._t_s, math.sqrt((x[3] - wn) ** 2 + (x[4] - we) ** 2 + (x[5] - wd) ** 2))
+        self.state = rk4_step(self.state, self.dt_s, self.surfaces, self.af, self.env,
+                              self.aero_scale(), self._inertia_inv)
+        self.time_us += self.dt_us
+        self._t_s = self.time_us * 1e-6
+        if -self.state[2] <= 0.0:
+            vn, ve, vd = self.state[3:6]
+            self.ended = (f"ground contact at t={self._t_s:.3f} s, "
+                          f"speed {math.sqrt(vn * vn + ve * ve + vd * vd):.1f} m/s, "
+                          f"sink {vd:.1f} m/s")
+        elif not all(math.isfinite(v) for v in self.state):
+            self.ended = f"numerical failure at t={self._t_s:.3f} s"
+
+    # -- observation ----------------------------------------------------------------------
+    def current_outputs(self) -> Outputs:
+        return outputs(self.state, self.surfaces, self.af, self.env, self.aero_scale())
+
+    def sample_sensors(self, out: Outputs | None = None) -> SensorFrame:
+        """Sample every sensor at the current time (call exactly once per step)."""
+        out = out or self.current_outputs()
+        x = self.state
+        accel, gyro = self.sensors.imu(out.specific_force_body_m_s2, (x[10], x[11], x[12]))
+        atm = atmosphere(self.scenario.atmosphere, -x[2])
+        p_pa, t_k = self.sensors.baro(atm.pressure_pa, atm.temperature_k)
+        dp = self.sensors.pitot(out.dynamic_pressure_pa)
+        nav = self.sensors.nav_fix(self._t_s, (x[0], x[1], x[2]), (x[3], x[4], x[5]))
+        self.max_load_factor = max(self.max_load_factor, out.load_factor)
+        self.min_load_factor = min(self.min_load_factor, out.load_factor)
+        return SensorFrame(self.time_us, accel, gyro, p_pa, dp, pressure_altitude_m(p_pa), t_k, nav)
+
+    def truth(self, out: Outputs | None = None) -> Truth:
+        out = out or self.current_outputs()
+        x = self.state
+        return Truth(
+            time_us=self.time_us,
+            pos_ned_m=(x[0], x[1], x[2]),
+            vel_ned_m_s=(x[3], x[4], x[5]),
+            quat=(x[6], x[7], x[8], x[9]),
+            euler_rad=euler_from_quat(x[6], x[7], x[8], x[9]),
+            rates_body_rad_s=(x[10], x[11], x[12]),
+            surfaces_rad=self.surfaces,
+            out=out,
+        )
+
+    def lat_lon_rad(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """Mars-local latitude/longitude of a local NED point (spherical Mars)."""
+        pl = self.scenario.planet
+        lat = pl.origin_lat_rad + north_m / pl.radius_m
+        lon = pl.origin_lon_rad + east_m / (pl.radius_m * math.cos(pl.origin_lat_rad))
+        return lat, lon

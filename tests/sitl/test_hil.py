@@ -1,0 +1,202 @@
+"""The plant as a real process: lockstep over TCP and a pty serial pair, bad input, Zenoh."""
+
+import json
+import os
+import select
+import subprocess
+import sys
+import threading
+import tty
+
+import pytest
+import zenoh
+
+from protocols.link import open_link
+from protocols.mavlink import dialect
+from protocols.zenoh_net import Keys, decode_clock, decode_truth, free_tcp_endpoint, session_config
+from sitl.minimal_client import run_minimal_client
+
+STEPS = 10_000
+
+
+class PlantProcess:
+    """``python -m sitl run`` as a child process; reads its JSON events from stdout."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sitl", "run", *args], stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"plant did not start: {self.proc.stderr.read()}")
+        self.listening = json.loads(line)
+
+    def finished(self, timeout_s: float = 120.0) -> dict:
+        out, err = self.proc.communicate(timeout=timeout_s)
+        assert self.proc.returncode == 0, err
+        return json.loads(out.strip().splitlines()[-1])
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.communicate()
+
+
+@pytest.fixture
+def plant_factory():
+    started = []
+
+    def start(*args: str) -> PlantProcess:
+        p = PlantProcess(*args)
+        started.append(p)
+        return p
+
+    yield start
+    for p in started:
+        p.kill()
+
+
+def test_lockstep_over_tcp_completes_ten_thousand_steps(plant_factory):
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", str(STEPS))
+    result = run_minimal_client(plant.listening["hil"], STEPS)
+    summary = plant.finished()
+    assert result.steps == STEPS
+    assert (result.first_stamp_us, result.last_stamp_us) == (0, (STEPS - 1) * 4000)
+    assert result.duplicates == 0 and result.out_of_order == 0
+    assert summary["stats"]["steps"] == STEPS
+    assert summary["stats"]["controls_accepted"] == STEPS
+    assert summary["stats"]["wrong_stamp"] == 0
+    assert summary["sim_time_s"] == pytest.approx(STEPS * 0.004)
+    # 5 Hz navigation fixes on the sim-time grid: one per 50 steps
+    assert result.gps_frames == STEPS // 50
+
+
+class NullModem:
+    """Two pty pairs joined master to master: ``a`` and ``b`` are real tty devices wired
+    to each other like a null-modem cable (what socat would make), without socat."""
+
+    def __init__(self) -> None:
+        self._fds = [os.openpty(), os.openpty()]
+        for master, slave in self._fds:
+            tty.setraw(slave)
+        self.a, self.b = (os.ttyname(slave) for _, slave in self._fds)
+        self._stop = os.pipe()
+        self._thread = threading.Thread(target=self._pump, daemon=True)
+        self._thread.start()
+
+    def _pump(self) -> None:
+        (ma, _), (mb, _) = self._fds
+        peer = {ma: mb, mb: ma}
+        while True:
+            ready, _, _ = select.select([ma, mb, self._stop[0]], [], [])
+            if self._stop[0] in ready:
+                return
+            for fd in ready:
+                try:
+                    data = os.read(fd, 65536)
+                except OSError:  # EIO while the device is not open on the slave side
+                    continue
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(peer[fd], view):]
+
+    def close(self) -> None:
+        os.write(self._stop[1], b"x")
+        self._thread.join()
+        for pair in self._fds:
+            for fd in pair:
+                os.close(fd)
+        os.close(self._stop[0])
+        os.close(self._stop[1])
+
+
+def test_lockstep_over_a_pty_serial_pair_completes_ten_thousand_steps(plant_factory):
+    cable = NullModem()
+    try:
+        plant = plant_factory("--hil", f"serial:{cable.a}:921600", "--no-zenoh", "--steps", str(STEPS))
+        client = open_link(f"serial:{cable.b}:921600", listen=False, source_system=1, source_component=1)
+        # no busy-polling: the cable pump shares this process (and its GIL)
+        result = run_minimal_client("", STEPS, link=client, spin_s=0.0)
+        summary = plant.finished()
+        client.close()
+    finally:
+        cable.close()
+    assert result.steps == STEPS
+    assert result.duplicates == 0
+    assert summary["stats"]["controls_accepted"] == STEPS
+    assert summary["stats"]["bad_frames"] == 0
+
+
+def test_wrong_stamps_and_garbage_are_counted_and_do_not_stall_the_plant(plant_factory):
+    mod = dialect()
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "300")
+    link = open_link(plant.listening["hil"], listen=False, source_system=1, source_component=1)
+    mav = link.mav
+    answered, wrong, garbage = 0, 0, 0
+    while answered < 300:
+        msgs = link.recv(10.0)
+        assert msgs, "plant stalled"
+        for msg in msgs:
+            if msg.get_msgId() != mod.MAVLINK_MSG_ID_HIL_SENSOR:
+                continue
+            stamp = msg.time_usec
+            if answered % 10 == 0:
+                # a stale stamp, a future stamp, then raw garbage and a frame with a bad CRC
+                link.send(mav.hil_actuator_controls_encode(stamp + 4000, [0.0] * 16, 128, 1))
+                link.send(mav.hil_actuator_controls_encode(max(stamp - 4000, 1), [0.0] * 16, 128, 1))
+                wrong += 2
+                bad = bytearray(mav.hil_actuator_controls_encode(stamp, [0.5] * 16, 128, 1).pack(mav))
+                bad[-1] ^= 0xFF
+                link.send_bytes(b"\x00\xfd\x13garbage\xff" + bytes(bad))
+                garbage += 1
+            link.send(mav.hil_actuator_controls_encode(stamp, [0.0] * 16, 128, 1))
+            answered += 1
+    summary = plant.finished()
+    link.close()
+    stats = summary["stats"]
+    assert stats["steps"] == 300
+    assert stats["controls_accepted"] == 300
+    assert stats["wrong_stamp"] == wrong
+    assert stats["bad_frames"] >= garbage
+
+
+def test_plant_keeps_running_when_the_client_reconnects(plant_factory):
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "400")
+    first = run_minimal_client(plant.listening["hil"], 150)
+    second = run_minimal_client(plant.listening["hil"], 250)
+    summary = plant.finished()
+    assert first.last_stamp_us == 149 * 4000
+    # the second client is re-sent the step the first one left unanswered
+    assert second.first_stamp_us == 150 * 4000
+    assert summary["stats"]["steps"] == 400
+    assert summary["stats"]["client_connects"] == 2
+
+
+def test_same_seed_gives_byte_identical_sensor_streams_over_the_wire(plant_factory):
+    streams = []
+    for _ in range(2):
+        plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "2000")
+        streams.append(run_minimal_client(plant.listening["hil"], 2000, keep_frames=True).sensor_frames)
+        plant.finished()
+    assert len(streams[0]) == 2000
+    assert streams[0] == streams[1]
+
+
+def test_clock_and_truth_are_published_on_zenoh(plant_factory):
+    endpoint = free_tcp_endpoint()
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--zenoh-listen", endpoint, "--steps", "2500",
+                          "--vehicle-id", "hil-test")
+    keys = Keys("hil-test")
+    clocks, truths = [], []
+    with zenoh.open(session_config(connect=[endpoint])) as session:
+        session.declare_subscriber(keys.sim_clock, lambda s: clocks.append(decode_clock(s.payload.to_bytes())))
+        session.declare_subscriber(keys.sim_truth, lambda s: truths.append(decode_truth(s.payload.to_bytes())))
+        # the plant waits in lockstep for this client, so nothing runs before we subscribe
+        result = run_minimal_client(plant.listening["hil"], 2500)
+        summary = plant.finished()
+    assert result.steps == 2500
+    assert summary["stats"]["clock_published"] == 2500 // 5
+    assert clocks, "no sim/clock sample arrived"
+    assert clocks == sorted(clocks) and clocks[-1] == 2495 * 4000
+    assert truths and truths[-1].time_usec == clocks[-1]
+    assert 1000_000 < truths[-1].alt < 1_900_000  # mm: the vehicle is still flying
