@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--scenario", default="deploy")
     d = sub.add_parser("demo", help="open-loop scripted flight of a scenario, with a summary")
     d.add_argument("--scenario", default="deploy")
-    d.add_argument("--duration", type=float, default=240.0)
+    d.add_argument("--duration", type=float, default=300.0)
     if not argv or argv[0] not in {"run", "bench", "demo", "-h", "--help"}:
         argv.insert(0, "run")
     args = parser.parse_args(argv)

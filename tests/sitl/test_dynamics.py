@@ -106,8 +106,9 @@ def test_energy_rate_is_minus_drag_power_in_still_air():
     d_e, predicted = _energy_residuals(plant, 250 * 40, 0.0)
     assert np.all(d_e < 0)  # no wind: a glider only loses energy
     scale = np.abs(predicted).mean()
-    assert np.abs(d_e - predicted).max() < 5e-3 * scale
-    assert_allclose(d_e.sum(), predicted.sum(), rtol=1e-4)
+    # trapezoid vs RK4 over 4 ms steps: measured 1.6e-5 and 1e-8
+    assert np.abs(d_e - predicted).max() < 2e-4 * scale
+    assert_allclose(d_e.sum(), predicted.sum(), rtol=1e-6)
 
 
 def test_energy_rate_follows_work_energy_relation_with_gradient_term_in_linear_shear():
@@ -117,10 +118,10 @@ def test_energy_rate_follows_work_energy_relation_with_gradient_term_in_linear_s
     d_e, predicted = _energy_residuals(plant, 250 * 40, beta)
     # the gradient term matters here: without it the prediction is far off
     scale = np.abs(predicted).mean()
-    assert np.abs(d_e - predicted).max() < 5e-3 * scale
-    assert_allclose(d_e.sum(), predicted.sum(), rtol=1e-3)
+    assert np.abs(d_e - predicted).max() < 2e-4 * scale  # measured 2.1e-5
+    assert_allclose(d_e.sum(), predicted.sum(), rtol=1e-6)  # measured 2.4e-8
     _, no_gradient = _energy_residuals(trimmed_plant("paper_shear", 0.8), 250 * 40, 0.0)
-    assert abs(no_gradient.sum() - d_e.sum()) > 0.05 * abs(d_e.sum())
+    assert abs(no_gradient.sum() - d_e.sum()) > 0.3 * abs(d_e.sum())  # measured 0.72
 
 
 def test_climbing_into_shear_gains_air_energy_that_still_air_does_not():

@@ -1,0 +1,64 @@
+"""The ``sailplane`` command runs the other packages as processes."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl.minimal_client import run_minimal_client
+
+SAILPLANE = shutil.which("sailplane", path=str(Path(sys.executable).parent)) or "sailplane"
+
+
+def test_help_lists_the_subcommands():
+    run = subprocess.run([SAILPLANE, "--help"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0
+    for word in ("sitl", "bench", "demo"):
+        assert word in run.stdout
+
+
+def test_sailplane_sitl_serves_a_lockstep_client():
+    proc = subprocess.Popen([SAILPLANE, "sitl", "--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "500"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        listening = json.loads(proc.stdout.readline())
+        assert listening["event"] == "listening" and listening["scenario"] == "deploy"
+        result = run_minimal_client(listening["hil"], 500)
+        finished = json.loads(proc.stdout.readline())
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert result.steps == 500
+    assert finished["stats"]["steps"] == 500
+
+
+def test_sitl_default_address_is_the_px4_port():
+    run = subprocess.run([SAILPLANE, "sitl", "--help"], capture_output=True, text=True, timeout=60)
+    assert "tcp:127.0.0.1:4560" in run.stdout
+
+
+def test_bench_plant_json_report_has_both_real_time_factors():
+    run = subprocess.run([SAILPLANE, "bench", "plant", "--json", "--steps", "300"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    for mode in ("alone", "lockstep"):
+        assert report[mode]["steps"] == 300
+        assert report[mode]["real_time_factor"] > 0
+        assert report[mode]["rate_hz"] == 250.0
+    assert report["lockstep"]["plant_stats"]["controls_accepted"] == 300
+
+
+def test_bench_rejects_a_bad_argument():
+    run = subprocess.run([SAILPLANE, "bench", "plant", "--steps", "0"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "--steps must be > 0" in run.stderr
+
+
+def test_demo_flies_and_prints_a_summary():
+    run = subprocess.run([SAILPLANE, "demo", "--duration", "60"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "max load factor" in run.stdout and "still flying" in run.stdout
