@@ -44,6 +44,9 @@ def run_minimal_client(address: str, steps: int, *, script: Script | None = None
         link = open_link(address, listen=False, source_system=1, source_component=1)
     link.spin_s = spin_s
     mav = link.mav
+    # Announce ourselves (over UDP this is how the plant learns where to send).
+    link.send(mav.heartbeat_encode(mod.MAV_TYPE_FIXED_WING, mod.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                   mod.MAV_STATE_ACTIVE))
     controls = [0.0] * 16
     answered = 0
     last = None

@@ -127,6 +127,24 @@ def test_lockstep_over_a_pty_serial_pair_completes_ten_thousand_steps(plant_fact
     assert summary["stats"]["bad_frames"] == 0
 
 
+def test_lockstep_over_udp(plant_factory):
+    plant = plant_factory("--hil", "udp:127.0.0.1:0", "--no-zenoh", "--steps", "2000")
+    result = run_minimal_client(plant.listening["hil"], 2000)
+    summary = plant.finished()
+    assert result.steps == 2000 and result.first_stamp_us == 0
+    assert summary["stats"]["controls_accepted"] == 2000
+
+
+def test_realtime_mode_paces_to_the_wall_clock(plant_factory):
+    """0.5 s of sim time may not finish in less than 0.5 s of wall time (lockstep would)."""
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--realtime", "--duration", "0.5")
+    client = open_link(plant.listening["hil"], listen=False, source_system=1, source_component=1)
+    summary = plant.finished()
+    client.close()
+    assert summary["sim_time_s"] == pytest.approx(0.5)
+    assert summary["wall_time_s"] >= 0.5 - 0.004
+
+
 def test_wrong_stamps_and_garbage_are_counted_and_do_not_stall_the_plant(plant_factory):
     mod = dialect()
     plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "300")
