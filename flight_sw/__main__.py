@@ -1,17 +1,139 @@
-"""``python -m flight_sw``: the flight software's entry point."""
+"""``python -m flight_sw``: run the flight software, print its control design or its parameters.
+
+``run`` (the default) connects to the plant's HIL port, answers every HIL_SENSOR with
+HIL_ACTUATOR_CONTROLS carrying the same stamp, and serves the ground on its radio port.
+Machine-readable events go to stdout as JSON lines (``ready``, ``finished``).
+"""
+
+from __future__ import annotations
 
 import argparse
+import json
+import signal
 import sys
+
+DEFAULT_HIL = "tcp:127.0.0.1:4560"
+
+
+def _overrides(pairs: list[str]) -> dict[str, float]:
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"flight_sw: error: --param wants NAME=VALUE, got {pair!r}")
+        try:
+            out[name.strip().upper()] = float(value)
+        except ValueError:
+            raise SystemExit(f"flight_sw: error: --param {name}: not a number: {value!r}") from None
+    return out
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from flight_sw.app import FlightSoftware
+    from flight_sw.params import ParamError, ParamStore, all_params
+    from protocols.link import open_link
+    from protocols.mavlink import dialect
+
+    mod = dialect()
+    try:
+        params = ParamStore(all_params(), _overrides(args.param))
+    except ParamError as exc:
+        print(f"flight_sw: error: {exc}", file=sys.stderr)
+        return 2
+    radio = None
+    if args.radio or args.radio_listen:
+        radio = open_link(args.radio or args.radio_listen, listen=bool(args.radio_listen),
+                          source_system=1, source_component=1)
+    hil = open_link(args.hil, listen=False, source_system=1, source_component=1,
+                    connect_timeout_s=args.connect_timeout)
+    hil.spin_s = max(0.0, args.spin_us) * 1e-6
+    fsw = FlightSoftware(params, radio)
+    radio_addr = None
+    if radio is not None:
+        radio_addr = radio.address
+        if radio.local_port is not None:
+            radio_addr = {"address": radio.address, "local_port": radio.local_port}
+    print(json.dumps({"event": "ready", "hil": args.hil, "radio": radio_addr,
+                      "params": len(params)}), flush=True)
+    mav = hil.mav
+    controls = [0.0] * 16
+    armed = mod.MAV_MODE_FLAG_SAFETY_ARMED
+    try:
+        while True:
+            msgs = hil.recv(None)
+            if not msgs:
+                if not hil.connected():
+                    break  # the plant ended the run
+                continue
+            out = b""
+            for stamp, cmd in fsw.on_hil_messages(msgs):
+                controls[0], controls[1], controls[2] = cmd.roll, cmd.pitch, cmd.yaw
+                out += mav.hil_actuator_controls_encode(stamp, controls, armed, 1).pack(mav)
+            if out:
+                hil.send_bytes(out)
+    finally:
+        hil.close()
+        if radio is not None:
+            radio.close()
+    est = fsw.estimate
+    print(json.dumps({
+        "event": "finished", "steps": fsw.stats.steps, "mode": fsw.modes.mode.name,
+        "mode_reason": fsw.modes.reason, "repeated_stamps": fsw.stats.repeated_stamps,
+        "nav_fixes": fsw.stats.nav_fixes, "hil_bad_frames": hil.stats.rx_bad,
+        "altitude_m": est.alt_m if est else None, "airspeed_m_s": est.airspeed_m_s if est else None,
+    }), flush=True)
+    return 0
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    from flight_sw.params import all_params
+
+    table = all_params()
+    if args.json:
+        print(json.dumps([p.__dict__ for p in table], indent=1))
+        return 0
+    print("| name | default | unit | min | max | description |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for p in table:
+        print(f"| `{p.name}` | {p.default:g} | {p.unit} | {p.min:g} | {p.max:g} | {p.description} |")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m flight_sw",
-        description="Mars sailplane flight software (HIL client, estimation, control, modes). "
-                    "Not implemented yet: the flight-software issue delivers it.")
-    parser.parse_args(argv)
-    print("flight_sw: no flight software yet; see the flight-software issue", file=sys.stderr)
-    return 1
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "design":
+        from flight_sw.control import design_cli
+        return design_cli(argv[1:])
+    parser = argparse.ArgumentParser(prog="python -m flight_sw", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="cmd")
+    r = sub.add_parser("run", help="run the flight software against a plant (default)")
+    r.add_argument("--hil", default=DEFAULT_HIL, help=f"plant HIL address to connect to (default {DEFAULT_HIL}); "
+                   "tcp:HOST:PORT, udp:HOST:PORT or serial:/dev/X:BAUD")
+    r.add_argument("--radio", default=None, help="radio port: send to this ground address (udp:HOST:PORT, ...)")
+    r.add_argument("--radio-listen", default=None, help="radio port: listen on this address instead")
+    r.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a parameter at boot (validated against its declared range)")
+    r.add_argument("--spin-us", type=float, default=1000.0, help="busy-poll the HIL port this long (0 = never)")
+    r.add_argument("--connect-timeout", type=float, default=30.0, help="wall seconds to wait for the plant")
+    sub.add_parser("design", help="control design report per flight condition (--json)")
+    p = sub.add_parser("params", help="the parameter table (markdown, or --json)")
+    p.add_argument("--json", action="store_true")
+    if not argv or argv[0] not in {"run", "design", "params", "-h", "--help"}:
+        argv.insert(0, "run")
+    args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    try:
+        if args.cmd == "run":
+            return cmd_run(args)
+        if args.cmd == "params":
+            return cmd_params(args)
+    except (OSError, ConnectionError) as exc:
+        print(f"flight_sw: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    parser.print_help()
+    return 2
 
 
 if __name__ == "__main__":

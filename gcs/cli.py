@@ -42,9 +42,17 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("name", choices=sorted(BENCHMARKS))
     b.add_argument("--json", action="store_true", help="print one JSON report")
     b.add_argument("--steps", type=int, default=None, help="steps per measurement")
+    sub.add_parser("fsw", add_help=False,
+                   help="run the flight software (connects to the plant's HIL port); "
+                        "'fsw design --json': control design margins; 'fsw params': parameter table")
     sub.add_parser("demo", add_help=False, help="the demo flight with a summary")
     if argv and argv[0] == "sitl":
         return _exec(["-m", "sitl", "run", *argv[1:]])
+    if argv and argv[0] == "fsw":
+        rest = argv[1:]
+        if not rest or rest[0] not in {"run", "design", "params", "-h", "--help"}:
+            rest = ["run", *rest]
+        return _exec(["-m", "flight_sw", *rest])
     if argv and argv[0] == "demo":
         return _exec(["-m", "sitl", "demo", *argv[1:]])
     args = parser.parse_args(argv)

@@ -63,6 +63,10 @@ class Section:
     def error(self, key: str, problem: str) -> ConfigError:
         return ConfigError(self.source, self.path(key), problem)
 
+    def keys(self) -> list[str]:
+        """The keys present in this table (for tables whose keys are data)."""
+        return list(self._data)
+
     def has(self, key: str) -> bool:
         return key in self._data
 

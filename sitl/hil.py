@@ -61,13 +61,14 @@ class HilStats:
 
 
 def encode_sensor_frame(mav, plant: Plant, f: SensorFrame) -> bytes:
-    """HIL_SENSOR (and HIL_GPS when a navigation fix is due) frames for one sample."""
+    """Frames for one sample: HIL_GPS when a navigation fix is due, then HIL_SENSOR.
+
+    HIL_SENSOR comes last so that it closes the step: a client that has read it has
+    everything stamped with that time.
+    """
     ax, ay, az = f.accel_body_m_s2
     gx, gy, gz = f.gyro_body_rad_s
-    data = mav.hil_sensor_encode(
-        f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
-        f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,
-        f.temperature_k - 273.15, FIELDS_UPDATED, 0).pack(mav)
+    data = b""
     if f.nav is not None:
         nav = f.nav
         n, e, d = nav.pos_ned_m
@@ -75,11 +76,14 @@ def encode_sensor_frame(mav, plant: Plant, f: SensorFrame) -> bytes:
         lat, lon = plant.lat_lon_rad(n, e)
         ground = math.hypot(vn, ve)
         cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0
-        data += mav.hil_gps_encode(
+        data = mav.hil_gps_encode(
             f.time_us, 3, round(math.degrees(lat) * 1e7), round(math.degrees(lon) * 1e7),
             round(-d * 1000.0), 100, 100, min(65534, round(ground * 100.0)),
             _cm_s(vn), _cm_s(ve), _cm_s(vd), round(cog) % 36000, 255, 0, 0).pack(mav)
-    return data
+    return data + mav.hil_sensor_encode(
+        f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
+        f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,
+        f.temperature_k - 273.15, FIELDS_UPDATED, 0).pack(mav)
 
 
 def encode_truth_frame(mav, plant: Plant, truth: Truth) -> bytes:

@@ -138,6 +138,25 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     return SCENARIO_DIR / f"{p}.toml"
 
 
+def _perturbed(airframe: Airframe, sec: Section) -> Airframe:
+    """Apply ``[airframe_scale]``: field = factor, e.g. ``mass_kg = 1.2`` (robustness runs).
+
+    Any numeric airframe field (or ``inertia_kg_m2``, scaled as a whole) may be scaled by a
+    factor in [0.5, 2]; actuator and geometry records are not scalable here.
+    """
+    changes = {}
+    numeric = {name for name, value in vars(airframe).items()
+               if isinstance(value, float) or name == "inertia_kg_m2"}
+    for key in sec.keys():
+        if key not in numeric:
+            raise sec.error(key, "not a scalable airframe field")
+        factor = sec.number(key, min=0.5, max=2.0)
+        value = getattr(airframe, key)
+        changes[key] = tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor
+    sec.finish()
+    return replace(airframe, **changes)
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load and validate a scenario; raises ConfigError naming file and field."""
     path = resolve_scenario_path(name_or_path)
@@ -151,7 +170,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         source=str(path),
         duration_s=root.number("duration_s", min=0.0, min_exclusive=True),
         seed=root.integer("seed", 0, min=0, max=2**63 - 1),
-        airframe=load_airframe(airframe_path),
+        airframe=_perturbed(load_airframe(airframe_path), root.section("airframe_scale", optional=True)),
         planet=Planet.from_section(root.section("planet", optional=True)),
         atmosphere=AtmosphereParams.from_section(root.section("atmosphere", optional=True)),
         wind=WindParams.from_section(root.section("wind", optional=True)),

@@ -100,3 +100,22 @@ def test_plant_cli_reports_a_bad_scenario_and_exits_2(tmp_path):
                          capture_output=True, text=True, timeout=60)
     assert run.returncode == 2
     assert f"{path}: initial.altitude_m: must be > 0" in run.stderr
+
+
+def test_airframe_scale_perturbs_the_plant_airframe():
+    nominal = load_scenario("deploy").airframe
+    off = load_scenario("robust_off20").airframe
+    assert off.mass_kg == pytest.approx(1.2 * nominal.mass_kg)
+    assert off.cl_alpha_per_rad == pytest.approx(0.8 * nominal.cl_alpha_per_rad)
+    assert off.inertia_kg_m2 == pytest.approx(tuple(1.2 * i for i in nominal.inertia_kg_m2))
+    assert off.span_m == nominal.span_m
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("[airframe_scale]\nspan = 1.1\n", "not a scalable airframe field"),
+    ("[airframe_scale]\nmass_kg = 3.0\n", "must be <= 2"),
+])
+def test_bad_airframe_scale_is_refused(tmp_path, text, problem):
+    path = _write(tmp_path, BASE + text)
+    with pytest.raises(ConfigError, match=problem):
+        load_scenario(path)

@@ -1,0 +1,216 @@
+"""The flight software's scheduler: one HIL step in, one actuator answer out.
+
+Wiring (components never reach into each other)::
+
+    HIL_SENSOR (+HIL_GPS) --decode--> SensorSample --Estimator--> Estimate
+    radio (commands, params, missions) --Vehicle API--> ModeManager
+    ModeManager(Estimate) --> AttitudeSetpoint --AttitudeController--> SurfaceCommand
+    SurfaceCommand --> HIL_ACTUATOR_CONTROLS with the same stamp
+
+Every HIL_SENSOR stamp is answered exactly once (a re-sent stamp is answered again with
+the same command, never re-integrated: the estimator and the modes see each stamp once).
+All time is the HIL stamp; the wall clock only paces I/O polling.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flight_sw.control import AttitudeController
+from flight_sw.estimator import Estimator
+from flight_sw.mission import MissionStore
+from flight_sw.model import AirframeModel
+from flight_sw.modes import MAV_RESULT, ModeManager
+from flight_sw.params import ParamStore, all_params
+from flight_sw.radio import RadioLink
+from flight_sw.types import AirData, Estimate, ImuSample, Mode, NavFix, SensorSample, SurfaceCommand, Telemetry
+from protocols.link import Link
+from protocols.mavlink import dialect
+
+__all__ = ["FlightSoftware", "HilStats", "decode_sensor", "decode_nav"]
+
+_DEG7 = math.pi / 180.0 * 1e-7
+
+
+def decode_sensor(msg, nav: NavFix | None) -> SensorSample:
+    """HIL_SENSOR (SI via the PX4 units: hPa, degC) into a SensorSample."""
+    t = msg.time_usec
+    return SensorSample(
+        imu=ImuSample(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)),
+        air=AirData(t, msg.abs_pressure * 100.0, msg.diff_pressure * 100.0,
+                    msg.temperature + 273.15, msg.pressure_alt),
+        nav=nav,
+    )
+
+
+def decode_nav(msg) -> NavFix:
+    """HIL_GPS (degE7, mm, cm/s) into a NavFix (rad, m, m/s)."""
+    return NavFix(msg.time_usec, msg.lat * _DEG7, msg.lon * _DEG7, msg.alt * 1e-3,
+                  (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01))
+
+
+@dataclass
+class HilStats:
+    steps: int = 0
+    repeated_stamps: int = 0
+    out_of_order: int = 0
+    other_messages: int = 0
+    nav_fixes: int = 0
+
+
+class FlightSoftware:
+    """All flight-software components for one vehicle, stepped by HIL stamps."""
+
+    def __init__(self, params: ParamStore | None = None, radio_link: Link | None = None) -> None:
+        self.params = params or ParamStore(all_params())
+        self.model = AirframeModel.from_params(self.params)
+        self.estimator = Estimator(self.params)
+        self.controller = AttitudeController(self.params)
+        self.mission = MissionStore()
+        self.modes = ModeManager(self.params, self.mission, self._glide_speed,
+                                 on_item_reached=self._item_reached)
+        self.radio = RadioLink(radio_link, self.params, self, self.mission) if radio_link else None
+        self.params.on_change(self._param_changed)
+        self.stats = HilStats()
+        self.estimate: Estimate | None = None
+        self.command_out = SurfaceCommand()
+        self._last_stamp: int | None = None
+        self._pending_nav: NavFix | None = None
+        self._mod = dialect()
+
+    # -- wiring -------------------------------------------------------------------------------
+    def _glide_speed(self, density_kg_m3: float) -> float:
+        return self.model.best_glide_speed_m_s(density_kg_m3)
+
+    def _param_changed(self, name: str, value: float) -> None:
+        if name.startswith("AF_"):
+            self.model = AirframeModel.from_params(self.params)
+        if name.startswith(("AF_", "CTL_")):
+            self.controller = AttitudeController(self.params)
+
+    def _item_reached(self, seq: int) -> None:
+        if self.radio is not None:
+            self.radio.notify_mission_item_reached(seq)
+
+    # -- the Vehicle API the radio calls ---------------------------------------------------
+    def telemetry(self) -> Telemetry:
+        est = self.estimate
+        home = self.estimator.origin() if hasattr(self.estimator, "origin") else None
+        return Telemetry(
+            time_us=self._last_stamp or 0,
+            mode=self.modes.mode,
+            estimate=est,
+            home_lat_rad=home[0] if home else None,
+            home_lon_rad=home[1] if home else None,
+            home_alt_m=home[2] if home else None,
+            mission_current_seq=self.mission.current_seq,
+            cycle_index=self.modes.cycle_index,
+            cycle_phase=self.modes.cycle_phase,
+            status_text=self.modes.reason,
+        )
+
+    def command(self, command: int, params: tuple[float, ...], time_us: int) -> tuple[int, str]:
+        mod = self._mod
+        p = list(params) + [0.0] * (7 - len(params))
+        if command == mod.MAV_CMD_DO_SET_MODE:
+            if not (int(p[0]) & mod.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                return MAV_RESULT.DENIED, "only custom modes (SAILPLANE_MODE) exist"
+            return self.modes.request(int(p[1]), time_us)
+        if command == mod.MAV_CMD_SAILPLANE_SET_MODE:
+            return self.modes.request(int(p[0]), time_us)
+        if command == mod.MAV_CMD_MISSION_START:
+            if self.mission.items and 0 <= int(p[0]) < len(self.mission.items):
+                self.mission.set_current(int(p[0]))
+            return self.modes.request(Mode.MISSION, time_us)
+        if command == mod.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.modes.request(Mode.LOITER, time_us, circle=self._circle_at_home())
+        if command == mod.MAV_CMD_NAV_LOITER_UNLIM:
+            return self._loiter_at(p[4], p[5], p[2], time_us)
+        if command == mod.MAV_CMD_DO_REPOSITION:
+            return self._loiter_at(p[4], p[5], 0.0, time_us)
+        if command == mod.MAV_CMD_DO_CHANGE_SPEED:
+            return self.modes.set_airspeed(None if p[1] < 0 else p[1])
+        if command == mod.MAV_CMD_SAILPLANE_DYNAMIC_SOARING:
+            if p[0] >= 0.5:
+                return self.modes.request(Mode.SOAR, time_us)
+            if self.modes.mode is Mode.SOAR:
+                return self.modes.request(Mode.GLIDE, time_us)
+            return MAV_RESULT.ACCEPTED, "not soaring"
+        if command == mod.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] >= 0.5:
+                return MAV_RESULT.ACCEPTED, "always armed: a glider in flight"
+            return MAV_RESULT.DENIED, "a glider in flight cannot disarm"
+        return MAV_RESULT.UNSUPPORTED, f"command {command} not supported"
+
+    def _circle_at_home(self):
+        from flight_sw.guidance import Circle
+        return Circle((0.0, 0.0), self.params["GD_LOIT_RAD"])
+
+    def _loiter_at(self, lat_deg: float, lon_deg: float, radius_m: float, time_us: int) -> tuple[int, str]:
+        from flight_sw.guidance import Circle
+        est = self.estimate
+        if est is None:
+            return MAV_RESULT.TEMPORARILY_REJECTED, "no position estimate yet"
+        radius = abs(radius_m) if radius_m and math.isfinite(radius_m) else self.params["GD_LOIT_RAD"]
+        if not (100.0 <= radius <= 5000.0):
+            return MAV_RESULT.DENIED, f"loiter radius {radius:g} m outside 100..5000"
+        if math.isfinite(lat_deg) and math.isfinite(lon_deg) and (lat_deg, lon_deg) != (0.0, 0.0):
+            if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 360.0):
+                return MAV_RESULT.DENIED, "latitude/longitude out of range"
+            centre = self.modes.local_ne(est, math.radians(lat_deg), math.radians(lon_deg))
+        else:
+            centre = (est.pos_ned_m[0], est.pos_ned_m[1])
+        return self.modes.request(Mode.LOITER, time_us, circle=Circle(centre, radius, radius_m >= 0))
+
+    # -- one HIL step ---------------------------------------------------------------------------
+    def on_hil_messages(self, msgs: list) -> list[tuple[int, SurfaceCommand]]:
+        """Handle what arrived on the HIL port; returns (stamp, command) answers to send."""
+        answers = []
+        mod = self._mod
+        for msg in msgs:
+            mid = msg.get_msgId()
+            if mid == mod.MAVLINK_MSG_ID_HIL_GPS:
+                self._pending_nav = decode_nav(msg)
+                self.stats.nav_fixes += 1
+            elif mid == mod.MAVLINK_MSG_ID_HIL_SENSOR:
+                stamp = msg.time_usec
+                if self._last_stamp is not None and stamp <= self._last_stamp:
+                    # a re-sent step: answer it again, do not integrate it twice
+                    if stamp == self._last_stamp:
+                        self.stats.repeated_stamps += 1
+                        answers.append((stamp, self.command_out))
+                    else:
+                        self.stats.out_of_order += 1
+                    continue
+                nav, self._pending_nav = self._pending_nav, None
+                if nav is not None and nav.time_us != stamp:
+                    nav = None
+                answers.append((stamp, self.step(decode_sensor(msg, nav))))
+            else:
+                self.stats.other_messages += 1
+        return answers
+
+    def step(self, sample: SensorSample) -> SurfaceCommand:
+        stamp = sample.time_us
+        dt_s = 0.004 if self._last_stamp is None else (stamp - self._last_stamp) * 1e-6
+        self._last_stamp = stamp
+        self.stats.steps += 1
+        est = self.estimator.update(sample)
+        self.estimate = est
+        link_ok = self.radio.link_ok(stamp) if self.radio is not None else False
+        sp = self.modes.step(est, stamp, link_ok)
+        if self.modes.mode is Mode.DEPLOY and (stamp - self.modes.boot_us) * 1e-6 < self.params["DEP_CTRL_S"]:
+            cmd = SurfaceCommand()
+            self.controller.reset() if hasattr(self.controller, "reset") else None
+        else:
+            cmd = self.controller.update(est, sp, dt_s)
+        self.command_out = cmd
+        if self.radio is not None:
+            for text in self.modes.events:
+                self.radio.status_text(6, text)
+            self.modes.events.clear()
+            self.radio.poll(stamp)
+        else:
+            self.modes.events.clear()
+        return cmd

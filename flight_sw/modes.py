@@ -1,0 +1,277 @@
+"""Flight modes: DEPLOY, GLIDE, LOITER, MISSION, SOAR, SAFE, and the guidance each runs.
+
+Consumes the :class:`~flight_sw.types.Estimate` and mode requests (from the radio's
+command handler); produces an :class:`~flight_sw.types.AttitudeSetpoint` for the attitude
+controller and status texts (events) for the ground. Every timer runs on the HIL stamp.
+
+DEPLOY (the paper's sequence): the vehicle boots at release (first HIL stamp), the wing
+inflates (3 s) and the booms extend (10 s) with the surfaces neutral; at ``DEP_CTRL_S``
+(15 s) the controls come alive and the pull-out starts: wings level, the airspeed
+reference eased from the release speed down to the best-L/D speed at ``DEP_DECEL``, so
+the energy goes into a climb at modest load factor (the controller also limits n). When
+the airspeed is within ``DEP_DONE_VA`` of the glide speed the vehicle enters GLIDE.
+
+SAFE (link loss, ``MODE_LOSS_S`` of sim time without the ground since boot or the last
+contact): keep flying, conserve energy (circle at ``SAFE_CL``, close to minimum sink
+within the stall margin), wait: the vehicle stays in SAFE until the ground commands a mode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from flight_sw import guidance
+from flight_sw.mission import MissionStore
+from flight_sw.params import Param, ParamStore
+from flight_sw.types import AttitudeSetpoint, Estimate, Mode
+
+__all__ = ["PARAMS", "ModeManager", "SoarReference", "MAV_RESULT"]
+
+PARAMS = (
+    Param("DEP_CTRL_S", 15.0, "s", 0.0, 120.0, "time from release at which the controls are active"),
+    Param("DEP_DECEL", 1.0, "m/s^2", 0.1, 5.0, "airspeed reference ramp rate during the pull-out"),
+    Param("DEP_DONE_VA", 3.0, "m/s", 0.5, 20.0, "pull-out complete within this of the glide speed"),
+    Param("MODE_LOSS_S", 300.0, "s", 0.0, 1e6, "link-loss time before SAFE (0 = never)"),
+    Param("SAFE_CL", 1.0, "", 0.3, 1.15, "lift coefficient flown in SAFE (minimum sink within stall margin)"),
+    Param("GLIDE_VA_OFS", 0.0, "m/s", -10.0, 30.0, "airspeed added to the best-L/D speed in GLIDE/LOITER/MISSION"),
+    Param("MIS_ACC_RAD", 150.0, "m", 10.0, 5000.0, "waypoint acceptance radius when an item gives none"),
+)
+
+
+class MAV_RESULT:  # noqa: N801 (the MAVLink enum's own name)
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+
+
+@dataclass(frozen=True)
+class SoarReference:
+    """A dynamic-soaring cycle as references: CL(t) and bank(t), repeated every period.
+
+    ``times_s`` start at 0 and increase; the last sample closes the cycle (period).
+    """
+
+    times_s: tuple[float, ...]
+    cl: tuple[float, ...]
+    roll_rad: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.times_s)
+        if n < 2 or len(self.cl) != n or len(self.roll_rad) != n:
+            raise ValueError("a soaring reference needs >= 2 samples of equal length")
+        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:])) or self.times_s[0] != 0.0:
+            raise ValueError("reference times must start at 0 and increase")
+        if not all(math.isfinite(v) for v in (*self.cl, *self.roll_rad)):
+            raise ValueError("reference values must be finite")
+
+    @property
+    def period_s(self) -> float:
+        return self.times_s[-1]
+
+    def sample(self, t_s: float) -> tuple[float, float, int, float]:
+        """(cl, roll, cycle index, phase in [0, 1)) at time ``t_s`` since engagement."""
+        cycle, rem = divmod(max(t_s, 0.0), self.period_s)
+        ts = self.times_s
+        lo, hi = 0, len(ts) - 1
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if ts[mid] <= rem:
+                lo = mid
+            else:
+                hi = mid
+        f = (rem - ts[lo]) / (ts[hi] - ts[lo])
+        cl = self.cl[lo] + f * (self.cl[hi] - self.cl[lo])
+        roll = self.roll_rad[lo] + f * (self.roll_rad[hi] - self.roll_rad[lo])
+        return cl, roll, int(cycle), rem / self.period_s
+
+
+class ModeManager:
+    """The mode state machine and its guidance."""
+
+    def __init__(self, params: ParamStore, mission: MissionStore,
+                 glide_speed_m_s: Callable[[float], float],
+                 on_item_reached: Callable[[int], None] = lambda seq: None) -> None:
+        self.params = params
+        self.mission = mission
+        self.glide_speed_m_s = glide_speed_m_s
+        self.on_item_reached = on_item_reached
+        self.mode = Mode.DEPLOY
+        self.boot_us: int | None = None
+        self.entered_us = 0
+        self.last_contact_us = 0
+        self.events: list[str] = []  # status texts for the ground, drained by the scheduler
+        self.reason = "released"
+        self.transitions = 0
+        self.soar_reference: SoarReference | None = None
+        self.soar_start_us = 0
+        self.cycle_index = 0
+        self.cycle_phase = 0.0
+        self._speed_ref: float | None = None
+        self._heading_rad = 0.0
+        self._circle: guidance.Circle | None = None
+        self._leg_start_ne: tuple[float, float] | None = None
+        self._airspeed_override: float | None = None
+        self._last_est: Estimate | None = None
+
+    # -- transitions ----------------------------------------------------------------------
+    def _enter(self, mode: Mode, time_us: int, reason: str) -> None:
+        est = self._last_est
+        self.mode = mode
+        self.entered_us = time_us
+        self.reason = reason
+        self.transitions += 1
+        self.events.append(f"mode {mode.name}: {reason}")
+        if est is not None:
+            self._heading_rad = guidance._course(est)
+            if mode in (Mode.LOITER, Mode.SAFE) and self._circle is None:
+                self._circle = guidance.Circle(
+                    (est.pos_ned_m[0], est.pos_ned_m[1]), self.params["GD_LOIT_RAD"])
+            if mode is Mode.MISSION:
+                self._leg_start_ne = (est.pos_ned_m[0], est.pos_ned_m[1])
+        if mode is Mode.SOAR:
+            self.soar_start_us = time_us
+
+    def request(self, mode: int, time_us: int, *, circle: guidance.Circle | None = None,
+                source: str = "ground") -> tuple[int, str]:
+        """A mode change asked for by a command. Returns (MAV_RESULT, explanation)."""
+        try:
+            mode = Mode(int(mode))
+        except ValueError:
+            return MAV_RESULT.DENIED, f"no such mode {mode}"
+        if self.boot_us is None or self._last_est is None:
+            return MAV_RESULT.TEMPORARILY_REJECTED, "not initialised yet"
+        since_boot_s = (time_us - self.boot_us) * 1e-6
+        if self.mode is Mode.DEPLOY and since_boot_s < self.params["DEP_CTRL_S"]:
+            return MAV_RESULT.TEMPORARILY_REJECTED, "deploying: controls not active yet"
+        if mode is Mode.DEPLOY:
+            return MAV_RESULT.DENIED, "DEPLOY happens once, at release"
+        if mode is Mode.MISSION and not self.mission.items:
+            return MAV_RESULT.DENIED, "no mission loaded"
+        if mode is Mode.SOAR and self.soar_reference is None:
+            return MAV_RESULT.TEMPORARILY_REJECTED, "no soaring reference"
+        self._circle = circle if mode in (Mode.LOITER, Mode.SAFE) else None
+        self.last_contact_us = time_us
+        self._enter(mode, time_us, f"commanded by {source}")
+        return MAV_RESULT.ACCEPTED, f"mode {mode.name}"
+
+    def set_airspeed(self, airspeed_m_s: float | None) -> tuple[int, str]:
+        if airspeed_m_s is None:
+            self._airspeed_override = None
+            return MAV_RESULT.ACCEPTED, "airspeed back to best L/D"
+        if not (math.isfinite(airspeed_m_s) and 30.0 <= airspeed_m_s <= 100.0):
+            return MAV_RESULT.DENIED, f"airspeed {airspeed_m_s} outside 30..100 m/s"
+        self._airspeed_override = airspeed_m_s
+        return MAV_RESULT.ACCEPTED, f"airspeed {airspeed_m_s:.1f} m/s"
+
+    def set_soar_reference(self, ref: SoarReference | None) -> None:
+        self.soar_reference = ref
+
+    # -- the per-step work --------------------------------------------------------------------
+    def _cruise_speed(self, est: Estimate) -> float:
+        if self._airspeed_override is not None:
+            return self._airspeed_override
+        return self.glide_speed_m_s(est.density_kg_m3) + self.params["GLIDE_VA_OFS"]
+
+    def step(self, est: Estimate, time_us: int, link_ok: bool) -> AttitudeSetpoint:
+        """Advance the mode logic by one HIL step and return the setpoint."""
+        if self.boot_us is None:
+            self.boot_us = time_us
+            self.last_contact_us = time_us
+            self.events.append("released: DEPLOY")
+        self._last_est = est
+        if link_ok:
+            self.last_contact_us = time_us
+        loss_s = self.params["MODE_LOSS_S"]
+        if (loss_s > 0 and self.mode not in (Mode.DEPLOY, Mode.SAFE)
+                and (time_us - self.last_contact_us) * 1e-6 > loss_s):
+            self._circle = None
+            self._enter(Mode.SAFE, time_us, f"no link for {loss_s:g} s")
+        handler = getattr(self, f"_step_{self.mode.name.lower()}")
+        return handler(est, time_us)
+
+    def _step_deploy(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
+        t_s = (time_us - self.boot_us) * 1e-6
+        glide = self._cruise_speed(est)
+        if t_s < self.params["DEP_CTRL_S"] or not est.aligned:
+            self._speed_ref = est.airspeed_m_s
+            return AttitudeSetpoint(roll_rad=0.0, airspeed_m_s=max(est.airspeed_m_s, glide))
+        if self._speed_ref is None:
+            self._speed_ref = est.airspeed_m_s
+        dt = 0.004
+        self._speed_ref = max(glide, self._speed_ref - self.params["DEP_DECEL"] * dt)
+        if self._speed_ref <= glide and abs(est.airspeed_m_s - glide) < self.params["DEP_DONE_VA"]:
+            self._enter(Mode.GLIDE, time_us, "pull-out complete")
+            return self._step_glide(est, time_us)
+        return AttitudeSetpoint(roll_rad=0.0, airspeed_m_s=self._speed_ref)
+
+    def _step_glide(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
+        roll = guidance.bank_for_heading(self.params, est, self._heading_rad)
+        return AttitudeSetpoint(roll_rad=roll, airspeed_m_s=self._cruise_speed(est))
+
+    def _step_loiter(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
+        if self._circle is None:
+            self._circle = guidance.Circle((est.pos_ned_m[0], est.pos_ned_m[1]), self.params["GD_LOIT_RAD"])
+        roll = guidance.bank_for_circle(self.params, est, self._circle)
+        return AttitudeSetpoint(roll_rad=roll, airspeed_m_s=self._cruise_speed(est))
+
+    def _step_safe(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
+        if self._circle is None:
+            self._circle = guidance.Circle((est.pos_ned_m[0], est.pos_ned_m[1]), self.params["GD_LOIT_RAD"])
+        roll = guidance.bank_for_circle(self.params, est, self._circle)
+        return AttitudeSetpoint(roll_rad=roll, cl=self.params["SAFE_CL"])
+
+    def local_ne(self, est: Estimate, lat_rad: float, lon_rad: float) -> tuple[float, float]:
+        """Local north/east of a latitude/longitude in the estimator's tangent plane."""
+        radius = self.params["ENV_R_PLANET"] if "ENV_R_PLANET" in self.params else 3_389_500.0
+        lat0 = est.lat_rad - est.pos_ned_m[0] / radius
+        lon0 = est.lon_rad - est.pos_ned_m[1] / (radius * math.cos(lat0))
+        return (lat_rad - lat0) * radius, (lon_rad - lon0) * radius * math.cos(lat0)
+
+    def _step_mission(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
+        items = self.mission.items
+        seq = self.mission.current_seq
+        # skip what is not a position to fly to (the glider cannot hold altitude: the
+        # item's altitude is reported, not flown)
+        while seq < len(items) and not _is_position_item(items[seq]):
+            seq += 1
+        if seq >= len(items):
+            last = next((it for it in reversed(items) if _is_position_item(it)), None)
+            centre = self.local_ne(est, last.lat_rad, last.lon_rad) if last else (est.pos_ned_m[0], est.pos_ned_m[1])
+            self._circle = guidance.Circle(centre, self.params["GD_LOIT_RAD"])
+            self._enter(Mode.LOITER, time_us, "mission complete")
+            return self._step_loiter(est, time_us)
+        if seq != self.mission.current_seq:
+            self.mission.set_current(seq)
+        item = items[seq]
+        target = self.local_ne(est, item.lat_rad, item.lon_rad)
+        accept_m = item.param2 if item.command == 16 and item.param2 > 0 else self.params["MIS_ACC_RAD"]
+        if math.hypot(target[0] - est.pos_ned_m[0], target[1] - est.pos_ned_m[1]) <= accept_m:
+            self.on_item_reached(seq)
+            self.events.append(f"mission item {seq} reached")
+            self._leg_start_ne = target
+            self.mission.set_current(seq + 1) if seq + 1 < len(items) else None
+            if seq + 1 >= len(items):
+                self.mission.current_seq = len(items)  # past the end: next step loiters
+            return self._step_mission(est, time_us)
+        start = self._leg_start_ne or (est.pos_ned_m[0], est.pos_ned_m[1])
+        roll = guidance.bank_for_waypoint(self.params, est, start, target)
+        return AttitudeSetpoint(roll_rad=roll, airspeed_m_s=self._cruise_speed(est))
+
+    def _step_soar(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
+        ref = self.soar_reference
+        if ref is None:
+            self._enter(Mode.GLIDE, time_us, "soaring reference withdrawn")
+            return self._step_glide(est, time_us)
+        cl, roll, self.cycle_index, self.cycle_phase = ref.sample((time_us - self.soar_start_us) * 1e-6)
+        return AttitudeSetpoint(roll_rad=roll, cl=cl)
+
+
+def _is_position_item(item) -> bool:
+    # NAV_WAYPOINT 16, NAV_LOITER_UNLIM 17, NAV_LOITER_TURNS 18, NAV_LOITER_TIME 19
+    return item.command in (16, 17, 18, 19) and math.isfinite(item.lat_rad) and not (
+        item.lat_rad == 0.0 and item.lon_rad == 0.0)

@@ -1,0 +1,150 @@
+"""Messages between flight-software components: frozen, timestamped, units in the names.
+
+The scheduler (:mod:`flight_sw.app`) wires components with these; components do not
+reach into each other. Time is the HIL stamp in microseconds of simulation time
+(``time_us``); nothing in the flight software reads a wall clock for behaviour.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+__all__ = [
+    "AirData",
+    "Telemetry",
+    "AttitudeSetpoint",
+    "Estimate",
+    "ImuSample",
+    "Mode",
+    "NavFix",
+    "SensorSample",
+    "SurfaceCommand",
+]
+
+Vec3 = tuple[float, float, float]
+
+
+class Mode(IntEnum):
+    """Flight modes; values are the dialect's SAILPLANE_MODE enum (also HEARTBEAT custom_mode)."""
+
+    DEPLOY = 0
+    GLIDE = 1
+    LOITER = 2
+    MISSION = 3
+    SOAR = 4
+    SAFE = 5
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    time_us: int
+    accel_body_m_s2: Vec3  # specific force, body FRD
+    gyro_body_rad_s: Vec3
+
+
+@dataclass(frozen=True)
+class AirData:
+    time_us: int
+    abs_pressure_pa: float
+    diff_pressure_pa: float  # pitot total minus static
+    temperature_k: float
+    pressure_alt_m: float
+
+
+@dataclass(frozen=True)
+class NavFix:
+    """Navigation fix (terrain-relative vision / relay ranging): Mars-local geodetic."""
+
+    time_us: int
+    lat_rad: float
+    lon_rad: float
+    alt_m: float
+    vel_ned_m_s: Vec3
+
+
+@dataclass(frozen=True)
+class SensorSample:
+    """Everything one HIL step delivers (nav is None between fixes)."""
+
+    imu: ImuSample
+    air: AirData
+    nav: NavFix | None = None
+
+    @property
+    def time_us(self) -> int:
+        return self.imu.time_us
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The flight software's belief about its state (never ground truth)."""
+
+    time_us: int
+    quat: tuple[float, float, float, float]  # body->NED, scalar first
+    euler_rad: Vec3  # roll, pitch, yaw (3-2-1)
+    rates_body_rad_s: Vec3  # bias-corrected body rates
+    pos_ned_m: Vec3  # relative to the navigation origin (home)
+    vel_ned_m_s: Vec3
+    lat_rad: float
+    lon_rad: float
+    alt_m: float
+    airspeed_m_s: float  # true airspeed from pitot and barometric density
+    density_kg_m3: float
+    dynamic_pressure_pa: float
+    wind_ned_m_s: Vec3
+    wind_gradient_per_s: float  # dW/dh along the wind, 1/s
+    wind_gradient_sigma_per_s: float
+    load_factor: float  # -specific force z / g
+    attitude_sigma_rad: Vec3 = (0.0, 0.0, 0.0)
+    position_sigma_m: float = 0.0
+    velocity_sigma_m_s: float = 0.0
+    wind_sigma_m_s: float = 0.0
+    total_energy_j: float = 0.0  # m g h + m Va^2 / 2 with the flight software's mass
+    energy_rate_w: float = 0.0
+    aligned: bool = False  # attitude filter initialised
+    nav_valid: bool = False  # position/velocity from a fix within the timeout
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """What guidance asks of the attitude controller.
+
+    Lateral: bank angle ``roll_rad``. Longitudinal, exactly one of:
+    ``airspeed_m_s`` (energy/airspeed outer loop through pitch) or ``cl`` (lift
+    coefficient, as the soaring references give it).
+    """
+
+    roll_rad: float
+    airspeed_m_s: float | None = None
+    cl: float | None = None
+
+
+@dataclass(frozen=True)
+class SurfaceCommand:
+    """Normalised commands in [-1, 1]: HIL_ACTUATOR_CONTROLS controls[0..2].
+
+    Positive roll = right wing down, pitch = nose up, yaw = nose right.
+    """
+
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What the ground-facing side may report: a snapshot the scheduler hands the radio."""
+
+    time_us: int
+    mode: Mode
+    estimate: Estimate | None
+    home_lat_rad: float | None = None
+    home_lon_rad: float | None = None
+    home_alt_m: float | None = None
+    mission_current_seq: int = 0
+    cycle_index: int = 0  # dynamic soaring (SOARING_STATUS)
+    cycle_phase: float = 0.0
+    planned_gain_j: float = 0.0
+    measured_gain_j: float = 0.0
+    status_text: str = ""  # latest mode/event explanation, e.g. why SOAR was left
