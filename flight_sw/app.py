@@ -67,7 +67,7 @@ class FlightSoftware:
         self.model = AirframeModel.from_params(self.params)
         self.estimator = Estimator(self.params)
         self.controller = AttitudeController(self.params)
-        self.mission = MissionStore()
+        self.mission = MissionStore(self.params)
         self.modes = ModeManager(self.params, self.mission, self._glide_speed,
                                  on_item_reached=self._item_reached)
         self.radio = RadioLink(radio_link, self.params, self, self.mission) if radio_link else None
@@ -81,7 +81,11 @@ class FlightSoftware:
 
     # -- wiring -------------------------------------------------------------------------------
     def _glide_speed(self, density_kg_m3: float) -> float:
-        return self.model.best_glide_speed_m_s(density_kg_m3)
+        """Best-L/D airspeed at this density: sqrt(2 W cos(gamma) / (rho S CL*))."""
+        m = self.model
+        cl = m.cl_best_glide
+        cos_gamma = math.cos(math.atan(m.drag_coefficient(cl) / cl))
+        return math.sqrt(2.0 * m.weight_n * cos_gamma / (max(density_kg_m3, 1e-4) * m.wing_area_m2 * cl))
 
     def _param_changed(self, name: str, value: float) -> None:
         if name.startswith("AF_"):
@@ -202,7 +206,7 @@ class FlightSoftware:
         sp = self.modes.step(est, stamp, link_ok)
         if self.modes.mode is Mode.DEPLOY and (stamp - self.modes.boot_us) * 1e-6 < self.params["DEP_CTRL_S"]:
             cmd = SurfaceCommand()
-            self.controller.reset() if hasattr(self.controller, "reset") else None
+            self.controller.reset()
         else:
             cmd = self.controller.update(est, sp, dt_s)
         self.command_out = cmd

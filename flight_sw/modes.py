@@ -36,7 +36,6 @@ PARAMS = (
     Param("MODE_LOSS_S", 300.0, "s", 0.0, 1e6, "link-loss time before SAFE (0 = never)"),
     Param("SAFE_CL", 1.0, "", 0.3, 1.15, "lift coefficient flown in SAFE (minimum sink within stall margin)"),
     Param("GLIDE_VA_OFS", 0.0, "m/s", -10.0, 30.0, "airspeed added to the best-L/D speed in GLIDE/LOITER/MISSION"),
-    Param("MIS_ACC_RAD", 150.0, "m", 10.0, 5000.0, "waypoint acceptance radius when an item gives none"),
 )
 
 
@@ -249,15 +248,18 @@ class ModeManager:
             self.mission.set_current(seq)
         item = items[seq]
         target = self.local_ne(est, item.lat_rad, item.lon_rad)
-        accept_m = item.param2 if item.command == 16 and item.param2 > 0 else self.params["MIS_ACC_RAD"]
+        accept_m = self.mission.acceptance_radius_m(item)
         if math.hypot(target[0] - est.pos_ned_m[0], target[1] - est.pos_ned_m[1]) <= accept_m:
             self.on_item_reached(seq)
             self.events.append(f"mission item {seq} reached")
             self._leg_start_ne = target
-            self.mission.set_current(seq + 1) if seq + 1 < len(items) else None
-            if seq + 1 >= len(items):
-                self.mission.current_seq = len(items)  # past the end: next step loiters
-            return self._step_mission(est, time_us)
+            if seq + 1 < len(items):
+                self.mission.set_current(seq + 1)
+                return self._step_mission(est, time_us)
+            centre = target
+            self._circle = guidance.Circle(centre, self.params["GD_LOIT_RAD"])
+            self._enter(Mode.LOITER, time_us, "mission complete")
+            return self._step_loiter(est, time_us)
         start = self._leg_start_ne or (est.pos_ned_m[0], est.pos_ned_m[1])
         roll = guidance.bank_for_waypoint(self.params, est, start, target)
         return AttitudeSetpoint(roll_rad=roll, airspeed_m_s=self._cruise_speed(est))

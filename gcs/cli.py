@@ -17,6 +17,7 @@ __all__ = ["main"]
 BENCHMARKS = {
     # name -> the program that measures it
     "plant": ["-m", "sitl", "bench"],
+    "lockstep": ["-m", "gcs.bench"],
 }
 
 
@@ -42,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("name", choices=sorted(BENCHMARKS))
     b.add_argument("--json", action="store_true", help="print one JSON report")
     b.add_argument("--steps", type=int, default=None, help="steps per measurement")
+    b.add_argument("--profile", action="store_true", help="lockstep: add a profile summary")
     sub.add_parser("fsw", add_help=False,
                    help="run the flight software (connects to the plant's HIL port); "
                         "'fsw design --json': control design margins; 'fsw params': parameter table")
@@ -58,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.cmd == "bench":
         extra = ["--json"] if args.json else []
+        if args.profile:
+            extra.append("--profile")
         if args.steps is not None:
             if args.steps <= 0:
                 parser.error(f"--steps must be > 0, got {args.steps}")

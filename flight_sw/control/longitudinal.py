@@ -1,0 +1,139 @@
+"""Longitudinal axis: airspeed through pitch (glide), or lift coefficient (soaring).
+
+A glider has no throttle: it trades height for speed, so airspeed is held with the
+elevator, the total energy bleeding at the polar's rate. Two LQR laws (see
+:mod:`flight_sw.control.design`), chosen by the setpoint:
+
+- airspeed mode (``sp.airspeed_m_s``)::
+
+      z = (V - V_ref, alpha - alpha_ref, q - q_ref, theta - theta_ref, de - de_ref, int(V - V_ref))
+
+  with the references of the model's steady gliding turn at ``V_ref`` and the measured bank
+  (:meth:`flight_sw.model.AirframeModel.trim`: more lift and a steeper path in a turn).
+  ``V_ref`` slews towards the setpoint at ``CTL_SPD_SLEW`` and the speed error is clamped
+  to ``+-CTL_SPD_ERR`` so that a large speed change becomes a controlled dive or pull-up;
+- CL mode (``sp.cl``)::
+
+      z = (alpha - alpha_ref, q - q_ref, de - de_ref, int(alpha - alpha_ref))
+
+  with ``alpha_ref`` from the model's lift curve at the commanded CL and the pitch rate the
+  resulting load factor gives (``q = gamma_dot cos(phi) + psi_dot cos(theta) sin(phi)``).
+
+Protection (both modes): CL is limited to ``CTL_CL_FRAC`` of CLmax/CLmin and to
+``CTL_N_FRAC * AF_NLIM`` g at the current dynamic pressure; the elevator is kept between
+the deflections that trim those limits, so a large speed error or CL command cannot pull
+past the load limit. Anti-windup: the integral freezes while the elevator sits on a limit
+and would be driven further; on a mode change the new integral is preset so that the
+elevator command does not jump (bumpless transfer).
+
+Angle of attack is not measured: ``alpha`` is the model's lift curve inverted at the
+measured lift coefficient ``CL = n W / (qbar S)`` (estimate's load factor and dynamic
+pressure, corrected for the drag component), so the "alpha" loop is a normal-load loop on
+the accelerometer and does not depend on the wind estimate.
+"""
+
+from __future__ import annotations
+
+import math
+
+from flight_sw.model import AirframeModel
+
+__all__ = ["LongitudinalLoop", "SPEED", "LIFT"]
+
+SPEED = "airspeed"
+LIFT = "cl"
+
+
+class LongitudinalLoop:
+    """State of the pitch law between steps (integrators, servo model, speed reference)."""
+
+    def __init__(self, model: AirframeModel, *, cl_frac: float, n_frac: float, speed_slew_m_s2: float,
+                 speed_err_m_s: float, integrator_frac: float) -> None:
+        self.model = model
+        self.cl_frac = cl_frac
+        self.n_frac = n_frac
+        self.speed_slew_m_s2 = speed_slew_m_s2
+        self.speed_err_m_s = speed_err_m_s
+        self.integrator_frac = integrator_frac
+        self.reset()
+
+    def reset(self) -> None:
+        self.mode: str | None = None
+        self.int_v = 0.0
+        self.int_alpha = 0.0
+        self.de = 0.0
+        self.de_cmd = 0.0
+        self.v_ref: float | None = None
+        self.cl_ref = 0.0
+        self.alpha_ref = 0.0
+
+    def cl_limits(self, qbar_s: float) -> tuple[float, float]:
+        m = self.model
+        n_cl = self.n_frac * m.load_limit * m.weight_n / max(qbar_s, 1e-6)
+        return max(self.cl_frac * m.cl_min, -n_cl), min(self.cl_frac * m.cl_max, n_cl)
+
+    def update(self, gains, *, mode: str, target: float, airspeed_m_s: float, density_kg_m3: float,
+               qbar_s: float, alpha: float, q: float, theta: float, phi: float, gamma: float,
+               dt_s: float) -> float:
+        """Elevator command (rad, standard sign: positive nose down)."""
+        m = self.model
+        v = airspeed_m_s
+        cl_lo, cl_hi = self.cl_limits(qbar_s)
+        c2v = m.chord_m / (2.0 * v)
+        if mode == SPEED:
+            if self.mode != SPEED or self.v_ref is None:
+                self.v_ref = v
+            step = self.speed_slew_m_s2 * dt_s
+            v_min = 1.1 * m.stall_speed_m_s(density_kg_m3, 1.0 / max(math.cos(phi), 0.3))
+            goal = max(target, v_min)
+            self.v_ref += max(-step, min(step, goal - self.v_ref))
+            trim = m.trim(self.v_ref, density_kg_m3, phi)
+            cl_ref = min(cl_hi, max(cl_lo, trim.cl))
+            alpha_ref, de_ref = m.alpha_elevator_for(cl_ref, trim.q_rad_s * c2v)
+            e_v = max(-self.speed_err_m_s, min(self.speed_err_m_s, v - self.v_ref))
+            k = gains.k_spd
+            z_p = (e_v, alpha - alpha_ref, q - trim.q_rad_s, theta - trim.theta_rad, self.de - de_ref)
+            q_ref = trim.q_rad_s
+        else:
+            cl_ref = min(cl_hi, max(cl_lo, target))
+            n_ref = cl_ref * qbar_s / m.weight_n
+            g = m.g_m_s2
+            gamma_dot = g * (n_ref * math.cos(phi) - math.cos(gamma)) / v
+            psi_dot = g * n_ref * math.sin(phi) / (v * max(math.cos(gamma), 0.1))
+            q_ref = gamma_dot * math.cos(phi) + psi_dot * math.cos(theta) * math.sin(phi)
+            alpha_ref, de_ref = m.alpha_elevator_for(cl_ref, q_ref * c2v)
+            k = gains.k_cl
+            z_p = (alpha - alpha_ref, q - q_ref, self.de - de_ref)
+            e_v = 0.0
+        ki = k[-1]
+        prop = sum(k[i] * z_p[i] for i in range(len(z_p)))
+        if mode != self.mode and self.mode is not None and ki != 0.0:
+            # Bumpless transfer: preset the new integral to reproduce the last command.
+            preset = (de_ref - prop - self.de_cmd) / ki
+            if mode == SPEED:
+                self.int_v = preset
+            else:
+                self.int_alpha = preset
+        self.mode = mode
+        integ = self.int_v if mode == SPEED else self.int_alpha
+        de_u = de_ref - prop - ki * integ
+        # Elevator range: travel, and the deflections that trim the CL limits.
+        qhat = q_ref * c2v
+        de_floor = max(-m.de_max_rad, m.alpha_elevator_for(cl_hi, qhat)[1])
+        de_ceil = min(m.de_max_rad, m.alpha_elevator_for(cl_lo, qhat)[1])
+        de = min(de_ceil, max(de_floor, de_u))
+        err = e_v if mode == SPEED else alpha - alpha_ref
+        d_int = err * dt_s
+        if -ki * d_int * (de_u - de) <= 0.0:
+            integ += d_int
+            if ki != 0.0:
+                lim = self.integrator_frac * m.de_max_rad / abs(ki)
+                integ = max(-lim, min(lim, integ))
+            if mode == SPEED:
+                self.int_v = integ
+            else:
+                self.int_alpha = integ
+        self.cl_ref, self.alpha_ref = cl_ref, alpha_ref
+        self.de_cmd = de
+        self.de = m.servo_step(self.de, de, m.de_max_rad, dt_s)
+        return de

@@ -1,0 +1,667 @@
+"""State estimator: 17-state error-state INS/EKF, air data, wind, wind gradient, energy.
+
+Consumes one :class:`~flight_sw.types.SensorSample` per HIL step (250 Hz; time from the
+sample stamps only); produces an :class:`~flight_sw.types.Estimate`.
+
+Filter (multiplicative / error-state EKF)
+-----------------------------------------
+Nominal state: body->NED quaternion ``q``, NED velocity ``v`` and position ``p``, gyro
+bias ``bg``, accelerometer bias ``ba``, horizontal wind ``w = (wN, wE)`` (vertical wind
+taken as 0). Error state (17): ``dtheta`` (small rotation in NED, ``R_true = (I +
+[dtheta]x) R``), ``dv``, ``dp``, ``dbg``, ``dba``, ``dw``.
+
+* Propagation, every step, pure float arithmetic: trapezoid of the previous and the
+  current IMU sample, quaternion by the exact rotation of ``omega dt``, specific force
+  rotated to NED at mid-step plus gravity ``(0, 0, ENV_G)``, position by the trapezoid of
+  velocity. Flat, non-rotating Mars (the plant is: no Coriolis, no transport rate).
+* Covariance: propagated at ``EST_COV_RATE`` (50 Hz) with the increments accumulated
+  since the last covariance step (``int R dt``, ``int R f dt``), first-order transition
+  ``F = I + A T`` with ``A`` the usual INS error dynamics (``dv' = -[R f]x dtheta - R dba``,
+  ``dtheta' = -R dbg``, ``dp' = dv``), biases and wind as random walks. The covariance is
+  always brought up to the current time before a measurement is fused.
+* Measurements: the nav fix (NED position and velocity, 6 at once, per-axis innovation
+  gate ``EST_NAV_GATE`` sigma); at the covariance rate the true airspeed
+  ``h = |v - w|`` and a zero-sideslip pseudo-measurement ``h = (R^T (v - w))_y = 0``
+  (sigma ``EST_BETA_SD * Va``), as PX4 EKF2 estimates wind. Angle of attack is not
+  assumed zero.
+
+Observability (assumptions). No magnetometer, no GPS: heading and tilt come from the
+nav-fix velocity through the accelerometer-driven velocity propagation, observable when
+the specific force changes direction or magnitude in NED (deployment deceleration,
+phugoid, turns), and from the airspeed/sideslip pair, which ties heading to wind: when
+the airspeed changes at constant heading the ground velocity changes along the body
+axis. In long, unaccelerated, straight flight heading and wind drift together within
+their covariance; ``attitude_sigma_rad`` says so.
+
+Initialisation (first valid nav fix): position and velocity from the fix; heading =
+course, pitch = flight-path angle, roll = 0 (released stowed, the vehicle tumbles), or
+roll and pitch from the accelerometer when its magnitude is within 10 % of ``ENV_G``
+(a quasi-steady glide); large attitude covariance ``EST_ATT_SD0``, wind 0 with
+``EST_WIND_SD0``. ``aligned`` is set when the tilt sigma is below ``EST_ALIGN_SD`` and
+the heading sigma below ``EST_ALIGN_YAW``, and cleared when either exceeds twice that.
+
+Navigation frame: horizontal origin at the first fix (``origin()``), flat-Mars tangent
+plane ``n = (lat - lat0) R``, ``e = (lon - lon0) R cos(lat0)``, ``R = ENV_R_PLANET``;
+``pos_ned_m[2] = -alt_m`` (down from the altitude datum, so ``h = -z`` as in the paper).
+
+Air data: ``rho = p / (R_CO2 T)``, ``q = max(dp, 0)``, ``Va = sqrt(2 q / rho)`` from the
+current sample. Altitude comes from the nav-fix-aided INS (a Mars barometer is ~9 m/Pa).
+
+Wind gradient: :class:`flight_sw.est_gradient.WindGradientEstimator` fed at
+``EST_GRAD_RATE`` with the EKF altitude and wind.
+
+Energy: ``E = m g h + m Va^2 / 2`` (``AF_MASS`` if declared, else 5.5 kg); its rate is
+the derivative state of a critically damped second-order filter (``EST_ERATE_TAU``) of E.
+
+Bad input: non-finite or out-of-range IMU values are replaced by the last good sample,
+bad air data are held, bad fixes ignored, stamps that do not advance return the previous
+estimate; every case is counted in :attr:`Estimator.counters`. Never raises on data.
+
+Cost (2-vCPU VM, ``test_cost_per_update``): ~24-28 us per update on average, estimator
+alone; 33-48 us when interleaved with the plant in one process (cache). Every step: nominal
+propagation and the Estimate; every 5th: covariance (two 17x17 products) and the 2-row
+air-data update; every 50th: the 6-row nav update.
+
+Tuning notes: ``EST_BETA_SD`` is 0.3 rad (as PX4 EKF2's sideslip noise) although real
+sideslip is a few degrees: its error is correlated over a roll-in (adverse yaw), and at
+50 Hz a tighter sigma lets the pseudo-measurement drag attitude and accelerometer bias.
+Tilt accuracy in straight flight is bounded by ``accel bias / g`` (~1.2 deg for the
+low-cost grade on Mars); turns separate tilt from bias.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flight_sw.est_gradient import WindGradientEstimator
+from flight_sw.params import Param, ParamStore
+from flight_sw.types import Estimate, SensorSample
+
+__all__ = ["PARAMS", "Estimator", "R_CO2_J_KG_K", "N_STATES"]
+
+R_CO2_J_KG_K = 191.8          # specific gas constant of the Mars atmosphere (mars-facts.md)
+N_STATES = 17
+_TH, _V, _P, _BG, _BA, _W = 0, 3, 6, 9, 12, 15
+_DEFAULT_MASS_KG = 5.5
+_GYRO_MAX_RAD_S = 35.0        # 2000 deg/s: beyond, the sample is garbage
+_ACCEL_MAX_M_S2 = 160.0
+_DT_MAX_S = 0.1               # longer stamp gaps are propagated as this (and counted)
+_NAV_FORCE_ACCEPT = 5         # consecutive gated fixes after which the next is accepted
+
+PARAMS = (
+    Param("EST_GYR_NSD", 3.4e-4, "rad/s/rtHz", 1e-6, 0.1,
+          "gyro white-noise density (low_cost_mems grade: 3.4e-4)"),
+    Param("EST_GYR_BWALK", 3.9e-5, "rad/s^2/rtHz", 0.0, 0.01,
+          "gyro bias random-walk density (random walk, no decay)"),
+    Param("EST_GYR_B0", 1e-3, "rad/s", 0.0, 0.5, "initial gyro bias 1-sigma"),
+    Param("EST_ACC_NSD", 4.0e-3, "m/s^2/rtHz", 1e-5, 1.0,
+          "accelerometer white-noise density (low_cost_mems: 4.0e-3)"),
+    Param("EST_ACC_BWALK", 6.0e-3, "m/s^3/rtHz", 0.0, 1.0,
+          "accelerometer bias random-walk density"),
+    Param("EST_ACC_B0", 0.1, "m/s^2", 0.0, 2.0, "initial accelerometer bias 1-sigma"),
+    Param("EST_NAV_POS_SD", 5.0, "m", 0.01, 1000.0, "nav-fix position 1-sigma per axis"),
+    Param("EST_NAV_VEL_SD", 0.3, "m/s", 0.01, 50.0, "nav-fix velocity 1-sigma per axis"),
+    Param("EST_NAV_TMO", 1.0, "s", 0.1, 60.0, "nav_valid while the last fix is younger"),
+    Param("EST_NAV_GATE", 8.0, "sigma", 1.0, 100.0, "nav-fix innovation gate per axis"),
+    Param("EST_TAS_SD", 0.5, "m/s", 0.01, 20.0, "airspeed measurement 1-sigma (with model error)"),
+    Param("EST_BETA_SD", 0.3, "rad", 0.001, 1.0, "zero-sideslip pseudo-measurement 1-sigma"),
+    Param("EST_TAS_MIN", 10.0, "m/s", 0.0, 100.0, "airspeed below which air data are not fused"),
+    Param("EST_WIND_PSD", 0.05, "m^2/s^3", 0.0, 100.0, "horizontal wind random-walk density"),
+    Param("EST_WIND_SD0", 15.0, "m/s", 0.1, 100.0, "initial wind 1-sigma per axis"),
+    Param("EST_ATT_SD0", 0.35, "rad", 0.01, 3.0, "initial attitude 1-sigma per axis"),
+    Param("EST_ALIGN_SD", math.radians(2.0), "rad", 1e-4, 1.0, "aligned below this tilt sigma"),
+    Param("EST_ALIGN_YAW", math.radians(5.0), "rad", 1e-4, 3.0, "aligned below this heading sigma"),
+    Param("EST_COV_RATE", 50.0, "Hz", 5.0, 1000.0, "covariance propagation and air-data fusion rate"),
+    Param("EST_GRAD_RATE", 1.0, "Hz", 0.05, 50.0, "wind-gradient regression sample rate"),
+    Param("EST_GRAD_TAU", 120.0, "s", 5.0, 3600.0, "wind-gradient memory (forgetting time constant)"),
+    Param("EST_GRAD_CORR", 5.0, "s", 0.0, 600.0, "correlation time of wind-estimate errors"),
+    Param("EST_GRAD_SD0", 0.05, "1/s", 1e-4, 1.0, "initial and largest wind-gradient 1-sigma"),
+    Param("EST_ERATE_TAU", 1.0, "s", 0.05, 30.0, "energy-rate filter time constant"),
+    Param("ENV_G", 3.72, "m/s^2", 0.1, 30.0, "planet gravity (flight software's belief)"),
+    Param("ENV_R_PLANET", 3_389_500.0, "m", 1.0e5, 1.0e8, "planet radius for the nav frame"),
+)
+
+
+# -- small rotation helpers (pure floats) -------------------------------------------------
+def _quat_mul(a, b):
+    a0, a1, a2, a3 = a
+    b0, b1, b2, b3 = b
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+def _quat_from_rotvec(x, y, z):
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-9:
+        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), x * s, y * s, z * s)
+
+
+def _quat_normalise(q):
+    n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] * n, q[1] * n, q[2] * n, q[3] * n)
+
+
+def _quat_from_euler(roll, pitch, yaw):
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def _rot(q):
+    """Body->NED rotation matrix of q as a row-major 9-tuple."""
+    q0, q1, q2, q3 = q
+    return (1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2),
+            2 * (q1 * q2 + q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 - q0 * q1),
+            2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2))
+
+
+def _euler(q):
+    q0, q1, q2, q3 = q
+    return (math.atan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2)),
+            math.asin(max(-1.0, min(1.0, 2 * (q0 * q2 - q3 * q1)))),
+            math.atan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3)))
+
+
+class Estimator:
+    """The flight software's state estimator (one instance per vehicle).
+
+    Parameters
+    ----------
+    params : ParamStore
+        Must hold :data:`PARAMS`; ``AF_MASS`` is used when present. Changes are picked up
+        at once (``on_change``).
+    """
+
+    def __init__(self, params: ParamStore) -> None:
+        self.params = params
+        self.counters = {"bad_imu": 0, "bad_air": 0, "bad_nav": 0, "nav_rejected": 0,
+                         "stale_stamp": 0, "time_gap": 0, "nav_fused": 0, "air_fused": 0}
+        self._grad = WindGradientEstimator(1.0, 120.0, 5.0, 0.05)
+        self._load_params()
+        params.on_change(lambda _name, _value: self._load_params())
+        self.reset()
+
+    # -- parameters -----------------------------------------------------------------------
+    def _load_params(self) -> None:
+        p = self.params
+        self._g = p["ENV_G"]
+        self._radius = p["ENV_R_PLANET"]
+        self._mass = p["AF_MASS"] if "AF_MASS" in p else _DEFAULT_MASS_KG
+        self._cov_period = 1.0 / p["EST_COV_RATE"]
+        self._grad_period = 1.0 / p["EST_GRAD_RATE"]
+        self._grad.configure(self._grad_period, p["EST_GRAD_TAU"], p["EST_GRAD_CORR"],
+                             p["EST_GRAD_SD0"])
+        self._q_gyro = p["EST_GYR_NSD"] ** 2
+        self._q_acc = p["EST_ACC_NSD"] ** 2
+        self._q_bg = p["EST_GYR_BWALK"] ** 2
+        self._q_ba = p["EST_ACC_BWALK"] ** 2
+        self._q_wind = p["EST_WIND_PSD"]
+        self._r_pos = p["EST_NAV_POS_SD"] ** 2
+        self._r_vel = p["EST_NAV_VEL_SD"] ** 2
+        self._r_tas = p["EST_TAS_SD"] ** 2
+        self._beta_var = p["EST_BETA_SD"] ** 2
+        self._tas_min = p["EST_TAS_MIN"]
+        self._nav_gate = p["EST_NAV_GATE"]
+        self._nav_tmo_us = p["EST_NAV_TMO"] * 1e6
+        self._align_tilt = p["EST_ALIGN_SD"]
+        self._align_yaw = p["EST_ALIGN_YAW"]
+        self._erate_w = 1.0 / p["EST_ERATE_TAU"]
+
+    def reset(self) -> None:
+        """Forget everything (a new flight)."""
+        self._initialised = False
+        self._origin: tuple[float, float, float] | None = None
+        self._cos_lat0 = 1.0
+        self._last_t_us: int | None = None
+        self._last_nav_us: int | None = None
+        self._last_est: Estimate | None = None
+        self._q = (1.0, 0.0, 0.0, 0.0)
+        self._R = _rot(self._q)
+        self._v = [0.0, 0.0, 0.0]
+        self._p = [0.0, 0.0, 0.0]
+        self._bg = [0.0, 0.0, 0.0]
+        self._ba = [0.0, 0.0, 0.0]
+        self._w = [0.0, 0.0]
+        self._P = np.zeros((N_STATES, N_STATES))
+        self._F = np.eye(N_STATES)
+        self._H_air = np.zeros((2, N_STATES))
+        self._gyro = (0.0, 0.0, 0.0)
+        self._acc = (0.0, 0.0, 0.0)
+        self._imu_good = False
+        self._rho = 0.0
+        self._dp = 0.0
+        self._p_static = 0.0
+        self._pressure_alt = 0.0
+        self._air_good = False
+        self._aligned = False
+        self._sig = None
+        self._reset_accumulators()
+        self._grad.reset()
+        self._grad_t = 0.0
+        self._e_f: float | None = None
+        self._e_rate = 0.0
+
+    def _reset_accumulators(self) -> None:
+        self._acc_T = 0.0
+        self._acc_R = [0.0] * 9
+        self._acc_dv = [0.0, 0.0, 0.0]
+        self._acc_q = 0.0
+        self._acc_rho = 0.0
+        self._acc_n = 0
+
+    def origin(self) -> tuple[float, float, float] | None:
+        """Navigation origin (lat [rad], lon [rad], alt [m]) of the first fix, or None."""
+        return self._origin
+
+    @property
+    def gyro_bias_rad_s(self) -> tuple[float, float, float]:
+        return tuple(self._bg)
+
+    @property
+    def accel_bias_m_s2(self) -> tuple[float, float, float]:
+        return tuple(self._ba)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Copy of the 17x17 error-state covariance (order: dtheta, dv, dp, dbg, dba, dw)."""
+        return self._P.copy()
+
+    # -- the one entry point --------------------------------------------------------------
+    def update(self, sample: SensorSample) -> Estimate:
+        """Fuse one HIL step's sensors; returns the estimate at the sample's stamp."""
+        t_us = int(sample.imu.time_us)
+        if self._last_t_us is not None and t_us <= self._last_t_us:
+            self.counters["stale_stamp"] += 1
+            if self._last_est is not None:
+                return self._last_est
+        dt = 0.0 if self._last_t_us is None else (t_us - self._last_t_us) * 1e-6
+        if dt > _DT_MAX_S:
+            self.counters["time_gap"] += 1
+            dt = _DT_MAX_S
+        self._last_t_us = t_us
+
+        imu = sample.imu
+        try:
+            g0, g1, g2 = imu.gyro_body_rad_s
+            a0, a1, a2 = imu.accel_body_m_s2
+            # chained bounds also reject NaN and inf
+            lg, la = _GYRO_MAX_RAD_S, _ACCEL_MAX_M_S2
+            good = (-lg < g0 < lg and -lg < g1 < lg and -lg < g2 < lg
+                    and -la < a0 < la and -la < a1 < la and -la < a2 < la)
+        except (TypeError, ValueError):
+            good = False
+        if good:
+            gyro = (float(g0), float(g1), float(g2))
+            acc = (float(a0), float(a1), float(a2))
+            if not self._imu_good:
+                self._gyro, self._acc, self._imu_good = gyro, acc, True
+        else:
+            self.counters["bad_imu"] += 1
+            gyro, acc = self._gyro, self._acc
+        self._read_air(sample)
+
+        if self._initialised and dt > 0.0:
+            self._propagate(dt, gyro, acc)
+        self._gyro, self._acc = gyro, acc
+
+        nav = sample.nav
+        fix = self._read_nav(nav) if nav is not None else None
+        if self._initialised:
+            if fix is not None or self._acc_T >= self._cov_period - 1e-9:
+                air = self._acc_n > 0 and self._acc_T >= self._cov_period - 1e-9
+                self._propagate_covariance()
+                if fix is not None:
+                    self._fuse_nav(fix, t_us)
+                if air:
+                    self._fuse_air()
+                self._reset_accumulators()
+            self._grad_t += dt
+            if self._grad_t >= self._grad_period - 1e-9:
+                self._grad_t -= self._grad_period
+                if self._aligned:
+                    self._feed_gradient()
+        elif fix is not None and self._imu_good:
+            self._initialise(fix, t_us)
+
+        est = self._estimate(t_us, dt)
+        self._last_est = est
+        return est
+
+    # -- input checks ---------------------------------------------------------------------
+    def _read_air(self, sample: SensorSample) -> None:
+        air = sample.air
+        try:
+            p, dp, t_k = float(air.abs_pressure_pa), float(air.diff_pressure_pa), float(air.temperature_k)
+            ok = 1.0 < p < 2.0e5 and 50.0 < t_k < 500.0 and -1.0e5 < dp < 1.0e5
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            self.counters["bad_air"] += 1
+            return
+        self._p_static = p
+        self._rho = p / (R_CO2_J_KG_K * t_k)
+        self._dp = dp if dp > 0.0 else 0.0
+        pa = air.pressure_alt_m
+        if isinstance(pa, (int, float)) and -1.0e5 < pa < 1.0e6:
+            self._pressure_alt = float(pa)
+        self._air_good = True
+        self._acc_q += self._dp
+        self._acc_rho += self._rho
+        self._acc_n += 1
+
+    def _read_nav(self, nav):
+        try:
+            lat, lon, alt = float(nav.lat_rad), float(nav.lon_rad), float(nav.alt_m)
+            vn, ve, vd = (float(x) for x in nav.vel_ned_m_s)
+        except (TypeError, ValueError):
+            self.counters["bad_nav"] += 1
+            return None
+        if not all(math.isfinite(x) for x in (lat, lon, alt, vn, ve, vd)) or \
+                abs(lat) > 1.6 or abs(lon) > 7.0 or abs(alt) > 1e6 or \
+                max(abs(vn), abs(ve), abs(vd)) > 2000.0:
+            self.counters["bad_nav"] += 1
+            return None
+        if self._origin is None:
+            self._origin = (lat, lon, alt)
+            self._cos_lat0 = math.cos(lat)
+        lat0, lon0, _ = self._origin
+        n = (lat - lat0) * self._radius
+        e = (lon - lon0) * self._radius * self._cos_lat0
+        return (n, e, -alt, vn, ve, vd)
+
+    # -- initialisation -------------------------------------------------------------------
+    def _initialise(self, fix, t_us: int) -> None:
+        n, e, d, vn, ve, vd = fix
+        vh = math.hypot(vn, ve)
+        yaw = math.atan2(ve, vn) if vh > 1.0 else 0.0
+        fx, fy, fz = self._acc
+        fmag = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if abs(fmag - self._g) < 0.1 * self._g:
+            roll = math.atan2(-fy, -fz)
+            pitch = math.atan2(fx, math.hypot(fy, fz))
+        else:
+            roll = 0.0
+            pitch = math.atan2(-vd, vh) if vh + abs(vd) > 1.0 else 0.0
+        self._q = _quat_from_euler(roll, pitch, yaw)
+        self._R = _rot(self._q)
+        self._p = [n, e, d]
+        self._v = [vn, ve, vd]
+        self._bg = [0.0, 0.0, 0.0]
+        self._ba = [0.0, 0.0, 0.0]
+        self._w = [0.0, 0.0]
+        p = self.params
+        diag = ([p["EST_ATT_SD0"] ** 2] * 3 + [self._r_vel] * 3 + [self._r_pos] * 3
+                + [p["EST_GYR_B0"] ** 2] * 3 + [p["EST_ACC_B0"] ** 2] * 3
+                + [p["EST_WIND_SD0"] ** 2] * 2)
+        self._P = np.diag(np.array(diag, dtype=float))
+        self._sig = None
+        self._reset_accumulators()
+        self._last_nav_us = t_us
+        self._initialised = True
+
+    # -- propagation ----------------------------------------------------------------------
+    def _propagate(self, dt: float, gyro, acc) -> None:
+        bg, ba = self._bg, self._ba
+        g0, g1, g2 = self._gyro
+        a0, a1, a2 = self._acc
+        wx = (0.5 * (g0 + gyro[0]) - bg[0]) * dt
+        wy = (0.5 * (g1 + gyro[1]) - bg[1]) * dt
+        wz = (0.5 * (g2 + gyro[2]) - bg[2]) * dt
+        fx = 0.5 * (a0 + acc[0]) - ba[0]
+        fy = 0.5 * (a1 + acc[1]) - ba[1]
+        fz = 0.5 * (a2 + acc[2]) - ba[2]
+        # specific force at mid-step: f + 0.5 (omega dt) x f in the start-of-step body frame
+        mx = fx + 0.5 * (wy * fz - wz * fy)
+        my = fy + 0.5 * (wz * fx - wx * fz)
+        mz = fz + 0.5 * (wx * fy - wy * fx)
+        R = self._R
+        fn = R[0] * mx + R[1] * my + R[2] * mz
+        fe = R[3] * mx + R[4] * my + R[5] * mz
+        fd = R[6] * mx + R[7] * my + R[8] * mz
+        q = _quat_normalise(_quat_mul(self._q, _quat_from_rotvec(wx, wy, wz)))
+        self._q = q
+        R_new = _rot(q)
+        self._R = R_new
+        v = self._v
+        vn0, ve0, vd0 = v
+        v[0] = vn0 + fn * dt
+        v[1] = ve0 + fe * dt
+        v[2] = vd0 + (fd + self._g) * dt
+        p = self._p
+        p[0] += 0.5 * (vn0 + v[0]) * dt
+        p[1] += 0.5 * (ve0 + v[1]) * dt
+        p[2] += 0.5 * (vd0 + v[2]) * dt
+        self._acc_R = [a + r * dt for a, r in zip(self._acc_R, R_new)]
+        dv = self._acc_dv
+        dv[0] += fn * dt
+        dv[1] += fe * dt
+        dv[2] += fd * dt
+        self._acc_T += dt
+
+    def _propagate_covariance(self) -> None:
+        T = self._acc_T
+        if T <= 0.0:
+            return
+        F = self._F
+        Ri = np.array(self._acc_R).reshape(3, 3)
+        dvn, dve, dvd = self._acc_dv
+        skew = np.array(((0.0, -dvd, dve), (dvd, 0.0, -dvn), (-dve, dvn, 0.0)))
+        F[0:3, 9:12] = -Ri
+        F[3:6, 0:3] = -skew
+        F[3:6, 12:15] = -Ri
+        F[6:9, 3:6] = np.eye(3) * T
+        F[6:9, 0:3] = -0.5 * T * skew
+        F[6:9, 12:15] = -0.5 * T * Ri
+        P = F @ self._P @ F.T
+        qd = P.flat
+        qg, qa = self._q_gyro * T, self._q_acc * T
+        for i in range(3):
+            qd[i * 18] += qg
+            qd[(3 + i) * 18] += qa
+            qd[(6 + i) * 18] += qa * T * T / 3.0
+            qd[(9 + i) * 18] += self._q_bg * T
+            qd[(12 + i) * 18] += self._q_ba * T
+        qd[15 * 18] += self._q_wind * T
+        qd[16 * 18] += self._q_wind * T
+        self._P = 0.5 * (P + P.T)
+        self._sig = None
+
+    # -- measurement updates --------------------------------------------------------------
+    def _inject(self, dx) -> None:
+        dq = _quat_from_rotvec(dx[0], dx[1], dx[2])
+        self._q = _quat_normalise(_quat_mul(dq, self._q))
+        self._R = _rot(self._q)
+        v, p, bg, ba, w = self._v, self._p, self._bg, self._ba, self._w
+        for i in range(3):
+            v[i] += dx[3 + i]
+            p[i] += dx[6 + i]
+            bg[i] += dx[9 + i]
+            ba[i] += dx[12 + i]
+        w[0] += dx[15]
+        w[1] += dx[16]
+
+    def _fuse_nav(self, fix, t_us: int) -> None:
+        n, e, d, vn, ve, vd = fix
+        p, v = self._p, self._v
+        y = np.array((n - p[0], e - p[1], d - p[2], vn - v[0], ve - v[1], vd - v[2]))
+        P = self._P
+        PHt = P[:, 3:9]             # columns dv (3:6) then dp (6:9); reorder to p, v
+        PHt = np.concatenate((PHt[:, 3:6], PHt[:, 0:3]), axis=1)
+        S = np.concatenate((PHt[6:9], PHt[3:6]), axis=0)
+        S[0, 0] += self._r_pos
+        S[1, 1] += self._r_pos
+        S[2, 2] += self._r_pos
+        S[3, 3] += self._r_vel
+        S[4, 4] += self._r_vel
+        S[5, 5] += self._r_vel
+        gate = self._nav_gate
+        if np.any(np.abs(y) > gate * np.sqrt(np.diag(S))):
+            self.counters["nav_rejected"] += 1
+            self._nav_rejects = getattr(self, "_nav_rejects", 0) + 1
+            if self._nav_rejects < _NAV_FORCE_ACCEPT:
+                return
+        self._nav_rejects = 0
+        K = np.linalg.solve(S, PHt.T).T
+        dx = K @ y
+        P = P - K @ PHt.T
+        self._P = 0.5 * (P + P.T)
+        self._sig = None
+        self._inject(dx.tolist())
+        self._last_nav_us = t_us
+        self.counters["nav_fused"] += 1
+
+    def _fuse_air(self) -> None:
+        """Airspeed ``|v - w|`` and zero sideslip ``(R^T (v - w))_y`` as one 2-row update.
+
+        Each row has its own 6-sigma gate; a gated row is dropped from the update.
+        """
+        rho = self._acc_rho / self._acc_n
+        if rho <= 0.0:
+            return
+        va_meas = math.sqrt(2.0 * (self._acc_q / self._acc_n) / rho)
+        if va_meas < self._tas_min:
+            return
+        v, w, R = self._v, self._w, self._R
+        an, ae, ad = v[0] - w[0], v[1] - w[1], v[2]
+        va = math.sqrt(an * an + ae * ae + ad * ad)
+        if va < 1.0:
+            return
+        H = self._H_air
+        H[0, 3], H[0, 4], H[0, 5] = an / va, ae / va, ad / va
+        H[0, 15], H[0, 16] = -an / va, -ae / va
+        r0, r1, r2 = R[1], R[4], R[7]          # body y axis in NED
+        H[1, 0], H[1, 1], H[1, 2] = r1 * ad - r2 * ae, r2 * an - r0 * ad, r0 * ae - r1 * an
+        H[1, 3], H[1, 4], H[1, 5] = r0, r1, r2
+        H[1, 15], H[1, 16] = -r0, -r1
+        y0 = va_meas - va
+        y1 = -(r0 * an + r1 * ae + r2 * ad)
+        P = self._P
+        PHt = P @ H.T
+        S = H @ PHt
+        s00 = S[0, 0] + self._r_tas
+        s11 = S[1, 1] + self._beta_var * va_meas * va_meas
+        use0 = y0 * y0 < 36.0 * s00
+        use1 = y1 * y1 < 36.0 * s11
+        if use0 and use1:
+            s01 = S[0, 1]
+            det = s00 * s11 - s01 * s01
+            Sinv = np.array(((s11, -s01), (-s01, s00))) / det
+            K = PHt @ Sinv
+            dx = K @ np.array((y0, y1))
+            P = P - K @ PHt.T
+        elif use0 or use1:
+            i, s_i, y_i = (0, s00, y0) if use0 else (1, s11, y1)
+            k = PHt[:, i] / s_i
+            dx = k * y_i
+            P = P - np.outer(k, PHt[:, i])
+        else:
+            return
+        self._P = 0.5 * (P + P.T)
+        self._sig = None
+        self._inject(dx.tolist())
+        self.counters["air_fused"] += 1
+
+    def _feed_gradient(self) -> None:
+        """One regression sample: altitude, wind, and the wind variance along the wind."""
+        wn, we = self._w
+        norm = math.hypot(wn, we)
+        P = self._P
+        if norm > 0.5:
+            un, ue = wn / norm, we / norm
+            var = un * un * P[15, 15] + 2.0 * un * ue * P[15, 16] + ue * ue * P[16, 16]
+        else:
+            var = max(P[15, 15], P[16, 16])
+        self._grad.update(-self._p[2], wn, we, math.sqrt(max(float(var), 0.0)))
+
+    # -- output ---------------------------------------------------------------------------
+    def _estimate(self, t_us: int, dt: float) -> Estimate:
+        g = self._g
+        bg, ba = self._bg, self._ba
+        gyro, acc = self._gyro, self._acc
+        rho = self._rho
+        dp = self._dp
+        va = math.sqrt(2.0 * dp / rho) if rho > 0.0 else 0.0
+        load = -(acc[2] - ba[2]) / g
+        m = self._mass
+        if self._initialised:
+            alt = -self._p[2]
+        else:
+            alt = self._pressure_alt
+        energy = m * (g * alt + 0.5 * va * va)
+        self._filter_energy(energy, dt)
+        if not self._initialised:
+            return Estimate(
+                time_us=t_us, quat=(1.0, 0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, 0.0),
+                rates_body_rad_s=gyro, pos_ned_m=(0.0, 0.0, -alt), vel_ned_m_s=(0.0, 0.0, 0.0),
+                lat_rad=0.0, lon_rad=0.0, alt_m=alt, airspeed_m_s=va, density_kg_m3=rho,
+                dynamic_pressure_pa=dp, wind_ned_m_s=(0.0, 0.0, 0.0),
+                wind_gradient_per_s=0.0,
+                wind_gradient_sigma_per_s=self.params["EST_GRAD_SD0"], load_factor=load,
+                attitude_sigma_rad=(math.pi, math.pi, math.pi), position_sigma_m=1e6,
+                velocity_sigma_m_s=1e3, wind_sigma_m_s=100.0, total_energy_j=energy,
+                energy_rate_w=self._e_rate, aligned=False, nav_valid=False)
+        q = self._q
+        eul = _euler(q)
+        if self._sig is None:
+            self._sig = self._sigmas(eul[2])
+        s_roll, s_pitch, s_yaw, s_pos, s_vel, s_wind = self._sig
+        lat0, lon0, _ = self._origin
+        p, v, w = self._p, self._v, self._w
+        nav_valid = self._last_nav_us is not None and t_us - self._last_nav_us <= self._nav_tmo_us
+        return Estimate(
+            time_us=t_us, quat=q, euler_rad=eul,
+            rates_body_rad_s=(gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2]),
+            pos_ned_m=(p[0], p[1], p[2]), vel_ned_m_s=(v[0], v[1], v[2]),
+            lat_rad=lat0 + p[0] / self._radius,
+            lon_rad=lon0 + p[1] / (self._radius * self._cos_lat0),
+            alt_m=-p[2], airspeed_m_s=va, density_kg_m3=rho, dynamic_pressure_pa=dp,
+            wind_ned_m_s=(w[0], w[1], 0.0),
+            wind_gradient_per_s=self._grad.beta_per_s,
+            wind_gradient_sigma_per_s=self._grad.sigma_per_s,
+            load_factor=load,
+            attitude_sigma_rad=(s_roll, s_pitch, s_yaw),
+            position_sigma_m=s_pos, velocity_sigma_m_s=s_vel, wind_sigma_m_s=s_wind,
+            total_energy_j=energy, energy_rate_w=self._e_rate,
+            aligned=self._aligned, nav_valid=nav_valid)
+
+    def _sigmas(self, yaw: float) -> tuple[float, ...]:
+        """Roll/pitch/yaw, position, velocity and wind 1-sigma from P (when P changed).
+
+        The NED tilt covariance is resolved along the heading (roll) and across it
+        (pitch): exact for level flight, a fair summary for modest pitch and bank. Tilt
+        and heading decide ``aligned`` (with a factor-2 hysteresis).
+        """
+        d = self._P.diagonal().tolist()
+        pxy = float(self._P[0, 1])
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        s_roll = math.sqrt(max(cy * cy * d[0] + 2 * cy * sy * pxy + sy * sy * d[1], 0.0))
+        s_pitch = math.sqrt(max(sy * sy * d[0] - 2 * cy * sy * pxy + cy * cy * d[1], 0.0))
+        s_yaw = math.sqrt(max(d[2], 0.0))
+        tilt = max(s_roll, s_pitch)
+        if self._aligned:
+            if tilt > 2.0 * self._align_tilt or s_yaw > 2.0 * self._align_yaw:
+                self._aligned = False
+        elif tilt < self._align_tilt and s_yaw < self._align_yaw:
+            self._aligned = True
+        return (s_roll, s_pitch, s_yaw, math.sqrt(max(d[6], d[7], d[8])),
+                math.sqrt(max(d[3], d[4], d[5])), math.sqrt(max(d[15], d[16])))
+
+    def _filter_energy(self, energy: float, dt: float) -> None:
+        """Critically damped 2nd-order filter of E; its derivative state is the rate."""
+        if self._e_f is None or not math.isfinite(self._e_f):
+            self._e_f, self._e_rate = energy, 0.0
+            return
+        if dt <= 0.0:
+            return
+        wn = self._erate_w
+        h = min(dt, 0.2 / wn)
+        self._e_rate += h * (wn * wn * (energy - self._e_f) - 2.0 * wn * self._e_rate)
+        self._e_f += h * self._e_rate

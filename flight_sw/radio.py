@@ -1,0 +1,825 @@
+"""Ground-facing MAVLink on the radio port: telemetry, commands, parameters, missions.
+
+Public surface
+--------------
+``PARAMS``
+    ``RAD_LOSS_S`` (ground heartbeat timeout) and the default rate of every telemetry
+    stream (``RAD_*_HZ``, 0 = off). ``MAV_CMD_SET_MESSAGE_INTERVAL`` overrides a rate
+    until it is reset (interval 0) or the process restarts.
+:class:`Vehicle`
+    What the flight-software core provides: a :class:`flight_sw.types.Telemetry`
+    snapshot and vehicle-level command execution.
+:class:`RadioLink`
+    ``poll(now_us)`` reads everything the link has, answers it, and sends the telemetry
+    that is due; ``link_ok(now_us)``; ``notify_mission_item_reached(seq)``;
+    ``status_text(severity, text)``; ``command_finished(...)`` for commands the vehicle
+    answered ``MAV_RESULT_IN_PROGRESS``; ``stats`` (:class:`RadioStats`).
+
+What goes down
+--------------
+From system ``system_id``, component 1 (``MAV_COMP_ID_AUTOPILOT1``, which MAVSDK needs to
+see an autopilot): HEARTBEAT (``MAV_TYPE_FIXED_WING``, ``MAV_AUTOPILOT_GENERIC``,
+``custom_mode`` = SAILPLANE_MODE, ``base_mode`` = CUSTOM_MODE_ENABLED | SAFETY_ARMED |
+STABILIZE_ENABLED plus AUTO/GUIDED by mode: a sailplane is always flying), SYS_STATUS,
+ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, WIND_COV, HOME_POSITION, HIGH_LATENCY2,
+SOARING_STATUS, MISSION_CURRENT (also at once when the current item changes),
+MISSION_ITEM_REACHED, STATUSTEXT; on request AUTOPILOT_VERSION, MESSAGE_INTERVAL,
+PARAM_VALUE, PING replies, COMMAND_ACK, the mission protocol's messages.
+
+Parameters travel with ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``: an INT32
+parameter's bits sit in ``param_value``'s four bytes. MAVSDK uses byte-wise encoding
+for every autopilot except ArduPilot, so this is what its param plugin expects.
+
+Commands
+--------
+Handled here: SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510), REQUEST_MESSAGE
+(512), REQUEST_AUTOPILOT_CAPABILITIES (520), DO_SET_MISSION_CURRENT (224). Everything
+else goes to :meth:`Vehicle.command`, whose ``(MAV_RESULT, text)`` is sent back as
+COMMAND_ACK (with a STATUSTEXT carrying ``text`` when the result is not ACCEPTED). A
+COMMAND_INT reaches the vehicle in the COMMAND_LONG form: ``params[4:6]`` are degrees
+for global frames (x, y / 1e7), metres for local frames (/ 1e4), as sent otherwise. A
+repeated COMMAND_LONG (``confirmation`` > 0, same parameters) is answered with the
+first result and not executed twice.
+
+Bad input
+---------
+Nothing raises out of :meth:`RadioLink.poll`. Frames that do not parse are counted by the
+link (mirrored in ``stats.rx_bad``); messages for another system or component are
+ignored and counted (``stats.wrong_target``: routing rules forbid answering for
+another system); out-of-range arguments get ``MAV_RESULT_DENIED``, unknown commands
+``MAV_RESULT_UNSUPPORTED``, out-of-range or mistyped PARAM_SET the old value echoed plus
+a STATUSTEXT; a handler that fails is counted (``stats.handler_errors``) and reported
+in a STATUSTEXT.
+
+Time
+----
+Every timer (stream schedules, link loss, mission re-requests) runs on the simulation
+time given to :meth:`RadioLink.poll`; no wall clock is read.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
+from flight_sw.params import Param, ParamError, ParamStore
+from flight_sw.types import Mode, Telemetry
+from protocols.mavlink import dialect
+
+__all__ = ["PARAMS", "STREAMS", "RadioLink", "RadioStats", "Stream", "Vehicle"]
+
+PARAMS = (
+    Param("RAD_LOSS_S", 5.0, "s", 0.5, 86400.0,
+          "Link lost when no ground-station HEARTBEAT arrived for this much simulation time."),
+    Param("RAD_HB_HZ", 1.0, "Hz", 0.0, 50.0, "Default HEARTBEAT rate (0: off)."),
+    Param("RAD_SYS_HZ", 1.0, "Hz", 0.0, 50.0, "Default SYS_STATUS rate (0: off)."),
+    Param("RAD_ATT_HZ", 10.0, "Hz", 0.0, 250.0, "Default ATTITUDE rate (0: off)."),
+    Param("RAD_POS_HZ", 5.0, "Hz", 0.0, 250.0, "Default GLOBAL_POSITION_INT rate (0: off)."),
+    Param("RAD_VFR_HZ", 4.0, "Hz", 0.0, 250.0, "Default VFR_HUD rate (0: off)."),
+    Param("RAD_WIND_HZ", 1.0, "Hz", 0.0, 50.0, "Default WIND_COV rate (0: off)."),
+    Param("RAD_HOME_HZ", 0.2, "Hz", 0.0, 10.0, "Default HOME_POSITION rate (0: off; sent on request anyway)."),
+    Param("RAD_HL2_HZ", 0.1, "Hz", 0.0, 10.0, "Default HIGH_LATENCY2 rate: the deep-space summary (0: off)."),
+    Param("RAD_SOAR_HZ", 1.0, "Hz", 0.0, 50.0, "Default SOARING_STATUS rate (0: off)."),
+    Param("RAD_MCUR_HZ", 1.0, "Hz", 0.0, 50.0, "Default MISSION_CURRENT rate (0: off; also sent on every change)."),
+)
+
+_d = dialect()
+
+#: Fastest stream a SET_MESSAGE_INTERVAL may ask for (1 kHz); faster is DENIED.
+MIN_INTERVAL_US = 1000
+#: PARAM_VALUEs sent per poll while answering PARAM_REQUEST_LIST (paces the burst).
+PARAM_VALUES_PER_POLL = 8
+#: Protocol version of this flight software, AUTOPILOT_VERSION.flight_sw_version
+#: (major, minor, patch, FIRMWARE_VERSION_TYPE_DEV = 0).
+FLIGHT_SW_VERSION = (0, 1, 0, 0)
+
+#: Internal errors are reported in STATUSTEXT at most this often (sim µs); all are counted.
+ERROR_TEXT_INTERVAL_US = 1_000_000
+
+_MAV_COMP_ID_ALL = 0
+_STATUSTEXT_LEN = 50
+_INT_TYPES = {  # MAV_PARAM_TYPE -> struct format of the value in the low bytes (byte-wise)
+    _d.MAV_PARAM_TYPE_UINT8: "<B", _d.MAV_PARAM_TYPE_INT8: "<b",
+    _d.MAV_PARAM_TYPE_UINT16: "<H", _d.MAV_PARAM_TYPE_INT16: "<h",
+    _d.MAV_PARAM_TYPE_UINT32: "<I", _d.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+CAPABILITIES = (
+    _d.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | _d.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | _d.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | _d.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | _d.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | _d.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A periodic telemetry message and the parameter holding its default rate."""
+
+    msg_id: int
+    name: str
+    rate_param: str
+
+
+STREAMS = (
+    Stream(_d.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", "RAD_HB_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", "RAD_SYS_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", "RAD_ATT_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, "GLOBAL_POSITION_INT", "RAD_POS_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_VFR_HUD, "VFR_HUD", "RAD_VFR_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_WIND_COV, "WIND_COV", "RAD_WIND_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION", "RAD_HOME_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_HIGH_LATENCY2, "HIGH_LATENCY2", "RAD_HL2_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_SOARING_STATUS, "SOARING_STATUS", "RAD_SOAR_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_MISSION_CURRENT, "MISSION_CURRENT", "RAD_MCUR_HZ"),
+)
+
+
+class Vehicle(Protocol):
+    """The flight-software core as the radio sees it."""
+
+    def telemetry(self) -> Telemetry:
+        """The latest snapshot (called at most once per :meth:`RadioLink.poll`, only when needed)."""
+        ...
+
+    def command(self, command: int, params: tuple[float, ...], time_us: int) -> tuple[int, str]:
+        """Execute a vehicle-level command (7 params, COMMAND_LONG form).
+
+        Returns ``(MAV_RESULT, text)``: ``text`` explains a refusal and is sent as a
+        STATUSTEXT. Unknown commands: ``MAV_RESULT_UNSUPPORTED``. A command that takes
+        time answers ``MAV_RESULT_IN_PROGRESS`` and later calls
+        :meth:`RadioLink.command_finished`.
+        """
+        ...
+
+
+@dataclass(slots=True)
+class RadioStats:
+    """Counters since the radio started."""
+
+    rx_by_type: dict[str, int] = field(default_factory=dict)
+    tx_by_type: dict[str, int] = field(default_factory=dict)
+    rx_bad: int = 0  # runs of bytes that did not parse (the link's count)
+    wrong_target: int = 0  # addressed to another system/component: ignored
+    unhandled: int = 0  # messages the radio has no use for
+    handler_errors: int = 0  # a handler raised: caught, counted, reported
+    commands_by_result: dict[int, int] = field(default_factory=dict)
+    commands_duplicate: int = 0
+    param_sets_ok: int = 0
+    param_sets_refused: int = 0  # out of range or mistyped: old value echoed
+    param_unknown: int = 0  # unknown id or index in a read or set
+    ground_heartbeats: int = 0
+    link_losses: int = 0
+    statustexts: int = 0
+    mission: MissionStats = field(default_factory=MissionStats)
+
+
+@dataclass
+class _CommandRecord:
+    params: tuple[float, ...]
+    result: int
+    progress: int
+
+
+class RadioLink:
+    """The radio-port MAVLink endpoint of the flight software.
+
+    Parameters
+    ----------
+    link : protocols.link.Link
+        Opened with our ids (its ``mav`` stamps ``system_id``/``component_id``).
+    params : ParamStore
+        Every flight-software parameter (the table served by the parameter protocol);
+        must hold this module's and :mod:`flight_sw.mission`'s ``PARAMS``.
+    vehicle : Vehicle
+        The core: telemetry snapshots and command execution.
+    mission : MissionStore
+        The mission the radio uploads into and serves.
+    """
+
+    def __init__(self, link: Any, params: ParamStore, vehicle: Vehicle, mission: MissionStore, *,
+                 system_id: int = 1, component_id: int = 1) -> None:
+        self.link = link
+        self.params = params
+        self.vehicle = vehicle
+        self.mission = mission
+        self.system_id = system_id
+        self.component_id = component_id
+        self.stats = RadioStats()
+        self.missions = MissionProtocol(mission, params, self._send, self.status_text)
+        self.stats.mission = self.missions.stats
+        self._now_us = 0
+        self._boot_us: int | None = None
+        self._tel: Telemetry | None = None  # this poll's snapshot, fetched lazily
+        self._tel_failed = False
+        self._last_error_text_us: int | None = None
+        self._override_us: dict[int, int] = {}  # msg id -> interval (-1 off); absent = param default
+        self._next_due_us: dict[int, int] = {}
+        self._last_ground_hb_us: int | None = None
+        self._was_ok = False
+        self._param_queue: deque[int] = deque()
+        self._param_echo_pending = False  # inside PARAM_SET: on_change must not echo twice
+        self._statustext_id = 0
+        self._last_mission = (-1, -1)  # (store version, current seq) last announced
+        self._commands: dict[tuple[int, int, int], _CommandRecord] = {}
+        self._in_progress: dict[int, tuple[int, int]] = {}  # command -> requester
+        self._handlers: dict[str, Callable[[Any], None]] = {
+            "HEARTBEAT": self._handle_heartbeat,
+            "PING": self._handle_ping,
+            "COMMAND_LONG": self._handle_command_long,
+            "COMMAND_INT": self._handle_command_int,
+            "PARAM_REQUEST_LIST": self._handle_param_request_list,
+            "PARAM_REQUEST_READ": self._handle_param_request_read,
+            "PARAM_SET": self._handle_param_set,
+            "MISSION_COUNT": self._mission_handler(self.missions.handle_mission_count),
+            "MISSION_ITEM_INT": self._mission_handler(self.missions.handle_mission_item_int),
+            "MISSION_ITEM": self._mission_handler(self.missions.handle_mission_item),
+            "MISSION_REQUEST_LIST": self._mission_handler(self.missions.handle_mission_request_list),
+            "MISSION_REQUEST_INT": self._mission_handler(self.missions.handle_mission_request_int),
+            "MISSION_REQUEST": self._mission_handler(self.missions.handle_mission_request),
+            "MISSION_ACK": self._mission_handler(self.missions.handle_mission_ack),
+            "MISSION_CLEAR_ALL": self._mission_handler(self.missions.handle_mission_clear_all),
+            "MISSION_SET_CURRENT": self._mission_handler(self.missions.handle_mission_set_current),
+        }
+        self._builders: dict[int, Callable[[], Any]] = {
+            _d.MAVLINK_MSG_ID_HEARTBEAT: self._build_heartbeat,
+            _d.MAVLINK_MSG_ID_SYS_STATUS: self._build_sys_status,
+            _d.MAVLINK_MSG_ID_ATTITUDE: self._build_attitude,
+            _d.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._build_global_position_int,
+            _d.MAVLINK_MSG_ID_VFR_HUD: self._build_vfr_hud,
+            _d.MAVLINK_MSG_ID_WIND_COV: self._build_wind_cov,
+            _d.MAVLINK_MSG_ID_HOME_POSITION: self._build_home_position,
+            _d.MAVLINK_MSG_ID_HIGH_LATENCY2: self._build_high_latency2,
+            _d.MAVLINK_MSG_ID_SOARING_STATUS: self._build_soaring_status,
+            _d.MAVLINK_MSG_ID_MISSION_CURRENT: self._build_mission_current,
+            _d.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._build_autopilot_version,
+        }
+        self._streams = {s.msg_id: s for s in STREAMS}
+        params.on_change(self._on_param_change)
+
+    # -- public API ---------------------------------------------------------------
+
+    def poll(self, now_us: int) -> None:
+        """Handle everything received, run the timers, send what is due at ``now_us`` (sim µs)."""
+        if now_us < self._now_us:  # time went backwards (a new run): restart the schedules
+            self._next_due_us.clear()
+        self._now_us = now_us
+        if self._boot_us is None:
+            self._boot_us = now_us
+        self._tel = None
+        self._tel_failed = False
+        for msg in self.link.recv(0.0):
+            self._dispatch(msg)
+        self.stats.rx_bad = self.link.stats.rx_bad
+        self._guard(self.missions.update, now_us)
+        self._send_queued_params()
+        self._announce_mission_changes()
+        self._send_due_streams()
+        ok = self.link_ok(now_us)
+        if self._was_ok and not ok:
+            self.stats.link_losses += 1
+        self._was_ok = ok
+
+    def link_ok(self, now_us: int) -> bool:
+        """True if a ground-station HEARTBEAT arrived within ``RAD_LOSS_S`` of simulation time."""
+        last = self._last_ground_hb_us
+        return last is not None and now_us - last <= self.params["RAD_LOSS_S"] * 1e6
+
+    def notify_mission_item_reached(self, seq: int) -> None:
+        """Broadcast MISSION_ITEM_REACHED (guidance calls this when it passes an item)."""
+        self.mission.reached_seq = seq
+        self._send(_d.MAVLink_mission_item_reached_message(seq))
+
+    def status_text(self, severity: int, text: str) -> None:
+        """Send STATUSTEXT (MAV_SEVERITY); texts over 50 characters go in numbered chunks."""
+        raw = text.encode("ascii", errors="replace")
+        if len(raw) <= _STATUSTEXT_LEN:
+            self._send(_d.MAVLink_statustext_message(severity, raw, 0, 0))
+            self.stats.statustexts += 1
+            return
+        self._statustext_id = self._statustext_id % 65535 + 1
+        chunks = [raw[i:i + _STATUSTEXT_LEN] for i in range(0, len(raw), _STATUSTEXT_LEN)]
+        for n, chunk in enumerate(chunks[:256]):
+            self._send(_d.MAVLink_statustext_message(severity, chunk, self._statustext_id, n))
+        if len(chunks[-1]) == _STATUSTEXT_LEN and len(chunks) < 256:  # spec: a full last chunk needs a terminator
+            self._send(_d.MAVLink_statustext_message(severity, b"", self._statustext_id, len(chunks)))
+        self.stats.statustexts += 1
+
+    def command_finished(self, command: int, result: int, text: str = "") -> bool:
+        """Final COMMAND_ACK of a command the vehicle answered IN_PROGRESS. False if none pending."""
+        requester = self._in_progress.pop(command, None)
+        if requester is None:
+            return False
+        self._ack(command, result, requester, text=text)
+        return True
+
+    def command_progress(self, command: int, progress_pct: int) -> bool:
+        """Another IN_PROGRESS COMMAND_ACK with ``progress`` (0..100) for a pending command."""
+        requester = self._in_progress.get(command)
+        if requester is None:
+            return False
+        self._ack(command, _d.MAV_RESULT_IN_PROGRESS, requester, progress=max(0, min(100, int(progress_pct))))
+        return True
+
+    def interval_us(self, msg_id: int) -> int:
+        """Current interval of a stream in µs: -1 off, 0 not a stream of ours."""
+        stream = self._streams.get(msg_id)
+        if stream is None:
+            return 0
+        if msg_id in self._override_us:
+            return self._override_us[msg_id]
+        rate_hz = self.params[stream.rate_param]
+        return int(round(1e6 / rate_hz)) if rate_hz > 0 else -1
+
+    # -- dispatch -----------------------------------------------------------------
+
+    def _dispatch(self, msg: Any) -> None:
+        name = msg.get_type()
+        self.stats.rx_by_type[name] = self.stats.rx_by_type.get(name, 0) + 1
+        if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == self.component_id:
+            self.stats.unhandled += 1  # our own frames looped back
+            return
+        if not self._for_us(msg):
+            self.stats.wrong_target += 1
+            return
+        handler = self._handlers.get(name)
+        if handler is None:
+            self.stats.unhandled += 1
+            return
+        self._guard(handler, msg)
+
+    def _for_us(self, msg: Any) -> bool:
+        target_system = getattr(msg, "target_system", 0)
+        if msg.get_type() == "PING":
+            return target_system == 0  # a PING with a target is a reply to someone's request
+        if target_system not in (0, self.system_id):
+            return False
+        return getattr(msg, "target_component", 0) in (_MAV_COMP_ID_ALL, self.component_id)
+
+    def _guard(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception as exc:  # never let one bad message stop the flight software
+            self._report_error(f"radio: {type(exc).__name__}: {exc}")
+
+    def _report_error(self, text: str) -> None:
+        """Count an internal error; tell the ground at most once per ERROR_TEXT_INTERVAL_US of sim time."""
+        self.stats.handler_errors += 1
+        if self._last_error_text_us is not None and self._now_us - self._last_error_text_us < ERROR_TEXT_INTERVAL_US:
+            return
+        self._last_error_text_us = self._now_us
+        try:
+            self.status_text(_d.MAV_SEVERITY_ERROR, text)
+        except Exception:
+            pass
+
+    def _mission_handler(self, fn: Callable[[Any, int], None]) -> Callable[[Any], None]:
+        return lambda msg: fn(msg, self._now_us)
+
+    def _send(self, msg: Any) -> None:
+        name = msg.get_type()
+        self.stats.tx_by_type[name] = self.stats.tx_by_type.get(name, 0) + 1
+        self.link.send(msg)
+
+    # -- handlers: link -------------------------------------------------------------
+
+    def _handle_heartbeat(self, msg: Any) -> None:
+        if msg.type == _d.MAV_TYPE_GCS:
+            self.stats.ground_heartbeats += 1
+            self._last_ground_hb_us = self._now_us
+
+    def _handle_ping(self, msg: Any) -> None:
+        self._send(_d.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    # -- handlers: commands -----------------------------------------------------------
+
+    def _handle_command_long(self, msg: Any) -> None:
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(msg.command, params, (msg.get_srcSystem(), msg.get_srcComponent()), msg.confirmation)
+
+    def _handle_command_int(self, msg: Any) -> None:
+        if msg.frame in (_d.MAV_FRAME_GLOBAL, _d.MAV_FRAME_GLOBAL_INT, _d.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                         _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, _d.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                         _d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+            x, y = msg.x * 1e-7, msg.y * 1e-7
+        elif msg.frame in (_d.MAV_FRAME_LOCAL_NED, _d.MAV_FRAME_LOCAL_OFFSET_NED, _d.MAV_FRAME_LOCAL_ENU,
+                           _d.MAV_FRAME_LOCAL_FRD, _d.MAV_FRAME_LOCAL_FLU, _d.MAV_FRAME_BODY_NED,
+                           _d.MAV_FRAME_BODY_OFFSET_NED, _d.MAV_FRAME_BODY_FRD):
+            x, y = msg.x * 1e-4, msg.y * 1e-4
+        else:
+            x, y = float(msg.x), float(msg.y)
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z)
+        self._command(msg.command, params, (msg.get_srcSystem(), msg.get_srcComponent()), 0)
+
+    def _command(self, command: int, params: tuple[float, ...], requester: tuple[int, int], confirmation: int) -> None:
+        key = (requester[0], requester[1], command)
+        record = self._commands.get(key)
+        if confirmation > 0 and record is not None and _same_params(record.params, params):
+            self.stats.commands_duplicate += 1  # a retransmission: answer again, do not execute twice
+            self._ack(command, record.result, requester, progress=record.progress, count=False)
+            return
+        local = self._local_commands().get(command)
+        if local is not None:
+            result, text = local(params)
+        else:
+            try:
+                result, text = self.vehicle.command(command, params, self._now_us)
+                result = int(result)
+            except Exception as exc:
+                self.stats.handler_errors += 1  # explained in the ACK's STATUSTEXT below
+                result, text = _d.MAV_RESULT_FAILED, f"command {command} failed: {type(exc).__name__}: {exc}"
+        if result == _d.MAV_RESULT_IN_PROGRESS:
+            self._in_progress[command] = requester
+        self._commands[key] = _CommandRecord(params, result, 0)
+        if len(self._commands) > 256:
+            self._commands.pop(next(iter(self._commands)))
+        self._ack(command, result, requester, text=text)
+        if local is not None and result == _d.MAV_RESULT_ACCEPTED:
+            self._after_local_command(command, params)
+
+    def _ack(self, command: int, result: int, requester: tuple[int, int], *, text: str = "",
+             progress: int = 0, count: bool = True) -> None:
+        if count:
+            self.stats.commands_by_result[result] = self.stats.commands_by_result.get(result, 0) + 1
+        self._send(_d.MAVLink_command_ack_message(command, result, progress, 0, requester[0], requester[1]))
+        if text and result not in (_d.MAV_RESULT_ACCEPTED, _d.MAV_RESULT_IN_PROGRESS):
+            self.status_text(_d.MAV_SEVERITY_WARNING, text)
+
+    def _local_commands(self) -> dict[int, Callable[[tuple[float, ...]], tuple[int, str]]]:
+        return {
+            _d.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            _d.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            _d.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_autopilot_capabilities,
+            _d.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_do_set_mission_current,
+        }
+
+    def _cmd_set_message_interval(self, p: tuple[float, ...]) -> tuple[int, str]:
+        msg_id, interval = _as_int(p[0]), _as_int(p[1])
+        if msg_id is None or msg_id not in self._streams:
+            return _d.MAV_RESULT_DENIED, f"SET_MESSAGE_INTERVAL: message {p[0]:g} is not a stream of this vehicle"
+        if interval is None or interval < -1 or 0 < interval < MIN_INTERVAL_US:
+            return _d.MAV_RESULT_DENIED, f"SET_MESSAGE_INTERVAL: interval {p[1]:g} us (-1, 0 or >= {MIN_INTERVAL_US})"
+        if interval == 0:
+            self._override_us.pop(msg_id, None)
+        else:
+            self._override_us[msg_id] = interval
+        self._next_due_us[msg_id] = self._now_us
+        return _d.MAV_RESULT_ACCEPTED, ""
+
+    def _cmd_get_message_interval(self, p: tuple[float, ...]) -> tuple[int, str]:
+        msg_id = _as_int(p[0])
+        if msg_id is None or not 0 <= msg_id <= 0xFFFFFF:
+            return _d.MAV_RESULT_DENIED, f"GET_MESSAGE_INTERVAL: bad message id {p[0]:g}"
+        return _d.MAV_RESULT_ACCEPTED, ""
+
+    def _cmd_request_message(self, p: tuple[float, ...]) -> tuple[int, str]:
+        msg_id = _as_int(p[0])
+        if msg_id is None or msg_id not in self._builders:
+            return _d.MAV_RESULT_DENIED, f"REQUEST_MESSAGE: message {p[0]:g} not available"
+        if self._build(msg_id) is None:
+            return _d.MAV_RESULT_TEMPORARILY_REJECTED, f"REQUEST_MESSAGE: message {msg_id} has no data yet"
+        return _d.MAV_RESULT_ACCEPTED, ""
+
+    def _cmd_request_autopilot_capabilities(self, p: tuple[float, ...]) -> tuple[int, str]:
+        if _as_int(p[0]) != 1:
+            return _d.MAV_RESULT_DENIED, "REQUEST_AUTOPILOT_CAPABILITIES: param1 must be 1"
+        return _d.MAV_RESULT_ACCEPTED, ""
+
+    def _cmd_do_set_mission_current(self, p: tuple[float, ...]) -> tuple[int, str]:
+        seq = _as_int(p[0])
+        if seq is None or not self.missions.set_current(seq):
+            return _d.MAV_RESULT_DENIED, ""  # set_current already explained why
+        return _d.MAV_RESULT_ACCEPTED, ""
+
+    def _after_local_command(self, command: int, p: tuple[float, ...]) -> None:
+        """Messages a local command promises, sent after its ACK (spec order)."""
+        if command == _d.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = int(p[0])
+            self._send(_d.MAVLink_message_interval_message(msg_id, self.interval_us(msg_id)))
+        elif command == _d.MAV_CMD_REQUEST_MESSAGE:
+            msg = self._build(int(p[0]))
+            if msg is not None:
+                self._send(msg)
+        elif command == _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._send(self._build_autopilot_version())
+
+    # -- handlers: parameters -------------------------------------------------------
+
+    def _handle_param_request_list(self, msg: Any) -> None:
+        self._param_queue.clear()
+        self._param_queue.extend(range(len(self.params)))
+
+    def _handle_param_request_read(self, msg: Any) -> None:
+        if msg.param_index >= 0:
+            if msg.param_index >= len(self.params):
+                self._param_unknown(f"param index {msg.param_index} unknown ({len(self.params)} parameters)")
+                return
+            self._send_param(msg.param_index)
+            return
+        name = msg.param_id
+        if name not in self.params:
+            self._param_unknown(f"param {name!r} unknown")
+            return
+        self._send_param(self.params.index(name))
+
+    def _handle_param_set(self, msg: Any) -> None:
+        name = msg.param_id
+        if name not in self.params:
+            self._param_unknown(f"param set {name!r}: unknown parameter")
+            return
+        decl = self.params.declaration(name)
+        index = self.params.index(name)
+        try:
+            value = _decode_param(decl, msg.param_value, msg.param_type)
+            self._param_echo_pending = True
+            try:
+                self.params.set(name, value)
+            finally:
+                self._param_echo_pending = False
+        except ParamError as exc:
+            self.stats.param_sets_refused += 1
+            self.status_text(_d.MAV_SEVERITY_WARNING, f"param set refused: {exc}")
+            self._send_param(index)  # the old value: the spec's way of saying no
+            return
+        self.stats.param_sets_ok += 1
+        if index in self._param_queue:
+            self._param_queue.remove(index)
+        self._send_param(index)
+
+    def _param_unknown(self, text: str) -> None:
+        self.stats.param_unknown += 1
+        self.status_text(_d.MAV_SEVERITY_WARNING, text)
+
+    def _on_param_change(self, name: str, value: float) -> None:
+        if not self._param_echo_pending:  # changed onboard: tell the ground (spec)
+            index = self.params.index(name)
+            if index not in self._param_queue:
+                self._param_queue.append(index)
+
+    def _send_queued_params(self) -> None:
+        for _ in range(min(PARAM_VALUES_PER_POLL, len(self._param_queue))):
+            self._send_param(self._param_queue.popleft())
+
+    def _send_param(self, index: int) -> None:
+        decl = self.params.by_index(index)
+        value, ptype = _encode_param(decl, self.params[decl.name])
+        self._send(_d.MAVLink_param_value_message(decl.name.encode("ascii"), value, ptype, len(self.params), index))
+
+    # -- telemetry --------------------------------------------------------------------
+
+    def _telemetry(self) -> Telemetry | None:
+        if self._tel is None and not self._tel_failed:
+            try:
+                self._tel = self.vehicle.telemetry()
+            except Exception as exc:
+                self._tel_failed = True
+                self._report_error(f"radio: telemetry: {type(exc).__name__}: {exc}")
+        return self._tel
+
+    def _send_due_streams(self) -> None:
+        now = self._now_us
+        for msg_id in self._streams:
+            interval = self.interval_us(msg_id)
+            if interval <= 0:
+                continue
+            due = self._next_due_us.get(msg_id, now)
+            if now < due:
+                continue
+            msg = self._build(msg_id)
+            if msg is not None:
+                self._send(msg)
+            due += interval
+            self._next_due_us[msg_id] = due if due > now else now + interval  # no bursts after a jump
+
+    def _announce_mission_changes(self) -> None:
+        state = (self.mission.version, self.mission.current_seq)
+        if state != self._last_mission:
+            if self._last_mission != (-1, -1):
+                msg = self._build_mission_current()
+                if msg is not None:
+                    self._send(msg)
+            self._last_mission = state
+
+    def _build(self, msg_id: int) -> Any:
+        try:
+            return self._builders[msg_id]()
+        except Exception as exc:  # a telemetry value the message cannot carry
+            self._report_error(f"radio: message {msg_id}: {type(exc).__name__}: {exc}")
+            return None
+
+    def _time_boot_ms(self) -> int:
+        return ((self._now_us - (self._boot_us or 0)) // 1000) & 0xFFFFFFFF
+
+    def _build_heartbeat(self) -> Any:
+        tel = self._telemetry()
+        mode = tel.mode if tel is not None else Mode.SAFE
+        base = (_d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _d.MAV_MODE_FLAG_SAFETY_ARMED
+                | _d.MAV_MODE_FLAG_STABILIZE_ENABLED | _BASE_MODE_BY_MODE.get(mode, 0))
+        state = _d.MAV_STATE_CRITICAL if mode == Mode.SAFE else _d.MAV_STATE_ACTIVE
+        return _d.MAVLink_heartbeat_message(_d.MAV_TYPE_FIXED_WING, _d.MAV_AUTOPILOT_GENERIC, base, int(mode), state, 3)
+
+    def _build_sys_status(self) -> Any:
+        tel = self._telemetry()
+        est = tel.estimate if tel is not None else None
+        s = _d
+        present = (s.MAV_SYS_STATUS_SENSOR_3D_GYRO | s.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | s.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | s.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
+                   | s.MAV_SYS_STATUS_SENSOR_GPS | s.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                   | s.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | s.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                   | s.MAV_SYS_STATUS_AHRS)
+        health = present
+        if est is None or not est.aligned:
+            health &= ~s.MAV_SYS_STATUS_AHRS
+        if est is None or not est.nav_valid:
+            health &= ~(s.MAV_SYS_STATUS_SENSOR_GPS | s.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+        errors = min(self.link.stats.rx_bad, 0xFFFF)
+        # No battery model on the wire: voltage UINT16_MAX, current and remaining -1 (unknown).
+        return _d.MAVLink_sys_status_message(present, present, health, 0, 0xFFFF, -1, -1, 0, errors, 0, 0, 0, 0)
+
+    def _estimate(self) -> Any:
+        tel = self._telemetry()
+        return None if tel is None else tel.estimate
+
+    def _build_attitude(self) -> Any:
+        est = self._estimate()
+        if est is None:
+            return None
+        r, p, y = est.euler_rad
+        return _d.MAVLink_attitude_message(self._time_boot_ms(), r, p, y, *est.rates_body_rad_s)
+
+    def _build_global_position_int(self) -> Any:
+        tel = self._telemetry()
+        est = tel.estimate if tel is not None else None
+        if est is None:
+            return None
+        home_alt = tel.home_alt_m if tel.home_alt_m is not None else est.alt_m
+        vn, ve, vd = est.vel_ned_m_s
+        return _d.MAVLink_global_position_int_message(
+            self._time_boot_ms(), _deg_e7(est.lat_rad), _deg_e7(est.lon_rad), _clamp_i32(est.alt_m * 1000),
+            _clamp_i32((est.alt_m - home_alt) * 1000), _clamp_i16(vn * 100), _clamp_i16(ve * 100),
+            _clamp_i16(vd * 100), _cdeg(est.euler_rad[2]))
+
+    def _build_vfr_hud(self) -> Any:
+        est = self._estimate()
+        if est is None:
+            return None
+        vn, ve, vd = est.vel_ned_m_s
+        heading = int(round(math.degrees(est.euler_rad[2]))) % 360
+        return _d.MAVLink_vfr_hud_message(est.airspeed_m_s, math.hypot(vn, ve), heading, 0, est.alt_m, -vd)
+
+    def _build_wind_cov(self) -> Any:
+        est = self._estimate()
+        if est is None:
+            return None
+        var = est.wind_sigma_m_s**2
+        wn, we, wd = est.wind_ned_m_s
+        return _d.MAVLink_wind_cov_message(self._now_us, wn, we, wd, var, var, est.alt_m, est.wind_sigma_m_s,
+                                           est.wind_sigma_m_s)
+
+    def _build_home_position(self) -> Any:
+        tel = self._telemetry()
+        if tel is None or tel.home_lat_rad is None or tel.home_lon_rad is None or tel.home_alt_m is None:
+            return None
+        return _d.MAVLink_home_position_message(
+            _deg_e7(tel.home_lat_rad), _deg_e7(tel.home_lon_rad), _clamp_i32(tel.home_alt_m * 1000),
+            0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, self._now_us)
+
+    def _build_high_latency2(self) -> Any:
+        tel = self._telemetry()
+        if tel is None:
+            return None
+        est = tel.estimate
+        item = self.mission.current_item()
+        if est is None:
+            lat = lon = 0
+            alt = airspeed = groundspeed = windspeed = climb = 0
+            heading = wind_heading = eph = epv = 0
+        else:
+            vn, ve, vd = est.vel_ned_m_s
+            wn, we, _ = est.wind_ned_m_s
+            lat, lon = _deg_e7(est.lat_rad), _deg_e7(est.lon_rad)
+            alt = _clamp(round(est.alt_m), -32768, 32767)
+            heading = int(math.degrees(est.euler_rad[2]) % 360.0 / 2) % 180
+            airspeed = _clamp(round(est.airspeed_m_s * 5), 0, 255)
+            groundspeed = _clamp(round(math.hypot(vn, ve) * 5), 0, 255)
+            windspeed = _clamp(round(math.hypot(wn, we) * 5), 0, 255)
+            # Direction the wind blows from, as a weather report gives it.
+            wind_heading = int(math.degrees(math.atan2(-we, -wn)) % 360.0 / 2) % 180
+            eph = _clamp(round(est.position_sigma_m * 10), 0, 255)
+            epv = _clamp(round(est.position_sigma_m * 10), 0, 255)
+            climb = _clamp(round(-vd * 10), -128, 127)
+        target_alt = _clamp(round(item.alt_m), -32768, 32767) if item is not None and item.is_global else 0
+        return _d.MAVLink_high_latency2_message(
+            (self._now_us // 1000) & 0xFFFFFFFF, _d.MAV_TYPE_FIXED_WING, _d.MAV_AUTOPILOT_GENERIC, int(tel.mode),
+            lat, lon, alt, target_alt, heading, 0, 0, 0, airspeed, 0, groundspeed, windspeed, wind_heading,
+            eph, epv, 0, climb, -1, self.mission.current_seq & 0xFFFF, 0, 0, 0, 0)
+
+    def _build_soaring_status(self) -> Any:
+        tel = self._telemetry()
+        if tel is None:
+            return None
+        est = tel.estimate
+        nan = float("nan")
+        return _d.MAVLink_soaring_status_message(
+            tel.time_us, int(tel.mode),
+            est.total_energy_j if est is not None else nan, est.energy_rate_w if est is not None else nan,
+            est.wind_gradient_per_s if est is not None else nan,
+            est.wind_gradient_sigma_per_s if est is not None else nan,
+            tel.cycle_index, tel.cycle_phase, tel.planned_gain_j, tel.measured_gain_j)
+
+    def _build_mission_current(self) -> Any:
+        n = len(self.mission.items)
+        tel = self._telemetry()
+        if n == 0:
+            state = _d.MISSION_STATE_NO_MISSION
+        elif tel is not None and tel.mode == Mode.MISSION:
+            state = _d.MISSION_STATE_ACTIVE
+        elif self.mission.reached_seq == n - 1:
+            state = _d.MISSION_STATE_COMPLETE
+        elif self.mission.reached_seq >= 0:
+            state = _d.MISSION_STATE_PAUSED
+        else:
+            state = _d.MISSION_STATE_NOT_STARTED
+        in_mission = 1 if tel is not None and tel.mode == Mode.MISSION else 2
+        return _d.MAVLink_mission_current_message(self.mission.current_seq, n if n else 0xFFFF, state, in_mission)
+
+    def _build_autopilot_version(self) -> Any:
+        major, minor, patch, kind = FLIGHT_SW_VERSION
+        version = major << 24 | minor << 16 | patch << 8 | kind
+        return _d.MAVLink_autopilot_version_message(
+            CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+            self.system_id << 8 | self.component_id)
+
+
+_BASE_MODE_BY_MODE = {
+    Mode.DEPLOY: _d.MAV_MODE_FLAG_AUTO_ENABLED,
+    Mode.GLIDE: _d.MAV_MODE_FLAG_GUIDED_ENABLED,
+    Mode.LOITER: _d.MAV_MODE_FLAG_GUIDED_ENABLED,
+    Mode.MISSION: _d.MAV_MODE_FLAG_AUTO_ENABLED | _d.MAV_MODE_FLAG_GUIDED_ENABLED,
+    Mode.SOAR: _d.MAV_MODE_FLAG_AUTO_ENABLED,
+    Mode.SAFE: _d.MAV_MODE_FLAG_AUTO_ENABLED,
+}
+
+
+def _encode_param(decl: Param, value: float) -> tuple[float, int]:
+    """(param_value, MAV_PARAM_TYPE) with byte-wise encoding of integers."""
+    if decl.integer:
+        bits = struct.pack("<i", int(value))
+        return struct.unpack("<f", bits)[0], _d.MAV_PARAM_TYPE_INT32
+    return float(value), _d.MAV_PARAM_TYPE_REAL32
+
+
+def _decode_param(decl: Param, value: float, param_type: int) -> float:
+    """A PARAM_SET value in SI units; ParamError if it cannot be this parameter's."""
+    if param_type in _INT_TYPES:
+        if not decl.integer:
+            raise ParamError(f"{decl.name}: is REAL32, PARAM_SET said type {param_type}")
+        raw = struct.pack("<f", value)
+        fmt = _INT_TYPES[param_type]
+        size = struct.calcsize(fmt)
+        return float(struct.unpack(fmt, raw[:size])[0])
+    if param_type == _d.MAV_PARAM_TYPE_REAL32 or param_type == 0:
+        return decl.check(value)  # a REAL32 for an integer parameter must be integral (C-cast tools)
+    raise ParamError(f"{decl.name}: unsupported PARAM_SET type {param_type}")
+
+
+def _as_int(value: float) -> int | None:
+    if not math.isfinite(value) or value != int(value):
+        return None
+    return int(value)
+
+
+def _same_params(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    return all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))
+
+
+def _clamp(v: float, lo: int, hi: int) -> int:
+    if not math.isfinite(v):
+        return 0
+    return int(max(lo, min(hi, v)))
+
+
+def _clamp_i32(v: float) -> int:
+    return _clamp(round(v) if math.isfinite(v) else 0, -(2**31), 2**31 - 1)
+
+
+def _clamp_i16(v: float) -> int:
+    return _clamp(round(v) if math.isfinite(v) else 0, -32768, 32767)
+
+
+def _deg_e7(angle_rad: float) -> int:
+    return _clamp_i32(math.degrees(angle_rad) * 1e7) if math.isfinite(angle_rad) else 0
+
+
+def _cdeg(angle_rad: float) -> int:
+    if not math.isfinite(angle_rad):
+        return 0xFFFF  # unknown
+    return int(round(math.degrees(angle_rad) * 100)) % 36000
