@@ -44,10 +44,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.radio or args.radio_listen:
         radio = open_link(args.radio or args.radio_listen, listen=bool(args.radio_listen),
                           source_system=1, source_component=1)
+    fsw = FlightSoftware(params, radio)  # designs the controller: before the plant waits on us
     hil = open_link(args.hil, listen=False, source_system=1, source_component=1,
                     connect_timeout_s=args.connect_timeout)
     hil.spin_s = max(0.0, args.spin_us) * 1e-6
-    fsw = FlightSoftware(params, radio)
     radio_addr = None
     if radio is not None:
         radio_addr = radio.address
@@ -63,7 +63,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             msgs = hil.recv(None)
             if not msgs:
                 if not hil.connected():
-                    break  # the plant ended the run
+                    break  # the plant ended the run (TCP closed); a serial line just goes quiet
                 continue
             out = b""
             for stamp, cmd in fsw.on_hil_messages(msgs):
@@ -75,13 +75,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         hil.close()
         if radio is not None:
             radio.close()
-    est = fsw.estimate
-    print(json.dumps({
-        "event": "finished", "steps": fsw.stats.steps, "mode": fsw.modes.mode.name,
-        "mode_reason": fsw.modes.reason, "repeated_stamps": fsw.stats.repeated_stamps,
-        "nav_fixes": fsw.stats.nav_fixes, "hil_bad_frames": hil.stats.rx_bad,
-        "altitude_m": est.alt_m if est else None, "airspeed_m_s": est.airspeed_m_s if est else None,
-    }), flush=True)
+        est = fsw.estimate
+        print(json.dumps({
+            "event": "finished", "steps": fsw.stats.steps, "mode": fsw.modes.mode.name,
+            "mode_reason": fsw.modes.reason, "repeated_stamps": fsw.stats.repeated_stamps,
+            "nav_fixes": fsw.stats.nav_fixes, "hil_bad_frames": hil.stats.rx_bad,
+            "altitude_m": est.alt_m if est else None, "airspeed_m_s": est.airspeed_m_s if est else None,
+        }), flush=True)
     return 0
 
 

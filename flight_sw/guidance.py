@@ -31,7 +31,9 @@ PARAMS = (
     Param("GD_L1_DAMP", 0.75, "", 0.4, 1.0, "L1 guidance damping ratio"),
     Param("GD_BANK_MAX", math.radians(35.0), "rad", math.radians(5.0), math.radians(60.0),
           "bank limit of the guidance laws (the paper's soaring bound is 60 deg)"),
-    Param("GD_LOIT_RAD", 400.0, "m", 100.0, 5000.0, "default loiter radius"),
+    # 400 m would need a 51 deg bank at the best-glide speed in still air (past GD_BANK_MAX);
+    # 1500 m is flown at 20-35 deg of bank with the ~13 m/s wind at 1.8 km.
+    Param("GD_LOIT_RAD", 1500.0, "m", 100.0, 5000.0, "default loiter radius"),
     Param("GD_CIRC_GAIN", 2.0, "", 0.2, 10.0,
           "circle vector field gain: approach angle = atan(gain * radial error / radius)"),
 )

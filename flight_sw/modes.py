@@ -167,6 +167,13 @@ class ModeManager:
         self._airspeed_override = airspeed_m_s
         return MAV_RESULT.ACCEPTED, f"airspeed {airspeed_m_s:.1f} m/s"
 
+    def set_heading(self, course_rad: float) -> tuple[int, str]:
+        """Ground course held in GLIDE (heading hold through ``guidance.bank_for_heading``)."""
+        if not math.isfinite(course_rad):
+            return MAV_RESULT.DENIED, "course must be finite"
+        self._heading_rad = guidance.wrap_pi(course_rad)
+        return MAV_RESULT.ACCEPTED, f"course {math.degrees(self._heading_rad):.0f} deg"
+
     def set_soar_reference(self, ref: SoarReference | None) -> None:
         self.soar_reference = ref
 

@@ -29,13 +29,18 @@ def _start(args: list[str], profile: Path | None) -> subprocess.Popen:
 
 
 def lockstep_run(steps: int, scenario: str = "deploy", profile_dir: Path | None = None) -> dict:
-    """One lockstep run; returns the plant's and the flight software's final reports."""
+    """One lockstep run; returns the plant's and the flight software's final reports.
+
+    Profiled runs do not busy-poll, so that waiting for the other process shows up as
+    time in ``epoll.poll`` instead of being spread over the polling loop.
+    """
+    spin = ["--spin-us", "0"] if profile_dir else []
     plant = _start(["sitl", "run", "--scenario", scenario, "--hil", "tcp:127.0.0.1:0", "--no-zenoh",
-                    "--steps", str(steps)], profile_dir / "sitl.prof" if profile_dir else None)
+                    "--steps", str(steps), *spin], profile_dir / "sitl.prof" if profile_dir else None)
     fsw = None
     try:
         listening = json.loads(plant.stdout.readline())
-        fsw = _start(["flight_sw", "run", "--hil", listening["hil"]],
+        fsw = _start(["flight_sw", "run", "--hil", listening["hil"], *spin],
                      profile_dir / "flight_sw.prof" if profile_dir else None)
         out, err = plant.communicate(timeout=1800)
         if plant.returncode != 0:

@@ -44,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--json", action="store_true", help="print one JSON report")
     b.add_argument("--steps", type=int, default=None, help="steps per measurement")
     b.add_argument("--profile", action="store_true", help="lockstep: add a profile summary")
+    b.add_argument("--repeats", type=int, default=None, help="lockstep: runs to take the median of")
     sub.add_parser("fsw", add_help=False,
                    help="run the flight software (connects to the plant's HIL port); "
                         "'fsw design --json': control design margins; 'fsw params': parameter table")
@@ -62,6 +63,8 @@ def main(argv: list[str] | None = None) -> int:
         extra = ["--json"] if args.json else []
         if args.profile:
             extra.append("--profile")
+        if args.repeats is not None:
+            extra += ["--repeats", str(args.repeats)]
         if args.steps is not None:
             if args.steps <= 0:
                 parser.error(f"--steps must be > 0, got {args.steps}")

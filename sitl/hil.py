@@ -55,6 +55,7 @@ class HilStats:
     resends: int = 0
     client_connects: int = 0
     nav_fixes_sent: int = 0
+    first_controls_step: int = -1  # the step at which the first valid answer arrived
     truth_published: int = 0
     clock_published: int = 0
     extra: dict = field(default_factory=dict)
@@ -161,6 +162,8 @@ class HilServer:
                     stats.wrong_stamp += 1
                     continue
                 c = msg.controls
+                if stats.controls_accepted == 0:
+                    stats.first_controls_step = stats.steps
                 stats.controls_accepted += 1
                 return ControlInput(roll=c[0], pitch=c[1], yaw=c[2])
 
@@ -171,6 +174,8 @@ class HilServer:
             if msg.get_msgId() == id_controls:
                 c = msg.controls
                 latest = ControlInput(roll=c[0], pitch=c[1], yaw=c[2])
+                if self.stats.controls_accepted == 0:
+                    self.stats.first_controls_step = self.stats.steps
                 self.stats.controls_accepted += 1
             else:
                 self.stats.other_messages += 1
@@ -180,7 +185,8 @@ class HilServer:
         """Run until the duration (sim time), ``max_steps`` or the end of the flight."""
         plant = self.plant
         end_us = round((duration_s if duration_s is not None else plant.scenario.duration_s) * 1e6)
-        wall0 = time.monotonic()
+        wall0 = wall_first = time.monotonic()
+        sim_first = 0.0
         step = 0
         while plant.ended is None and plant.time_us < end_us and (max_steps is None or step < max_steps):
             out = plant.current_outputs()
@@ -202,14 +208,21 @@ class HilServer:
             plant.step()
             step += 1
             self.stats.steps = step
+            if step == 1:
+                # the speed is measured from the first answer: a client's start-up (its
+                # connection, its control design) is not simulation speed
+                wall_first, sim_first = time.monotonic(), plant.time_us * 1e-6
         self.stats.bad_frames = self.link.stats.rx_bad
         self.stats.client_connects = self.link.stats.connects
-        wall = time.monotonic() - wall0
+        now = time.monotonic()
+        wall = now - wall0
+        timed_wall = now - wall_first if step > 1 else 0.0
+        timed_sim = plant.time_us * 1e-6 - sim_first if step > 1 else 0.0
         return {
             "event": "finished",
             "sim_time_s": plant.time_us * 1e-6,
             "wall_time_s": wall,
-            "real_time_factor": plant.time_us * 1e-6 / wall if wall > 0 else math.inf,
+            "real_time_factor": timed_sim / timed_wall if timed_wall > 0 else math.inf,
             "ended": plant.ended,
             "max_load_factor": plant.max_load_factor,
             "final_altitude_m": -plant.state[2],

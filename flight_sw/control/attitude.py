@@ -21,10 +21,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from flight_sw.control.design import Schedule, design_schedule
+from flight_sw.control.design import DESIGN_PARAMS, Schedule, design_schedule
 from flight_sw.control.lateral import LateralLoop
 from flight_sw.control.longitudinal import LIFT, SPEED, LongitudinalLoop
 from flight_sw.model import AirframeModel, param_value
+from flight_sw.model import _pitch_for_path as pitch_for_path
 from flight_sw.params import Param
 from flight_sw.types import AttitudeSetpoint, Estimate, SurfaceCommand
 
@@ -35,7 +36,7 @@ RUNTIME_PARAMS: tuple[Param, ...] = (
     Param("CTL_SPD_SLEW", 1.0, "m/s^2", 0.05, 10.0, "Slew rate of the airspeed reference"),
     Param("CTL_SPD_ERR", 5.0, "m/s", 0.5, 50.0, "Airspeed error clamp seen by the pitch law"),
     Param("CTL_CL_FRAC", 0.9, "", 0.5, 1.0, "Usable fraction of CLmax and CLmin (stall margin)"),
-    Param("CTL_N_FRAC", 0.95, "", 0.5, 1.0, "Usable fraction of the load limit AF_NLIM"),
+    Param("CTL_N_FRAC", 0.9, "", 0.5, 1.0, "Usable fraction of the load limit AF_NLIM (0.1 g x 2 left for gusts at high dynamic pressure)"),
     Param("CTL_BETA_MAX", 0.3, "rad", 0.01, 1.0, "Clamp on the sideslip estimate fed back"),
     Param("CTL_I_FRAC", 0.5, "", 0.0, 1.0, "Largest share of surface travel an integrator may hold"),
     Param("CTL_MIN_SPD", 10.0, "m/s", 0.0, 50.0, "Below this airspeed the surfaces are held neutral"),
@@ -85,7 +86,8 @@ class AttitudeController:
         self.longitudinal = LongitudinalLoop(
             self.model, cl_frac=v("CTL_CL_FRAC"), n_frac=v("CTL_N_FRAC"),
             speed_slew_m_s2=v("CTL_SPD_SLEW"), speed_err_m_s=v("CTL_SPD_ERR"),
-            integrator_frac=v("CTL_I_FRAC"))
+            integrator_frac=v("CTL_I_FRAC"), speed_tau_s=v("CTL_SPD_TAU"))
+        self.path_pitch = True
         self.status = ControllerStatus()
 
     def reset(self) -> None:
@@ -122,8 +124,14 @@ class AttitudeController:
             target = sp.airspeed_m_s if sp.airspeed_m_s is not None and math.isfinite(sp.airspeed_m_s) \
                 else m.best_glide(rho).airspeed_m_s
         phi_lon = max(-self.roll_max_rad, min(self.roll_max_rad, phi))
+        # The pitch law's attitude: the pitch that the estimated air-path angle and alpha give
+        # (pitch_for_path), not the INS pitch. The INS tilt is only as good as accel bias / g
+        # (~0.6-1.2 deg, moving with every nav update), and through the pitch gain that error
+        # was the largest elevator disturbance; gamma from the nav-aided velocity is good to
+        # ~0.1 deg and alpha comes from the accelerometer's normal load.
+        theta_lon = pitch_for_path(gamma, alpha, phi_lon) if self.path_pitch else theta
         de = self.longitudinal.update(gains, mode=mode, target=target, airspeed_m_s=va, density_kg_m3=rho,
-                                      qbar_s=qbar_s, alpha=alpha, q=q, theta=theta, phi=phi_lon,
+                                      qbar_s=qbar_s, alpha=alpha, q=q, theta=theta_lon, phi=phi_lon,
                                       gamma=gamma, dt_s=dt_s)
         st = self.status
         st.mode, st.roll_ref_rad = mode, phi_ref
@@ -166,4 +174,4 @@ class AttitudeController:
         return alpha, cl
 
 
-_RT_DEFAULTS = {p.name: p.default for p in RUNTIME_PARAMS}
+_RT_DEFAULTS = {p.name: p.default for p in RUNTIME_PARAMS + DESIGN_PARAMS}

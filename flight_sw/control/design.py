@@ -63,19 +63,19 @@ DESIGN_PARAMS: tuple[Param, ...] = (
     # Bryson weights: the deviation of each state (or deflection of each surface) that costs
     # one unit. Smaller = tighter.
     Param("CTL_LQ_BETA", 0.03, "rad", 0.001, 1.0, "LQR weight: acceptable sideslip"),
-    Param("CTL_LQ_P", 0.5, "rad/s", 0.01, 10.0, "LQR weight: acceptable roll-rate error"),
+    Param("CTL_LQ_P", 1.0, "rad/s", 0.01, 10.0, "LQR weight: acceptable roll-rate error"),
     Param("CTL_LQ_R", 0.2, "rad/s", 0.01, 10.0, "LQR weight: acceptable yaw-rate error"),
     Param("CTL_LQ_PHI", 0.1, "rad", 0.005, 2.0, "LQR weight: acceptable bank error"),
     Param("CTL_LQ_IPHI", 0.1, "rad s", 0.005, 10.0, "LQR weight: acceptable integral of bank error"),
     Param("CTL_LQ_DA", 0.35, "rad", 0.01, 2.0, "LQR weight: acceptable aileron deflection"),
     Param("CTL_LQ_DR", 0.44, "rad", 0.01, 2.0, "LQR weight: acceptable rudder deflection"),
-    Param("CTL_LQ_V", 1.0, "m/s", 0.05, 50.0, "LQR weight: acceptable airspeed error"),
-    Param("CTL_LQ_IV", 2.0, "m", 0.05, 500.0, "LQR weight: acceptable integral of airspeed error"),
-    Param("CTL_LQ_ALPHA", 0.05, "rad", 0.002, 1.0, "LQR weight: acceptable alpha error (airspeed mode)"),
-    Param("CTL_LQ_Q", 0.3, "rad/s", 0.01, 10.0, "LQR weight: acceptable pitch-rate error"),
-    Param("CTL_LQ_THETA", 0.2, "rad", 0.005, 2.0, "LQR weight: acceptable pitch error (airspeed mode)"),
-    Param("CTL_LQ_A_CL", 0.04, "rad", 0.001, 1.0, "LQR weight: acceptable alpha error (CL mode)"),
-    Param("CTL_LQ_IA", 0.04, "rad s", 0.001, 10.0, "LQR weight: acceptable integral of alpha error (CL mode)"),
+    Param("CTL_LQ_V", 10.0, "m/s", 0.05, 50.0, "LQR weight: acceptable airspeed error"),
+    Param("CTL_LQ_IV", 80.0, "m", 0.05, 500.0, "LQR weight: acceptable integral of airspeed error"),
+    Param("CTL_LQ_ALPHA", 0.2, "rad", 0.002, 1.0, "LQR weight: acceptable alpha error (airspeed mode)"),
+    Param("CTL_LQ_Q", 1.0, "rad/s", 0.01, 10.0, "LQR weight: acceptable pitch-rate error"),
+    Param("CTL_LQ_THETA", 0.5, "rad", 0.005, 2.0, "LQR weight: acceptable pitch error (airspeed mode)"),
+    Param("CTL_LQ_A_CL", 0.08, "rad", 0.001, 1.0, "LQR weight: acceptable alpha error (CL mode)"),
+    Param("CTL_LQ_IA", 0.1, "rad s", 0.001, 10.0, "LQR weight: acceptable integral of alpha error (CL mode)"),
     Param("CTL_LQ_DE", 0.44, "rad", 0.01, 2.0, "LQR weight: acceptable elevator deflection"),
     # Schedule grid.
     Param("CTL_SCH_ALT_MAX", 2000.0, "m", 0.0, 7000.0, "Top of the schedule's altitude band (Glenn density)"),
@@ -84,6 +84,8 @@ DESIGN_PARAMS: tuple[Param, ...] = (
     Param("CTL_SCH_VMIN_K", 1.1, "", 1.0, 2.0, "Lowest scheduled airspeed as a multiple of the 1 g stall speed"),
     Param("CTL_SCH_VMAX", 100.0, "m/s", 20.0, 200.0, "Highest scheduled airspeed"),
     # Margin analysis.
+    Param("CTL_SPD_TAU", 0.5, "s", 0.0, 5.0,
+          "Low-pass time constant on the measured airspeed fed to the speed law (pitot noise, gusts)"),
     Param("CTL_DELAY_S", 0.004, "s", 0.0, 0.1, "Transport delay at each actuator input (margin analysis)"),
     Param("CTL_PADE_N", 2, "", 1, 6, "Order of the Pade approximant of that delay", integer=True),
 )
@@ -156,6 +158,31 @@ def _speed_design_model(lon: LinearModel, tau: float) -> tuple[np.ndarray, np.nd
     b[4, 0] = 1.0 / tau
     a[5, 0] = 1.0  # d/dt int(V - V_ref)
     return a, b
+
+
+def _speed_analysis_model(a: np.ndarray, b: np.ndarray, k: np.ndarray, tau_f: float
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The speed loop as implemented: V is fed back through the first-order filter ``tau_f``.
+
+    States ``(V, alpha, q, theta, de, int(Vf - V_ref), Vf)``; the designed gain on ``V`` is
+    applied to ``Vf`` and the integral integrates ``Vf`` (what the controller does), so the
+    margins include the filter's lag.
+    """
+    if tau_f <= 0.0:
+        return a, b, k
+    n = a.shape[0]
+    a2 = np.zeros((n + 1, n + 1))
+    a2[:n, :n] = a
+    a2[5, 0] = 0.0
+    a2[5, n] = 1.0
+    a2[n, 0] = 1.0 / tau_f
+    a2[n, n] = -1.0 / tau_f
+    b2 = np.vstack([b, np.zeros((1, b.shape[1]))])
+    k = np.atleast_2d(k)
+    k2 = np.concatenate([k, np.zeros((k.shape[0], 1))], axis=1)
+    k2[:, n] = k2[:, 0]
+    k2[:, 0] = 0.0
+    return a2, b2, k2
 
 
 def _cl_design_model(lon: LinearModel, tau: float, full: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -278,7 +305,8 @@ def design_point(model: AirframeModel, airspeed_m_s: float, density_kg_m3: float
     poles: dict[str, np.ndarray] = {}
     m_lat, poles["lateral"] = loop_margins(a_lat, b_lat, k_lat, delay, order)
     margins["aileron"], margins["rudder"] = m_lat["0"], m_lat["1"]
-    m_spd, poles["elevator_speed"] = loop_margins(a_spd, b_spd, k_spd, delay, order)
+    a_spf, b_spf, k_spf = _speed_analysis_model(a_spd, b_spd, k_spd, w("CTL_SPD_TAU"))
+    m_spd, poles["elevator_speed"] = loop_margins(a_spf, b_spf, k_spf, delay, order)
     margins["elevator_speed"] = m_spd["0"]
     a_clf, b_clf = _cl_design_model(lon, tau, full=True)
     k_clf = np.concatenate([k_cl[0], [0.0, 0.0]])

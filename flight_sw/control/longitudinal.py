@@ -20,11 +20,18 @@ elevator, the total energy bleeding at the polar's rate. Two LQR laws (see
   resulting load factor gives (``q = gamma_dot cos(phi) + psi_dot cos(theta) sin(phi)``).
 
 Protection (both modes): CL is limited to ``CTL_CL_FRAC`` of CLmax/CLmin and to
-``CTL_N_FRAC * AF_NLIM`` g at the current dynamic pressure; the elevator is kept between
-the deflections that trim those limits, so a large speed error or CL command cannot pull
-past the load limit. Anti-windup: the integral freezes while the elevator sits on a limit
-and would be driven further; on a mode change the new integral is preset so that the
-elevator command does not jump (bumpless transfer).
+``CTL_N_FRAC * AF_NLIM`` g at the current dynamic pressure. The limits are *closed-loop*:
+the elevator command is kept between the commands the CL law (its proportional part, gains
+``k_cl``) would give with the CL limit as its target, so when a large speed error asks for
+more than the limit the vehicle is flown onto the limit with the CL loop's damping. (A
+static clamp at the deflection that *trims* the limit leaves the short period open loop at
+the clamp, zeta 0.26: from the release at 100 m/s it overshot n = 2 by 30 %.)
+Anti-windup: the integral freezes while the elevator sits on a limit and would be driven
+further; on a mode change the new integral is preset so that the elevator command does
+not jump (bumpless transfer).
+
+Airspeed is fed back through a first-order low-pass ``CTL_SPD_TAU`` (pitot noise of
+~0.2 m/s per sample at 43 m/s, gusts); the margin analysis includes that lag.
 
 Angle of attack is not measured: ``alpha`` is the model's lift curve inverted at the
 measured lift coefficient ``CL = n W / (qbar S)`` (estimate's load factor and dynamic
@@ -48,13 +55,14 @@ class LongitudinalLoop:
     """State of the pitch law between steps (integrators, servo model, speed reference)."""
 
     def __init__(self, model: AirframeModel, *, cl_frac: float, n_frac: float, speed_slew_m_s2: float,
-                 speed_err_m_s: float, integrator_frac: float) -> None:
+                 speed_err_m_s: float, integrator_frac: float, speed_tau_s: float = 0.0) -> None:
         self.model = model
         self.cl_frac = cl_frac
         self.n_frac = n_frac
         self.speed_slew_m_s2 = speed_slew_m_s2
         self.speed_err_m_s = speed_err_m_s
         self.integrator_frac = integrator_frac
+        self.speed_tau_s = speed_tau_s
         self.reset()
 
     def reset(self) -> None:
@@ -64,6 +72,7 @@ class LongitudinalLoop:
         self.de = 0.0
         self.de_cmd = 0.0
         self.v_ref: float | None = None
+        self.v_filt: float | None = None
         self.cl_ref = 0.0
         self.alpha_ref = 0.0
 
@@ -80,9 +89,16 @@ class LongitudinalLoop:
         v = airspeed_m_s
         cl_lo, cl_hi = self.cl_limits(qbar_s)
         c2v = m.chord_m / (2.0 * v)
+        if self.v_filt is None or not math.isfinite(self.v_filt):
+            self.v_filt = v
+        elif self.speed_tau_s > 0.0:
+            self.v_filt += (v - self.v_filt) * (1.0 - math.exp(-dt_s / self.speed_tau_s))
+        else:
+            self.v_filt = v
+        g = m.g_m_s2
         if mode == SPEED:
             if self.mode != SPEED or self.v_ref is None:
-                self.v_ref = v
+                self.v_ref = self.v_filt
             step = self.speed_slew_m_s2 * dt_s
             v_min = 1.1 * m.stall_speed_m_s(density_kg_m3, 1.0 / max(math.cos(phi), 0.3))
             goal = max(target, v_min)
@@ -90,17 +106,13 @@ class LongitudinalLoop:
             trim = m.trim(self.v_ref, density_kg_m3, phi)
             cl_ref = min(cl_hi, max(cl_lo, trim.cl))
             alpha_ref, de_ref = m.alpha_elevator_for(cl_ref, trim.q_rad_s * c2v)
-            e_v = max(-self.speed_err_m_s, min(self.speed_err_m_s, v - self.v_ref))
+            e_v = max(-self.speed_err_m_s, min(self.speed_err_m_s, self.v_filt - self.v_ref))
             k = gains.k_spd
             z_p = (e_v, alpha - alpha_ref, q - trim.q_rad_s, theta - trim.theta_rad, self.de - de_ref)
             q_ref = trim.q_rad_s
         else:
             cl_ref = min(cl_hi, max(cl_lo, target))
-            n_ref = cl_ref * qbar_s / m.weight_n
-            g = m.g_m_s2
-            gamma_dot = g * (n_ref * math.cos(phi) - math.cos(gamma)) / v
-            psi_dot = g * n_ref * math.sin(phi) / (v * max(math.cos(gamma), 0.1))
-            q_ref = gamma_dot * math.cos(phi) + psi_dot * math.cos(theta) * math.sin(phi)
+            q_ref = self._pull_rate(cl_ref, qbar_s, v, phi, theta, gamma)
             alpha_ref, de_ref = m.alpha_elevator_for(cl_ref, q_ref * c2v)
             k = gains.k_cl
             z_p = (alpha - alpha_ref, q - q_ref, self.de - de_ref)
@@ -117,14 +129,16 @@ class LongitudinalLoop:
         self.mode = mode
         integ = self.int_v if mode == SPEED else self.int_alpha
         de_u = de_ref - prop - ki * integ
-        # Elevator range: travel, and the deflections that trim the CL limits.
-        qhat = q_ref * c2v
-        de_floor = max(-m.de_max_rad, m.alpha_elevator_for(cl_hi, qhat)[1])
-        de_ceil = min(m.de_max_rad, m.alpha_elevator_for(cl_lo, qhat)[1])
+        # Elevator range: travel, and the CL law's commands towards the CL limits.
+        de_floor = max(-m.de_max_rad, self._limit_command(gains.k_cl, cl_hi, qbar_s, v, phi, theta, gamma, alpha, q))
+        de_ceil = min(m.de_max_rad, self._limit_command(gains.k_cl, cl_lo, qbar_s, v, phi, theta, gamma, alpha, q))
         de = min(de_ceil, max(de_floor, de_u))
         err = e_v if mode == SPEED else alpha - alpha_ref
         d_int = err * dt_s
-        if -ki * d_int * (de_u - de) <= 0.0:
+        # Conditional integration: the speed integral trims steady errors; a large error
+        # (a pull-out, a commanded speed change) is the proportional path's job.
+        large = mode == SPEED and abs(e_v) > 0.5 * self.speed_err_m_s
+        if not large and -ki * d_int * (de_u - de) <= 0.0:
             integ += d_int
             if ki != 0.0:
                 lim = self.integrator_frac * m.de_max_rad / abs(ki)
@@ -137,3 +151,20 @@ class LongitudinalLoop:
         self.de_cmd = de
         self.de = m.servo_step(self.de, de, m.de_max_rad, dt_s)
         return de
+
+    def _pull_rate(self, cl: float, qbar_s: float, v: float, phi: float, theta: float, gamma: float) -> float:
+        """Body pitch rate of the manoeuvre flown at lift coefficient ``cl`` and bank ``phi``."""
+        m = self.model
+        g = m.g_m_s2
+        n = cl * qbar_s / m.weight_n
+        gamma_dot = g * (n * math.cos(phi) - math.cos(gamma)) / v
+        psi_dot = g * n * math.sin(phi) / (v * max(math.cos(gamma), 0.1))
+        return gamma_dot * math.cos(phi) + psi_dot * math.cos(theta) * math.sin(phi)
+
+    def _limit_command(self, k_cl, cl: float, qbar_s: float, v: float, phi: float, theta: float,
+                       gamma: float, alpha: float, q: float) -> float:
+        """Elevator the CL law (proportional part) commands to fly the lift coefficient ``cl``."""
+        m = self.model
+        q_c = self._pull_rate(cl, qbar_s, v, phi, theta, gamma)
+        alpha_c, de_c = m.alpha_elevator_for(cl, q_c * m.chord_m / (2.0 * v))
+        return de_c - (k_cl[0] * (alpha - alpha_c) + k_cl[1] * (q - q_c) + k_cl[2] * (self.de - de_c))

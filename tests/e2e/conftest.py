@@ -50,11 +50,12 @@ def _euler(q0, q1, q2, q3):
 class Stack:
     plant: subprocess.Popen
     fsw: subprocess.Popen
-    ground: Link
+    ground: Link | None
     session: zenoh.Session
     truth: list[TruthSample] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
     origin: tuple[float, float] | None = None
+    radio_port: int | None = None
 
     def on_truth(self, sample) -> None:
         msg = decode_truth(sample.payload.to_bytes())
@@ -68,6 +69,10 @@ class Stack:
                 msg.time_usec * 1e-6, r, p, y, msg.alt * 1e-3, msg.true_airspeed * 0.01,
                 -msg.zacc * MG / G_MARS, (lat - self.origin[0]) * radius,
                 (lon - self.origin[1]) * radius * math.cos(self.origin[0])))
+
+    def truth_track(self) -> list[TruthSample]:
+        with self.lock:
+            return list(self.truth)
 
     def truth_at(self, time_s: float) -> TruthSample:
         with self.lock:
@@ -91,7 +96,7 @@ def stack():
     started: list[Stack] = []
 
     def start(scenario: str = "deploy", duration_s: float = 120.0, fsw_params: tuple[str, ...] = (),
-              plant_args: tuple[str, ...] = ()) -> Stack:
+              plant_args: tuple[str, ...] = (), radio_listen: bool = False) -> Stack:
         endpoint = free_tcp_endpoint()
         plant = subprocess.Popen(
             [sys.executable, "-m", "sitl", "run", "--scenario", scenario, "--hil", "tcp:127.0.0.1:0",
@@ -99,15 +104,20 @@ def stack():
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         listening = json.loads(plant.stdout.readline())
         session = zenoh.open(session_config(connect=[endpoint]))
-        ground = open_link("udp:127.0.0.1:0", listen=True, source_system=255, source_component=190)
+        ground = None if radio_listen else open_link("udp:127.0.0.1:0", listen=True, source_system=255,
+                                                     source_component=190)
         st = Stack(plant, None, ground, session)  # type: ignore[arg-type]
+        started.append(st)
         session.declare_subscriber(Keys("e2e").sim_truth, st.on_truth)
-        args = [sys.executable, "-m", "flight_sw", "run", "--hil", listening["hil"],
-                "--radio", f"udp:127.0.0.1:{ground.local_port}"]
+        args = [sys.executable, "-m", "flight_sw", "run", "--hil", listening["hil"]]
+        args += ["--radio-listen", "udp:127.0.0.1:0"] if radio_listen else [
+            "--radio", f"udp:127.0.0.1:{ground.local_port}"]
         for p in fsw_params:
             args += ["--param", p]
         st.fsw = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        started.append(st)
+        ready = json.loads(st.fsw.stdout.readline())
+        if radio_listen:
+            st.radio_port = ready["radio"]["local_port"]
         return st
 
     yield start
@@ -116,5 +126,6 @@ def stack():
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.communicate()
-        st.ground.close()
+        if st.ground is not None:
+            st.ground.close()
         st.session.close()
