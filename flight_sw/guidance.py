@@ -26,7 +26,9 @@ __all__ = [
 PARAMS = (
     Param("GD_HDG_TAU", 8.0, "s", 1.0, 60.0,
           "heading-hold time constant: commanded turn rate = heading error / GD_HDG_TAU"),
-    Param("GD_L1_PERIOD", 25.0, "s", 5.0, 120.0,
+    # Mars gravity makes turns wide: at 43 m/s and 35 deg bank the radius is ~710 m, and
+    # L1 guidance only commands what the bank limit allows when L1 >~ the turn radius.
+    Param("GD_L1_PERIOD", 60.0, "s", 5.0, 200.0,
           "L1 guidance period (PX4 ECL L1 convention); L1 distance = period * damping * V / pi"),
     Param("GD_L1_DAMP", 0.75, "", 0.4, 1.0, "L1 guidance damping ratio"),
     Param("GD_BANK_MAX", math.radians(35.0), "rad", math.radians(5.0), math.radians(60.0),
@@ -114,7 +116,8 @@ def bank_for_waypoint(params: ParamStore, est: Estimate, previous_ne_m: tuple[fl
         along = (pn - an) * un + (pe - ae) * ue
         cross = -(pn - an) * ue + (pe - ae) * un
         ahead = math.sqrt(max(l1 * l1 - cross * cross, 0.0))
-        along_aim = max(along, 0.0) + ahead
+        # never aim past the target: a vehicle that overshoots turns back to it
+        along_aim = min(max(along, 0.0) + ahead, leg_len)
         aim_n, aim_e = an + un * along_aim, ae + ue * along_aim
     eta = wrap_pi(math.atan2(aim_e - pe, aim_n - pn) - _course(est))
     eta = max(-math.pi / 2, min(math.pi / 2, eta))

@@ -128,12 +128,18 @@ class ModeManager:
         if est is not None:
             self._heading_rad = guidance._course(est)
             if mode in (Mode.LOITER, Mode.SAFE) and self._circle is None:
-                self._circle = guidance.Circle(
-                    (est.pos_ned_m[0], est.pos_ned_m[1]), self.params["GD_LOIT_RAD"])
+                self._circle = self._circle_from_here(est)
             if mode is Mode.MISSION:
                 self._leg_start_ne = (est.pos_ned_m[0], est.pos_ned_m[1])
         if mode is Mode.SOAR:
             self.soar_start_us = time_us
+
+    def _circle_from_here(self, est: Estimate) -> guidance.Circle:
+        """A clockwise circle the vehicle is already on: centre one radius to its right."""
+        radius = self.params["GD_LOIT_RAD"]
+        course = guidance._course(est)
+        return guidance.Circle((est.pos_ned_m[0] - radius * math.sin(course),
+                                est.pos_ned_m[1] + radius * math.cos(course)), radius)
 
     def request(self, mode: int, time_us: int, *, circle: guidance.Circle | None = None,
                 source: str = "ground") -> tuple[int, str]:
@@ -221,13 +227,13 @@ class ModeManager:
 
     def _step_loiter(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
         if self._circle is None:
-            self._circle = guidance.Circle((est.pos_ned_m[0], est.pos_ned_m[1]), self.params["GD_LOIT_RAD"])
+            self._circle = self._circle_from_here(est)
         roll = guidance.bank_for_circle(self.params, est, self._circle)
         return AttitudeSetpoint(roll_rad=roll, airspeed_m_s=self._cruise_speed(est))
 
     def _step_safe(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
         if self._circle is None:
-            self._circle = guidance.Circle((est.pos_ned_m[0], est.pos_ned_m[1]), self.params["GD_LOIT_RAD"])
+            self._circle = self._circle_from_here(est)
         roll = guidance.bank_for_circle(self.params, est, self._circle)
         return AttitudeSetpoint(roll_rad=roll, cl=self.params["SAFE_CL"])
 

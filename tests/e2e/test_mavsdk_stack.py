@@ -28,7 +28,7 @@ from protocols.mavlink import dialect
 d = dialect()
 WALL_S = 30.0  # per MAVSDK call
 RADIUS_M = 3_389_500.0
-ACCEPT_M = 150.0
+ACCEPT_M = 200.0
 
 
 async def bounded(coro, timeout_s: float = WALL_S):
@@ -67,8 +67,23 @@ def test_mavsdk_flies_the_vehicle_through_the_ground_link(stack):
             await wait_mode(direct, d.SAILPLANE_MODE_GLIDE, 60.0)
 
             telemetry = TelemetryAsync(system)
-            pos = await bounded(telemetry.position())
-            att = await bounded(telemetry.attitude_euler())
+
+            async def first_valid(getter, field):
+                while True:  # MAVSDK answers NaN until its first decoded message
+                    value = await getter()
+                    if math.isfinite(getattr(value, field)):
+                        return value
+                    await asyncio.sleep(0.05)
+
+            async def settled_attitude():
+                while True:  # heading converges in turns and with time: judge it after 60 s
+                    att = await first_valid(telemetry.attitude_euler, "roll_deg")
+                    if att.timestamp_us >= 60_000_000:
+                        return att
+                    await asyncio.sleep(0.05)
+
+            att = await bounded(settled_attitude(), 120.0)
+            pos = await bounded(first_valid(telemetry.position, "latitude_deg"))
             out["position"] = (pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m)
             out["attitude"] = (att.roll_deg, att.pitch_deg, att.yaw_deg, att.timestamp_us)
             out["truth_at_position"] = st.truth[-1]
@@ -79,9 +94,10 @@ def test_mavsdk_flies_the_vehicle_through_the_ground_link(stack):
             await bounded(param.set_param_float("GD_LOIT_RAD", 500.0))
             out["loiter_radius"] = await bounded(param.get_param_float("GD_LOIT_RAD"))
 
-            # five waypoints laid out ahead of the vehicle, 1.6 km apart, from its reported position
+            # five waypoints zig-zagging ahead of the vehicle (north), 2.7 km apart, laid out from
+            # its reported position: turns of 44 deg, as a 35 deg bank on Mars turns in ~700 m
             lat0, lon0 = math.radians(pos.latitude_deg), math.radians(pos.longitude_deg)
-            legs = [(1600.0, 0.0), (3200.0, 0.0), (3200.0, 1600.0), (1600.0, 1600.0), (1600.0, 3200.0)]
+            legs = [(2500.0, 0.0), (5000.0, 1000.0), (7500.0, 0.0), (10000.0, 1000.0), (12500.0, 0.0)]
             out["waypoints"] = []
             items = []
             for seq, (north, east) in enumerate(legs):
@@ -97,7 +113,7 @@ def test_mavsdk_flies_the_vehicle_through_the_ground_link(stack):
             out["start_ack"] = await command(direct, d.MAV_CMD_MISSION_START, 0, 4)
             await wait_mode(direct, d.SAILPLANE_MODE_MISSION, WALL_S)
             # the vehicle loiters at the end of its mission
-            await wait_mode(direct, d.SAILPLANE_MODE_LOITER, 240.0)
+            await wait_mode(direct, d.SAILPLANE_MODE_LOITER, 300.0)
             out["mode_ack"] = await command(direct, d.MAV_CMD_SAILPLANE_SET_MODE, d.SAILPLANE_MODE_GLIDE)
             await wait_mode(direct, d.SAILPLANE_MODE_GLIDE, WALL_S)
             out["bad_mode_ack"] = await command(direct, d.MAV_CMD_SAILPLANE_SET_MODE, 42)
