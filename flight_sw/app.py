@@ -69,7 +69,8 @@ class FlightSoftware:
         self.controller = AttitudeController(self.params)
         self.mission = MissionStore(self.params)
         self.modes = ModeManager(self.params, self.mission, self._glide_speed,
-                                 on_item_reached=self._item_reached)
+                                 on_item_reached=self._item_reached,
+                                 stall_speed_m_s=lambda rho: self.model.stall_speed_m_s(rho))
         self.radio = RadioLink(radio_link, self.params, self, self.mission) if radio_link else None
         self.params.on_change(self._param_changed)
         self.stats = HilStats()

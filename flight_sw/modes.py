@@ -36,6 +36,8 @@ PARAMS = (
     Param("MODE_LOSS_S", 300.0, "s", 0.0, 1e6, "link-loss time before SAFE (0 = never)"),
     Param("SAFE_CL", 1.0, "", 0.3, 1.15, "lift coefficient flown in SAFE (minimum sink within stall margin)"),
     Param("GLIDE_VA_OFS", 0.0, "m/s", -10.0, 30.0, "airspeed added to the best-L/D speed in GLIDE/LOITER/MISSION"),
+    Param("SOAR_VA_MIN_K", 1.05, "", 1.0, 2.0,
+          "SOAR is left for GLIDE below this multiple of the 1 g stall speed (energy floor)"),
 )
 
 
@@ -94,10 +96,13 @@ class ModeManager:
 
     def __init__(self, params: ParamStore, mission: MissionStore,
                  glide_speed_m_s: Callable[[float], float],
-                 on_item_reached: Callable[[int], None] = lambda seq: None) -> None:
+                 on_item_reached: Callable[[int], None] = lambda seq: None,
+                 stall_speed_m_s: Callable[[float], float] | None = None) -> None:
         self.params = params
         self.mission = mission
         self.glide_speed_m_s = glide_speed_m_s
+        # 1 g stall speed at a density; without a model, best-L/D speed / 1.18 (CL* / CLmax)
+        self.stall_speed_m_s = stall_speed_m_s or (lambda rho: glide_speed_m_s(rho) / 1.18)
         self.on_item_reached = on_item_reached
         self.mode = Mode.DEPLOY
         self.boot_us: int | None = None
@@ -281,6 +286,10 @@ class ModeManager:
         ref = self.soar_reference
         if ref is None:
             self._enter(Mode.GLIDE, time_us, "soaring reference withdrawn")
+            return self._step_glide(est, time_us)
+        floor = self.params["SOAR_VA_MIN_K"] * self.stall_speed_m_s(est.density_kg_m3)
+        if est.airspeed_m_s < floor:
+            self._enter(Mode.GLIDE, time_us, f"airspeed {est.airspeed_m_s:.1f} m/s below the SOAR floor {floor:.1f}")
             return self._step_glide(est, time_us)
         cl, roll, self.cycle_index, self.cycle_phase = ref.sample((time_us - self.soar_start_us) * 1e-6)
         return AttitudeSetpoint(roll_rad=roll, cl=cl)
