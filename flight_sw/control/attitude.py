@@ -90,6 +90,9 @@ class AttitudeController:
         self.path_pitch = True
         self.status = ControllerStatus()
 
+    _gains_key: tuple[int, int] | None = None
+    _gains = None
+
     def reset(self) -> None:
         """Forget integrators and the servo model (e.g. on entering a controlled mode)."""
         self.lateral.reset()
@@ -112,7 +115,12 @@ class AttitudeController:
         qbar_s = qbar * m.wing_area_m2
         beta, gamma = self._air_angles(est)
         alpha, cl = self._alpha_from_load(est.load_factor, qbar_s, q * m.chord_m / (2 * va))
-        gains = self.schedule.gains(va, rho)
+        # the schedule is smooth (8 airspeeds over 36-100 m/s): reuse its interpolation
+        # within 0.5 m/s and ~0.5 % of density instead of redoing it every step
+        key = (round(va * 2.0), round(rho * 1.5e4))
+        if key != self._gains_key:
+            self._gains_key, self._gains = key, self.schedule.gains(va, rho)
+        gains = self._gains
 
         phi_ref = max(-self.roll_max_rad, min(self.roll_max_rad, sp.roll_rad if math.isfinite(sp.roll_rad) else 0.0))
         da, dr = self.lateral.update(gains.k_lat, phi_ref, va, rho, beta, p, r, phi, theta, cl, dt_s)

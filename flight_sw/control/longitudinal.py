@@ -63,6 +63,8 @@ class LongitudinalLoop:
         self.speed_err_m_s = speed_err_m_s
         self.integrator_frac = integrator_frac
         self.speed_tau_s = speed_tau_s
+        self._trim_key: tuple[int, int, int] | None = None
+        self._trim_value = None
         self.reset()
 
     def reset(self) -> None:
@@ -80,6 +82,16 @@ class LongitudinalLoop:
         m = self.model
         n_cl = self.n_frac * m.load_limit * m.weight_n / max(qbar_s, 1e-6)
         return max(self.cl_frac * m.cl_min, -n_cl), min(self.cl_frac * m.cl_max, n_cl)
+
+    def _trim(self, airspeed_m_s: float, density_kg_m3: float, bank_rad: float):
+        """The model's trim, reused while the condition is within 0.05 m/s, ~0.05 % of
+        density and 0.5 deg of bank: the trim solve is the costliest part of a step and
+        the reference condition changes slowly at 250 Hz."""
+        key = (round(airspeed_m_s * 20.0), round(density_kg_m3 * 1.5e5), round(bank_rad * 115.0))
+        if key != self._trim_key:
+            self._trim_key = key
+            self._trim_value = self.model.trim(airspeed_m_s, density_kg_m3, bank_rad)
+        return self._trim_value
 
     def update(self, gains, *, mode: str, target: float, airspeed_m_s: float, density_kg_m3: float,
                qbar_s: float, alpha: float, q: float, theta: float, phi: float, gamma: float,
@@ -103,7 +115,7 @@ class LongitudinalLoop:
             v_min = 1.1 * m.stall_speed_m_s(density_kg_m3, 1.0 / max(math.cos(phi), 0.3))
             goal = max(target, v_min)
             self.v_ref += max(-step, min(step, goal - self.v_ref))
-            trim = m.trim(self.v_ref, density_kg_m3, phi)
+            trim = self._trim(self.v_ref, density_kg_m3, phi)
             cl_ref = min(cl_hi, max(cl_lo, trim.cl))
             alpha_ref, de_ref = m.alpha_elevator_for(cl_ref, trim.q_rad_s * c2v)
             e_v = max(-self.speed_err_m_s, min(self.speed_err_m_s, self.v_filt - self.v_ref))

@@ -14,9 +14,9 @@ Measured (seeded scenarios, so deterministic), asserted bounds in brackets:
   1.58 m/s [0.5-3]; alpha 11.7 deg, below that airframe's own 13.0 deg stall [asserted:
   1 deg below]: the 20 % heavier, 20 % weaker-lifting wing flown at the nominal best-L/D
   speed sits at CL ~1.0 (a belief problem, not a loop problem).
-- LOITER requested at 100 s (circle of GD_LOIT_RAD = 1500 m about the vehicle): after the
-  join (~250 s: it starts at the centre) the radius stays within 1460-1508 m over 260-420 s
-  [+-60 m]; bank 7-36 deg (GD_BANK_MAX 35 deg downwind in the 13 m/s wind).
+- LOITER requested at 100 s (a clockwise circle of GD_LOIT_RAD = 1500 m tangent to the
+  vehicle's course): the distance from the centre stays within -5..+12 m of the radius over
+  160-420 s [+-30 m]; bank 9-33 deg, steepest downwind in the 13 m/s wind.
 """
 
 import math
