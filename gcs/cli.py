@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("fsw", add_help=False,
                    help="run the flight software (connects to the plant's HIL port); "
                         "'fsw design --json': control design margins; 'fsw params': parameter table")
-    sub.add_parser("demo", add_help=False, help="the demo flight with a summary")
+    sub.add_parser("demo", add_help=False,
+                   help="plant + flight software fly the deployment, with a flight table (--open-loop: plant alone)")
     if argv and argv[0] == "sitl":
         return _exec(["-m", "sitl", "run", *argv[1:]])
     if argv and argv[0] == "fsw":
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             rest = ["run", *rest]
         return _exec(["-m", "flight_sw", *rest])
     if argv and argv[0] == "demo":
-        return _exec(["-m", "sitl", "demo", *argv[1:]])
+        return _exec(["-m", "gcs.demo", *argv[1:]])
     args = parser.parse_args(argv)
     if args.cmd == "bench":
         extra = ["--json"] if args.json else []

@@ -4,8 +4,11 @@
 
   Extends common.xml with the dynamic-soaring summary telemetry and commands.
   Ids were chosen in ranges no dialect shipped with pymavlink 2.4.50 uses:
-  message 42500 (free between ardupilotmega's 42000-42001 and 50001+), commands
-  31100-31101 (above MAV_CMD_USER_5 = 31014, below MAV_CMD_CAN_FORWARD = 32000).
+  messages 42500-42502 (free between ardupilotmega's 42000-42001 and 50001+; the
+  MAV_CMD values 42501-42505 of ardupilotmega are commands, another id space),
+  commands 31100-31101 (above MAV_CMD_USER_5 = 31014, below MAV_CMD_CAN_FORWARD = 32000).
+  The deep-space command path: SAILPLANE_COMMAND (42501) up, SAILPLANE_COMMAND_STATUS
+  (42502) down; sim time throughout; not signed (see flight_sw/command_queue.py).
   The Python bindings are generated from this file by protocols.mavlink.
 -->
 <mavlink>
@@ -31,6 +34,63 @@
       </entry>
       <entry value="5" name="SAILPLANE_MODE_SAFE">
         <description>Failsafe: conservative glide, stall and load margins maximal, commands other than mode changes refused.</description>
+      </entry>
+    </enum>
+    <enum name="SAILPLANE_TIME_REFERENCE">
+      <description>Time base of SAILPLANE_COMMAND.execute_at_usec. All times are simulation time (the plant's time base, us), never a wall clock.</description>
+      <entry value="0" name="SAILPLANE_TIME_REFERENCE_ABSOLUTE_SIM_TIME">
+        <description>execute_at_usec is an absolute simulation time; 0 means on receipt.</description>
+      </entry>
+      <entry value="1" name="SAILPLANE_TIME_REFERENCE_RELATIVE_TO_RECEIPT">
+        <description>execute_at_usec is a delay after the vehicle received the command; 0 means on receipt.</description>
+      </entry>
+    </enum>
+    <enum name="SAILPLANE_COMMAND_STATE">
+      <description>Onboard state of a deep-space command (SAILPLANE_COMMAND), reported in SAILPLANE_COMMAND_STATUS.</description>
+      <entry value="0" name="SAILPLANE_COMMAND_STATE_UNKNOWN">
+        <description>Never sent: the vehicle has no record of this seq.</description>
+      </entry>
+      <entry value="1" name="SAILPLANE_COMMAND_STATE_RECEIVED">
+        <description>Accepted onboard and queued until execute_at_usec (time-tagged) or the next cycle (on receipt).</description>
+      </entry>
+      <entry value="2" name="SAILPLANE_COMMAND_STATE_EXECUTED">
+        <description>Executed once; result is the vehicle's MAV_RESULT (ACCEPTED, or IN_PROGRESS until a later status gives the final result).</description>
+      </entry>
+      <entry value="3" name="SAILPLANE_COMMAND_STATE_REFUSED">
+        <description>Not executed, or executed and refused by the vehicle: result (MAV_RESULT) and reason (SAILPLANE_COMMAND_REASON) say why.</description>
+      </entry>
+      <entry value="4" name="SAILPLANE_COMMAND_STATE_EXPIRED">
+        <description>Not executed: its execution time was further in the past than the tolerance (CMDQ_LATE_S) when it was received or came due.</description>
+      </entry>
+      <entry value="5" name="SAILPLANE_COMMAND_STATE_REJECTED_STALE">
+        <description>Not executed: seq is older than the onboard history window, so the vehicle cannot tell whether it ran already (at-most-once wins).</description>
+      </entry>
+    </enum>
+    <enum name="SAILPLANE_COMMAND_REASON">
+      <description>Why a deep-space command ended in a state other than EXECUTED with MAV_RESULT_ACCEPTED.</description>
+      <entry value="0" name="SAILPLANE_COMMAND_REASON_NONE">
+        <description>No problem.</description>
+      </entry>
+      <entry value="1" name="SAILPLANE_COMMAND_REASON_VEHICLE">
+        <description>The vehicle answered the command with this result (as it would a COMMAND_LONG), e.g. MAV_RESULT_UNSUPPORTED for an unknown command.</description>
+      </entry>
+      <entry value="2" name="SAILPLANE_COMMAND_REASON_QUEUE_FULL">
+        <description>CMDQ_SIZE time-tagged commands were already waiting.</description>
+      </entry>
+      <entry value="3" name="SAILPLANE_COMMAND_REASON_LATE">
+        <description>Execution time more than CMDQ_LATE_S in the past.</description>
+      </entry>
+      <entry value="4" name="SAILPLANE_COMMAND_REASON_TOO_FAR_AHEAD">
+        <description>Execution time more than CMDQ_HORIZON_S in the future.</description>
+      </entry>
+      <entry value="5" name="SAILPLANE_COMMAND_REASON_BAD_TIME_REFERENCE">
+        <description>time_reference is not a SAILPLANE_TIME_REFERENCE.</description>
+      </entry>
+      <entry value="6" name="SAILPLANE_COMMAND_REASON_STALE_SEQ">
+        <description>seq older than the onboard history window.</description>
+      </entry>
+      <entry value="7" name="SAILPLANE_COMMAND_REASON_INTERNAL_ERROR">
+        <description>Executing the command raised inside the flight software (result MAV_RESULT_FAILED).</description>
       </entry>
     </enum>
     <enum name="MAV_CMD">
@@ -69,6 +129,34 @@
       <field type="float" name="cycle_phase">Phase within the current cycle, 0..1.</field>
       <field type="float" name="planned_gain" units="J">Energy gain per cycle predicted by the planner.</field>
       <field type="float" name="measured_gain" units="J">Energy gained over the last completed cycle.</field>
+    </message>
+    <message id="42501" name="SAILPLANE_COMMAND">
+      <description>Deep-space command (ground to vehicle): a MAV_CMD with its seven COMMAND_LONG parameters, a station sequence number and an optional time tag. Executed at most once per seq, however often the uplink repeats it; acknowledged only in telemetry (SAILPLANE_COMMAND_STATUS, HIGH_LATENCY2), never by COMMAND_ACK, so that nothing waits for a reply across the light time.</description>
+      <field type="uint8_t" name="target_system">System ID.</field>
+      <field type="uint8_t" name="target_component">Component ID (0: any).</field>
+      <field type="uint32_t" name="seq">The station's command sequence number: unique per command, increasing; the uplink may repeat a command with the same seq.</field>
+      <field type="uint64_t" name="execute_at_usec" units="us">When to execute, in simulation time, interpreted by time_reference; 0: on receipt.</field>
+      <field type="uint8_t" name="time_reference" enum="SAILPLANE_TIME_REFERENCE">Time base of execute_at_usec.</field>
+      <field type="uint16_t" name="command" enum="MAV_CMD">Command to execute, as in COMMAND_LONG.</field>
+      <field type="float" name="param1">Parameter 1, as in COMMAND_LONG.</field>
+      <field type="float" name="param2">Parameter 2, as in COMMAND_LONG.</field>
+      <field type="float" name="param3">Parameter 3, as in COMMAND_LONG.</field>
+      <field type="float" name="param4">Parameter 4, as in COMMAND_LONG.</field>
+      <field type="float" name="param5">Parameter 5, as in COMMAND_LONG.</field>
+      <field type="float" name="param6">Parameter 6, as in COMMAND_LONG.</field>
+      <field type="float" name="param7">Parameter 7, as in COMMAND_LONG.</field>
+    </message>
+    <message id="42502" name="SAILPLANE_COMMAND_STATUS">
+      <description>Onboard state of one deep-space command (vehicle to ground). Sent on every state change and when a command is received again, then repeated (the most recent CMDQ_STAT_N statuses in turn at CMDQ_STAT_HZ of simulation time) so that a status lost on the link arrives later.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time at which this state was entered.</field>
+      <field type="uint32_t" name="seq">Sequence number of the command (SAILPLANE_COMMAND.seq).</field>
+      <field type="uint16_t" name="command" enum="MAV_CMD">The command of that seq.</field>
+      <field type="uint8_t" name="state" enum="SAILPLANE_COMMAND_STATE">State of the command.</field>
+      <field type="uint8_t" name="result" enum="MAV_RESULT">Result of execution (EXECUTED, REFUSED by the vehicle), or why it was not queued: MAV_RESULT_TEMPORARILY_REJECTED (queue full), MAV_RESULT_DENIED (late, too far ahead, bad time reference, stale); MAV_RESULT_ACCEPTED while RECEIVED.</field>
+      <field type="uint8_t" name="reason" enum="SAILPLANE_COMMAND_REASON">Why it is not EXECUTED/ACCEPTED.</field>
+      <field type="uint64_t" name="execute_at_usec" units="us">Absolute simulation time the command is or was scheduled for (receipt time for untagged commands).</field>
+      <field type="uint32_t" name="last_executed_seq" invalid="UINT32_MAX">seq of the command most recently executed onboard (any command), UINT32_MAX if none yet.</field>
+      <field type="uint16_t" name="pending">Number of time-tagged commands waiting onboard.</field>
     </message>
   </messages>
 </mavlink>

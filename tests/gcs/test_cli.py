@@ -58,7 +58,17 @@ def test_bench_rejects_a_bad_argument():
     assert run.returncode == 2 and "--steps must be > 0" in run.stderr
 
 
-def test_demo_flies_and_prints_a_summary():
-    run = subprocess.run([SAILPLANE, "demo", "--duration", "60"], capture_output=True, text=True, timeout=300)
+def test_demo_flies_the_deployment_closed_loop_and_prints_a_summary():
+    run = subprocess.run([SAILPLANE, "demo", "--duration", "30"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "event: released: DEPLOY" in run.stdout
+    assert "still flying" in run.stdout and "max load factor" in run.stdout
+    n_max = float(run.stdout.split("max load factor ")[1].split()[0])
+    assert 1.0 < n_max <= 2.0
+
+
+def test_open_loop_demo_flies_the_plant_alone():
+    run = subprocess.run([SAILPLANE, "demo", "--open-loop", "--duration", "60"], capture_output=True, text=True,
+                         timeout=300)
     assert run.returncode == 0, run.stderr
     assert "max load factor" in run.stdout and "still flying" in run.stdout
