@@ -113,9 +113,9 @@ class ParamStore:
 
 def all_params() -> list[Param]:
     """Every declared parameter of the flight software, in protocol index order."""
-    from flight_sw import control, estimator, guidance, mission, model, modes, radio
+    from flight_sw import command_queue, control, estimator, guidance, mission, model, modes, radio
 
     out: list[Param] = []
-    for module in (model, estimator, control, guidance, modes, mission, radio):
+    for module in (model, estimator, control, guidance, modes, mission, radio, command_queue):
         out.extend(getattr(module, "PARAMS", ()))
     return out

@@ -84,6 +84,15 @@ def test_mavsdk_flies_the_vehicle_through_the_ground_link(stack):
 
             att = await bounded(settled_attitude(), 120.0)
             pos = await bounded(first_valid(telemetry.position, "latitude_deg"))
+
+            async def stamped_position():
+                # the same GLOBAL_POSITION_INT MAVSDK decodes, with its time_boot_ms (sim time)
+                async for msg in direct.subscribe_message("GLOBAL_POSITION_INT"):
+                    fields = json.loads(msg.fields_json)
+                    if fields["time_boot_ms"] >= 60_000:
+                        return fields
+
+            out["stamped_position"] = await bounded(stamped_position())
             out["position"] = (pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m)
             out["attitude"] = (att.roll_deg, att.pitch_deg, att.yaw_deg, att.timestamp_us)
             out["truth_at_position"] = st.truth[-1]
@@ -130,6 +139,14 @@ def test_mavsdk_flies_the_vehicle_through_the_ground_link(stack):
     # truth moved on while MAVSDK answered (the stack runs faster than real time): 300 m
     assert math.hypot(north - truth.north_m, east - truth.east_m) < 300.0
     assert abs(alt - truth.altitude_m) < 40.0
+    # time-matched: within the estimator's position bound (README: ~10 m) plus truth sampling
+    gp = out["stamped_position"]
+    t = st.truth_at(gp["time_boot_ms"] * 1e-3)
+    assert abs(t.time_s - gp["time_boot_ms"] * 1e-3) < 0.05
+    north = (math.radians(gp["lat"] * 1e-7) - st.origin[0]) * RADIUS_M
+    east = (math.radians(gp["lon"] * 1e-7) - st.origin[1]) * RADIUS_M * math.cos(st.origin[0])
+    assert math.hypot(north - t.north_m, east - t.east_m) < 15.0
+    assert abs(gp["alt"] * 1e-3 - t.altitude_m) < 10.0
     roll, pitch, yaw, stamp_us = out["attitude"]
     t = st.truth_at(stamp_us * 1e-6)
     assert abs(t.time_s - stamp_us * 1e-6) < 0.05

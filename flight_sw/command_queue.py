@@ -1,0 +1,338 @@
+"""Deep-space commanding, onboard side: sequence-numbered, time-tagged, executed at most once.
+
+At Mars light time (minutes) nothing may wait for a reply. The station sends each command
+as a ``SAILPLANE_COMMAND`` (dialect message 42501) carrying its own sequence number
+``seq``, an optional time tag and a MAV_CMD with its seven COMMAND_LONG parameters; it
+repeats the frame as often as it likes over the lossy link. The vehicle executes each seq
+at most once, at the tagged simulation time, and tells the ground what happened only in
+telemetry (``SAILPLANE_COMMAND_STATUS`` 42502, sent and repeated by
+:class:`flight_sw.radio.RadioLink`).
+
+This module is pure logic on simulation time (integer µs); it reads no clock and does no
+I/O. :class:`flight_sw.radio.RadioLink` feeds it received commands and polls it each cycle.
+
+Public surface
+--------------
+``PARAMS``
+    ``CMDQ_SIZE`` (time-tagged commands waiting), ``CMDQ_LATE_S`` (lateness tolerance),
+    ``CMDQ_HORIZON_S`` (furthest time tag), ``CMDQ_HIST`` (seqs remembered),
+    ``CMDQ_STAT_HZ`` / ``CMDQ_STAT_N`` (status repetition, used by the radio).
+:class:`CommandQueue`
+    ``receive(...)`` and ``poll(now_us)`` return the :class:`CommandStatus` changes to
+    downlink; ``status(seq)``, ``recent(n)``, ``pending``, ``last_executed_seq``,
+    ``finish(command, result, now_us)`` for a command that answered IN_PROGRESS,
+    ``stats`` (:class:`QueueStats`).
+:class:`State`, :class:`Reason`, :class:`TimeReference`
+    Mirrors of the dialect enums ``SAILPLANE_COMMAND_STATE``, ``SAILPLANE_COMMAND_REASON``,
+    ``SAILPLANE_TIME_REFERENCE``.
+
+Semantics
+---------
+- A seq seen before is never executed again; its current status is reported again (a
+  repeated status is harmless, a repeated execution is not). A repeat whose content
+  differs from the first is also counted in ``stats.seq_conflicts``.
+- Execution time: ``time_reference`` ABSOLUTE_SIM_TIME: ``execute_at_usec`` is sim time;
+  RELATIVE_TO_RECEIPT: receipt time + ``execute_at_usec``; 0 means on receipt either way.
+- At receipt: a time more than ``CMDQ_LATE_S`` in the past → EXPIRED (reason LATE); more
+  than ``CMDQ_HORIZON_S`` ahead → REFUSED (TOO_FAR_AHEAD); an unknown time reference →
+  REFUSED (BAD_TIME_REFERENCE); a future command when ``CMDQ_SIZE`` are already waiting →
+  REFUSED (QUEUE_FULL, result TEMPORARILY_REJECTED: the station may send it again later
+  under a new seq). Otherwise RECEIVED.
+- ``poll(now_us)`` executes every RECEIVED command whose time has come, in order of
+  (execution time, seq), through the executor given to the constructor — the radio passes
+  the very path COMMAND_LONG uses, so a command behaves the same either way. One that
+  came due more than ``CMDQ_LATE_S`` ago (the poll was late) is EXPIRED instead. The
+  executor's MAV_RESULT decides: ACCEPTED / IN_PROGRESS → EXECUTED, anything else (e.g.
+  UNSUPPORTED for an unknown command) → REFUSED with reason VEHICLE. An executor that
+  raises → REFUSED, FAILED, INTERNAL_ERROR; nothing raises out of this module.
+- History is bounded (``CMDQ_HIST`` seqs, oldest finished evicted first). To keep
+  at-most-once after eviction, a seq not above the highest evicted seq is REJECTED_STALE
+  (the station's seqs must increase; it must persist its counter across restarts).
+- Simulation time going backwards (a new run) is not special-cased: schedules stay as
+  they are, i.e. ``RadioLink`` users start a new queue with a new run.
+
+Not done: MAVLink 2 signing of SAILPLANE_COMMAND. Frames are accepted unsigned; the
+design's "signed bundles" remain open (no key handling exists).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any
+
+from flight_sw.params import Param
+from protocols.mavlink import dialect
+
+__all__ = ["PARAMS", "CommandQueue", "CommandStatus", "QueueStats", "Reason", "State", "TimeReference"]
+
+PARAMS = (
+    Param("CMDQ_SIZE", 32, "", 1, 1024,
+          "Most time-tagged deep-space commands waiting onboard; more are REFUSED (QUEUE_FULL).", integer=True),
+    Param("CMDQ_LATE_S", 2.0, "s", 0.0, 3600.0,
+          "A deep-space command whose execution time is further in the past than this is EXPIRED; "
+          "within it, it executes at once."),
+    Param("CMDQ_HORIZON_S", 2.592e6, "s", 1.0, 3.0e7,
+          "Furthest time tag accepted ahead of now (default 30 days); later ones are REFUSED."),
+    Param("CMDQ_HIST", 256, "", 8, 4096,
+          "Deep-space command seqs remembered (dedupe window and status history).", integer=True),
+    Param("CMDQ_STAT_HZ", 0.5, "Hz", 0.0, 50.0,
+          "Rate at which recent SAILPLANE_COMMAND_STATUS are repeated, one per tick (0: only on change)."),
+    Param("CMDQ_STAT_N", 8, "", 0, 64,
+          "How many of the most recent command statuses are repeated in turn.", integer=True),
+)
+
+_d = dialect()
+NO_SEQ = 0xFFFFFFFF  # last_executed_seq before anything executed (the XML's invalid value)
+
+
+class TimeReference(IntEnum):
+    ABSOLUTE_SIM_TIME = _d.SAILPLANE_TIME_REFERENCE_ABSOLUTE_SIM_TIME
+    RELATIVE_TO_RECEIPT = _d.SAILPLANE_TIME_REFERENCE_RELATIVE_TO_RECEIPT
+
+
+class State(IntEnum):
+    UNKNOWN = _d.SAILPLANE_COMMAND_STATE_UNKNOWN
+    RECEIVED = _d.SAILPLANE_COMMAND_STATE_RECEIVED
+    EXECUTED = _d.SAILPLANE_COMMAND_STATE_EXECUTED
+    REFUSED = _d.SAILPLANE_COMMAND_STATE_REFUSED
+    EXPIRED = _d.SAILPLANE_COMMAND_STATE_EXPIRED
+    REJECTED_STALE = _d.SAILPLANE_COMMAND_STATE_REJECTED_STALE
+
+
+class Reason(IntEnum):
+    NONE = _d.SAILPLANE_COMMAND_REASON_NONE
+    VEHICLE = _d.SAILPLANE_COMMAND_REASON_VEHICLE
+    QUEUE_FULL = _d.SAILPLANE_COMMAND_REASON_QUEUE_FULL
+    LATE = _d.SAILPLANE_COMMAND_REASON_LATE
+    TOO_FAR_AHEAD = _d.SAILPLANE_COMMAND_REASON_TOO_FAR_AHEAD
+    BAD_TIME_REFERENCE = _d.SAILPLANE_COMMAND_REASON_BAD_TIME_REFERENCE
+    STALE_SEQ = _d.SAILPLANE_COMMAND_REASON_STALE_SEQ
+    INTERNAL_ERROR = _d.SAILPLANE_COMMAND_REASON_INTERNAL_ERROR
+
+
+_ACCEPTED = _d.MAV_RESULT_ACCEPTED
+_IN_PROGRESS = _d.MAV_RESULT_IN_PROGRESS
+_DENIED = _d.MAV_RESULT_DENIED
+_TEMP_REJECTED = _d.MAV_RESULT_TEMPORARILY_REJECTED
+_FAILED = _d.MAV_RESULT_FAILED
+
+#: (command, params7, now_us) -> (MAV_RESULT, text); the COMMAND_LONG execution path.
+Executor = Callable[[int, tuple[float, ...], int], tuple[int, str]]
+
+
+@dataclass(slots=True)
+class CommandStatus:
+    """What the vehicle knows about one seq (mutable: the record is updated in place)."""
+
+    seq: int
+    command: int
+    params: tuple[float, ...]
+    received_us: int
+    execute_at_us: int
+    state: State = State.RECEIVED
+    result: int = _ACCEPTED
+    reason: Reason = Reason.NONE
+    text: str = ""
+    changed_us: int = 0  # sim time the current state was entered
+
+    @property
+    def finished(self) -> bool:
+        return self.state != State.RECEIVED and self.result != _IN_PROGRESS
+
+
+@dataclass(slots=True)
+class QueueStats:
+    """Counters since start."""
+
+    received: int = 0  # SAILPLANE_COMMAND frames handed in, repeats included
+    accepted: int = 0  # new seqs that became RECEIVED
+    duplicates: int = 0  # repeats of a known seq (not executed again)
+    seq_conflicts: int = 0  # repeats with other content than the first
+    stale: int = 0  # seq below the history window: REJECTED_STALE
+    executed: int = 0  # EXECUTED (ACCEPTED or IN_PROGRESS)
+    expired: int = 0
+    refused_by_reason: dict[str, int] = field(default_factory=dict)
+    results: dict[int, int] = field(default_factory=dict)  # MAV_RESULT of executions
+    evicted: int = 0  # finished records dropped from the bounded history
+
+
+class CommandQueue:
+    """Deep-space command scheduler; see the module docstring for the rules.
+
+    Parameters
+    ----------
+    params : Mapping[str, float]
+        Holds ``CMDQ_*`` (a :class:`flight_sw.params.ParamStore`); a missing one takes its
+        declared default, so a store without this module's ``PARAMS`` still works.
+    execute : Executor
+        Runs a command the way COMMAND_LONG does; returns ``(MAV_RESULT, text)``.
+    """
+
+    def __init__(self, params: Mapping[str, float] | Any, execute: Executor) -> None:
+        self.params = params
+        self.execute = execute
+        self.stats = QueueStats()
+        self.last_executed_seq = NO_SEQ
+        self._records: OrderedDict[int, CommandStatus] = OrderedDict()  # seq -> status, insertion order
+        self._heap: list[tuple[int, int]] = []  # (execute_at_us, seq) of RECEIVED commands
+        self._changes: OrderedDict[int, None] = OrderedDict()  # seqs by last state change, oldest first
+        self._forgotten_up_to: int | None = None  # highest evicted seq
+
+    # -- queries --------------------------------------------------------------------
+
+    def param(self, name: str) -> float:
+        if name in self.params:
+            return self.params[name]
+        return _DEFAULTS[name]
+
+    @property
+    def pending(self) -> int:
+        """Commands RECEIVED and not yet executed."""
+        return len(self._heap)
+
+    def status(self, seq: int) -> CommandStatus | None:
+        return self._records.get(seq)
+
+    def recent(self, n: int) -> list[CommandStatus]:
+        """The ``n`` statuses that changed most recently, oldest first."""
+        if n <= 0:
+            return []
+        seqs = list(self._changes)[-n:]
+        return [self._records[s] for s in seqs if s in self._records]
+
+    # -- input ------------------------------------------------------------------------
+
+    def receive(self, seq: int, command: int, params: tuple[float, ...], execute_at_usec: int,
+                time_reference: int, now_us: int) -> list[CommandStatus]:
+        """A SAILPLANE_COMMAND arrived at ``now_us``; returns the statuses to send now."""
+        self.stats.received += 1
+        params = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
+        known = self._records.get(seq)
+        if known is not None:
+            self.stats.duplicates += 1
+            if known.command != command or not _same(known.params, params):
+                self.stats.seq_conflicts += 1
+            return [known]  # report again, never execute again
+        if self._forgotten_up_to is not None and seq <= self._forgotten_up_to:
+            self.stats.stale += 1
+            rec = CommandStatus(seq, command, params, now_us, now_us)
+            self._set(rec, State.REJECTED_STALE, _DENIED, Reason.STALE_SEQ, now_us,
+                      f"seq {seq} older than the history window (<= {self._forgotten_up_to})")
+            return self._store(rec)
+        rec = CommandStatus(seq, command, params, now_us, now_us)
+        if time_reference == TimeReference.ABSOLUTE_SIM_TIME:
+            at = int(execute_at_usec) if execute_at_usec else now_us
+        elif time_reference == TimeReference.RELATIVE_TO_RECEIPT:
+            at = now_us + int(execute_at_usec)
+        else:
+            self._set(rec, State.REFUSED, _DENIED, Reason.BAD_TIME_REFERENCE, now_us,
+                      f"time_reference {time_reference} unknown")
+            return self._store(rec)
+        rec.execute_at_us = at
+        if now_us - at > self.param("CMDQ_LATE_S") * 1e6:
+            self._set(rec, State.EXPIRED, _DENIED, Reason.LATE, now_us,
+                      f"execution time {(now_us - at) / 1e6:.3f} s in the past")
+            return self._store(rec)
+        if at - now_us > self.param("CMDQ_HORIZON_S") * 1e6:
+            self._set(rec, State.REFUSED, _DENIED, Reason.TOO_FAR_AHEAD, now_us,
+                      f"execution time {(at - now_us) / 1e6:.0f} s ahead")
+            return self._store(rec)
+        if at > now_us and self._future_count(now_us) >= int(self.param("CMDQ_SIZE")):
+            self._set(rec, State.REFUSED, _TEMP_REJECTED, Reason.QUEUE_FULL, now_us,
+                      f"{int(self.param('CMDQ_SIZE'))} time-tagged commands already waiting")
+            return self._store(rec)
+        self.stats.accepted += 1
+        self._set(rec, State.RECEIVED, _ACCEPTED, Reason.NONE, now_us, "")
+        heapq.heappush(self._heap, (at, seq))
+        return self._store(rec)
+
+    def poll(self, now_us: int) -> list[CommandStatus]:
+        """Execute every command due at ``now_us``, in time order; returns the status changes."""
+        out: list[CommandStatus] = []
+        late_us = self.param("CMDQ_LATE_S") * 1e6
+        while self._heap and self._heap[0][0] <= now_us:
+            at, seq = heapq.heappop(self._heap)
+            rec = self._records.get(seq)
+            if rec is None or rec.state != State.RECEIVED:
+                continue
+            if now_us - at > late_us:
+                self._set(rec, State.EXPIRED, _DENIED, Reason.LATE, now_us,
+                          f"came due {(now_us - at) / 1e6:.3f} s ago")
+                out.append(rec)
+                continue
+            try:
+                result, text = self.execute(rec.command, rec.params, now_us)
+                result = int(result)
+            except Exception as exc:  # never let a command stop the queue
+                self._set(rec, State.REFUSED, _FAILED, Reason.INTERNAL_ERROR, now_us,
+                          f"command {rec.command} failed: {type(exc).__name__}: {exc}")
+                out.append(rec)
+                continue
+            self.stats.results[result] = self.stats.results.get(result, 0) + 1
+            self.last_executed_seq = seq
+            if result in (_ACCEPTED, _IN_PROGRESS):
+                self.stats.executed += 1
+                self._set(rec, State.EXECUTED, result, Reason.NONE, now_us, text)
+            else:
+                self._set(rec, State.REFUSED, result, Reason.VEHICLE, now_us, text)
+            out.append(rec)
+        self._evict()
+        return out
+
+    def finish(self, command: int, result: int, now_us: int, text: str = "") -> CommandStatus | None:
+        """Final result of the oldest executed command ``command`` still IN_PROGRESS, if any."""
+        for rec in self._records.values():
+            if rec.command == command and rec.state == State.EXECUTED and rec.result == _IN_PROGRESS:
+                self.stats.results[int(result)] = self.stats.results.get(int(result), 0) + 1
+                if int(result) == _ACCEPTED:
+                    self._set(rec, State.EXECUTED, _ACCEPTED, Reason.NONE, now_us, text)
+                else:
+                    self._set(rec, State.REFUSED, int(result), Reason.VEHICLE, now_us, text)
+                return rec
+        return None
+
+    # -- internals ------------------------------------------------------------------
+
+    def _future_count(self, now_us: int) -> int:
+        return sum(1 for at, _ in self._heap if at > now_us)
+
+    def _set(self, rec: CommandStatus, state: State, result: int, reason: Reason, now_us: int, text: str) -> None:
+        rec.state, rec.result, rec.reason, rec.text, rec.changed_us = state, result, reason, text, now_us
+        if state == State.EXPIRED:
+            self.stats.expired += 1
+        elif state in (State.REFUSED, State.REJECTED_STALE):
+            key = reason.name
+            self.stats.refused_by_reason[key] = self.stats.refused_by_reason.get(key, 0) + 1
+        self._changes.pop(rec.seq, None)
+        self._changes[rec.seq] = None
+
+    def _store(self, rec: CommandStatus) -> list[CommandStatus]:
+        self._records[rec.seq] = rec
+        self._evict()
+        return [rec]
+
+    def _evict(self) -> None:
+        limit = int(self.param("CMDQ_HIST"))
+        if len(self._records) <= limit:
+            return
+        # Oldest finished first (insertion order); RECEIVED / IN_PROGRESS records stay.
+        for seq in [s for s, r in self._records.items() if r.finished]:
+            if len(self._records) <= limit:
+                break
+            del self._records[seq]
+            self._changes.pop(seq, None)
+            self.stats.evicted += 1
+            if self._forgotten_up_to is None or seq > self._forgotten_up_to:
+                self._forgotten_up_to = seq
+
+
+_DEFAULTS = {p.name: p.default for p in PARAMS}
+
+
+def _same(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    return all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))

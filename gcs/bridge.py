@@ -1,0 +1,556 @@
+"""The ground bridge: Zenoh radio keys ⇄ MAVLink UDP endpoints, with a tlog.
+
+The bridge plays the vehicle's side of an ordinary MAVLink UDP link towards ground
+tools (QGroundControl, MAVProxy, a MAVSDK client listening on ``udpin://127.0.0.1:14550``):
+
+- **downlink**: every sample on ``sailplane/<id>/radio/down`` (what the emulated radio
+  delivered to the ground: one packed MAVLink 2 frame, or several back to back) is sent,
+  unchanged, as one UDP datagram to each endpoint (``--endpoint udp:HOST:PORT``, repeatable,
+  default ``udp:127.0.0.1:14550``). Each endpoint gets its own socket bound to an ephemeral
+  port (loopback when the endpoint is loopback), as a vehicle's ``udpout`` link does. The
+  bridge does not CRC-check the downlink: a frame corrupted by the emulated radio reaches
+  the ground tools as the radio delivered it, and they reject it as they would on a real
+  link.
+- **uplink**: whatever an endpoint sends back to its socket (from any port) is parsed with
+  :class:`protocols.mavlink.FrameParser` (one datagram at a time, frames never span
+  datagrams) and every complete, CRC-valid frame of the dialect is published on
+  ``sailplane/<id>/radio/up``, one frame per sample, byte-identical to what was received
+  (signature included). Garbage, truncated frames and frames failing their CRC are counted
+  (``rx_bad``/``rx_bad_bytes`` per endpoint, ``up_bad``/``up_bad_bytes`` in total) and never
+  forwarded.
+
+Telemetry log (``--tlog PATH``)
+-------------------------------
+Every frame crossing the bridge, both directions, is appended in pymavlink's tlog format:
+an 8-byte big-endian timestamp in microseconds followed by the frame's bytes
+(``mavlogdump.py PATH`` and ``mavutil.mavlink_connection(PATH)`` read it). A downlink
+sample holding several frames is split at frame boundaries (by the header lengths) so the
+log stays one timestamp per frame; a sample whose bytes do not split into whole frames is
+still forwarded but not logged (counted in ``down_malformed``), because it would desynchronise
+every later timestamp of the log.
+
+Timestamps are **simulation time**: the bridge subscribes to ``sailplane/<id>/sim/clock``
+and stamps each frame with the latest simulation time it has received (the plant owns
+time; a fault campaign runs a sol in minutes, and a wall-clock log of it would be useless
+for correlating with the plant's truth and the flight software's own sim-time stamps).
+The stamp is "the latest clock sample seen when the bridge handled the frame": its
+resolution is the plant's clock publication period, and it is not the time the radio
+emulator released the frame. **Until the first clock sample arrives, frames are stamped
+with wall time** (Unix epoch µs) and counted in ``tlog_wall_stamped``; in normal operation
+the plant publishes its clock from the first step, so this only concerns frames before
+that (a log mixing both is recognisable by the jump from ~1.7e15 µs to small values).
+Following pymavlink's convention (its own writer clears them, its reader returns them as
+the link number), the two low bits of the timestamp carry the direction: ``0`` downlink
+(vehicle → ground), ``1`` uplink (ground → vehicle); timestamps therefore have a 4 µs
+resolution (lockstep steps are multiples of 4 µs, so they are unchanged).
+
+Speed
+-----
+The downlink path runs inside the Zenoh subscriber callback: no queue, no thread hop,
+one ``sendto`` per endpoint and one buffered ``write`` to the tlog per frame (buffered
+writers are thread-safe, so the uplink thread may write the same file). The uplink, a
+low-rate path, has one thread polling the endpoint sockets. ``gcs.bench_link`` measures
+the result (frames/s and added latency).
+
+Statistics: :attr:`GroundBridge.stats` (:class:`BridgeStats`, live counters), printed as one
+JSON line ``{"event": "finished", "stats": {...}}`` when ``python -m gcs.bridge`` exits
+(SIGTERM or Ctrl-C stop it cleanly: subscribers undeclared, Zenoh session closed, sockets
+closed, tlog flushed and closed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import selectors
+import signal
+import socket
+import struct
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+import zenoh
+
+from protocols.link import parse_address
+from protocols.mavlink import FrameParser, new_mav
+from protocols.zenoh_net import DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Keys, decode_clock, session_config
+
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "BridgeStats",
+    "EndpointStats",
+    "GroundBridge",
+    "main",
+    "split_frames",
+]
+
+#: Where ground tools listen by default (QGroundControl, MAVProxy, MAVSDK ``udpin://127.0.0.1:14550``).
+DEFAULT_ENDPOINT = "udp:127.0.0.1:14550"
+#: tlog timestamp low bits (pymavlink's link number): direction of the frame.
+LINK_DOWN = 0
+LINK_UP = 1
+_STAMP = struct.Struct(">Q")
+_MAX_DATAGRAM = 65535
+_FLUSH_S = 0.5  # tlog flush period when the uplink thread is idle
+_SOCKBUF = 4 * 1024 * 1024
+
+
+@dataclass(slots=True)
+class EndpointStats:
+    """Counters of one MAVLink UDP endpoint."""
+
+    address: str
+    local_port: int = 0
+    #: Downlink: datagrams, frames and bytes sent to the endpoint; failed sends (e.g. ICMP refused).
+    tx_datagrams: int = 0
+    tx_frames: int = 0
+    tx_bytes: int = 0
+    tx_errors: int = 0
+    #: Uplink: datagrams and bytes received from it, frames forwarded, runs and bytes of bad input.
+    rx_datagrams: int = 0
+    rx_bytes: int = 0
+    rx_frames: int = 0
+    rx_bad: int = 0
+    rx_bad_bytes: int = 0
+
+
+@dataclass(slots=True)
+class BridgeStats:
+    """Counters of a :class:`GroundBridge` (cumulative since it started)."""
+
+    #: radio/down samples received, frames in them, payload bytes.
+    down_samples: int = 0
+    down_frames: int = 0
+    down_bytes: int = 0
+    #: radio/down samples that do not split into whole MAVLink frames (forwarded, not logged).
+    down_malformed: int = 0
+    down_malformed_bytes: int = 0
+    #: Frames (bytes) published on radio/up; runs (bytes) of bad uplink input, all endpoints.
+    up_frames: int = 0
+    up_bytes: int = 0
+    up_bad: int = 0
+    up_bad_bytes: int = 0
+    up_publish_errors: int = 0
+    #: sim/clock samples received, bad ones, latest simulation time (µs; None before the first).
+    clock_samples: int = 0
+    clock_bad: int = 0
+    sim_time_usec: int | None = None
+    #: Frames written to the tlog; of which stamped with wall time (no clock yet).
+    tlog_frames: int = 0
+    tlog_wall_stamped: int = 0
+    #: Exceptions caught in the downlink callback (should stay 0).
+    callback_errors: int = 0
+    endpoints: list[EndpointStats] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict (JSON-ready)."""
+        return asdict(self)
+
+
+def split_frames(data: bytes) -> list[bytes] | None:
+    """Split back-to-back MAVLink frames by their header lengths (no CRC check).
+
+    Returns
+    -------
+    list of bytes or None
+        The frames, or None if ``data`` is empty or does not split exactly into
+        MAVLink 1/2 frames.
+    """
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        stx = data[i]
+        if stx == 0xFD and n - i >= 12:
+            length = data[i + 1] + (25 if data[i + 2] & 1 else 12)
+        elif stx == 0xFE and n - i >= 8:
+            length = data[i + 1] + 8
+        else:
+            return None
+        if i + length > n:
+            return None
+        out.append(data[i : i + length])
+        i += length
+    return out or None
+
+
+class _Endpoint:
+    __slots__ = ("address", "dest", "sock", "parser", "stats")
+
+    def __init__(self, address: str) -> None:
+        a = parse_address(address)
+        if a.scheme != "udp":
+            raise ValueError(f"bad endpoint {address!r}: the bridge serves MAVLink UDP endpoints (udp:HOST:PORT)")
+        if a.port == 0:
+            raise ValueError(f"bad endpoint {address!r}: port 0 is not a destination")
+        self.address = address
+        self.dest = (a.host, a.port)
+        s = socket.socket(a.family, socket.SOCK_DGRAM)
+        try:
+            loop = _is_loopback(a.host)
+            s.bind((("::1" if a.family == socket.AF_INET6 else "127.0.0.1") if loop else "", 0))
+            for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
+                try:
+                    s.setsockopt(socket.SOL_SOCKET, opt, _SOCKBUF)
+                except OSError:  # pragma: no cover - capped by the kernel, not an error
+                    pass
+        except BaseException:
+            s.close()
+            raise
+        self.sock = s
+        self.parser = FrameParser(new_mav(0, 0))
+        self.stats = EndpointStats(address, local_port=s.getsockname()[1])
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class GroundBridge:
+    """Zenoh ``radio/down`` → UDP endpoints, endpoints → ``radio/up``, everything → tlog.
+
+    Parameters
+    ----------
+    zenoh_connect : sequence of str
+        Loopback Zenoh endpoints to connect to (the plant listens), default
+        :data:`protocols.zenoh_net.DEFAULT_ZENOH_ENDPOINT`. Connection is retried in the
+        background: the bridge may start before the plant.
+    vehicle_id : str
+        Vehicle whose ``sailplane/<id>/...`` keys are bridged.
+    endpoints : sequence of str
+        MAVLink UDP endpoints ``udp:HOST:PORT`` to serve, default :data:`DEFAULT_ENDPOINT`.
+    tlog : str or path or None
+        tlog file to write (truncated), or None for no log.
+    zenoh_listen : sequence of str
+        Loopback Zenoh endpoints to listen on as well (normally none).
+
+    Raises
+    ------
+    ValueError
+        On a bad endpoint, vehicle id or non-loopback Zenoh endpoint.
+
+    Use :meth:`start` / :meth:`close` or a ``with`` block; :attr:`stats` holds the counters,
+    :attr:`endpoints` the local (reply) ports.
+    """
+
+    def __init__(
+        self,
+        zenoh_connect: Sequence[str] = (DEFAULT_ZENOH_ENDPOINT,),
+        vehicle_id: str = DEFAULT_VEHICLE_ID,
+        endpoints: Sequence[str] = (DEFAULT_ENDPOINT,),
+        tlog: str | os.PathLike | None = None,
+        zenoh_listen: Sequence[str] = (),
+    ) -> None:
+        if isinstance(endpoints, str) or isinstance(zenoh_connect, str):
+            raise ValueError("endpoints and zenoh_connect are sequences of strings")
+        if not endpoints:
+            raise ValueError("the bridge needs at least one endpoint")
+        self.keys = Keys(vehicle_id)
+        self._config = session_config(listen=list(zenoh_listen), connect=list(zenoh_connect))
+        self.zenoh_connect = list(zenoh_connect)
+        self._eps: list[_Endpoint] = []
+        try:
+            for address in endpoints:
+                self._eps.append(_Endpoint(address))
+        except BaseException:
+            for ep in self._eps:
+                ep.sock.close()
+            raise
+        self.stats = BridgeStats(endpoints=[ep.stats for ep in self._eps])
+        self.tlog_path = os.fspath(tlog) if tlog is not None else None
+        self._tlog: Any = None
+        self._session: Any = None
+        self._subs: list[Any] = []
+        self._pub: Any = None
+        self._thread: threading.Thread | None = None
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._stop = threading.Event()
+        self._closed = False
+        self._started = False
+
+    # -- public -------------------------------------------------------------------
+
+    @property
+    def endpoints(self) -> list[dict[str, Any]]:
+        """``[{"address": ..., "local_port": ...}]``: where each endpoint's replies must go."""
+        return [{"address": ep.address, "local_port": ep.stats.local_port} for ep in self._eps]
+
+    def start(self) -> GroundBridge:
+        """Open the tlog and the Zenoh session, declare subscribers, start the uplink thread."""
+        if self._started:
+            return self
+        self._started = True
+        try:
+            if self.tlog_path is not None:
+                self._tlog = open(self.tlog_path, "wb", buffering=1 << 20)
+            self._session = zenoh.open(self._config)
+            self._pub = self._session.declare_publisher(
+                self.keys.radio_up, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            self._subs.append(self._session.declare_subscriber(self.keys.sim_clock, self._on_clock))
+            self._subs.append(self._session.declare_subscriber(self.keys.radio_down, self._make_downlink()))
+            self._thread = threading.Thread(target=self._uplink_loop, name="bridge-uplink", daemon=True)
+            self._thread.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def zenoh_peers(self) -> int:
+        """Number of Zenoh peers currently connected."""
+        if self._session is None or self._closed:
+            return 0
+        return len(list(self._session.info.peers_zid()))
+
+    def close(self) -> None:
+        """Stop forwarding, close the Zenoh session, the sockets and the tlog; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        if self._pub is not None:
+            try:
+                self._pub.undeclare()
+            except Exception:
+                pass
+        if self._session is not None:
+            try:
+                self._session.close()
+            except Exception:
+                pass
+        for ep in self._eps:
+            ep.sock.close()
+        self._wake_r.close()
+        self._wake_w.close()
+        if self._tlog is not None:
+            try:
+                self._tlog.close()
+            except Exception:
+                pass
+
+    def __enter__(self) -> GroundBridge:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- Zenoh callbacks ------------------------------------------------------------
+
+    def _on_clock(self, sample: Any) -> None:
+        st = self.stats
+        try:
+            st.sim_time_usec = decode_clock(sample.payload)
+            st.clock_samples += 1
+        except ValueError:
+            st.clock_bad += 1
+
+    def _stamp(self, link: int) -> bytes:
+        t = self.stats.sim_time_usec
+        if t is None:
+            t = time.time_ns() // 1000
+            self.stats.tlog_wall_stamped += 1
+        return _STAMP.pack((t & ~3) | link)
+
+    def _make_downlink(self) -> Any:
+        """The radio/down callback, with everything it touches bound to locals."""
+        st = self.stats
+        targets = [(ep.sock.sendto, ep.dest, ep.stats) for ep in self._eps]
+        tlog_write = self._tlog.write if self._tlog is not None else None
+        pack = _STAMP.pack
+        wall = time.time_ns
+
+        def on_down(sample: Any) -> None:
+            try:
+                data = sample.payload.to_bytes()
+                n = len(data)
+                # Fast path: exactly one MAVLink 2 frame.
+                if n >= 12 and data[0] == 0xFD and n == data[1] + (25 if data[2] & 1 else 12):
+                    frames = None
+                    count = 1
+                else:
+                    frames = split_frames(data)
+                    count = len(frames) if frames else 0
+                st.down_samples += 1
+                st.down_bytes += n
+                st.down_frames += count
+                for sendto, dest, es in targets:
+                    try:
+                        sendto(data, dest)
+                    except OSError:
+                        es.tx_errors += 1
+                        continue
+                    es.tx_datagrams += 1
+                    es.tx_frames += count
+                    es.tx_bytes += n
+                if count == 0:
+                    st.down_malformed += 1
+                    st.down_malformed_bytes += n
+                    return
+                if tlog_write is not None:
+                    t = st.sim_time_usec
+                    if t is None:
+                        t = wall() // 1000
+                        st.tlog_wall_stamped += count
+                    stamp = pack(t & ~3)  # LINK_DOWN = 0
+                    if frames is None:
+                        tlog_write(stamp + data)
+                    else:
+                        tlog_write(b"".join(stamp + f for f in frames))
+                    st.tlog_frames += count
+            except ValueError:  # tlog closed while a last sample was in flight
+                pass
+            except Exception:
+                st.callback_errors += 1
+
+        return on_down
+
+    # -- uplink thread --------------------------------------------------------------
+
+    def _uplink_loop(self) -> None:
+        sel = selectors.DefaultSelector()
+        for ep in self._eps:
+            sel.register(ep.sock, selectors.EVENT_READ, ep)
+        sel.register(self._wake_r, selectors.EVENT_READ, None)
+        last_flush = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                events = sel.select(_FLUSH_S)
+                for key, _ in events:
+                    if key.data is not None:
+                        self._drain(key.data)
+                now = time.monotonic()
+                if not events or now - last_flush >= _FLUSH_S:
+                    last_flush = now
+                    self._flush()
+        finally:
+            sel.close()
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._tlog is not None:
+            try:
+                self._tlog.flush()
+            except (ValueError, OSError):
+                pass
+
+    def _drain(self, ep: _Endpoint) -> None:
+        es, st, parser = ep.stats, self.stats, ep.parser
+        while True:
+            try:
+                data, _ = ep.sock.recvfrom(_MAX_DATAGRAM, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP error from an earlier send (nobody listening): not input
+                continue
+            es.rx_datagrams += 1
+            es.rx_bytes += len(data)
+            bad0, badb0 = parser.bad, parser.bad_bytes
+            msgs = parser.feed_datagram(data)
+            dbad, dbadb = parser.bad - bad0, parser.bad_bytes - badb0
+            es.rx_bad += dbad
+            es.rx_bad_bytes += dbadb
+            st.up_bad += dbad
+            st.up_bad_bytes += dbadb
+            for msg in msgs:
+                frame = bytes(msg.get_msgbuf())
+                try:
+                    self._pub.put(frame)
+                except Exception:
+                    st.up_publish_errors += 1
+                    continue
+                es.rx_frames += 1
+                st.up_frames += 1
+                st.up_bytes += len(frame)
+                if self._tlog is not None:
+                    try:
+                        self._tlog.write(self._stamp(LINK_UP) + frame)
+                        st.tlog_frames += 1
+                    except ValueError:
+                        pass
+
+
+# -- program ------------------------------------------------------------------------
+
+
+def _emit(obj: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m gcs.bridge``: run the bridge until SIGTERM or Ctrl-C."""
+    p = argparse.ArgumentParser(
+        prog="sailplane bridge",
+        description="Ground bridge: Zenoh sailplane/<id>/radio/down -> MAVLink UDP endpoints, their replies -> "
+                    "radio/up; every frame to a tlog stamped with sim time. Prints JSON lines: "
+                    '{"event": "ready", ...} once serving, {"event": "finished", "stats": ...} on exit.')
+    p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
+                   help=f"Zenoh endpoint of the plant (repeatable; default {DEFAULT_ZENOH_ENDPOINT}, loopback only)")
+    p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID, help=f"vehicle id (default {DEFAULT_VEHICLE_ID})")
+    p.add_argument("--endpoint", action="append", default=None, metavar="udp:HOST:PORT",
+                   help=f"MAVLink UDP endpoint where a ground tool listens (repeatable; default {DEFAULT_ENDPOINT})")
+    p.add_argument("--tlog", default=None, metavar="PATH", help="write every bridged frame to this tlog")
+    p.add_argument("--duration", type=float, default=None, metavar="WALL_S",
+                   help="stop after this many wall seconds (default: run until SIGTERM/Ctrl-C)")
+    args = p.parse_args(argv)
+    if args.duration is not None and args.duration <= 0:
+        p.error(f"--duration must be > 0, got {args.duration}")
+    try:
+        bridge = GroundBridge(
+            zenoh_connect=args.zenoh_connect or [DEFAULT_ZENOH_ENDPOINT],
+            vehicle_id=args.vehicle_id,
+            endpoints=args.endpoint or [DEFAULT_ENDPOINT],
+            tlog=args.tlog,
+        )
+    except (ValueError, OSError) as exc:
+        p.error(str(exc))
+    stop = threading.Event()
+
+    def _on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    try:
+        try:
+            bridge.start()
+        except OSError as exc:
+            print(f"sailplane bridge: {exc}", file=sys.stderr)
+            return 1
+        _emit({"event": "ready", "vehicle_id": args.vehicle_id, "zenoh_connect": bridge.zenoh_connect,
+               "endpoints": bridge.endpoints, "tlog": args.tlog, "pid": os.getpid()})
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.is_set():
+            wait = 0.5 if deadline is None else min(0.5, deadline - time.monotonic())
+            if wait <= 0:
+                break
+            stop.wait(wait)
+    finally:
+        bridge.close()
+    _emit({"event": "finished", "stats": bridge.stats.as_dict()})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
