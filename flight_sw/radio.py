@@ -26,6 +26,22 @@ SOARING_STATUS, MISSION_CURRENT (also at once when the current item changes),
 MISSION_ITEM_REACHED, STATUSTEXT; on request AUTOPILOT_VERSION, MESSAGE_INTERVAL,
 PARAM_VALUE, PING replies, COMMAND_ACK, the mission protocol's messages.
 
+Deep-space commands
+-------------------
+``SAILPLANE_COMMAND`` (dialect 42501) goes to a :class:`flight_sw.command_queue.CommandQueue`
+(``radio.cmdq``): executed at most once per ``seq``, at its time tag, through the same path
+as COMMAND_LONG (local commands here, else :meth:`Vehicle.command`), and never answered
+with COMMAND_ACK. Every state change and every repeat of a known seq sends a
+``SAILPLANE_COMMAND_STATUS`` (42502) at once; besides, one of the ``CMDQ_STAT_N`` most
+recently changed statuses is sent again every 1/``CMDQ_STAT_HZ`` s of sim time, in turn,
+so a status lost on the link comes round again. A refusal's text also goes as STATUSTEXT.
+HIGH_LATENCY2 carries the queue's summary in its custom fields: ``custom0`` = commands
+pending onboard (clamped to 127), ``custom1`` = low 8 bits of ``last_executed_seq``
+(two's complement int8; -1 = none yet when the seq is UINT32_MAX), ``custom2`` = low 8
+bits of the count of commands refused or expired (int8, wraps). ``failure_flags`` stays 0
+(no HL_FAILURE_FLAG applies to the queue). The ``CMDQ_*`` parameters are optional in the
+store (declared defaults otherwise).
+
 Parameters travel with ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``: an INT32
 parameter's bits sit in ``param_value``'s four bytes. MAVSDK uses byte-wise encoding
 for every autopilot except ArduPilot, so this is what its param plugin expects.
@@ -66,6 +82,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from flight_sw.command_queue import CommandQueue, CommandStatus, State
 from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
 from flight_sw.params import Param, ParamError, ParamStore
 from flight_sw.types import Mode, Telemetry
@@ -178,6 +195,8 @@ class RadioStats:
     ground_heartbeats: int = 0
     link_losses: int = 0
     statustexts: int = 0
+    command_statuses: int = 0  # SAILPLANE_COMMAND_STATUS sent on a change or a repeat of a seq
+    command_status_repeats: int = 0  # ... sent again by the repetition cycle
     mission: MissionStats = field(default_factory=MissionStats)
 
 
@@ -230,11 +249,15 @@ class RadioLink:
         self._last_mission = (-1, -1)  # (store version, current seq) last announced
         self._commands: dict[tuple[int, int, int], _CommandRecord] = {}
         self._in_progress: dict[int, tuple[int, int]] = {}  # command -> requester
+        self.cmdq = CommandQueue(params, self._execute_queued)
+        self._cmdq_next_repeat_us: int | None = None
+        self._cmdq_cursor = 0
         self._handlers: dict[str, Callable[[Any], None]] = {
             "HEARTBEAT": self._handle_heartbeat,
             "PING": self._handle_ping,
             "COMMAND_LONG": self._handle_command_long,
             "COMMAND_INT": self._handle_command_int,
+            "SAILPLANE_COMMAND": self._handle_sailplane_command,
             "PARAM_REQUEST_LIST": self._handle_param_request_list,
             "PARAM_REQUEST_READ": self._handle_param_request_read,
             "PARAM_SET": self._handle_param_set,
@@ -279,6 +302,7 @@ class RadioLink:
             self._dispatch(msg)
         self.stats.rx_bad = self.link.stats.rx_bad
         self._guard(self.missions.update, now_us)
+        self._guard(self._poll_command_queue, now_us)
         self._send_queued_params()
         self._announce_mission_changes()
         self._send_due_streams()
@@ -314,9 +338,12 @@ class RadioLink:
 
     def command_finished(self, command: int, result: int, text: str = "") -> bool:
         """Final COMMAND_ACK of a command the vehicle answered IN_PROGRESS. False if none pending."""
+        queued = self.cmdq.finish(command, result, self._now_us, text)
+        if queued is not None:
+            self._send_command_status(queued)
         requester = self._in_progress.pop(command, None)
         if requester is None:
-            return False
+            return queued is not None
         self._ack(command, result, requester, text=text)
         return True
 
@@ -425,24 +452,77 @@ class RadioLink:
             self.stats.commands_duplicate += 1  # a retransmission: answer again, do not execute twice
             self._ack(command, record.result, requester, progress=record.progress, count=False)
             return
-        local = self._local_commands().get(command)
-        if local is not None:
-            result, text = local(params)
-        else:
-            try:
-                result, text = self.vehicle.command(command, params, self._now_us)
-                result = int(result)
-            except Exception as exc:
-                self.stats.handler_errors += 1  # explained in the ACK's STATUSTEXT below
-                result, text = _d.MAV_RESULT_FAILED, f"command {command} failed: {type(exc).__name__}: {exc}"
+        result, text, local = self._execute(command, params)
         if result == _d.MAV_RESULT_IN_PROGRESS:
             self._in_progress[command] = requester
         self._commands[key] = _CommandRecord(params, result, 0)
         if len(self._commands) > 256:
             self._commands.pop(next(iter(self._commands)))
         self._ack(command, result, requester, text=text)
-        if local is not None and result == _d.MAV_RESULT_ACCEPTED:
+        if local and result == _d.MAV_RESULT_ACCEPTED:
             self._after_local_command(command, params)
+
+    def _execute(self, command: int, params: tuple[float, ...]) -> tuple[int, str, bool]:
+        """The one execution path of COMMAND_LONG/INT and SAILPLANE_COMMAND: (result, text, local)."""
+        local = self._local_commands().get(command)
+        if local is not None:
+            result, text = local(params)
+            return int(result), text, True
+        try:
+            result, text = self.vehicle.command(command, params, self._now_us)
+            return int(result), text, False
+        except Exception as exc:
+            self.stats.handler_errors += 1  # explained in the ACK's / status's STATUSTEXT
+            return _d.MAV_RESULT_FAILED, f"command {command} failed: {type(exc).__name__}: {exc}", False
+
+    # -- handlers: deep-space commands --------------------------------------------------
+
+    def _handle_sailplane_command(self, msg: Any) -> None:
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        for status in self.cmdq.receive(msg.seq, msg.command, params, msg.execute_at_usec,
+                                        msg.time_reference, self._now_us):
+            self._send_command_status(status)
+
+    def _execute_queued(self, command: int, params: tuple[float, ...], time_us: int) -> tuple[int, str]:
+        result, text, local = self._execute(command, params)
+        if local and result == _d.MAV_RESULT_ACCEPTED:
+            self._after_local_command(command, params)
+        return result, text
+
+    def _poll_command_queue(self, now_us: int) -> None:
+        for status in self.cmdq.poll(now_us):
+            self._send_command_status(status)
+        rate = self.cmdq.param("CMDQ_STAT_HZ")
+        n = int(self.cmdq.param("CMDQ_STAT_N"))
+        if rate <= 0 or n <= 0:
+            self._cmdq_next_repeat_us = None
+            return
+        interval = int(round(1e6 / rate))
+        due = self._cmdq_next_repeat_us
+        if due is None or due - now_us > interval:  # first time, a faster rate, or time went back
+            due = self._cmdq_next_repeat_us = now_us + interval
+        if now_us < due:
+            return
+        recent = self.cmdq.recent(n)
+        if recent:
+            status = recent[self._cmdq_cursor % len(recent)]
+            self._cmdq_cursor = (self._cmdq_cursor + 1) % len(recent)
+            self._send_command_status(status, repeat=True)
+        due += interval
+        self._cmdq_next_repeat_us = due if due > now_us else now_us + interval
+
+    def _send_command_status(self, status: CommandStatus, *, repeat: bool = False) -> None:
+        if repeat:
+            self.stats.command_status_repeats += 1
+        else:
+            self.stats.command_statuses += 1
+            if status.text and status.state in (State.REFUSED, State.EXPIRED, State.REJECTED_STALE) \
+                    and status.changed_us == self._now_us:
+                self.status_text(_d.MAV_SEVERITY_WARNING, f"cmd seq {status.seq}: {status.text}")
+        self._send(_d.MAVLink_sailplane_command_status_message(
+            status.changed_us, status.seq & 0xFFFFFFFF, status.command & 0xFFFF, int(status.state),
+            status.result & 0xFF, int(status.reason), max(0, status.execute_at_us),
+            self.cmdq.last_executed_seq & 0xFFFFFFFF, min(self.cmdq.pending, 0xFFFF)))
 
     def _ack(self, command: int, result: int, requester: tuple[int, int], *, text: str = "",
              progress: int = 0, count: bool = True) -> None:
@@ -720,7 +800,13 @@ class RadioLink:
         return _d.MAVLink_high_latency2_message(
             (self._now_us // 1000) & 0xFFFFFFFF, _d.MAV_TYPE_FIXED_WING, _d.MAV_AUTOPILOT_GENERIC, int(tel.mode),
             lat, lon, alt, target_alt, heading, 0, 0, 0, airspeed, 0, groundspeed, windspeed, wind_heading,
-            eph, epv, 0, climb, -1, self.mission.current_seq & 0xFFFF, 0, 0, 0, 0)
+            eph, epv, 0, climb, -1, self.mission.current_seq & 0xFFFF, 0, *self._hl2_command_fields())
+
+    def _hl2_command_fields(self) -> tuple[int, int, int]:
+        """HIGH_LATENCY2 custom0..2: pending commands, last executed seq and refusals (low bytes, int8)."""
+        q = self.cmdq
+        refused = q.stats.expired + sum(q.stats.refused_by_reason.values())
+        return min(q.pending, 127), _int8(q.last_executed_seq & 0xFF), _int8(refused & 0xFF)
 
     def _build_soaring_status(self) -> Any:
         tel = self._telemetry()
@@ -789,6 +875,10 @@ def _decode_param(decl: Param, value: float, param_type: int) -> float:
     if param_type == _d.MAV_PARAM_TYPE_REAL32 or param_type == 0:
         return decl.check(value)  # a REAL32 for an integer parameter must be integral (C-cast tools)
     raise ParamError(f"{decl.name}: unsupported PARAM_SET type {param_type}")
+
+
+def _int8(byte: int) -> int:
+    return byte - 256 if byte > 127 else byte
 
 
 def _as_int(value: float) -> int | None:

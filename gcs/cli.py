@@ -48,8 +48,13 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("fsw", add_help=False,
                    help="run the flight software (connects to the plant's HIL port); "
                         "'fsw design --json': control design margins; 'fsw params': parameter table")
+    sub.add_parser("up", add_help=False,
+                   help="start plant, flight software and ground bridge; console; runs/<timestamp>/")
     sub.add_parser("demo", add_help=False,
                    help="plant + flight software fly the deployment, with a flight table (--open-loop: plant alone)")
+    sub.add_parser("bridge", add_help=False,
+                   help="ground bridge: Zenoh radio/down -> MAVLink UDP endpoints (default udp:127.0.0.1:14550), "
+                        "their replies -> radio/up, every frame to a tlog")
     if argv and argv[0] == "sitl":
         return _exec(["-m", "sitl", "run", *argv[1:]])
     if argv and argv[0] == "fsw":
@@ -57,8 +62,12 @@ def main(argv: list[str] | None = None) -> int:
         if not rest or rest[0] not in {"run", "design", "params", "-h", "--help"}:
             rest = ["run", *rest]
         return _exec(["-m", "flight_sw", *rest])
+    if argv and argv[0] == "bridge":
+        return _exec(["-m", "gcs.bridge", *argv[1:]])
     if argv and argv[0] == "demo":
         return _exec(["-m", "gcs.demo", *argv[1:]])
+    if argv and argv[0] == "up":
+        return _exec(["-m", "gcs.up", *argv[1:]])
     args = parser.parse_args(argv)
     if args.cmd == "bench":
         extra = ["--json"] if args.json else []

@@ -1,4 +1,4 @@
-"""Scenario files: initial state, planet, atmosphere, wind, sensors, seed, duration, HIL.
+"""Scenario files: initial state, planet, atmosphere, wind, sensors, seed, duration, HIL, link.
 
 A scenario is a TOML file under ``examples/scenarios/``. It may be named by path or by its
 stem (``deploy`` means ``examples/scenarios/deploy.toml``). The airframe file it names is
@@ -14,6 +14,7 @@ from pathlib import Path
 from sitl.airframe import Airframe, load_airframe
 from sitl.atmosphere import AtmosphereParams
 from sitl.config import ConfigError, Section, load_toml
+from sitl.link_emulator import LinkParams, parse_link
 from sitl.sensors import SensorParams
 from sitl.wind import WindParams
 
@@ -125,6 +126,8 @@ class Scenario:
     sensors: SensorParams
     initial: InitialState
     hil: HilParams
+    #: ``[link]``: the radio link emulator (None if the file has no such table)
+    link: LinkParams | None = None
 
     def with_airframe(self, airframe: Airframe) -> Scenario:
         return replace(self, airframe=airframe)
@@ -177,6 +180,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         sensors=SensorParams.from_section(root.section("sensors", optional=True)),
         initial=InitialState.from_section(root.section("initial")),
         hil=HilParams.from_section(root.section("hil", optional=True)),
+        link=parse_link(root.section("link")) if root.has("link") else None,
     )
     root.finish()
     return scenario

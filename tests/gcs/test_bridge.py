@@ -1,0 +1,285 @@
+"""The ground bridge (``python -m gcs.bridge``) between Zenoh radio keys and MAVLink UDP endpoints.
+
+Each test plays the plant's side itself (a Zenoh peer listening on a free loopback port)
+and the ground stations' (UDP links on ephemeral ports), and runs the bridge as a process.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from protocols.link import open_link
+from protocols.mavlink import new_mav
+from protocols.zenoh_net import Keys, encode_clock, free_tcp_endpoint, session_config
+
+from gcs.bridge import GroundBridge, split_frames
+
+VID = "t1"
+KEYS = Keys(VID)
+
+
+def _wait(pred, timeout=10.0, what="condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+class Plant:
+    """The plant's side of Zenoh: listens, publishes radio/down and sim/clock, records radio/up."""
+
+    def __init__(self) -> None:
+        self.endpoint = free_tcp_endpoint()
+        self.session = zenoh.open(session_config(listen=[self.endpoint]))
+        self.down = self.session.declare_publisher(KEYS.radio_down, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.clock = self.session.declare_publisher(KEYS.sim_clock, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.up: list[bytes] = []
+        self._sub = self.session.declare_subscriber(KEYS.radio_up, lambda s: self.up.append(s.payload.to_bytes()))
+
+    def wait_bridge(self) -> None:
+        _wait(lambda: self.down.matching_status.matching and self.clock.matching_status.matching,
+              what="the bridge's subscribers")
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture
+def plant():
+    p = Plant()
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def stations():
+    links = [open_link("udp:127.0.0.1:0", listen=True) for _ in range(2)]
+    yield links
+    for link in links:
+        link.close()
+
+
+def start_bridge(plant: Plant, stations, tlog: Path | None = None) -> tuple[subprocess.Popen, dict]:
+    cmd = [sys.executable, "-m", "gcs.bridge", "--zenoh-connect", plant.endpoint, "--vehicle-id", VID]
+    for st in stations:
+        cmd += ["--endpoint", f"udp:127.0.0.1:{st.local_port}"]
+    if tlog is not None:
+        cmd += ["--tlog", str(tlog)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    assert line, proc.stderr.read()
+    ready = json.loads(line)
+    assert ready["event"] == "ready"
+    plant.wait_bridge()
+    return proc, ready
+
+
+def stop_bridge(proc: subprocess.Popen) -> dict:
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    finished = json.loads(out.strip().splitlines()[-1])
+    assert finished["event"] == "finished"
+    return finished["stats"]
+
+
+def frames(n: int, start: int = 0) -> list[bytes]:
+    mav = new_mav(1, 1)
+    out = []
+    for i in range(start, start + n):
+        if i % 3 == 0:
+            msg = mav.heartbeat_encode(1, 3, 0, i, 4)  # MAV_TYPE_FIXED_WING, PX4 autopilot, custom_mode = i
+        else:
+            msg = mav.attitude_encode(i, 0.1 * i, -0.2, 0.3, 0.01, 0.02, 0.03)
+        out.append(bytes(msg.pack(mav)))
+    return out
+
+
+def recv_n(link, n: int, timeout: float = 10.0) -> list:
+    got: list = []
+    deadline = time.monotonic() + timeout
+    while len(got) < n and time.monotonic() < deadline:
+        got += link.recv(timeout_s=0.1)
+    return got
+
+
+def test_downlink_reaches_two_endpoints_in_order_byte_identical(plant, stations):
+    proc, ready = start_bridge(plant, stations)
+    try:
+        assert [e["address"] for e in ready["endpoints"]] == [f"udp:127.0.0.1:{s.local_port}" for s in stations]
+        sent = frames(200)
+        for f in sent:
+            plant.down.put(f)
+        for st in stations:
+            got = recv_n(st, len(sent))
+            assert [bytes(m.get_msgbuf()) for m in got] == sent
+            assert st.stats.rx_bad == 0
+    finally:
+        stats = stop_bridge(proc)
+    assert stats["down_samples"] == stats["down_frames"] == 200
+    assert stats["down_bytes"] == sum(map(len, sent))
+    for ep in stats["endpoints"]:
+        assert ep["tx_frames"] == 200 and ep["tx_errors"] == 0
+
+
+def test_uplink_frames_go_up_one_per_sample_and_garbage_is_counted(plant, stations):
+    proc, ready = start_bridge(plant, stations)
+    try:
+        plant.down.put(frames(1)[0])  # the stations learn the bridge's reply ports
+        for st in stations:
+            assert recv_n(st, 1)
+        gs = stations[0]
+        cmd = gs.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        ping = gs.mav.ping_encode(123, 7, 0, 0)
+        f1, f2 = bytes(cmd.pack(gs.mav)), bytes(ping.pack(gs.mav))
+        gs.send_bytes(f1 + f2)  # two frames in one datagram: two samples
+        _wait(lambda: len(plant.up) >= 2, what="two uplink frames")
+        assert plant.up == [f1, f2]
+        gs.send_bytes(b"\x00garbage, not MAVLink\xfd\x01")
+        stations[1].send_bytes(b"junk" + f1[:-3])  # a truncated frame: bad too
+        time.sleep(0.3)
+        assert plant.up == [f1, f2]
+        gs.send_bytes(b"zz" + f2)  # garbage before a good frame: the frame still goes up
+        _wait(lambda: len(plant.up) >= 3, what="the frame after garbage")
+        assert plant.up[2] == f2
+    finally:
+        stats = stop_bridge(proc)
+    ep0, ep1 = stats["endpoints"]
+    assert ep0["rx_frames"] == 3 and ep0["rx_bad"] == 2 and ep0["rx_bad_bytes"] > 0
+    assert ep1["rx_frames"] == 0 and ep1["rx_bad"] == 1
+    assert stats["up_frames"] == 3 and stats["up_bad"] == 3
+    assert stats["up_bytes"] == len(f1) + 2 * len(f2)
+
+
+def test_tlog_is_readable_by_pymavlink_with_sim_clock_stamps(plant, stations, tmp_path):
+    from pymavlink import mavutil
+
+    tlog = tmp_path / "bridge.tlog"
+    proc, _ = start_bridge(plant, stations, tlog)
+    t1, t2 = 1_000_000, 7_504_000  # sim µs (lockstep steps are multiples of 4 µs)
+    first, second = frames(5), frames(4, start=5)
+    try:
+        plant.clock.put(encode_clock(t1))
+        time.sleep(0.2)
+        for f in first:
+            plant.down.put(f)
+        for st in stations:
+            assert len(recv_n(st, 5)) == 5
+        plant.clock.put(encode_clock(t2))
+        time.sleep(0.2)
+        for f in second:
+            plant.down.put(f)
+        for st in stations:
+            assert len(recv_n(st, 4)) == 4
+        gs = stations[1]
+        up = bytes(gs.mav.ping_encode(5, 0, 0, 0).pack(gs.mav))
+        gs.send_bytes(up)
+        _wait(lambda: plant.up == [up], what="the uplink frame")
+    finally:
+        stats = stop_bridge(proc)
+    assert stats["tlog_frames"] == 10 and stats["tlog_wall_stamped"] == 0
+    assert stats["sim_time_usec"] == t2 and stats["clock_samples"] == 2
+
+    log = mavutil.mavlink_connection(str(tlog))
+    read = []
+    while (m := log.recv_msg()) is not None:
+        read.append(m)
+    log.close()
+    assert [bytes(m.get_msgbuf()) for m in read] == first + second + [up]
+    assert [m.get_type() for m in read[:3]] == ["HEARTBEAT", "ATTITUDE", "ATTITUDE"]
+    stamps = [m._timestamp for m in read]
+    # The two low bits of a tlog stamp are pymavlink's link number: 0 downlink, 1 uplink.
+    assert stamps == [t1 * 1e-6] * 5 + [t2 * 1e-6] * 4 + [(t2 | 1) * 1e-6]
+
+
+def test_tlog_falls_back_to_wall_time_before_the_first_clock(plant, stations, tmp_path):
+    from pymavlink import mavutil
+
+    tlog = tmp_path / "wall.tlog"
+    proc, _ = start_bridge(plant, stations, tlog)
+    t0 = time.time()
+    try:
+        plant.down.put(frames(1)[0])
+        assert recv_n(stations[0], 1)
+    finally:
+        stats = stop_bridge(proc)
+    assert stats["tlog_wall_stamped"] == 1
+    log = mavutil.mavlink_connection(str(tlog))
+    m = log.recv_msg()
+    log.close()
+    assert abs(m._timestamp - t0) < 30
+
+
+def test_sigterm_leaves_no_process_and_frees_the_ports(plant, stations):
+    proc, ready = start_bridge(plant, stations)
+    ports = [e["local_port"] for e in ready["endpoints"]]
+    stop_bridge(proc)
+    assert proc.poll() is not None
+    for port in ports:  # the bridge's reply ports can be bound again
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", port))
+    # the plant's side sees the bridge's subscriber go away
+    _wait(lambda: not plant.down.matching_status.matching, what="the bridge to leave Zenoh")
+
+
+def test_bad_endpoint_is_a_clear_error():
+    run = subprocess.run([sys.executable, "-m", "gcs.bridge", "--endpoint", "tcp:127.0.0.1:5760"],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "udp:HOST:PORT" in run.stderr
+    run = subprocess.run([sys.executable, "-m", "gcs.bridge", "--zenoh-connect", "tcp/10.1.2.3:7447"],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "non-loopback" in run.stderr
+
+
+def test_sailplane_bridge_subcommand_runs_the_bridge():
+    from shutil import which
+
+    sailplane = which("sailplane", path=str(Path(sys.executable).parent)) or "sailplane"
+    run = subprocess.run([sailplane, "--help"], capture_output=True, text=True, timeout=60)
+    assert "bridge" in run.stdout
+    run = subprocess.run([sailplane, "bridge", "--help"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0 and "--zenoh-connect" in run.stdout and "--tlog" in run.stdout
+
+
+def test_split_frames():
+    a, b = frames(2)
+    assert split_frames(a) == [a]
+    assert split_frames(a + b) == [a, b]
+    assert split_frames(a[:-1]) is None
+    assert split_frames(b"") is None
+    assert split_frames(b"garbage") is None
+
+
+def test_in_process_bridge_stats_object(plant, stations):
+    with GroundBridge(zenoh_connect=[plant.endpoint], vehicle_id=VID,
+                      endpoints=[f"udp:127.0.0.1:{s.local_port}" for s in stations]) as bridge:
+        plant.wait_bridge()
+        plant.down.put(b"\x01\x02 not a frame")
+        for f in frames(3):
+            plant.down.put(f)
+        assert len(recv_n(stations[0], 3)) == 3
+        _wait(lambda: bridge.stats.down_samples == 4, what="four samples")
+        st = bridge.stats
+        assert st.down_frames == 3 and st.down_malformed == 1
+        assert st.endpoints[1].tx_datagrams == 4
+        assert json.loads(json.dumps(st.as_dict()))["down_frames"] == 3
+
+
+def test_bench_helper_reports_rate_and_latency():
+    from gcs.bench_link import measure
+
+    report = measure(frames=2000, rate_hz=5000)
+    assert report["frames_received"] == report["frames_sent"] == 2000
+    assert report["frames_per_s"] > 0
+    assert report["latency_us"]["p50"] <= report["latency_us"]["p99"]

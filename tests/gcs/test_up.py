@@ -1,0 +1,85 @@
+"""``sailplane up``: three processes, a run folder, clean stops."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+
+from protocols.link import open_link
+
+SAILPLANE = shutil.which("sailplane", path=str(Path(sys.executable).parent)) or "sailplane"
+
+
+def children_of(pid: int) -> set[int]:
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.add(int(entry.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_up_runs_the_stack_for_a_duration_and_leaves_a_run_folder(tmp_path):
+    ground = open_link("udp:127.0.0.1:0", listen=True, source_system=255, source_component=190)
+    try:
+        run = subprocess.run([SAILPLANE, "up", "--scenario", "interactive", "--duration", "30", "--headless",
+                              "--runs-dir", str(tmp_path), "--endpoint", f"udp:127.0.0.1:{ground.local_port}"],
+                             capture_output=True, text=True, timeout=300)
+        received = ground.recv(0.5)
+    finally:
+        ground.close()
+    assert run.returncode == 0, run.stderr + run.stdout
+    (run_dir,) = list(tmp_path.iterdir())
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stopped_by"] == "end of run"
+    assert summary["plant"]["sim_time_s"] == 30.0
+    assert summary["fsw"]["steps"] == 7500
+    for name in ("sitl.log", "flight_sw.log", "bridge.log", "flight.tlog"):
+        assert (run_dir / name).is_file(), name
+    # the tlog holds what crossed the bridge: the vehicle's heartbeats among them
+    log = mavutil.mavlink_connection(str(run_dir / "flight.tlog"))
+    types = set()
+    while (m := log.recv_match()) is not None:
+        types.add(m.get_type())
+    assert {"HEARTBEAT", "ATTITUDE"} <= types
+    assert received, "the downlink reached the ground endpoint"
+
+
+def test_sigterm_stops_all_three_and_leaves_no_child(tmp_path):
+    proc = subprocess.Popen([SAILPLANE, "up", "--scenario", "interactive", "--headless", "--runs-dir", str(tmp_path),
+                             "--endpoint", "udp:127.0.0.1:9"], stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("run "), line
+        kids = children_of(proc.pid)
+        assert len(kids) == 3
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0
+    deadline = time.monotonic() + 5
+    while any(alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(k) for k in kids)
+    (run_dir,) = list(tmp_path.iterdir())
+    assert json.loads((run_dir / "summary.json").read_text())["stopped_by"] == "signal"
