@@ -9,17 +9,39 @@ connect to it.
 Key expressions (:class:`Keys`), ``<id>`` being the vehicle id:
 
 ==============================  ====================================================
-``sailplane/<id>/radio/down``   bytes the emulated radio delivered to the ground: one
-                                or more packed MAVLink 2 frames, as received
-``sailplane/<id>/radio/up``     bytes the ground hands the radio for the vehicle:
-                                one or more packed MAVLink 2 frames
+``sailplane/<id>/radio/down``   a frame the emulated radio delivered to the ground:
+                                exactly one MAVLink 2 frame's bytes per sample, as
+                                delivered (possibly corrupted by the emulated link: check
+                                its CRC)
+``sailplane/<id>/radio/up``     a frame the ground hands the radio for the vehicle:
+                                exactly one packed MAVLink 2 frame per sample
 ``sailplane/<id>/sim/clock``    simulation time, :func:`encode_clock` (8-byte
                                 little-endian uint64, microseconds)
 ``sailplane/<id>/sim/truth``    plant ground truth: exactly one packed MAVLink 2
                                 ``HIL_STATE_QUATERNION`` frame (:func:`decode_truth`);
                                 for oracles and plots, never for the flight software
-``sailplane/<id>/link/stats``   radio link emulator statistics
+``sailplane/<id>/link/stats``   radio link emulator statistics, UTF-8 JSON object
+                                (:func:`encode_link_stats`, :func:`decode_link_stats`),
+                                at a sim-time rate and after each ``link/set``
+``sailplane/<id>/link/set``     link parameter changes, UTF-8 JSON object
+                                (:func:`encode_link_set`), applied at the plant's
+                                current sim time
 ==============================  ====================================================
+
+``link/stats`` object: ``time_us`` (sim time), ``profile``, ``in_contact``,
+``light_time_s``, and per direction ``down`` / ``up``: ``offered_frames``,
+``offered_bytes``, ``delivered_frames``, ``delivered_bytes``, ``dropped_frames``,
+``dropped_bytes``, ``dropped`` (by cause: ``queue_full``, ``loss``,
+``out_of_contact``), ``corrupted_frames`` (delivered corrupted, also counted as
+delivered), ``waited_for_contact``, ``queue_frames``, ``queue_bytes``,
+``in_flight_frames``, ``in_contact``, ``rate_bps`` (0 out of contact; 0 in contact =
+unlimited), ``latency_s`` (configured one-way delay), ``last_latency_s`` (offer to
+delivery of the last delivered frame), ``queue_full_policy``; ``changes``
+(``applied``, ``rejected``, ``last``, ``last_error``: the acknowledgement of
+``link/set``) and ``io`` counters.
+
+``link/set`` object: any ``[link]`` scenario fields, e.g. ``{"light_time_s": 600,
+"down": {"bit_error_rate": 1e-6}}``; ``down``/``up`` tables are merged field by field.
 """
 
 from __future__ import annotations
@@ -44,8 +66,12 @@ __all__ = [
     "Keys",
     "check_endpoint",
     "decode_clock",
+    "decode_link_set",
+    "decode_link_stats",
     "decode_truth",
     "encode_clock",
+    "encode_link_set",
+    "encode_link_stats",
     "encode_truth",
     "free_tcp_endpoint",
     "session_config",
@@ -86,6 +112,7 @@ class Keys:
     sim_clock: str = field(init=False)
     sim_truth: str = field(init=False)
     link_stats: str = field(init=False)
+    link_set: str = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle_id, str) or not _VEHICLE_ID_RE.match(self.vehicle_id):
@@ -97,6 +124,7 @@ class Keys:
             ("sim_clock", "sim/clock"),
             ("sim_truth", "sim/truth"),
             ("link_stats", "link/stats"),
+            ("link_set", "link/set"),
         ):
             object.__setattr__(self, name, f"{base}/{suffix}")
 
@@ -245,3 +273,50 @@ def decode_truth(payload: Any) -> Any:
             f"got {len(data)} bytes: {names} and {parser.bad_bytes} bad bytes"
         )
     return msgs[0]
+
+
+def _encode_json_object(obj: Any, what: str) -> bytes:
+    import json
+
+    if not isinstance(obj, dict):
+        raise ValueError(f"{what} payload must be a JSON object (dict), got {type(obj).__name__}")
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _decode_json_object(payload: Any, what: str) -> dict:
+    import json
+
+    data = _as_bytes(payload)
+    try:
+        obj = json.loads(data.decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{what} payload is not UTF-8 JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise ValueError(f"{what} payload must be a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def encode_link_stats(stats: dict) -> bytes:
+    """``link/stats`` payload: the statistics object as compact UTF-8 JSON."""
+    return _encode_json_object(stats, "link/stats")
+
+
+def decode_link_stats(payload: Any) -> dict:
+    """The statistics object of a ``link/stats`` payload (bytes or ``zenoh.ZBytes``).
+
+    Raises
+    ------
+    ValueError
+        If the payload is not a UTF-8 JSON object.
+    """
+    return _decode_json_object(payload, "link/stats")
+
+
+def encode_link_set(changes: dict) -> bytes:
+    """``link/set`` payload: ``[link]`` field changes as compact UTF-8 JSON."""
+    return _encode_json_object(changes, "link/set")
+
+
+def decode_link_set(payload: Any) -> dict:
+    """The changes object of a ``link/set`` payload; ValueError unless a JSON object."""
+    return _decode_json_object(payload, "link/set")

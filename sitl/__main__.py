@@ -29,6 +29,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="sim seconds (default: scenario)")
     p.add_argument("--steps", type=int, default=None, help="stop after this many HIL steps")
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock (no lockstep)")
+    p.add_argument("--radio", default=None, metavar="ADDR",
+                   help="run the link emulator: listen for the flight software's radio on ADDR "
+                        "(udp:HOST:PORT, tcp:HOST:PORT, serial:...; port 0 = any free); the link "
+                        "comes from the scenario's [link] (interactive if absent)")
     p.add_argument("--spin-us", type=float, default=1000.0,
                    help="lockstep: busy-poll this long for the answer before sleeping (0 = never)")
 
@@ -53,21 +57,41 @@ def cmd_run(args: argparse.Namespace) -> int:
         session = zenoh.open(session_config(listen=zenoh_listen, connect=args.zenoh_connect))
     link = open_link(args.hil or DEFAULT_HIL_ADDRESS, listen=True,
                      source_system=HIL_SYSTEM_ID, source_component=HIL_COMPONENT_ID)
+    radio = radio_link = None
+    if args.radio:
+        from sitl.link_emulator import LinkParams
+        from sitl.radio import RadioBridge
+        radio_link = open_link(args.radio, listen=True, source_system=HIL_SYSTEM_ID,
+                               source_component=HIL_COMPONENT_ID)
+        radio = RadioBridge(scenario.link or LinkParams.defaults("interactive"), radio_link,
+                            zenoh_session=session, vehicle_id=args.vehicle_id, seed=scenario.seed)
     server = HilServer(plant, link, zenoh_session=session, vehicle_id=args.vehicle_id,
-                       realtime=args.realtime, spin_s=max(0.0, args.spin_us) * 1e-6)
-    address = link.address
-    if link.local_port is not None and address.rsplit(":", 1)[-1] == "0":
-        address = f"{address.rsplit(':', 1)[0]}:{link.local_port}"
-    print(json.dumps({"event": "listening", "hil": address, "zenoh": zenoh_listen,
-                      "scenario": scenario.name, "rate_hz": scenario.hil.rate_hz}), flush=True)
+                       realtime=args.realtime, spin_s=max(0.0, args.spin_us) * 1e-6, radio=radio)
+    event = {"event": "listening", "hil": _bound(link), "zenoh": zenoh_listen,
+             "scenario": scenario.name, "rate_hz": scenario.hil.rate_hz}
+    if radio is not None:
+        event["radio"] = _bound(radio_link)
+        event["link_profile"] = radio.params.profile
+    print(json.dumps(event), flush=True)
     try:
         summary = server.run(args.duration, args.steps)
     finally:
         link.close()
+        if radio is not None:
+            radio.close()
+            radio_link.close()
         if session is not None:
             session.close()
     print(json.dumps(summary), flush=True)
     return 0
+
+
+def _bound(link) -> str:
+    """The link's address with the port actually bound (when it was opened on port 0)."""
+    address = link.address
+    if link.local_port is not None and address.rsplit(":", 1)[-1] == "0":
+        address = f"{address.rsplit(':', 1)[0]}:{link.local_port}"
+    return address
 
 
 def main(argv: list[str] | None = None) -> int:

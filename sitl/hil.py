@@ -15,6 +15,10 @@ polls its socket; if nothing has arrived for ``resend_idle_s`` of wall time (a c
 connected late, a lost UDP datagram) or a new client connects, it re-sends the *same*
 stamped frame. That is a transport retry; the simulation does not move.
 
+An optional ``radio`` object (the link emulator's I/O, :class:`sitl.radio.RadioBridge`)
+is polled once per step with the simulation time, ``radio.poll(t_k)``, before the step's
+sensor frame goes out.
+
 Real-time mode paces each step to the wall clock and applies the latest controls received
 without waiting (non-lockstep HIL, for real hardware).
 """
@@ -107,8 +111,10 @@ class HilServer:
     """Runs a :class:`Plant` against one HIL client over a :class:`protocols.link.Link`."""
 
     def __init__(self, plant: Plant, link: Link, *, zenoh_session=None, vehicle_id: str = "sp1",
-                 realtime: bool = False, resend_idle_s: float = 1.0, spin_s: float = 0.001) -> None:
+                 realtime: bool = False, resend_idle_s: float = 1.0, spin_s: float = 0.001,
+                 radio=None) -> None:
         self.plant = plant
+        self.radio = radio
         self.link = link
         if not realtime:
             link.spin_s = spin_s  # lockstep: busy-poll briefly for the answer (see Link)
@@ -188,7 +194,10 @@ class HilServer:
         wall0 = wall_first = time.monotonic()
         sim_first = 0.0
         step = 0
+        radio_poll = self.radio.poll if self.radio is not None else None
         while plant.ended is None and plant.time_us < end_us and (max_steps is None or step < max_steps):
+            if radio_poll is not None:
+                radio_poll(plant.time_us)
             out = plant.current_outputs()
             frame = plant.sample_sensors(out)
             self._frame = encode_sensor_frame(self.link.mav, plant, frame)
@@ -218,7 +227,7 @@ class HilServer:
         wall = now - wall0
         timed_wall = now - wall_first if step > 1 else 0.0
         timed_sim = plant.time_us * 1e-6 - sim_first if step > 1 else 0.0
-        return {
+        summary = {
             "event": "finished",
             "sim_time_s": plant.time_us * 1e-6,
             "wall_time_s": wall,
@@ -228,6 +237,9 @@ class HilServer:
             "final_altitude_m": -plant.state[2],
             "stats": {k: v for k, v in asdict(self.stats).items() if k != "extra"},
         }
+        if self.radio is not None:
+            summary["radio"] = self.radio.snapshot(plant.time_us)
+        return summary
 
 
 def _every(rate_hz: float, step_hz: float) -> int:

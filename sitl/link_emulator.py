@@ -130,7 +130,8 @@ class LinkParams:
     def defaults(cls, profile: str) -> LinkParams:
         """The profile's defaults (what ``[link] profile = "..."`` gives)."""
         base, down, up = _profile_defaults(profile)
-        return cls(profile=profile, **base, down=DirectionParams(**down), up=DirectionParams(**up))
+        return cls(profile=profile, **base, down=DirectionParams(**down), up=DirectionParams(**up),
+                   table={"profile": profile})
 
     def to_dict(self) -> dict:
         d = asdict(self)

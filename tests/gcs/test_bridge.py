@@ -64,7 +64,7 @@ def plant():
 
 @pytest.fixture
 def stations():
-    links = [open_link("udp:127.0.0.1:0", listen=True) for _ in range(2)]
+    links = [open_link("udp:127.0.0.1:0", listen=True, source_system=255, source_component=190) for _ in range(2)]
     yield links
     for link in links:
         link.close()

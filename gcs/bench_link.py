@@ -1,0 +1,242 @@
+"""Throughput and added latency of the ground bridge (Zenoh ``radio/down`` → MAVLink UDP).
+
+:func:`measure` plays the plant (a Zenoh peer listening on a free loopback port, publishing
+prebuilt ``ATTITUDE`` frames on ``sailplane/<id>/radio/down``) and a ground station (a UDP
+socket on an ephemeral port), with the bridge in between, either as its own process
+(``python -m gcs.bridge``, as deployed; the default) or in this process
+(:class:`gcs.bridge.GroundBridge`). Each frame carries its index in ``time_boot_ms``;
+the latency of a frame is from just before ``put`` to its arrival at the UDP socket, on
+``time.perf_counter_ns`` of this process. ``mode="direct"`` measures the same path
+without the bridge (a Zenoh subscriber in a second session of this process), the
+baseline from which the bridge's added latency follows.
+
+``rate_hz=None`` publishes as fast as possible (throughput); a rate paces the publisher
+(latency at that load). Nothing here asserts timings; the link emulator's benchmark
+(``sailplane bench link``) adds the emulator in front.
+
+``python -m gcs.bench_link [--json] [--steps N] [--rate HZ]`` prints the throughput run,
+a paced run at 20,000 frames/s, and the direct baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from protocols.mavlink import new_mav
+from protocols.zenoh_net import Keys, free_tcp_endpoint, session_config
+
+__all__ = ["measure", "main"]
+
+_VID = "bench"
+_TAG = slice(10, 14)  # ATTITUDE.time_boot_ms in a MAVLink 2 frame
+
+
+def _frames(n: int) -> list[bytes]:
+    mav = new_mav(1, 1)
+    return [bytes(mav.attitude_encode(i, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03).pack(mav)) for i in range(n)]
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    v = sorted(values)
+
+    def q(p: float) -> float:
+        return round(v[min(len(v) - 1, int(p * len(v)))], 1)
+
+    return {"p50": q(0.50), "p90": q(0.90), "p99": q(0.99), "max": round(v[-1], 1)}
+
+
+def _receiver(mode: str, port_or_endpoint: str, total: int, timeout_s: float) -> None:
+    """Child process: receive ``total`` tagged frames (UDP or Zenoh), print arrival times.
+
+    Runs in its own process so that its GIL never competes with the publisher's pacing
+    loop (a Python thread waiting for the GIL would add up to the 5 ms switch interval).
+    Prints ``ready`` (with the UDP port), then one JSON list of arrival times (ns, 0 = lost).
+    """
+    recv_t = [0] * total
+    count = [0]
+    now = time.perf_counter_ns  # CLOCK_MONOTONIC: comparable across processes
+    done = threading.Event()
+    if mode == "udp":
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(timeout_s)
+        print(json.dumps({"ready": True, "port": sock.getsockname()[1]}), flush=True)
+        try:
+            while count[0] < total:
+                d = sock.recv(65535)
+                recv_t[int.from_bytes(d[_TAG], "little")] = now()
+                count[0] += 1
+        except socket.timeout:
+            pass
+        sock.close()
+    else:
+        session = zenoh.open(session_config(connect=[port_or_endpoint]))
+
+        def on_sample(sample: Any) -> None:
+            d = sample.payload.to_bytes()
+            recv_t[int.from_bytes(d[_TAG], "little")] = now()
+            count[0] += 1
+            if count[0] >= total:
+                done.set()
+
+        session.declare_subscriber(Keys(_VID).radio_down, on_sample)
+        print(json.dumps({"ready": True}), flush=True)
+        done.wait(timeout_s * 4)
+        session.close()
+    print(json.dumps(recv_t), flush=True)
+
+
+def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "process",
+            warmup: int = 500, timeout_s: float = 10.0) -> dict[str, Any]:
+    """One run: ``frames`` frames through the bridge; returns rate and latency percentiles.
+
+    Parameters
+    ----------
+    frames : int
+        Frames measured (after ``warmup`` unmeasured ones).
+    rate_hz : float or None
+        Publishing rate; None: as fast as possible. Pacing sleeps ~20 µs between
+        checks and sends every frame that is due, each stamped just before its ``put``.
+    mode : {"process", "inprocess", "direct"}
+        Bridge as a process, in this process, or no bridge (Zenoh subscriber baseline).
+        The receiving ground station always runs in its own process.
+
+    Returns
+    -------
+    dict
+        ``frames_sent``, ``frames_received``, ``frames_per_s`` (received frames over the
+        time from the first put to the last arrival), ``latency_us`` (p50, p90, p99, max),
+        and the bridge's final stats (not in direct mode).
+    """
+    if mode not in ("process", "inprocess", "direct"):
+        raise ValueError(f"mode must be process, inprocess or direct, got {mode!r}")
+    keys = Keys(_VID)
+    total = warmup + frames
+    data = _frames(total)
+    endpoint = free_tcp_endpoint()
+    plant = zenoh.open(session_config(listen=[endpoint]))
+    pub = plant.declare_publisher(keys.radio_down, congestion_control=zenoh.CongestionControl.BLOCK)
+    now = time.perf_counter_ns
+    proc = bridge = None
+    bridge_stats = None
+    rx = subprocess.Popen([sys.executable, "-c", "import sys; from gcs.bench_link import _receiver; "
+                           "_receiver(sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))",
+                           "zenoh" if mode == "direct" else "udp", endpoint, str(total), str(timeout_s)],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = rx.stdout.readline()
+        if not line:
+            raise RuntimeError(f"receiver failed: {rx.stderr.read()}")
+        ready = json.loads(line)
+        if mode != "direct":
+            target = f"udp:127.0.0.1:{ready['port']}"
+            if mode == "process":
+                proc = subprocess.Popen([sys.executable, "-m", "gcs.bridge", "--zenoh-connect", endpoint,
+                                         "--vehicle-id", _VID, "--endpoint", target],
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                if not proc.stdout.readline():
+                    raise RuntimeError(f"bridge failed: {proc.stderr.read()}")
+            else:
+                from gcs.bridge import GroundBridge
+
+                bridge = GroundBridge(zenoh_connect=[endpoint], vehicle_id=_VID, endpoints=[target]).start()
+        deadline = time.monotonic() + 15
+        while not pub.matching_status.matching:
+            if time.monotonic() > deadline:
+                raise RuntimeError("nobody subscribed to radio/down")
+            time.sleep(0.01)
+        send_t = [0] * total
+        put = pub.put
+        for i in range(warmup):
+            put(data[i])
+        time.sleep(0.2)
+        t_start = now()
+        if rate_hz:
+            period = 1e9 / rate_hz
+            i = warmup
+            sleep = time.sleep
+            while i < total:
+                due = warmup + int((now() - t_start) / period) + 1
+                if due > total:
+                    due = total
+                while i < due:
+                    send_t[i] = now()
+                    put(data[i])
+                    i += 1
+                sleep(20e-6)
+        else:
+            for i in range(warmup, total):
+                send_t[i] = now()
+                put(data[i])
+        out, err = rx.communicate(timeout=timeout_s * 5 + 30)
+        recv_t = json.loads(out.strip().splitlines()[-1])
+        got = [i for i in range(warmup, total) if recv_t[i]]
+        lat = [(recv_t[i] - send_t[i]) / 1000.0 for i in got]
+        t_end = max((recv_t[i] for i in got), default=t_start)
+        report: dict[str, Any] = {
+            "mode": mode,
+            "rate_hz": rate_hz,
+            "frames_sent": frames,
+            "frames_received": len(got),
+            "frames_per_s": round(len(got) / max(1e-9, (t_end - t_start) / 1e9), 1),
+            "latency_us": _percentiles(lat),
+        }
+    finally:
+        if rx.poll() is None:
+            rx.kill()
+            rx.communicate()
+        if bridge is not None:
+            bridge_stats = bridge.stats.as_dict()
+            bridge.close()
+        if proc is not None:
+            proc.terminate()
+            out, _ = proc.communicate(timeout=20)
+            lines = out.strip().splitlines()
+            if lines:
+                bridge_stats = json.loads(lines[-1]).get("stats")
+        plant.close()
+    if bridge_stats is not None:
+        report["bridge_stats"] = {k: v for k, v in bridge_stats.items() if k != "endpoints"}
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m gcs.bench_link", description=__doc__.split("\n\n")[0])
+    p.add_argument("--json", action="store_true", help="print one JSON report")
+    p.add_argument("--steps", type=int, default=50000, help="frames per measurement (default 50000)")
+    p.add_argument("--rate", type=float, default=20000.0, help="paced run rate, frames/s (default 20000)")
+    p.add_argument("--in-process", action="store_true", help="run the bridge in this process")
+    args = p.parse_args(argv)
+    if args.steps <= 0:
+        p.error(f"--steps must be > 0, got {args.steps}")
+    mode = "inprocess" if args.in_process else "process"
+    report = {
+        "throughput": measure(args.steps, None, mode),
+        "paced": measure(args.steps, args.rate, mode),
+        "direct_zenoh_paced": measure(args.steps, args.rate, "direct"),
+    }
+    b, d = report["paced"]["latency_us"], report["direct_zenoh_paced"]["latency_us"]
+    if b and d:
+        report["bridge_added_latency_us"] = {k: round(b[k] - d[k], 1) for k in ("p50", "p99")}
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for name, r in report.items():
+            print(f"{name}: {json.dumps(r)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

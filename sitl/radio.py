@@ -1,0 +1,150 @@
+"""The radio's I/O: the flight software's radio socket and Zenoh, around the link emulator.
+
+:class:`RadioBridge` is what :class:`sitl.hil.HilServer` polls once per step with the
+simulation time (``poll(now_us)``). Each poll:
+
+1. reads the flight software's radio socket (only when its fd is readable): each MAVLink
+   frame is offered to the downlink at ``now_us``;
+2. offers every sample that arrived on Zenoh ``radio/up`` (one frame's bytes each) to the
+   uplink at ``now_us``, and applies pending ``link/set`` changes at ``now_us``;
+3. publishes on ``radio/down`` each frame the downlink delivers (one frame per sample)
+   and writes each frame the uplink delivers to the radio socket (as is: a corrupted frame
+   is written corrupted and the flight software's CRC rejects it);
+4. publishes ``link/stats`` at ``stats_rate_hz`` of simulation time.
+
+With nothing to do a poll costs one ``epoll`` with zero timeout and a few comparisons.
+Zenoh callbacks only append to deques (thread-safe); everything else runs in the caller's
+thread, on simulation time.
+"""
+
+from __future__ import annotations
+
+import json
+import select
+from collections import deque
+from typing import Any
+
+from protocols.link import Link
+from protocols.zenoh_net import Keys, decode_link_set, encode_link_stats
+from sitl.config import ConfigError, Section
+from sitl.link_emulator import LinkEmulator, LinkParams, merge_changes, parse_link
+
+__all__ = ["RadioBridge"]
+
+
+class RadioBridge:
+    """Flight software radio socket ⇄ :class:`LinkEmulator` ⇄ Zenoh ``radio/{down,up}``.
+
+    Parameters
+    ----------
+    params : LinkParams
+        The scenario's ``[link]`` (``LinkParams.defaults("interactive")`` if it has none).
+    link : Link
+        The flight software's radio port (the plant listens; see :func:`protocols.link.open_link`).
+    zenoh_session : zenoh.Session or None
+        Without one, delivered downlink frames are only counted.
+    seed : int
+        The scenario seed (used unless ``[link] seed`` is set).
+    """
+
+    def __init__(self, params: LinkParams, link: Link, *, zenoh_session: Any = None,
+                 vehicle_id: str = "sp1", seed: int = 0) -> None:
+        self.params = params
+        self.emulator = LinkEmulator(params, seed=seed)
+        self.link = link
+        self._epoll = select.epoll()
+        self._epoll.register(link.fileno(), select.EPOLLIN)
+        self._up_inbox: deque = deque()
+        self._set_inbox: deque = deque()
+        self._subs: list = []
+        self._down_pub = self._stats_pub = None
+        self.changes_applied = 0
+        self.changes_rejected = 0
+        self.last_change: dict | None = None
+        self.last_change_error: str | None = None
+        self.up_written = 0
+        self.down_published = 0
+        self.stats_published = 0
+        self._stats_every_us = round(1e6 / params.stats_rate_hz) if params.stats_rate_hz > 0 else None
+        self._next_stats_us = 0
+        if zenoh_session is not None:
+            keys = Keys(vehicle_id)
+            self._down_pub = zenoh_session.declare_publisher(keys.radio_down)
+            self._stats_pub = zenoh_session.declare_publisher(keys.link_stats)
+            self._subs.append(zenoh_session.declare_subscriber(
+                keys.radio_up, lambda s: self._up_inbox.append(s.payload.to_bytes())))
+            self._subs.append(zenoh_session.declare_subscriber(
+                keys.link_set, lambda s: self._set_inbox.append(s.payload.to_bytes())))
+
+    # -- the per-step hook -----------------------------------------------------------------
+    def poll(self, now_us: int) -> None:
+        emu = self.emulator
+        if self._epoll.poll(0):
+            down = emu.down
+            for msg in self.link.recv(0.0):
+                down.offer(bytes(msg.get_msgbuf()), now_us)
+        if self._set_inbox:
+            while self._set_inbox:
+                self._apply_change(self._set_inbox.popleft(), now_us)
+        if self._up_inbox:
+            up, inbox = emu.up, self._up_inbox
+            while inbox:
+                up.offer(inbox.popleft(), now_us)
+        if now_us >= emu.down.next_us:
+            pub = self._down_pub
+            for frame in emu.down.deliver(now_us):
+                if pub is not None:
+                    pub.put(frame)
+                    self.down_published += 1
+        if now_us >= emu.up.next_us:
+            for frame in emu.up.deliver(now_us):
+                self.link.send_bytes(frame)
+                self.up_written += 1
+        if self._stats_every_us is not None and now_us >= self._next_stats_us:
+            self._next_stats_us = now_us - now_us % self._stats_every_us + self._stats_every_us
+            self.publish_stats(now_us)
+
+    # -- link parameter changes ------------------------------------------------------------
+    def _apply_change(self, payload: bytes, now_us: int) -> None:
+        try:
+            changes = decode_link_set(payload)
+            table = merge_changes(self.params.table, changes)
+            params = parse_link(Section(table, source="link/set", prefix="link"))
+        except (ValueError, ConfigError) as exc:
+            self.changes_rejected += 1
+            self.last_change_error = str(exc)
+        else:
+            self.emulator.set_params(params, now_us)
+            self.params = params
+            self.changes_applied += 1
+            self.last_change = {"time_us": int(now_us), "changes": changes}
+            self.last_change_error = None
+            self._stats_every_us = round(1e6 / params.stats_rate_hz) if params.stats_rate_hz > 0 else None
+        self.publish_stats(now_us)  # the acknowledgement: a sample right away
+
+    def apply_changes(self, changes: dict, now_us: int) -> None:
+        """Apply a ``link/set`` change directly (in-process use, tests)."""
+        self._apply_change(json.dumps(changes).encode(), now_us)
+
+    # -- statistics -------------------------------------------------------------------------
+    def snapshot(self, now_us: int) -> dict:
+        s = self.emulator.snapshot(now_us)
+        s["changes"] = {"applied": self.changes_applied, "rejected": self.changes_rejected,
+                        "last": self.last_change, "last_error": self.last_change_error}
+        s["io"] = {"down_published": self.down_published, "up_written": self.up_written,
+                   "radio_rx_bad": self.link.stats.rx_bad, "radio_tx_dropped_bytes": self.link.stats.tx_dropped}
+        return s
+
+    def publish_stats(self, now_us: int) -> None:
+        if self._stats_pub is not None:
+            self._stats_pub.put(encode_link_stats(self.snapshot(now_us)))
+            self.stats_published += 1
+
+    def close(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # the session may already be closed
+                pass
+        self._subs.clear()
+        self._epoll.close()
