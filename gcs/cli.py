@@ -18,6 +18,7 @@ BENCHMARKS = {
     # name -> the program that measures it
     "plant": ["-m", "sitl", "bench"],
     "lockstep": ["-m", "gcs.bench"],
+    "link": ["-m", "gcs.bench_link"],
 }
 
 

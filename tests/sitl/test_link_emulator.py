@@ -372,3 +372,19 @@ def test_plant_with_radio_carries_frames_both_ways_and_publishes_stats():
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+def test_jitter_is_seeded_bounded_and_keeps_order_unless_reordering_is_configured():
+    p = replace(params("interactive", jitter_s=2.0), light_time_s=10.0)
+    for reorder in (False, True):
+        emu = LinkEmulator(with_direction(p, reorder=reorder), seed=5)
+        sent = {}
+        for k in range(500):
+            f = k.to_bytes(4, "little")
+            sent[f] = k * 10_000
+            emu.down.offer(f, k * 10_000)
+        got = emu.down.pop_due(100 * S)
+        lat = [t - sent[f] for t, f in got]
+        assert all(10 * S <= x <= 12 * S + 5 * S for x in lat)
+        order = [int.from_bytes(f, "little") for _, f in got]
+        assert (order == sorted(order)) is (not reorder)
