@@ -73,8 +73,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         event["radio"] = _bound(radio_link)
         event["link_profile"] = radio.params.profile
     print(json.dumps(event), flush=True)
+    stopped = None
     try:
         summary = server.run(args.duration, args.steps)
+    except (SystemExit, KeyboardInterrupt) as exc:  # SIGTERM / Ctrl-C: still report the run
+        stopped = exc
+        summary = server.summary()
+        summary["stopped_by"] = "signal"
     finally:
         link.close()
         if radio is not None:
@@ -83,6 +88,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if session is not None:
             session.close()
     print(json.dumps(summary), flush=True)
+    if stopped is not None:
+        raise stopped
     return 0
 
 

@@ -188,12 +188,17 @@ class HilServer:
         return latest
 
     def run(self, duration_s: float | None = None, max_steps: int | None = None) -> dict:
-        """Run until the duration (sim time), ``max_steps`` or the end of the flight."""
+        """Run until the duration (sim time), ``max_steps`` or the end of the flight.
+
+        Returns :meth:`summary`; a run interrupted by an exception (SIGTERM raises
+        SystemExit) can still be summarised by calling :meth:`summary`.
+        """
         plant = self.plant
         end_us = round((duration_s if duration_s is not None else plant.scenario.duration_s) * 1e6)
-        wall0 = wall_first = time.monotonic()
-        sim_first = 0.0
+        self._wall0 = self._wall_first = time.monotonic()
+        self._sim_first = 0.0
         step = 0
+        wall0 = self._wall0
         radio_poll = self.radio.poll if self.radio is not None else None
         while plant.ended is None and plant.time_us < end_us and (max_steps is None or step < max_steps):
             if radio_poll is not None:
@@ -220,17 +225,24 @@ class HilServer:
             if step == 1:
                 # the speed is measured from the first answer: a client's start-up (its
                 # connection, its control design) is not simulation speed
-                wall_first, sim_first = time.monotonic(), plant.time_us * 1e-6
+                self._wall_first, self._sim_first = time.monotonic(), plant.time_us * 1e-6
+        return self.summary()
+
+    def summary(self) -> dict:
+        """The ``finished`` report: times, speed, how the flight ended, counters."""
+        plant = self.plant
         self.stats.bad_frames = self.link.stats.rx_bad
         self.stats.client_connects = self.link.stats.connects
         now = time.monotonic()
-        wall = now - wall0
-        timed_wall = now - wall_first if step > 1 else 0.0
-        timed_sim = plant.time_us * 1e-6 - sim_first if step > 1 else 0.0
+        wall0 = getattr(self, "_wall0", now)
+        wall_first = getattr(self, "_wall_first", now)
+        timed = self.stats.steps > 1
+        timed_wall = now - wall_first if timed else 0.0
+        timed_sim = plant.time_us * 1e-6 - getattr(self, "_sim_first", 0.0) if timed else 0.0
         summary = {
             "event": "finished",
             "sim_time_s": plant.time_us * 1e-6,
-            "wall_time_s": wall,
+            "wall_time_s": now - wall0,
             "real_time_factor": timed_sim / timed_wall if timed_wall > 0 else math.inf,
             "ended": plant.ended,
             "max_load_factor": plant.max_load_factor,
