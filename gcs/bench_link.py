@@ -120,17 +120,36 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
         time from the first put to the last arrival), ``latency_us`` (p50, p90, p99, max),
         and the bridge's final stats (not in direct mode).
     """
-    if mode not in ("process", "inprocess", "direct"):
-        raise ValueError(f"mode must be process, inprocess or direct, got {mode!r}")
+    if mode not in ("process", "inprocess", "direct", "emulator"):
+        raise ValueError(f"mode must be process, inprocess, direct or emulator, got {mode!r}")
     keys = Keys(_VID)
     total = warmup + frames
     data = _frames(total)
     endpoint = free_tcp_endpoint()
-    plant = zenoh.open(session_config(listen=[endpoint]))
-    pub = plant.declare_publisher(keys.radio_down, congestion_control=zenoh.CongestionControl.BLOCK)
     now = time.perf_counter_ns
     proc = bridge = None
     bridge_stats = None
+    sim = stepper = None
+    if mode == "emulator":
+        # the real plant with its link emulator on the interactive profile, kept stepping
+        # by a minimal lockstep client; frames enter at its radio port as the flight
+        # software's would, and leave on radio/down through the emulator
+        sim = subprocess.Popen([sys.executable, "-m", "sitl", "run", "--scenario", "interactive",
+                                "--hil", "tcp:127.0.0.1:0", "--radio", "udp:127.0.0.1:0",
+                                "--zenoh-listen", endpoint, "--vehicle-id", _VID, "--duration", "86400"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        listening = json.loads(sim.stdout.readline())
+        stepper = subprocess.Popen([sys.executable, "-m", "sitl.minimal_client", listening["hil"]],
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        radio_host, radio_port = listening["radio"].rsplit(":", 2)[-2:]
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.connect((radio_host, int(radio_port)))
+        plant = None
+        put = tx.send
+    else:
+        plant = zenoh.open(session_config(listen=[endpoint]))
+        pub = plant.declare_publisher(keys.radio_down, congestion_control=zenoh.CongestionControl.BLOCK)
+        put = pub.put
     rx = subprocess.Popen([sys.executable, "-c", "import sys; from gcs.bench_link import _receiver; "
                            "_receiver(sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))",
                            "zenoh" if mode == "direct" else "udp", endpoint, str(total), str(timeout_s)],
@@ -142,7 +161,7 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
         ready = json.loads(line)
         if mode != "direct":
             target = f"udp:127.0.0.1:{ready['port']}"
-            if mode == "process":
+            if mode in ("process", "emulator"):
                 proc = subprocess.Popen([sys.executable, "-m", "gcs.bridge", "--zenoh-connect", endpoint,
                                          "--vehicle-id", _VID, "--endpoint", target],
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -153,12 +172,13 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
 
                 bridge = GroundBridge(zenoh_connect=[endpoint], vehicle_id=_VID, endpoints=[target]).start()
         deadline = time.monotonic() + 15
-        while not pub.matching_status.matching:
+        while plant is not None and not pub.matching_status.matching:
             if time.monotonic() > deadline:
                 raise RuntimeError("nobody subscribed to radio/down")
             time.sleep(0.01)
+        if plant is None:
+            time.sleep(1.0)  # the bridge's subscription reaching the plant process
         send_t = [0] * total
-        put = pub.put
         for i in range(warmup):
             put(data[i])
         time.sleep(0.2)
@@ -206,7 +226,12 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
             lines = out.strip().splitlines()
             if lines:
                 bridge_stats = json.loads(lines[-1]).get("stats")
-        plant.close()
+        if plant is not None:
+            plant.close()
+        for p in (stepper, sim):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.communicate(timeout=20)
     if bridge_stats is not None:
         report["bridge_stats"] = {k: v for k, v in bridge_stats.items() if k != "endpoints"}
     return report
@@ -223,13 +248,20 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--steps must be > 0, got {args.steps}")
     mode = "inprocess" if args.in_process else "process"
     report = {
-        "throughput": measure(args.steps, None, mode),
-        "paced": measure(args.steps, args.rate, mode),
+        "command": f"sailplane bench link --steps {args.steps}",
+        "emulator_and_bridge_throughput": measure(args.steps, None, "emulator"),
+        "emulator_and_bridge_paced": measure(args.steps, args.rate, "emulator"),
+        "bridge_throughput": measure(args.steps, None, mode),
+        "bridge_paced": measure(args.steps, args.rate, mode),
         "direct_zenoh_paced": measure(args.steps, args.rate, "direct"),
     }
-    b, d = report["paced"]["latency_us"], report["direct_zenoh_paced"]["latency_us"]
+    b, d = report["bridge_paced"]["latency_us"], report["direct_zenoh_paced"]["latency_us"]
     if b and d:
         report["bridge_added_latency_us"] = {k: round(b[k] - d[k], 1) for k in ("p50", "p99")}
+    e = report["emulator_and_bridge_paced"]["latency_us"]
+    if e:
+        # the configured interactive latency is 0: everything measured is added
+        report["emulator_and_bridge_added_latency_us"] = {k: e[k] for k in ("p50", "p99")}
     if args.json:
         print(json.dumps(report))
     else:

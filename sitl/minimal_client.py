@@ -94,3 +94,22 @@ def run_minimal_client(address: str, steps: int, *, script: Script | None = None
         if own:
             link.close()
     return ClientResult(answered, first, last, duplicates, out_of_order, gps, frames)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sitl.minimal_client ADDRESS [--steps N]``: keep a lockstep plant stepping."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m sitl.minimal_client", description=main.__doc__)
+    parser.add_argument("address")
+    parser.add_argument("--steps", type=int, default=10**9)
+    args = parser.parse_args(argv)
+    result = run_minimal_client(args.address, args.steps, idle_timeout_s=10.0, spin_s=0.0)
+    print(result.steps)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())
