@@ -56,6 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("bridge", add_help=False,
                    help="ground bridge: Zenoh radio/down -> MAVLink UDP endpoints (default udp:127.0.0.1:14550), "
                         "their replies -> radio/up, every frame to a tlog")
+    sub.add_parser("run", add_help=False,
+                   help="run a command sequence (YAML) against the stack (launched, or --connect); "
+                        "report with plots; exit 0 only if every check passed")
+    if argv and argv[0] == "run":
+        return _exec(["-m", "gcs.sequence", *argv[1:]])
     if argv and argv[0] == "sitl":
         return _exec(["-m", "sitl", "run", *argv[1:]])
     if argv and argv[0] == "fsw":

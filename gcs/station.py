@@ -1,0 +1,829 @@
+"""The ground station core: its own MAVLink connection to the bridge and a Zenoh session.
+
+:class:`Station` is the station's own connection, separate from whatever QGroundControl or
+MAVSDK use:
+
+- **MAVLink**: a UDP port it listens on (:attr:`Station.port`); give it to the ground
+  bridge as an endpoint (``--endpoint udp:127.0.0.1:PORT``). The bridge sends the downlink
+  there and forwards whatever comes back to ``radio/up``. Replies go to the bridge socket
+  the downlink came from; before any downlink has arrived (a long light time), call
+  :meth:`Station.use_bridge_port` with the bridge's local port for this endpoint (the
+  bridge's ``ready`` event lists it) so that commands can go up at once.
+- **Zenoh** (loopback, connecting to the plant's endpoint): ``sim/clock`` (the station's
+  time base: everything here runs on simulation time), ``link/stats``, ``link/set``, and
+  ``sim/truth`` — **ground truth, for oracles and plots only**; nothing the station
+  decides uses it (:attr:`Station.truth`).
+
+Deep-space commanding (:meth:`Station.send_command`): ``SAILPLANE_COMMAND`` with the
+station's own increasing seq (a time-based base, nothing persisted), optionally time-tagged
+(absolute ``at_s`` or ``after_s`` relative to receipt, sim seconds), repeated with the same
+seq and content every ``resend_s`` of sim time until any ``SAILPLANE_COMMAND_STATUS`` for
+it arrives (at most ``max_sends`` times); the vehicle executes a seq once. Each
+:class:`CommandRecord` moves queued → radiated → received → executed / refused / expired /
+rejected_stale, with the station's sim time of each transition.
+
+Request/response protocols (parameters, missions, COMMAND_LONG, MAVSDK) work only on a
+short link: :attr:`Station.interactive` and :meth:`Station.require_interactive` say so
+instead of hanging.
+
+All accessors are thread-safe; a background thread receives MAVLink, Zenoh callbacks
+update the rest. Waiting (:meth:`wait_sim`, :meth:`wait_until`) is in simulation time; wall
+time only guards against a dead stack (:class:`StationError`).
+
+gcs never imports sitl or flight_sw.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import select
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import zenoh
+
+from protocols.link import open_link
+from protocols.mavlink import dialect
+from protocols.zenoh_net import Keys, decode_clock, decode_link_stats, decode_truth, encode_link_set, session_config
+
+__all__ = ["CommandRecord", "History", "ParamRecord", "Station", "StationError", "mode_name", "resolve_command"]
+
+_d = dialect()
+
+#: The station's MAVLink ids (a GCS).
+STATION_SYSTEM = 255
+STATION_COMPONENT = 190
+#: Vehicle ids (the flight software's radio).
+VEHICLE_SYSTEM = 1
+VEHICLE_COMPONENT = 1
+#: One-way latency (s) below which request/response protocols can work.
+INTERACTIVE_LATENCY_S = 1.0
+#: Wall seconds without a sim/clock advance after which a wait gives up (dead stack).
+STALL_WALL_S = 30.0
+MARS_G = 3.72
+DEFAULT_MASS_KG = 5.5
+
+_STATE_NAMES = {
+    _d.SAILPLANE_COMMAND_STATE_RECEIVED: "received",
+    _d.SAILPLANE_COMMAND_STATE_EXECUTED: "executed",
+    _d.SAILPLANE_COMMAND_STATE_REFUSED: "refused",
+    _d.SAILPLANE_COMMAND_STATE_EXPIRED: "expired",
+    _d.SAILPLANE_COMMAND_STATE_REJECTED_STALE: "rejected_stale",
+}
+FINAL_STATES = ("executed", "refused", "expired", "rejected_stale")
+_STATUSTEXT_CMD = re.compile(r"^cmd seq (\d+): (.*)$")
+
+
+class StationError(RuntimeError):
+    """A clear, actionable station failure (not interactive, dead stack, bad argument)."""
+
+
+def _enum_name(enum: str, value: int, prefix: str = "") -> str:
+    entry = _d.enums.get(enum, {}).get(value)
+    if entry is None:
+        return str(value)
+    name = entry.name
+    return name[len(prefix):] if prefix and name.startswith(prefix) else name
+
+
+def mode_name(custom_mode: int) -> str:
+    """``GLIDE`` for SAILPLANE_MODE_GLIDE, or the number if unknown."""
+    return _enum_name("SAILPLANE_MODE", int(custom_mode), "SAILPLANE_MODE_")
+
+
+def resolve_command(command: int | str) -> int:
+    """A MAV_CMD id from an int or a name (``MAV_CMD_SAILPLANE_SET_MODE`` or ``SAILPLANE_SET_MODE``)."""
+    if isinstance(command, bool):
+        raise StationError(f"bad command {command!r}")
+    if isinstance(command, int):
+        if not 0 <= command <= 0xFFFF:
+            raise StationError(f"bad command id {command}: MAV_CMD ids are 0..65535")
+        return command
+    if isinstance(command, str):
+        name = command.strip().upper()
+        for candidate in (name, "MAV_CMD_" + name):
+            value = getattr(_d, candidate, None)
+            if candidate.startswith("MAV_CMD_") and isinstance(value, int):
+                return value
+        raise StationError(f"unknown command {command!r}: use a MAV_CMD name (e.g. SAILPLANE_SET_MODE) or id")
+    raise StationError(f"bad command {command!r}: an int MAV_CMD id or a name")
+
+
+def _mode_value(value: Any) -> float:
+    """Allow a mode name as the first parameter of a set-mode command."""
+    if isinstance(value, str):
+        v = getattr(_d, "SAILPLANE_MODE_" + value.strip().upper(), None)
+        if v is None:
+            raise StationError(f"unknown mode {value!r}")
+        return float(v)
+    return float(value)
+
+
+@dataclass
+class CommandRecord:
+    """One deep-space command as the station tracks it (sim times in µs of the station's clock)."""
+
+    seq: int
+    command: int
+    command_name: str
+    params: tuple[float, ...]
+    time_reference: int
+    execute_at_usec: int
+    state: str = "queued"
+    #: state → station sim time (µs) the record entered it
+    times: dict[str, int] = field(default_factory=dict)
+    sends: int = 0
+    last_send_us: int | None = None
+    result: int | None = None
+    result_name: str | None = None
+    reason: int | None = None
+    reason_name: str | None = None
+    text: str = ""
+    #: vehicle side: sim time the current vehicle state was entered, scheduled execution time
+    vehicle_time_us: int | None = None
+    vehicle_execute_at_us: int | None = None
+    vehicle_received_us: int | None = None
+    last_executed_seq: int | None = None
+    pending: int | None = None
+    statuses: int = 0
+    #: count of EXECUTED statuses' distinct vehicle times (1 = executed once)
+    executed_times: set = field(default_factory=set)
+    gave_up: bool = False
+
+    @property
+    def done(self) -> bool:
+        return self.state in FINAL_STATES and self.result != _d.MAV_RESULT_IN_PROGRESS
+
+    def time_s(self, state: str) -> float | None:
+        t = self.times.get(state)
+        return None if t is None else t * 1e-6
+
+    def as_dict(self) -> dict:
+        return {"seq": self.seq, "command": self.command, "command_name": self.command_name,
+                "params": list(self.params), "state": self.state,
+                "times_s": {k: v * 1e-6 for k, v in self.times.items()}, "sends": self.sends,
+                "result": self.result_name, "reason": self.reason_name, "text": self.text,
+                "vehicle_execute_at_s": None if self.vehicle_execute_at_us is None else self.vehicle_execute_at_us * 1e-6}
+
+
+@dataclass
+class ParamRecord:
+    """One PARAM_SET and its echo: state ``sent`` → ``accepted`` | ``refused`` (echo differs)."""
+
+    name: str
+    value: float
+    sent_us: int
+    state: str = "sent"
+    sends: int = 0
+    echoed: float | None = None
+    echo_us: int | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.state in ("accepted", "refused")
+
+
+class History:
+    """Samples of (sim time, altitude, airspeed, energy, bank, in_contact) for plots.
+
+    ``t_s`` is the station's sim time when the sample was taken (from the latest telemetry
+    and link statistics); ``samples`` is a list of dicts; :meth:`columns` gives lists.
+    """
+
+    FIELDS = ("t_s", "altitude_m", "airspeed_m_s", "total_energy_j", "bank_rad", "in_contact")
+
+    def __init__(self, period_s: float = 1.0, limit: int = 1_000_000) -> None:
+        self.period_us = int(period_s * 1e6)
+        self.limit = limit
+        self._samples: list[dict] = []
+        self._lock = threading.Lock()
+        self._last_us: int | None = None
+
+    def maybe_record(self, t_us: int, sample: dict) -> None:
+        with self._lock:
+            if self._last_us is not None and 0 <= t_us - self._last_us < self.period_us:
+                return
+            self._last_us = t_us
+            if len(self._samples) < self.limit:
+                self._samples.append({"t_s": t_us * 1e-6, **sample})
+
+    @property
+    def samples(self) -> list[dict]:
+        with self._lock:
+            return list(self._samples)
+
+    def columns(self) -> dict[str, list]:
+        s = self.samples
+        return {k: [x.get(k) for x in s] for k in self.FIELDS}
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._samples)
+
+
+class Station:
+    """The ground station's own connection; see the module docstring.
+
+    Parameters
+    ----------
+    zenoh_endpoint : str
+        The plant's loopback Zenoh endpoint, e.g. ``tcp/127.0.0.1:7447``.
+    vehicle_id : str
+        Vehicle whose ``sailplane/<id>/...`` keys are used.
+    resend_s : float
+        Sim seconds between repeats of an unacknowledged command / parameter set.
+    max_sends : int
+        Most times one command is radiated.
+    heartbeat_s : float
+        Sim seconds between the station's GCS HEARTBEATs (the vehicle's link-loss monitor).
+    mass_kg : float
+        For total energy when no SOARING_STATUS has arrived.
+    """
+
+    def __init__(self, zenoh_endpoint: str, vehicle_id: str = "sp1", *, resend_s: float = 5.0,
+                 max_sends: int = 10, heartbeat_s: float = 1.0, history_period_s: float = 1.0,
+                 mass_kg: float = DEFAULT_MASS_KG) -> None:
+        self.keys = Keys(vehicle_id)
+        self.vehicle_id = vehicle_id
+        self.zenoh_endpoint = zenoh_endpoint
+        self._zconfig = session_config(connect=[zenoh_endpoint])
+        self.resend_us = int(resend_s * 1e6)
+        self.max_sends = int(max_sends)
+        self.heartbeat_us = int(heartbeat_s * 1e6)
+        self.mass_kg = mass_kg
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)
+        self._link = open_link("udp:127.0.0.1:0", listen=True, source_system=STATION_SYSTEM,
+                               source_component=STATION_COMPONENT)
+        self._uplink = None  # a client link to the bridge's endpoint socket, if known
+        self._link_lock = threading.Lock()
+        self.port: int = self._link.local_port
+        self._sim_us: int | None = None
+        self._clock_wall = time.monotonic()
+        self._latest: dict[str, tuple[Any, int]] = {}  # name -> (msg, station sim µs)
+        self._counts: dict[str, int] = {}
+        self._link_stats: dict | None = None
+        self._link_stats_us: int | None = None
+        self._truth: Any = None
+        self.commands: list[CommandRecord] = []
+        self._by_seq: dict[int, CommandRecord] = {}
+        self.params: list[ParamRecord] = []
+        self._param_types: dict[str, int] = {}
+        self._param_values: dict[str, float] = {}
+        self._next_seq = int(time.time()) & 0x7FFFFFFF or 1  # time-based base: increases across runs
+        self.history = History(history_period_s)
+        self._next_hb_us: int | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._session: Any = None
+        self._subs: list[Any] = []
+        self._set_pub: Any = None
+        self._started = self._closed = False
+        self.rx_frames = 0
+
+    # -- lifecycle ----------------------------------------------------------------------
+
+    def start(self) -> Station:
+        if self._started:
+            return self
+        if self._closed:
+            raise StationError("station is closed")
+        self._started = True
+        try:
+            self._session = zenoh.open(self._zconfig)
+            self._subs = [
+                self._session.declare_subscriber(self.keys.sim_clock, self._on_clock),
+                self._session.declare_subscriber(self.keys.link_stats, self._on_stats),
+                self._session.declare_subscriber(self.keys.sim_truth, self._on_truth),
+            ]
+            self._set_pub = self._session.declare_publisher(self.keys.link_set)
+            self._thread = threading.Thread(target=self._run, name="station", daemon=True)
+            self._thread.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        if self._set_pub is not None:
+            try:
+                self._set_pub.undeclare()
+            except Exception:
+                pass
+        if self._session is not None:
+            try:
+                self._session.close()
+            except Exception:
+                pass
+        with self._link_lock:
+            self._link.close()
+            if self._uplink is not None:
+                self._uplink.close()
+        with self._cond:
+            self._cond.notify_all()
+
+    def __enter__(self) -> Station:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def use_bridge_port(self, port: int, host: str = "127.0.0.1") -> None:
+        """Send the uplink to the bridge's socket for this endpoint now, before any downlink.
+
+        The bridge accepts an endpoint's replies on the socket it sends that endpoint's
+        downlink from (its ``ready`` event: ``endpoints[i]["local_port"]``). Without this,
+        the station learns that socket from the first downlink datagram.
+        """
+        link = open_link(f"udp:{host}:{int(port)}", listen=False, source_system=STATION_SYSTEM,
+                         source_component=STATION_COMPONENT)
+        with self._link_lock:
+            old, self._uplink = self._uplink, link
+        if old is not None:
+            old.close()
+
+    def use_bridge(self, stack: Any) -> None:
+        """:meth:`use_bridge_port` from a :class:`gcs.up.Stack` whose bridge serves this station."""
+        ready = stack.bridge.last_event("ready") if stack.bridge is not None else None
+        for ep in (ready or {}).get("endpoints", []):
+            if ep.get("address") == f"udp:127.0.0.1:{self.port}":
+                self.use_bridge_port(ep["local_port"])
+                return
+        raise StationError(f"the stack's bridge does not serve udp:127.0.0.1:{self.port}")
+
+    # -- accessors ------------------------------------------------------------------------
+
+    @property
+    def sim_time_us(self) -> int:
+        """Latest ``sim/clock`` (µs); 0 before the first sample."""
+        with self._lock:
+            return self._sim_us or 0
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.sim_time_us * 1e-6
+
+    def latest(self, msg_name: str) -> Any:
+        """The latest decoded message of that type (e.g. ``"HEARTBEAT"``), or None."""
+        with self._lock:
+            entry = self._latest.get(msg_name.upper())
+            return entry[0] if entry else None
+
+    def latest_time_us(self, msg_name: str) -> int | None:
+        """Station sim time at which the latest message of that type arrived."""
+        with self._lock:
+            entry = self._latest.get(msg_name.upper())
+            return entry[1] if entry else None
+
+    def count(self, msg_name: str) -> int:
+        with self._lock:
+            return self._counts.get(msg_name.upper(), 0)
+
+    @property
+    def link_stats(self) -> dict | None:
+        with self._lock:
+            return self._link_stats
+
+    @property
+    def truth(self) -> Any:
+        """GROUND TRUTH (plant's HIL_STATE_QUATERNION from ``sim/truth``): for oracles and plots only."""
+        with self._lock:
+            return self._truth
+
+    @property
+    def one_way_latency_s(self) -> float | None:
+        with self._lock:
+            return _one_way_latency(self._link_stats)
+
+    @property
+    def in_contact(self) -> bool | None:
+        with self._lock:
+            s = self._link_stats
+            return None if s is None else bool(s.get("in_contact"))
+
+    @property
+    def interactive(self) -> bool:
+        """True if request/response protocols can work: in contact and one-way latency < 1 s."""
+        with self._lock:
+            s = self._link_stats
+            if s is None:
+                return False
+            lat = _one_way_latency(s)
+            return bool(s.get("in_contact")) and lat is not None and lat < INTERACTIVE_LATENCY_S
+
+    def require_interactive(self, what: str, *, wait_stats_s: float = 5.0) -> None:
+        """Raise :class:`StationError` unless :attr:`interactive` (waits briefly for the first link/stats)."""
+        deadline = time.monotonic() + wait_stats_s
+        with self._cond:
+            while self._link_stats is None and not self._closed and time.monotonic() < deadline:
+                self._cond.wait(0.1)
+            s = self._link_stats
+        if s is None:
+            raise StationError(f"{what} needs the interactive link; no link/stats received yet "
+                               f"(is the plant running with --radio?): use the deep-space path")
+        lat = _one_way_latency(s)
+        if lat is None or lat >= INTERACTIVE_LATENCY_S:
+            raise StationError(f"{what} needs the interactive link; one-way latency is {lat:g} s: "
+                               f"use the deep-space path")
+        if not s.get("in_contact"):
+            raise StationError(f"{what} needs the interactive link; the link is out of contact: "
+                               f"use the deep-space path")
+
+    def state(self) -> dict:
+        """Mode, altitude, airspeed, energy, bank and link state, each with the sim time it came from.
+
+        ``*_t_s`` is the station's sim time when the value's message arrived (telemetry is as
+        old as the downlink latency); ``source`` names the message.
+        """
+        with self._lock:
+            out: dict[str, Any] = {"sim_time_s": (self._sim_us or 0) * 1e-6}
+
+            def newest(*names: str) -> tuple[str, Any, int] | None:
+                best = None
+                for n in names:
+                    e = self._latest.get(n)
+                    if e is not None and (best is None or e[1] >= best[2]):
+                        best = (n, e[0], e[1])
+                return best
+
+            def put(key: str, value: Any, src: str | None, t_us: int | None) -> None:
+                out[key] = value
+                out[f"{key}_source"] = src
+                out[f"{key}_t_s"] = None if t_us is None else t_us * 1e-6
+
+            m = newest("HEARTBEAT", "HIGH_LATENCY2", "SOARING_STATUS")
+            if m is None:
+                put("mode", None, None, None)
+            else:
+                value = m[1].mode if m[0] == "SOARING_STATUS" else m[1].custom_mode
+                put("mode", mode_name(value), m[0], m[2])
+            a = newest("GLOBAL_POSITION_INT", "HIGH_LATENCY2", "VFR_HUD")
+            alt = None
+            if a is not None:
+                alt = {"GLOBAL_POSITION_INT": lambda x: x.alt * 1e-3, "HIGH_LATENCY2": lambda x: float(x.altitude),
+                       "VFR_HUD": lambda x: float(x.alt)}[a[0]](a[1])
+                put("altitude_m", alt, a[0], a[2])
+            else:
+                put("altitude_m", None, None, None)
+            v = newest("VFR_HUD", "HIGH_LATENCY2")
+            va = None
+            if v is not None:
+                va = float(v[1].airspeed) if v[0] == "VFR_HUD" else v[1].airspeed / 5.0
+                put("airspeed_m_s", va, v[0], v[2])
+            else:
+                put("airspeed_m_s", None, None, None)
+            e = self._latest.get("SOARING_STATUS")
+            if e is not None and (a is None or e[1] >= a[2] - 2_000_000):
+                put("total_energy_j", float(e[0].total_energy), "SOARING_STATUS", e[1])
+            elif alt is not None and va is not None:
+                put("total_energy_j", self.mass_kg * (MARS_G * alt + 0.5 * va * va), "computed", max(a[2], v[2]))
+            else:
+                put("total_energy_j", None, None, None)
+            r = self._latest.get("ATTITUDE")
+            put("bank_rad", None if r is None else float(r[0].roll), "ATTITUDE" if r else None, r[1] if r else None)
+            s = self._link_stats
+            t = self._link_stats_us
+            put("in_contact", None if s is None else bool(s.get("in_contact")), "link/stats" if s else None, t)
+            put("one_way_latency_s", _one_way_latency(s), "link/stats" if s else None, t)
+            qd = None if s is None else {d: (s.get(d) or {}).get("queue_frames") for d in ("down", "up")}
+            put("queue_frames", qd, "link/stats" if s else None, t)
+            hl = self._latest.get("HIGH_LATENCY2")
+            st = self._latest.get("SAILPLANE_COMMAND_STATUS")
+            out["commands_pending"] = st[0].pending if st else (hl[0].custom0 if hl else None)
+            out["last_executed_seq"] = (None if st is None or st[0].last_executed_seq == 0xFFFFFFFF
+                                        else st[0].last_executed_seq)
+            out["interactive"] = (s is not None and bool(s.get("in_contact"))
+                                  and (_one_way_latency(s) or 0.0) < INTERACTIVE_LATENCY_S)
+            return out
+
+    # -- commands ---------------------------------------------------------------------------
+
+    def send_command(self, command: int | str, params: Iterable[Any] = (), *, at_s: float | None = None,
+                     after_s: float | None = None, resend_s: float | None = None,
+                     max_sends: int | None = None) -> CommandRecord:
+        """Queue a deep-space SAILPLANE_COMMAND; returns its record (updated in place).
+
+        ``at_s``: absolute sim time to execute; ``after_s``: delay after the vehicle receives it;
+        neither: on receipt. Repeated with the same seq every ``resend_s`` sim seconds until a
+        status for it arrives, at most ``max_sends`` times.
+        """
+        if at_s is not None and after_s is not None:
+            raise StationError("give at_s or after_s, not both")
+        cmd = resolve_command(command)
+        p = list(params)
+        if len(p) > 7:
+            raise StationError(f"a command has at most 7 parameters, got {len(p)}")
+        if p and cmd in (getattr(_d, "MAV_CMD_SAILPLANE_SET_MODE", -1),):
+            p[0] = _mode_value(p[0])
+        try:
+            values = tuple(float(x) for x in p) + (0.0,) * (7 - len(p))
+        except (TypeError, ValueError) as exc:
+            raise StationError(f"bad command parameters {params!r}: {exc}") from None
+        if at_s is not None:
+            if not math.isfinite(at_s) or at_s < 0:
+                raise StationError(f"at_s must be a sim time >= 0, got {at_s!r}")
+            ref, at_us = _d.SAILPLANE_TIME_REFERENCE_ABSOLUTE_SIM_TIME, max(1, int(round(at_s * 1e6)))
+        elif after_s is not None:
+            if not math.isfinite(after_s) or after_s < 0:
+                raise StationError(f"after_s must be >= 0, got {after_s!r}")
+            ref, at_us = _d.SAILPLANE_TIME_REFERENCE_RELATIVE_TO_RECEIPT, int(round(after_s * 1e6))
+        else:
+            ref, at_us = _d.SAILPLANE_TIME_REFERENCE_ABSOLUTE_SIM_TIME, 0
+        name = _enum_name("MAV_CMD", cmd, "MAV_CMD_")
+        with self._lock:
+            seq = self._next_seq
+            self._next_seq = (self._next_seq + 1) & 0xFFFFFFFF
+            rec = CommandRecord(seq, cmd, name, values, ref, at_us)
+            rec._resend_us = self.resend_us if resend_s is None else int(resend_s * 1e6)  # type: ignore[attr-defined]
+            rec._max_sends = self.max_sends if max_sends is None else int(max_sends)  # type: ignore[attr-defined]
+            rec.times["queued"] = self._sim_us or 0
+            self.commands.append(rec)
+            self._by_seq[seq] = rec
+            self._radiate(rec)
+            self._cond.notify_all()
+        return rec
+
+    def command(self, seq: int) -> CommandRecord | None:
+        with self._lock:
+            return self._by_seq.get(seq)
+
+    def _radiate(self, rec: CommandRecord) -> None:
+        """Hand the command to the uplink (caller holds the lock)."""
+        msg = _d.MAVLink_sailplane_command_message(
+            VEHICLE_SYSTEM, 0, rec.seq, rec.execute_at_usec, rec.time_reference, rec.command, *rec.params)
+        if self._send(msg):
+            now = self._sim_us or 0
+            rec.sends += 1
+            rec.last_send_us = now
+            if rec.state == "queued":
+                rec.state = "radiated"
+                rec.times["radiated"] = now
+
+    def _send(self, msg: Any) -> bool:
+        """Send to the bridge; False if there is nowhere to send yet."""
+        with self._link_lock:
+            if self._closed:
+                return False
+            link = self._uplink if self._uplink is not None else self._link
+            if not link.connected():
+                return False
+            before = link.stats.tx_dropped
+            link.send(msg)
+            return link.stats.tx_dropped == before
+
+    # -- parameters --------------------------------------------------------------------------
+
+    def set_param(self, name: str, value: float) -> ParamRecord:
+        """PARAM_SET; the record becomes ``accepted`` or ``refused`` (echoed value differs) on the echo."""
+        if not isinstance(name, str) or not 0 < len(name) <= 16:
+            raise StationError(f"bad parameter name {name!r} (1..16 characters)")
+        with self._lock:
+            rec = ParamRecord(name, float(value), self._sim_us or 0)
+            self.params.append(rec)
+            self._send_param_set(rec)
+        return rec
+
+    def _send_param_set(self, rec: ParamRecord) -> None:
+        ptype = self._param_types.get(rec.name, _d.MAV_PARAM_TYPE_REAL32)
+        if ptype == _d.MAV_PARAM_TYPE_INT32:
+            wire = struct.unpack("<f", struct.pack("<i", int(rec.value)))[0]
+        else:
+            ptype, wire = _d.MAV_PARAM_TYPE_REAL32, rec.value
+        msg = _d.MAVLink_param_set_message(VEHICLE_SYSTEM, VEHICLE_COMPONENT, rec.name.encode("ascii"), wire, ptype)
+        if self._send(msg):
+            rec.sends += 1
+            rec._last_us = self._sim_us or 0  # type: ignore[attr-defined]
+
+    def param_value(self, name: str) -> float | None:
+        """Last PARAM_VALUE seen for that name (decoded)."""
+        with self._lock:
+            return self._param_values.get(name)
+
+    # -- link ---------------------------------------------------------------------------------
+
+    def set_link(self, **changes: Any) -> None:
+        """Publish link parameter changes on ``link/set`` (applied at the plant's sim time)."""
+        if not changes:
+            raise StationError("set_link needs at least one field, e.g. light_time_s=600")
+        try:
+            payload = encode_link_set(changes)
+        except (TypeError, ValueError) as exc:
+            raise StationError(f"bad link change {changes!r}: {exc}") from None
+        if self._set_pub is None:
+            raise StationError("station not started")
+        self._set_pub.put(payload)
+
+    # -- waiting --------------------------------------------------------------------------------
+
+    def wait_sim(self, seconds: float, *, wall_guard_s: float | None = None) -> int:
+        """Block until sim time advanced by ``seconds``; returns the sim time (µs)."""
+        with self._lock:
+            target = (self._sim_us or 0) + int(seconds * 1e6)
+        self.wait_until(lambda s: s.sim_time_us >= target, timeout_sim_s=None, wall_guard_s=wall_guard_s,
+                        _what=f"wait_sim({seconds:g})")
+        return self.sim_time_us
+
+    def wait_until(self, predicate: Callable[[Station], Any], timeout_sim_s: float | None, *,
+                   wall_guard_s: float | None = None, _what: str = "wait_until") -> bool:
+        """Evaluate ``predicate(station)`` on every update until true (True) or ``timeout_sim_s`` of
+        SIM time passed (False). Raises :class:`StationError` if the stack looks dead: sim time
+        stalled for STALL_WALL_S wall seconds, or ``wall_guard_s`` wall seconds elapsed."""
+        if not self._started or self._closed:
+            raise StationError(f"{_what}: station not started")
+        wall0 = time.monotonic()
+        with self._lock:
+            start = self._sim_us
+        end = None if timeout_sim_s is None else (start or 0) + int(timeout_sim_s * 1e6)
+        while True:
+            if predicate(self):
+                return True
+            with self._cond:
+                now = self._sim_us
+                if end is not None and now is not None and now >= end:
+                    return False
+                wall = time.monotonic()
+                if wall_guard_s is not None and wall - wall0 > wall_guard_s:
+                    raise StationError(f"{_what}: wall guard of {wall_guard_s:g} s hit at sim time "
+                                       f"{(now or 0) * 1e-6:.1f} s: is the stack alive?")
+                if wall - max(self._clock_wall, wall0) > STALL_WALL_S:
+                    raise StationError(f"{_what}: sim/clock has not advanced for {STALL_WALL_S:g} s of wall "
+                                       f"time (last {(now or 0) * 1e-6:.1f} s): the plant stopped or is not "
+                                       f"reachable on {self.zenoh_endpoint}")
+                if self._closed:
+                    raise StationError(f"{_what}: station closed")
+                self._cond.wait(0.05)
+
+    # -- background -----------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        fd = self._link.fileno()
+        while not self._stop.is_set():
+            try:
+                select.select([fd], [], [], 0.02)
+            except (OSError, ValueError):
+                break
+            with self._link_lock:
+                if self._closed:
+                    break
+                msgs = self._link.recv(0.0)
+            if msgs:
+                with self._cond:
+                    for msg in msgs:
+                        self._handle(msg)
+                    self._cond.notify_all()
+            with self._cond:
+                self._timers()
+
+    def _timers(self) -> None:
+        now = self._sim_us
+        if now is None:
+            return
+        if self.heartbeat_us > 0 and (self._next_hb_us is None or now >= self._next_hb_us
+                                      or self._next_hb_us - now > self.heartbeat_us):
+            if self._send(_d.MAVLink_heartbeat_message(_d.MAV_TYPE_GCS, _d.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                       _d.MAV_STATE_ACTIVE, 3)):
+                self._next_hb_us = now + self.heartbeat_us
+        for rec in self.commands:
+            if rec.state == "queued":
+                self._radiate(rec)
+            elif rec.state == "radiated" and rec.last_send_us is not None:
+                if rec.sends >= rec._max_sends:  # type: ignore[attr-defined]
+                    rec.gave_up = True
+                elif now - rec.last_send_us >= rec._resend_us:  # type: ignore[attr-defined]
+                    self._radiate(rec)
+        for p in self.params:
+            if p.done:
+                continue
+            last = getattr(p, "_last_us", None)
+            if last is None or (p.sends < self.max_sends and now - last >= self.resend_us):
+                self._send_param_set(p)
+
+    def _handle(self, msg: Any) -> None:
+        name = msg.get_type()
+        if name == "BAD_DATA":
+            return
+        self.rx_frames += 1
+        now = self._sim_us or 0
+        self._latest[name] = (msg, now)
+        self._counts[name] = self._counts.get(name, 0) + 1
+        if name == "SAILPLANE_COMMAND_STATUS":
+            self._on_command_status(msg, now)
+        elif name == "PARAM_VALUE":
+            self._on_param_value(msg, now)
+        elif name == "STATUSTEXT":
+            m = _STATUSTEXT_CMD.match(msg.text.rstrip("\x00") if isinstance(msg.text, str) else "")
+            if m:
+                rec = self._by_seq.get(int(m[1]))
+                if rec is not None:
+                    rec.text = m[2]
+        if name in ("VFR_HUD", "GLOBAL_POSITION_INT", "HIGH_LATENCY2", "ATTITUDE", "SOARING_STATUS"):
+            self._sample(now)
+
+    def _sample(self, now: int) -> None:
+        st = self.state()
+        self.history.maybe_record(now, {k: st.get(k) for k in History.FIELDS[1:]})
+
+    def _on_command_status(self, msg: Any, now: int) -> None:
+        rec = self._by_seq.get(msg.seq)
+        if rec is None:
+            return
+        rec.statuses += 1
+        state = _STATE_NAMES.get(msg.state)
+        if state is None:
+            return
+        rec.last_executed_seq = None if msg.last_executed_seq == 0xFFFFFFFF else msg.last_executed_seq
+        rec.pending = msg.pending
+        if rec.state in ("queued", "radiated"):
+            rec.times.setdefault("radiated", now)
+            rec.times["received"] = now
+            rec.state = "received"
+        if msg.state == _d.SAILPLANE_COMMAND_STATE_RECEIVED:
+            rec.vehicle_received_us = msg.time_usec
+        if state == "executed":
+            rec.executed_times.add(msg.time_usec)
+        if state != "received" and (rec.state != state or msg.result != rec.result):
+            if rec.state != state:
+                rec.times[state] = now
+            rec.state = state
+        if state != "received" or rec.state == "received":
+            rec.result = msg.result
+            rec.result_name = _enum_name("MAV_RESULT", msg.result, "MAV_RESULT_")
+            rec.reason = msg.reason
+            rec.reason_name = _enum_name("SAILPLANE_COMMAND_REASON", msg.reason, "SAILPLANE_COMMAND_REASON_")
+            rec.vehicle_time_us = msg.time_usec
+            rec.vehicle_execute_at_us = msg.execute_at_usec
+
+    def _on_param_value(self, msg: Any, now: int) -> None:
+        pid = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode().rstrip("\x00")
+        self._param_types[pid] = msg.param_type
+        if msg.param_type == _d.MAV_PARAM_TYPE_INT32:
+            value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+        else:
+            value = float(msg.param_value)
+        self._param_values[pid] = value
+        for rec in self.params:
+            if rec.name == pid and not rec.done and rec.sends > 0:
+                rec.echoed, rec.echo_us = value, now
+                want = struct.unpack("<f", struct.pack("<f", rec.value))[0] if math.isfinite(rec.value) else rec.value
+                rec.state = "accepted" if value == want or math.isclose(value, want, rel_tol=1e-6) else "refused"
+
+    # -- Zenoh callbacks (Zenoh's threads) ------------------------------------------------------
+
+    def _on_clock(self, sample: Any) -> None:
+        try:
+            t = decode_clock(sample.payload)
+        except ValueError:
+            return
+        with self._cond:
+            if self._sim_us is None or t != self._sim_us:
+                self._clock_wall = time.monotonic()
+            self._sim_us = t
+            self._cond.notify_all()
+
+    def _on_stats(self, sample: Any) -> None:
+        try:
+            s = decode_link_stats(sample.payload)
+        except ValueError:
+            return
+        with self._cond:
+            self._link_stats = s
+            self._link_stats_us = self._sim_us or 0
+            self._cond.notify_all()
+
+    def _on_truth(self, sample: Any) -> None:
+        try:
+            t = decode_truth(sample.payload)
+        except ValueError:
+            return
+        with self._lock:
+            self._truth = t
+
+
+def _one_way_latency(stats: dict | None) -> float | None:
+    """Configured one-way delay from link/stats: the longer direction (light time + store-and-forward)."""
+    if not stats:
+        return None
+    values = [stats.get("light_time_s")]
+    for d in ("down", "up"):
+        sub = stats.get(d)
+        if isinstance(sub, dict):
+            values.append(sub.get("latency_s"))
+    values = [float(v) for v in values if isinstance(v, (int, float))]
+    return max(values) if values else None
