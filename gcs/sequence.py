@@ -69,11 +69,14 @@ that return a :class:`StepResult`: :func:`wait_until`, :func:`check`,
 
 Attaching to a running stack (``--connect``)
 --------------------------------------------
-The station reads telemetry from the bridge over MAVLink UDP, so the running bridge must
-send to the station's port. Run ``sailplane run SEQ.yaml --connect tcp/127.0.0.1:7447
---port 14551`` against a stack started with ``sailplane up --endpoint udp:127.0.0.1:14551``
-(``--port`` is passed to the station when it supports a fixed port; the port the station
-listens on is printed either way).
+The station reads telemetry from a ground bridge over MAVLink UDP, so some bridge must send
+to the station's (ephemeral) port. A running ``sailplane up`` bridge has fixed endpoints,
+so ``sailplane run SEQ.yaml --connect tcp/127.0.0.1:PORT`` (the plant's Zenoh endpoint,
+printed by ``sailplane up`` as ``zenoh ...``) starts a bridge of its own on that Zenoh
+endpoint with the station's port (and a MAVSDK port for ``upload_mission``) as endpoints:
+Zenoh delivers ``radio/down`` to both bridges, and both publish to ``radio/up``. That
+bridge writes its own tlog into the run folder and is stopped at the end; the stack keeps
+running.
 """
 
 from __future__ import annotations
@@ -112,7 +115,7 @@ DEFAULT_COMMAND_TIMEOUT_S = 120.0
 STEP_KINDS = ("command", "wait", "wait_until", "check", "check_always", "check_never",
               "set_param", "upload_mission", "link")
 COMMAND_STATES = ("queued", "radiated", "received", "executed", "refused", "expired")
-FINAL_STATES = ("executed", "refused", "expired")
+FINAL_STATES = ("executed", "refused", "expired", "rejected_stale")
 TRUTH_KEYS = ("altitude_m", "airspeed_m_s", "load_factor", "roll_deg", "pitch_deg", "heading_deg",
               "climb_m_s")
 _OPS = ("eq", "ne", "lt", "le", "gt", "ge", "between", "outside", "abs_lt", "abs_le", "in")
@@ -722,27 +725,39 @@ def command(station, cmd, params=(), *, at_s=None, after_s=None, expect: str | N
     return _result(station, step, name, "command", t0, ok, ", ".join(bits))
 
 
-def _upload_mission(station, items: list[dict], timeout_s: float, step: int, name: str) -> StepResult:
+def mission_items(items: list[dict]) -> list:
+    """MAVSDK ``mission_raw`` items (NAV_WAYPOINT, global frame) from ``{lat, lon, alt[, acceptance_m]}``."""
+    from mavsdk.plugins.mission_raw import MissionItem as RawItem
+
+    from protocols.mavlink import dialect
+
+    d = dialect()
+    return [RawItem(i, d.MAV_FRAME_GLOBAL_INT, d.MAV_CMD_NAV_WAYPOINT, int(i == 0), 1,
+                    0.0, float(wp.get("acceptance_m", 0.0)), 0.0, float("nan"),
+                    round(wp["lat"] * 1e7), round(wp["lon"] * 1e7), float(wp["alt"]), d.MAV_MISSION_TYPE_MISSION)
+            for i, wp in enumerate(items)]
+
+
+def _upload_mission(station, items: list[dict], timeout_s: float, step: int, name: str,
+                    mission_port: int | None) -> StepResult:
+    """Interactive path only (MAVSDK on its own bridge endpoint ``mission_port``)."""
     t0 = _now_s(station)
-    station.require_interactive("mission upload")  # raises on a deep-space profile
-    upload = getattr(station, "upload_mission", None)
-    if upload is None:
-        try:
-            from gcs import interactive
-            upload = lambda its, **kw: interactive.upload_mission(station, its, **kw)  # noqa: E731
-        except (ImportError, AttributeError):
-            return _result(station, step, name, "upload_mission", t0, False,
-                           "this station offers no mission upload (Station.upload_mission)")
-    try:
-        out = upload(items, timeout_s=timeout_s)
-    except TypeError:
-        out = upload(items)
-    ok = out is None or out is True or bool(getattr(out, "ok", out))
+    station.require_interactive("mission upload")  # StationError on a deep-space profile
+    if mission_port is None:
+        return _result(station, step, name, "upload_mission", t0, False,
+                       "no MAVSDK bridge endpoint: run_sequence(..., mission_port=PORT) with PORT one of "
+                       "the bridge's endpoints (sailplane run adds one)")
+    import asyncio
+
+    from gcs import interactive
+
+    down = asyncio.run(interactive.upload_mission(station, mission_port, mission_items(items)))
+    ok = len(down) == len(items)
     return _result(station, step, name, "upload_mission", t0, ok,
-                   f"{len(items)} items uploaded" if ok else f"upload failed: {out}")
+                   f"{len(items)} items uploaded, {len(down)} read back")
 
 
-def _run_step(st: Step, station, guard) -> StepResult:
+def _run_step(st: Step, station, guard, mission_port: int | None = None) -> StepResult:
     a, n, i = st.args, st.name, st.index
     if st.kind == "wait":
         t0 = _now_s(station)
@@ -764,11 +779,18 @@ def _run_step(st: Step, station, guard) -> StepResult:
                        wall_guard_s=guard, step=i, name=n)
     if st.kind == "set_param":
         t0 = _now_s(station)
-        out = station.set_param(a["name"], a["value"])
-        ok = out is None or out is True or bool(getattr(out, "ok", out))
-        return _result(station, i, n, "set_param", t0, ok, f"{a['name']} = {a['value']:g}" + ("" if ok else f": {out}"))
+        rec = station.set_param(a["name"], a["value"])
+        if hasattr(rec, "done") and not rec.done:
+            station.wait_until(_pred_callable(lambda: rec.done), a["timeout_s"], wall_guard_s=guard)
+        state = getattr(rec, "state", "accepted")
+        ok = state == "accepted"
+        echo = getattr(rec, "echoed", None)
+        detail = f"{a['name']} = {a['value']:g}: {state}" + ("" if echo is None else f" (vehicle echoes {echo:g})")
+        if state == "sent":
+            detail += f", no echo within {a['timeout_s']:g} s sim"
+        return _result(station, i, n, "set_param", t0, ok, detail)
     if st.kind == "upload_mission":
-        return _upload_mission(station, a["items"], a["timeout_s"], i, n)
+        return _upload_mission(station, a["items"], a["timeout_s"], i, n, mission_port)
     if st.kind == "link":
         t0 = _now_s(station)
         station.set_link(**a["changes"])
@@ -831,6 +853,11 @@ class Report:
 
 
 def command_record_dict(rec: Any) -> dict:
+    if callable(getattr(rec, "as_dict", None)):
+        out = rec.as_dict()
+        if hasattr(rec, "executed_times"):
+            out["executions"] = len(rec.executed_times)
+        return json.loads(json.dumps(out, default=str))
     out = {}
     for k in ("seq", "command", "params", "state", "result", "reason", "at_s", "after_s", "times", "transitions"):
         if hasattr(rec, k):
@@ -849,7 +876,7 @@ def command_record_dict(rec: Any) -> dict:
 
 
 def run_sequence(seq: Sequence, station, *, wall_guard_s: float | None = None,
-                 log: Callable[[str], None] | None = None) -> Report:
+                 mission_port: int | None = None, log: Callable[[str], None] | None = None) -> Report:
     """Run every step against ``station`` (started, telemetry flowing); never raises for a
     failing step: the report says what failed and why."""
     guard = wall_guard_s if wall_guard_s is not None else seq.wall_guard_s
@@ -864,7 +891,7 @@ def run_sequence(seq: Sequence, station, *, wall_guard_s: float | None = None,
             continue
         t0 = _now_s(station)
         try:
-            res = _run_step(st, station, guard)
+            res = _run_step(st, station, guard, mission_port)
         except Exception as exc:  # a step's error is that step's failure, not the runner's
             res = StepResult(st.index, st.name, st.kind, t0, _now_s(station), "fail",
                              f"{type(exc).__name__}: {exc}")
@@ -883,16 +910,8 @@ def run_sequence(seq: Sequence, station, *, wall_guard_s: float | None = None,
 # ---------------------------------------------------------------------------------------------
 # sailplane run
 # ---------------------------------------------------------------------------------------------
-def _make_station(zenoh_endpoint: str, vehicle_id: str, port: int | None):
-    from gcs.station import Station
-
-    if port is None:
-        return Station(zenoh_endpoint, vehicle_id=vehicle_id)
-    try:
-        return Station(zenoh_endpoint, vehicle_id=vehicle_id, port=port)
-    except TypeError:
-        raise SystemExit("sailplane run: this Station has no fixed --port; start the stack with the "
-                         "printed port instead") from None
+def _needs_mavsdk(seq: Sequence) -> bool:
+    return any(st.kind == "upload_mission" for st in seq.steps)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -902,8 +921,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default=None, help="scenario name or path (default: the file's, else interactive)")
     parser.add_argument("--report", default=None, metavar="DIR", help="report folder (default: the run folder)")
     parser.add_argument("--connect", default=None, metavar="ZENOH_ENDPOINT",
-                        help="attach to a running stack (its bridge must send to the station's port)")
-    parser.add_argument("--port", type=int, default=None, help="with --connect: the station's UDP port")
+                        help="attach to a running stack's Zenoh endpoint (e.g. tcp/127.0.0.1:7447) with a "
+                             "bridge of our own serving the station")
     parser.add_argument("--vehicle-id", default="sp1")
     parser.add_argument("--duration", type=float, default=None, help="sim seconds for the launched plant")
     parser.add_argument("--realtime", action="store_true", help="pace the launched plant to the wall clock")
@@ -920,36 +939,54 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
-    from gcs.up import ProcessError, Stack
+    from gcs.station import Station, StationError
+    from gcs.up import Child, ProcessError, Stack
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
     run_dir = Path(args.runs_dir) / stamp
+    run_dir.mkdir(parents=True, exist_ok=False)
     report_dir = Path(args.report) if args.report else run_dir
-    stack = station = None
+    scenario = None if args.connect else (args.scenario or seq.scenario or "interactive")
+    stack = station = own_bridge = None
     report: Report | None = None
     code = 1
+    mission_port = None
     try:
+        endpoints = list(args.endpoint)
+        if _needs_mavsdk(seq):
+            from gcs.interactive import free_udp_port
+
+            mission_port = free_udp_port()
+            endpoints.append(f"udp:127.0.0.1:{mission_port}")
         if args.connect:
-            station = _make_station(args.connect, args.vehicle_id, args.port)
-            print(f"station on udp:127.0.0.1:{station.port}, attached to {args.connect}", flush=True)
+            # Our own bridge on the running stack's Zenoh: it subscribes to the same radio/down
+            # and publishes to the same radio/up, and sends to the station's port.
+            station = Station(args.connect, vehicle_id=args.vehicle_id)
+            own_bridge = Child("bridge", [sys.executable, "-m", "gcs.bridge", "--zenoh-connect", args.connect,
+                                          "--vehicle-id", args.vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
+                                          "--endpoint", f"udp:127.0.0.1:{station.port}",
+                                          *sum((["--endpoint", e] for e in endpoints), [])],
+                               run_dir / "bridge.log")
+            own_bridge.wait_event("ready")
             station.start()
+            station.use_bridge(type("_Attached", (), {"bridge": own_bridge})())
+            print(f"attached to {args.connect}: run {run_dir}, station udp:127.0.0.1:{station.port}", flush=True)
         else:
-            run_dir.mkdir(parents=True, exist_ok=False)
-            scenario = args.scenario or seq.scenario or "interactive"
-            endpoints = list(args.endpoint)
             stack = Stack(run_dir, scenario, args.duration or seq.duration_s, args.realtime, endpoints,
                           vehicle_id=args.vehicle_id)
-            station = _make_station(stack.zenoh, args.vehicle_id, None)
-            endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # Stack keeps this very list
+            station = Station(stack.zenoh, vehicle_id=args.vehicle_id)
+            endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
             stack.start()
             station.start()
+            station.use_bridge(stack)  # commands can go up before the first downlink arrives
             print(f"run {run_dir}: scenario {scenario}, zenoh {stack.zenoh}, station udp:127.0.0.1:{station.port}",
                   flush=True)
-        report = run_sequence(seq, station, wall_guard_s=args.wall_guard, log=lambda s: print(s, flush=True))
-        report.info.update({"scenario": None if args.connect else (args.scenario or seq.scenario or "interactive"),
-                            "run_dir": None if args.connect else str(run_dir), "source": str(args.sequence)})
+        report = run_sequence(seq, station, wall_guard_s=args.wall_guard, mission_port=mission_port,
+                              log=lambda s: print(s, flush=True))
+        report.info.update({"scenario": scenario, "connect": args.connect, "run_dir": str(run_dir),
+                            "source": str(args.sequence)})
         code = 0 if report.passed else 1
-    except ProcessError as exc:
+    except (ProcessError, StationError) as exc:
         print(f"sailplane run: error: {exc}", file=sys.stderr)
     except KeyboardInterrupt:
         print("sailplane run: interrupted", file=sys.stderr)
@@ -960,6 +997,8 @@ def main(argv: list[str] | None = None) -> int:
                 station.close()
             except Exception as exc:  # pragma: no cover
                 print(f"sailplane run: station close: {exc}", file=sys.stderr)
+        if own_bridge is not None:
+            own_bridge.stop()
         if stack is not None:
             stack.stop()
     if report is not None:

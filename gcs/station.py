@@ -560,6 +560,13 @@ class Station:
             self._cond.notify_all()
         return rec
 
+    def resend(self, rec: CommandRecord) -> None:
+        """Radiate ``rec`` again now: same seq, same content (the vehicle executes it at most once)."""
+        with self._lock:
+            if rec.seq not in self._by_seq:
+                raise StationError(f"seq {rec.seq} is not one of this station's commands")
+            self._radiate(rec)
+
     def command(self, seq: int) -> CommandRecord | None:
         with self._lock:
             return self._by_seq.get(seq)

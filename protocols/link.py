@@ -55,6 +55,7 @@ _READ_CHUNK = 65536
 SEND_TIMEOUT_S = 5.0
 #: Quiet time after which a partial frame is re-scanned for a later good frame.
 STALL_S = 0.2
+_UDP_RCVBUF_BYTES = 4 * 1024 * 1024
 _CONNECT_RETRY_S = 0.05
 
 _ADDR_RE = re.compile(r"^(?P<scheme>tcp|udp):(?:\[(?P<host6>[^\]]+)\]|(?P<host>[^:\[\]]+)):(?P<port>\d{1,5})$")
@@ -281,6 +282,9 @@ class Link:
             self._set_conn(self._connect_tcp(connect_timeout_s))
         elif a.scheme == "udp":
             s = socket.socket(a.family, socket.SOCK_DGRAM)
+            # room for bursts between polls (a lockstep loop reads once per step); the
+            # kernel caps it at net.core.rmem_max
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_RCVBUF_BYTES)
             if self._listen:
                 s.bind((a.host, a.port))
             else:

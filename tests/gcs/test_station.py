@@ -1,0 +1,177 @@
+"""The ground station core on the real stack (plant + link emulator, bridge, flight software)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from gcs.interactive import InteractiveClient, free_udp_port, set_param as mavsdk_set_param
+from gcs.station import Station, StationError
+from gcs.up import Stack
+from protocols.mavlink import dialect
+from protocols.zenoh_net import free_tcp_endpoint
+
+d = dialect()
+WALL = 60.0  # wall guard of every wait: only a dead stack hits it
+
+
+def launch(tmp_path, scenario: str, extra_endpoints=()):
+    zep = free_tcp_endpoint()
+    station = Station(zep)
+    stack = Stack(tmp_path, scenario, None, False,
+                  [f"udp:127.0.0.1:{station.port}", *extra_endpoints])
+    stack.zenoh = zep  # the station connects to the plant's Zenoh endpoint
+    try:
+        station.start()
+        stack.start()
+        station.use_bridge(stack)
+    except BaseException:
+        stack.stop()
+        station.close()
+        raise
+    return station, stack
+
+
+@pytest.fixture(scope="module")
+def interactive(tmp_path_factory):
+    mavsdk_port = free_udp_port()
+    station, stack = launch(tmp_path_factory.mktemp("interactive"), "interactive",
+                            [f"udp:127.0.0.1:{mavsdk_port}"])
+    station.mavsdk_port = mavsdk_port
+    try:
+        # deployment ends with the flight software in GLIDE: commands work from then on
+        assert station.wait_until(lambda s: s.state()["mode"] == "GLIDE", 120, wall_guard_s=WALL)
+        yield station
+    finally:
+        stack.stop()
+        station.close()
+
+
+def test_telemetry_and_state(interactive):
+    s = interactive
+    for name in ("HEARTBEAT", "VFR_HUD", "ATTITUDE", "GLOBAL_POSITION_INT", "SOARING_STATUS"):
+        assert s.latest(name) is not None, name
+    st = s.state()
+    assert st["mode"] == "GLIDE"
+    assert 500 < st["altitude_m"] < 2500 and st["altitude_m_t_s"] > 0
+    assert 10 < st["airspeed_m_s"] < 120
+    assert st["total_energy_j"] > 0 and st["bank_rad"] is not None
+    assert st["in_contact"] is True and st["one_way_latency_s"] == 0.0
+    assert s.interactive is True
+    s.require_interactive("a parameter read")  # does not raise
+    assert s.sim_time_us > 0 and s.truth is not None  # ground truth (oracles only)
+    assert len(s.history) > 5 and set(s.history.columns()) >= {"t_s", "altitude_m", "in_contact"}
+
+
+def test_set_mode_command_goes_through_every_state(interactive):
+    s = interactive
+    rec = s.send_command("MAV_CMD_SAILPLANE_SET_MODE", [d.SAILPLANE_MODE_LOITER])
+    assert s.wait_until(lambda _: rec.done, 30, wall_guard_s=WALL)
+    assert rec.state == "executed" and rec.result_name == "ACCEPTED", rec
+    t = rec.times
+    assert list(t) == ["queued", "radiated", "received", "executed"]
+    assert t["queued"] <= t["radiated"] <= t["received"] <= t["executed"]
+    assert t["received"] > t["queued"]
+    assert s.wait_until(lambda st: st.latest("HEARTBEAT").custom_mode == d.SAILPLANE_MODE_LOITER, 10,
+                        wall_guard_s=WALL)
+    assert s.state()["mode"] == "LOITER"
+    # by name, without the prefix, and a mode name as the parameter
+    back = s.send_command("SAILPLANE_SET_MODE", ["GLIDE"])
+    assert back.seq == rec.seq + 1
+    assert s.wait_until(lambda _: back.done, 30, wall_guard_s=WALL) and back.state == "executed"
+
+
+def test_repeated_command_executes_once(interactive):
+    s = interactive
+    rec = s.send_command("SAILPLANE_SET_MODE", ["GLIDE"])
+    for _ in range(3):
+        s.resend(rec)  # same seq, same content, as the lossy-link resends do
+    assert s.wait_until(lambda _: rec.done, 30, wall_guard_s=WALL)
+    for _ in range(3):
+        s.resend(rec)
+    n = rec.statuses
+    assert s.wait_until(lambda _: rec.statuses >= n + 3, 10, wall_guard_s=WALL)  # each repeat re-reported
+    assert rec.sends >= 7
+    assert rec.state == "executed" and len(rec.executed_times) == 1  # one execution, one execution time
+    assert rec.last_executed_seq == rec.seq
+    executed = [c for c in s.commands if c.seq == rec.seq]
+    assert len(executed) == 1
+
+
+def test_time_tagged_command_executes_after_delay(interactive):
+    s = interactive
+    rec = s.send_command("SAILPLANE_SET_MODE", ["GLIDE"], after_s=20)
+    assert s.wait_until(lambda _: rec.state == "received", 10, wall_guard_s=WALL)
+    assert rec.state == "received"
+    assert s.wait_until(lambda _: rec.done, 40, wall_guard_s=WALL)
+    assert rec.state == "executed"
+    assert rec.times["executed"] - rec.times["received"] >= 20e6 - 50_000  # station clock resolution
+    assert rec.vehicle_time_us - rec.vehicle_received_us >= 20_000_000
+
+
+def test_absolute_time_in_the_past_expires(interactive):
+    s = interactive
+    rec = s.send_command("SAILPLANE_SET_MODE", ["GLIDE"], at_s=1.0)
+    assert s.wait_until(lambda _: rec.done, 20, wall_guard_s=WALL)
+    assert rec.state == "expired" and rec.reason_name == "LATE"
+
+
+def test_set_param_accepted_and_refused(interactive):
+    s = interactive
+    ok = s.set_param("CMDQ_SIZE", 16)
+    assert s.wait_until(lambda _: ok.done, 10, wall_guard_s=WALL)
+    assert ok.state == "accepted" and ok.echoed == 16
+    bad = s.set_param("CMDQ_SIZE", 1e6)  # range 1..1024
+    assert s.wait_until(lambda _: bad.done, 10, wall_guard_s=WALL)
+    assert bad.state == "refused" and bad.echoed == 16
+
+
+def test_mavsdk_helper_sets_a_parameter_on_the_interactive_link(interactive):
+    value = asyncio.run(asyncio.wait_for(
+        mavsdk_set_param(interactive, interactive.mavsdk_port, "GD_LOIT_RAD", 1500.0), 90))
+    assert value == 1500.0
+
+
+def test_set_link_changes_link_stats(interactive):
+    s = interactive
+    s.set_link(light_time_s=3.0)
+    try:
+        assert s.wait_until(lambda st: (st.link_stats or {}).get("light_time_s") == 3.0, 10, wall_guard_s=WALL)
+        assert s.one_way_latency_s == 3.0 and s.interactive is False
+        with pytest.raises(StationError, match="one-way latency is 3 s"):
+            s.require_interactive("a mission upload")
+    finally:
+        s.set_link(light_time_s=0.0)
+        assert s.wait_until(lambda st: st.interactive, 10, wall_guard_s=WALL)
+
+
+def test_bad_arguments_are_clear(interactive):
+    with pytest.raises(StationError, match="unknown command"):
+        interactive.send_command("NO_SUCH_COMMAND")
+    with pytest.raises(StationError, match="not both"):
+        interactive.send_command("SAILPLANE_SET_MODE", [1], at_s=10, after_s=1)
+
+
+def test_relay_is_not_interactive_and_mavsdk_refuses_at_once(tmp_path):
+    station, stack = launch(tmp_path, "relay")
+    try:
+        assert station.wait_until(lambda s: s.link_stats is not None, 30, wall_guard_s=WALL)
+        assert station.interactive is False
+        assert station.one_way_latency_s >= 750
+        with pytest.raises(StationError, match=r"needs the interactive link; one-way latency is \d+ s: "
+                                               r"use the deep-space path"):
+            station.require_interactive("mission upload")
+        t0 = time.monotonic()
+        with pytest.raises(StationError, match="interactive link"):
+            asyncio.run(mavsdk_set_param(station, free_udp_port(), "GD_LOIT_RAD", 1500.0))
+        with pytest.raises(StationError, match="interactive link"):
+            asyncio.run(InteractiveClient(station, free_udp_port()).connect())
+        assert time.monotonic() - t0 < 1.0
+        # the deep-space path still takes commands: radiated at once (the uplink port is known)
+        rec = station.send_command("SAILPLANE_SET_MODE", ["LOITER"], after_s=5)
+        assert rec.state == "radiated" and rec.times["radiated"] == rec.times["queued"]
+    finally:
+        stack.stop()
+        station.close()
