@@ -51,7 +51,8 @@ from the body z specific force), ``truth.roll_deg``, ``truth.pitch_deg``,
 ``truth.heading_deg``, ``truth.climb_m_s``. A condition is a plain value (equality;
 strings case-insensitive, so ``mode: glide`` works) or a mapping of operators, all of
 which must hold: ``eq``, ``ne``, ``lt``, ``le``, ``gt``, ``ge``, ``between: [lo, hi]``
-(inclusive), ``outside: [lo, hi]``, ``abs_lt``, ``abs_le``, ``in: [values]``. The
+(inclusive), ``outside: [lo, hi]``, ``abs_lt``, ``abs_le``, ``abs_gt``, ``abs_ge``,
+``in: [values]``. The
 combinators ``any: [predicate, ...]``, ``all: [...]`` and ``not: predicate`` nest. A key
 without a value yet (no telemetry, no truth) makes the predicate false.
 
@@ -118,7 +119,7 @@ COMMAND_STATES = ("queued", "radiated", "received", "executed", "refused", "expi
 FINAL_STATES = ("executed", "refused", "expired", "rejected_stale")
 TRUTH_KEYS = ("altitude_m", "airspeed_m_s", "load_factor", "roll_deg", "pitch_deg", "heading_deg",
               "climb_m_s")
-_OPS = ("eq", "ne", "lt", "le", "gt", "ge", "between", "outside", "abs_lt", "abs_le", "in")
+_OPS = ("eq", "ne", "lt", "le", "gt", "ge", "between", "outside", "abs_lt", "abs_le", "abs_gt", "abs_ge", "in")
 _KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)?$")
 _COMMON = ("name", "on_fail")
 
@@ -147,7 +148,7 @@ def _validate_condition(cond: Any, path: str) -> None:
         for op, arg in cond.items():
             if op not in _OPS:
                 raise _PredicateError(path, f"unknown operator {op!r} (use one of {', '.join(_OPS)})")
-            if op in ("lt", "le", "gt", "ge", "abs_lt", "abs_le") and not _is_number(arg):
+            if op in ("lt", "le", "gt", "ge", "abs_lt", "abs_le", "abs_gt", "abs_ge") and not _is_number(arg):
                 raise _PredicateError(f"{path}.{op}", f"must be a number, got {arg!r}")
             if op in ("between", "outside"):
                 if not (isinstance(arg, list) and len(arg) == 2 and all(map(_is_number, arg))):
@@ -243,6 +244,10 @@ def _cond_holds(value: Any, cond: Any) -> bool:
                 ok = abs(value) < arg
             elif op == "abs_le":
                 ok = abs(value) <= arg
+            elif op == "abs_gt":
+                ok = abs(value) > arg
+            elif op == "abs_ge":
+                ok = abs(value) >= arg
             else:  # pragma: no cover (validated)
                 ok = False
         except TypeError:  # e.g. a string compared with a number

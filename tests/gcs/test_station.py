@@ -73,7 +73,9 @@ def test_set_mode_command_goes_through_every_state(interactive):
     t = rec.times
     assert list(t) == ["queued", "radiated", "received", "executed"]
     assert t["queued"] <= t["radiated"] <= t["received"] <= t["executed"]
-    assert t["received"] > t["queued"]
+    # zero latency: the same station clock tick is possible (sim/clock resolution); the vehicle's
+    # own receipt time is never before the station queued the command
+    assert rec.vehicle_received_us >= t["queued"] and rec.vehicle_time_us >= rec.vehicle_received_us
     assert s.wait_until(lambda st: st.latest("HEARTBEAT").custom_mode == d.SAILPLANE_MODE_LOITER, 10,
                         wall_guard_s=WALL)
     assert s.state()["mode"] == "LOITER"
