@@ -96,12 +96,12 @@ class Stack:
     """The three processes of one run."""
 
     def __init__(self, run_dir: Path, scenario: str, duration_s: float | None, realtime: bool,
-                 endpoints: list[str], vehicle_id: str = "sp1") -> None:
+                 endpoints: list[str], vehicle_id: str = "sp1", zenoh_endpoint: str | None = None) -> None:
         from protocols.zenoh_net import free_tcp_endpoint
 
         self.run_dir = run_dir
         self.children: list[Child] = []
-        self.zenoh = free_tcp_endpoint()
+        self.zenoh = zenoh_endpoint or free_tcp_endpoint()
         self.vehicle_id = vehicle_id
         self.plant = self.bridge = self.fsw = None
         self.listening: dict = {}
