@@ -92,6 +92,29 @@ class Child:
         return self.proc.returncode
 
 
+_SCENARIO_DIR = Path(__file__).resolve().parent.parent / "examples" / "scenarios"
+
+
+def scenario_fsw_params(scenario: str) -> list[str]:
+    """``NAME=value`` boot parameters from the scenario's ``[flight_software.params]``.
+
+    Scenario names resolve as the plant resolves them (a bare name is
+    ``examples/scenarios/NAME.toml``); the plant validates the file, this only reads it.
+    """
+    import tomllib
+
+    path = Path(scenario)
+    if not path.suffix and path.parent == Path("."):
+        path = _SCENARIO_DIR / f"{scenario}.toml"
+    try:
+        with path.open("rb") as fh:
+            table = tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError):
+        return []  # the plant reports the problem with the file, naming it
+    params = table.get("flight_software", {}).get("params", {})
+    return [f"{name}={value}" for name, value in params.items()]
+
+
 class Stack:
     """The three processes of one run."""
 
@@ -129,8 +152,9 @@ class Stack:
                                              "--vehicle-id", vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
                                              *sum((["--endpoint", e] for e in endpoints), [])])
         self.bridge.wait_event("ready")
+        boot = sum((["--param", p] for p in scenario_fsw_params(scenario)), [])
         self.fsw = self._start("flight_sw", [py, "-m", "flight_sw", "run", "--hil", listening["hil"],
-                                             "--radio", radio])
+                                             "--radio", radio, *boot])
         self.fsw.wait_event("ready")
         self.listening = listening
 
@@ -145,40 +169,24 @@ class Stack:
         return codes
 
 
-def _console(stack: Stack, stop: threading.Event, interval_s: float) -> None:
-    """Headless console: one line per ``interval_s`` of sim time from truth and link stats."""
-    import zenoh
+def _console(station, stop: threading.Event, interval_s: float, headless: bool) -> None:
+    """The operator console from the station's telemetry: a line per ``interval_s`` of sim
+    time (headless), or a live rich panel refreshed a few times a second."""
+    from gcs import console
 
-    from protocols.zenoh_net import Keys, decode_truth, session_config
-
-    keys = Keys(stack.vehicle_id)
-    latest: dict = {}
-
-    def on_truth(sample) -> None:
-        latest["truth"] = decode_truth(sample.payload.to_bytes())
-
-    def on_stats(sample) -> None:
-        try:
-            latest["link"] = json.loads(sample.payload.to_bytes())
-        except ValueError:
-            pass
-
-    with zenoh.open(session_config(connect=[stack.zenoh])) as session:
-        session.declare_subscriber(keys.sim_truth, on_truth)
-        session.declare_subscriber(keys.link_stats, on_stats)
+    if headless:
         next_t = 0.0
         while not stop.wait(0.1):
-            t = latest.get("truth")
-            if t is None or t.time_usec * 1e-6 < next_t:
-                continue
-            next_t = t.time_usec * 1e-6 + interval_s
-            va = t.true_airspeed * 0.01
-            energy_kj = 5.5 * (3.72 * t.alt * 1e-3 + 0.5 * va * va) * 1e-3
-            link = latest.get("link") or {}
-            contact = link.get("in_contact")
-            print(f"t={t.time_usec * 1e-6:8.1f} s  alt {t.alt * 1e-3:7.0f} m  Va {va:5.1f} m/s  "
-                  f"E {energy_kj:6.1f} kJ  link {'up' if contact else 'down' if contact is not None else '?'}",
-                  flush=True)
+            t = station.sim_time_us * 1e-6
+            if t >= next_t and station.latest("HEARTBEAT") is not None:
+                print(console.line(station), flush=True)
+                next_t = t + interval_s
+        return
+    from rich.live import Live
+
+    with Live(console.panel(station), refresh_per_second=4) as live:
+        while not stop.wait(0.25):
+            live.update(console.panel(station))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -201,14 +209,23 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     started = time.monotonic()
-    stack = None
+    stack = station = None
     summary: dict = {"run_dir": str(run_dir), "scenario": args.scenario}
     try:
+        from gcs.station import Station
+        from protocols.zenoh_net import free_tcp_endpoint
+
+        zenoh_endpoint = free_tcp_endpoint()
+        station = Station(zenoh_endpoint)  # the station's own connection: one more bridge endpoint
         stack = Stack(run_dir, args.scenario, args.duration, args.realtime,
-                      args.endpoint or ["udp:127.0.0.1:14550"])
+                      [*(args.endpoint or ["udp:127.0.0.1:14550"]), f"udp:127.0.0.1:{station.port}"],
+                      zenoh_endpoint=zenoh_endpoint)
         stack.start()
+        station.start()
+        station.use_bridge(stack)
         print(f"run {run_dir}: plant {stack.listening['hil']}, zenoh {stack.zenoh}", flush=True)
-        console = threading.Thread(target=_console, args=(stack, stop, args.console_interval), daemon=True)
+        console = threading.Thread(target=_console, args=(station, stop, args.console_interval, args.headless),
+                                   daemon=True)
         console.start()
         while not stop.is_set() and stack.plant.proc.poll() is None:
             stop.wait(0.2)
@@ -218,6 +235,9 @@ def main(argv: list[str] | None = None) -> int:
         summary["error"] = str(exc)
     finally:
         stop.set()
+        if station is not None:
+            summary["commands"] = [c.as_dict() for c in station.commands]
+            station.close()
         if stack is not None:
             summary["exit_codes"] = stack.stop()
             for name in ("plant", "fsw", "bridge"):

@@ -160,6 +160,17 @@ def _perturbed(airframe: Airframe, sec: Section) -> Airframe:
     return replace(airframe, **changes)
 
 
+def _flight_software_section(sec: Section) -> None:
+    """``[flight_software] params = {NAME = value}``: boot parameters the launcher hands to
+    the flight software for this scenario (e.g. DEP_CTRL_S = 0 for an already deployed
+    start). The plant does not use them; it only checks that they are numbers."""
+    params = sec.section("params", optional=True)
+    for key in params.keys():
+        params.number(key)
+    params.finish()
+    sec.finish()
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load and validate a scenario; raises ConfigError naming file and field."""
     path = resolve_scenario_path(name_or_path)
@@ -182,6 +193,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         hil=HilParams.from_section(root.section("hil", optional=True)),
         link=parse_link(root.section("link")) if root.has("link") else None,
     )
+    _flight_software_section(root.section("flight_software", optional=True))
     root.finish()
     return scenario
 

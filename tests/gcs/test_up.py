@@ -61,6 +61,12 @@ def test_up_runs_the_stack_for_a_duration_and_leaves_a_run_folder(tmp_path):
         types.add(m.get_type())
     assert {"HEARTBEAT", "ATTITUDE"} <= types
     assert received, "the downlink reached the ground endpoint"
+    # the headless console printed what the station knew, from telemetry
+    console = [l for l in run.stdout.splitlines() if l.startswith("t=")]
+    assert len(console) >= 2 and all(" alt " in l for l in console)
+    assert " link up" in console[-1]
+    # the scenario's [flight_software.params] (DEP_CTRL_S = 0: already deployed) reached it
+    assert "GLIDE" in console[-1]
 
 
 def test_sigterm_stops_all_three_and_leaves_no_child(tmp_path):
