@@ -25,6 +25,7 @@ Sequence file (YAML)
       - command: MAV_CMD_SAILPLANE_SET_MODE
         params: [LOITER]            # strings: SAILPLANE_MODE names (LOITER) or any dialect enum entry
         at: 1100                    # absolute sim time (s), or after: 30 (s after receipt onboard)
+        id: loiter                  # optional: command.loiter in later predicates
         expect: executed            # executed | refused | received | radiated | expired
         timeout_s: 60               # sim seconds to wait for that state (wait: false sends and moves on)
       - wait: 10                    # sim seconds
@@ -48,7 +49,10 @@ derived ``bank_deg``, ``link.<field>`` (the latest ``link/stats``) and ground tr
 the latest ``HIL_STATE_QUATERNION`` (for oracles; never what the vehicle sees):
 ``truth.altitude_m``, ``truth.airspeed_m_s``, ``truth.load_factor`` (lift over Mars weight,
 from the body z specific force), ``truth.roll_deg``, ``truth.pitch_deg``,
-``truth.heading_deg``, ``truth.climb_m_s``. A condition is a plain value (equality;
+``truth.heading_deg``, ``truth.climb_m_s``; and ``command.<id>``: the state (``queued``,
+``radiated``, ``received``, ``executed``, ``refused``, ``expired``) of the command step
+with that ``id`` (so that several time-tagged commands can be sent with ``wait: false``
+and awaited together). A condition is a plain value (equality;
 strings case-insensitive, so ``mode: glide`` works) or a mapping of operators, all of
 which must hold: ``eq``, ``ne``, ``lt``, ``le``, ``gt``, ``ge``, ``between: [lo, hi]``
 (inclusive), ``outside: [lo, hi]``, ``abs_lt``, ``abs_le``, ``abs_gt``, ``abs_ge``,
@@ -124,6 +128,10 @@ _KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)?$")
 _COMMON = ("name", "on_fail")
 
 
+#: id(station) -> {command step id: CommandRecord}, for ``command.<id>`` predicates
+_COMMAND_IDS: dict[int, dict] = {}
+
+
 class SequenceError(ValueError):
     """A sequence file or step that does not validate; the message names step and field."""
 
@@ -179,8 +187,8 @@ def _validate_predicate(pred: Any, path: str = "") -> None:
             raise _PredicateError(sub, f"bad key {key!r}")
         if key.startswith("truth.") and key[6:] not in TRUTH_KEYS:
             raise _PredicateError(sub, f"unknown truth key (use one of {', '.join('truth.' + k for k in TRUTH_KEYS)})")
-        if "." in key and key.split(".", 1)[0] not in ("truth", "link"):
-            raise _PredicateError(sub, "dotted keys are truth.<key> or link.<field>")
+        if "." in key and key.split(".", 1)[0] not in ("truth", "link", "command"):
+            raise _PredicateError(sub, "dotted keys are truth.<key>, link.<field> or command.<id>")
         _validate_condition(cond, sub)
 
 
@@ -208,6 +216,9 @@ def _lookup(key: str, env: Mapping[str, Any]) -> Any:
         return env["truth"].get(key[6:])
     if key.startswith("link."):
         return (env["link"] or {}).get(key[5:])
+    if key.startswith("command."):
+        rec = (env.get("commands") or {}).get(key[8:])
+        return None if rec is None else _state_name(rec.state)
     return env["state"].get(key)
 
 
@@ -308,7 +319,7 @@ class Predicate:
         return out
 
 
-def environment(station: Any) -> dict:
+def environment(station: Any, commands: Mapping[str, Any] | None = None) -> dict:
     """What predicates read: station state (+ bank_deg), latest link stats, truth."""
     try:
         state = dict(station.state() or {})
@@ -321,7 +332,8 @@ def environment(station: Any) -> dict:
         truth = truth_values(getattr(station, "truth", None))
     except Exception:
         truth = {}
-    return {"state": state, "link": getattr(station, "link_stats", None) or {}, "truth": truth}
+    return {"state": state, "link": getattr(station, "link_stats", None) or {}, "truth": truth,
+            "commands": _COMMAND_IDS.get(id(station), {}) if commands is None else commands}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -342,14 +354,15 @@ def _positive(v: Any) -> bool:
     return _is_number(v) and v > 0
 
 
-def _validate_step(raw: Any, index: int, where: str) -> Step:
+def _validate_step(raw: Any, index: int, where: str, base_dir: Path | None = None) -> Step:
     def err(field_name: str | None, problem: str, name: str) -> SequenceError:
         fld = f" field '{field_name}':" if field_name else ""
         return SequenceError(f"{where}: step {index} ({name}):{fld} {problem}")
 
     if not isinstance(raw, Mapping):
         return _raise(err(None, f"must be a mapping with one of {', '.join(STEP_KINDS)}", "?"))
-    kinds = [k for k in raw if k in STEP_KINDS]
+    # on a command step, ``wait`` is the command's field (wait for the outcome), not a step kind
+    kinds = [k for k in raw if k in STEP_KINDS and not (k == "wait" and "command" in raw)]
     name = raw.get("name") if isinstance(raw.get("name"), str) else (kinds[0] if len(kinds) == 1 else "?")
     if len(kinds) != 1:
         what = "no step kind" if not kinds else f"several step kinds {kinds}"
@@ -361,7 +374,7 @@ def _validate_step(raw: Any, index: int, where: str) -> Step:
     if on_fail is not None and on_fail not in ("stop", "continue"):
         raise err("on_fail", f"must be 'stop' or 'continue', got {on_fail!r}", name)
     allowed = {
-        "command": {"params", "at", "after", "expect", "wait", "timeout_s"},
+        "command": {"params", "at", "after", "expect", "wait", "timeout_s", "id"},
         "wait": set(),
         "wait_until": {"timeout_s"},
         "check": set(),
@@ -415,7 +428,10 @@ def _validate_step(raw: Any, index: int, where: str) -> Step:
         wait = raw.get("wait", expect is not None)
         if not isinstance(wait, bool):
             raise err("wait", f"must be true or false, got {wait!r}", name)
-        args = {"command": value, "params": list(params), "at_s": raw.get("at"), "after_s": raw.get("after"),
+        cid = raw.get("id")
+        if cid is not None and not (isinstance(cid, str) and re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", cid)):
+            raise err("id", f"must be an identifier (letters, digits, _), got {cid!r}", name)
+        args = {"command": value, "params": list(params), "at_s": raw.get("at"), "after_s": raw.get("after"), "id": cid,
                 "expect": expect if expect is not None else ("executed" if wait else None), "wait": wait,
                 "timeout_s": need_positive("timeout_s", DEFAULT_COMMAND_TIMEOUT_S)}
     elif kind == "wait":
@@ -439,8 +455,8 @@ def _validate_step(raw: Any, index: int, where: str) -> Step:
     elif kind == "upload_mission":
         if isinstance(value, str):
             path = Path(value)
-            if not path.is_absolute() and where not in ("<steps>",):
-                path = Path(where).parent / path
+            if not path.is_absolute() and base_dir is not None:
+                path = base_dir / path
             try:
                 items = load_wpl(path)
             except (OSError, ValueError) as exc:
@@ -514,7 +530,8 @@ class Sequence:
     source: str = "<steps>"
 
     def __post_init__(self) -> None:
-        where = self.source
+        where = self.source if self.source == "<steps>" else Path(self.source).name
+        base_dir = None if self.source == "<steps>" else Path(self.source).parent
         if not isinstance(self.steps, list) or not self.steps:
             raise SequenceError(f"{where}: field 'steps': must be a non-empty list")
         if self.on_fail not in ("stop", "continue"):
@@ -523,7 +540,7 @@ class Sequence:
             raise SequenceError(f"{where}: field 'duration_s': must be > 0, got {self.duration_s!r}")
         if self.wall_guard_s is not None and not _positive(self.wall_guard_s):
             raise SequenceError(f"{where}: field 'wall_guard_s': must be > 0, got {self.wall_guard_s!r}")
-        self.steps = [s if isinstance(s, Step) else _validate_step(s, i, where)
+        self.steps = [s if isinstance(s, Step) else _validate_step(s, i, where, base_dir)
                       for i, s in enumerate(self.steps, start=1)]
 
     @classmethod
@@ -689,7 +706,7 @@ def resolve_param(p: Any) -> float:
 
 def command(station, cmd, params=(), *, at_s=None, after_s=None, expect: str | None = None,
             timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S, wall_guard_s: float | None = None,
-            step: int = 0, name: str = "command") -> StepResult:
+            command_id: str | None = None, step: int = 0, name: str = "command") -> StepResult:
     """Send a deep-space command; with ``expect``, wait (sim time) for that state."""
     t0 = _now_s(station)
     try:
@@ -702,6 +719,8 @@ def command(station, cmd, params=(), *, at_s=None, after_s=None, expect: str | N
     if after_s is not None:
         kw["after_s"] = after_s
     rec = station.send_command(cmd, tuple(values), **kw)
+    if command_id is not None:
+        _COMMAND_IDS.setdefault(id(station), {})[command_id] = rec
     seq = getattr(rec, "seq", "?")
     tag = f" at {at_s:g} s" if at_s is not None else f" {after_s:g} s after receipt" if after_s is not None else ""
     if expect is None:
@@ -781,7 +800,7 @@ def _run_step(st: Step, station, guard, mission_port: int | None = None) -> Step
     if st.kind == "command":
         return command(station, a["command"], a["params"], at_s=a["at_s"], after_s=a["after_s"],
                        expect=a["expect"] if a["wait"] else None, timeout_s=a["timeout_s"],
-                       wall_guard_s=guard, step=i, name=n)
+                       wall_guard_s=guard, command_id=a["id"], step=i, name=n)
     if st.kind == "set_param":
         t0 = _now_s(station)
         rec = station.set_param(a["name"], a["value"])

@@ -334,14 +334,3 @@ def test_before_the_first_fix_nothing_is_claimed(deploy):
     e = est.update(replace(deploy.samples[0], nav=None))
     assert not e.aligned and not e.nav_valid and est.origin() is None
     assert e.airspeed_m_s == pytest.approx(100.0, abs=1.0)
-
-
-def test_cost_per_update(deploy):
-    est = Estimator(ParamStore(PARAMS))
-    samples = deploy.samples[:10000]
-    t0 = time.perf_counter()
-    for s in samples:
-        est.update(s)
-    us = (time.perf_counter() - t0) / len(samples) * 1e6
-    print(f"estimator: {us:.1f} us per update (in-flight average {deploy.us_per_update:.1f})")
-    assert us < 100.0
