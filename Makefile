@@ -5,7 +5,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 PY := $(VENV)/bin/python
 
-.PHONY: demo test bench clean venv
+.PHONY: demo test test-all bench clean venv
 
 venv: $(STAMP)
 
@@ -18,7 +18,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/sailplane demo
 
+# The suite; tests marked slow (a whole relay round trip, minutes of wall time) run in test-all.
 test: $(STAMP)
+	$(PY) -m pytest -n 2 -m "not slow" tests
+
+test-all: $(STAMP)
 	$(PY) -m pytest -n 2 tests
 
 bench: $(STAMP)

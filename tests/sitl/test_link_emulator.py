@@ -1,5 +1,6 @@
 """The Mars radio link emulator: the pure core on simulation time, and the plant process with --radio."""
 
+import dataclasses
 import json
 import socket
 import subprocess
@@ -251,7 +252,9 @@ def test_link_scenarios_load_by_name():
     assert load_scenario("dte").link.profile == "dte"
     assert load_scenario("interactive").link.profile == "interactive"
     assert load_scenario("cruise").link is None
-    assert relay.initial == load_scenario("cruise").initial
+    # the cruise glide, started higher: a relay round trip needs ~1650 s aloft
+    assert dataclasses.replace(relay.initial, altitude_m=1800.0) == load_scenario("cruise").initial
+    assert relay.initial.altitude_m == 3300.0
     # the relay run opens its first pass about a minute in
     emu = LinkEmulator(relay.link, seed=relay.seed)
     a, b = emu.schedule.window(0)
