@@ -26,7 +26,7 @@ from pathlib import Path
 __all__ = ["Stack", "main"]
 
 GRACE_S = 10.0
-_READY_TIMEOUT_S = 60.0
+_READY_TIMEOUT_S = 180.0  # an I/O guard: process start-up on a loaded 2-core machine can be slow
 
 
 class ProcessError(RuntimeError):
