@@ -15,8 +15,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# The full stack on the deployment scenario with a short checkout sequence; it ends with
+# the report's location. (sailplane demo: the same flight with a flight table, no sequence.)
 demo: $(STAMP)
-	$(VENV)/bin/sailplane demo
+	$(VENV)/bin/sailplane run examples/sequences/deploy_checkout.yaml --report runs/demo-report
 
 # The suite; tests marked slow (a whole relay round trip, minutes of wall time) run in test-all.
 test: $(STAMP)
