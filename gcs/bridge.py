@@ -77,7 +77,8 @@ import zenoh
 
 from protocols.link import parse_address
 from protocols.mavlink import FrameParser, new_mav
-from protocols.zenoh_net import DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Keys, decode_clock, session_config
+from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Keys, close_quietly, decode_clock,
+                                 session_config)
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -321,24 +322,11 @@ class GroundBridge:
             self._wake_w.send(b"x")
         except OSError:
             pass
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except Exception:
-                pass
+        close_quietly(*self._subs)
         self._subs.clear()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
-        if self._pub is not None:
-            try:
-                self._pub.undeclare()
-            except Exception:
-                pass
-        if self._session is not None:
-            try:
-                self._session.close()
-            except Exception:
-                pass
+        close_quietly(self._pub, self._session)
         for ep in self._eps:
             ep.sock.close()
         self._wake_r.close()

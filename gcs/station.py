@@ -49,7 +49,8 @@ import zenoh
 
 from protocols.link import open_link
 from protocols.mavlink import dialect
-from protocols.zenoh_net import Keys, decode_clock, decode_link_stats, decode_truth, encode_link_set, session_config
+from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_link_stats, decode_truth, encode_link_set,
+                                 session_config)
 
 __all__ = ["CommandRecord", "History", "ParamRecord", "Station", "StationError", "mode_name", "resolve_command"]
 
@@ -316,22 +317,8 @@ class Station:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except Exception:
-                pass
+        close_quietly(*self._subs, self._set_pub, self._session)
         self._subs.clear()
-        if self._set_pub is not None:
-            try:
-                self._set_pub.undeclare()
-            except Exception:
-                pass
-        if self._session is not None:
-            try:
-                self._session.close()
-            except Exception:
-                pass
         with self._link_lock:
             self._link.close()
             if self._uplink is not None:

@@ -58,6 +58,7 @@ import zenoh
 from protocols.mavlink import FrameParser, dialect, new_mav
 
 __all__ = [
+    "close_quietly",
     "DEFAULT_HIL_ADDRESS",
     "DEFAULT_RADIO_ADDRESS",
     "DEFAULT_VEHICLE_ID",
@@ -320,3 +321,19 @@ def encode_link_set(changes: dict) -> bytes:
 def decode_link_set(payload: Any) -> dict:
     """The changes object of a ``link/set`` payload; ValueError unless a JSON object."""
     return _decode_json_object(payload, "link/set")
+
+
+def close_quietly(*entities: Any) -> None:
+    """Undeclare Zenoh subscribers/publishers and close sessions, in the order given.
+
+    Teardown must not fail halfway: an entity whose session is already gone raises, and
+    the rest still have to be released. ``None`` entries are skipped.
+    """
+    for entity in entities:
+        if entity is None:
+            continue
+        release = getattr(entity, "undeclare", None) or entity.close
+        try:
+            release()
+        except Exception:  # noqa: BLE001 (the session may already be closed)
+            pass

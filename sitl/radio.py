@@ -25,7 +25,7 @@ from collections import deque
 from typing import Any
 
 from protocols.link import Link
-from protocols.zenoh_net import Keys, decode_link_set, encode_link_stats
+from protocols.zenoh_net import Keys, close_quietly, decode_link_set, encode_link_stats
 from sitl.config import ConfigError, Section
 from sitl.link_emulator import LinkEmulator, LinkParams, merge_changes, parse_link
 
@@ -141,10 +141,6 @@ class RadioBridge:
             self.stats_published += 1
 
     def close(self) -> None:
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except Exception:  # the session may already be closed
-                pass
+        close_quietly(*self._subs)
         self._subs.clear()
         self._epoll.close()
