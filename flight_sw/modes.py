@@ -121,6 +121,8 @@ class ModeManager:
         self._leg_start_ne: tuple[float, float] | None = None
         self._airspeed_override: float | None = None
         self._last_est: Estimate | None = None
+        self._step_us: int | None = None  # previous step's stamp: the ramp uses the real step
+        self._dt_s = 0.0
 
     # -- transitions ----------------------------------------------------------------------
     def _enter(self, mode: Mode, time_us: int, reason: str) -> None:
@@ -201,6 +203,8 @@ class ModeManager:
             self.last_contact_us = time_us
             self.events.append("released: DEPLOY")
         self._last_est = est
+        self._dt_s = (time_us - self._step_us) * 1e-6 if self._step_us is not None else 0.0
+        self._step_us = time_us
         if link_ok:
             self.last_contact_us = time_us
         loss_s = self.params["MODE_LOSS_S"]
@@ -219,8 +223,7 @@ class ModeManager:
             return AttitudeSetpoint(roll_rad=0.0, airspeed_m_s=max(est.airspeed_m_s, glide))
         if self._speed_ref is None:
             self._speed_ref = est.airspeed_m_s
-        dt = 0.004
-        self._speed_ref = max(glide, self._speed_ref - self.params["DEP_DECEL"] * dt)
+        self._speed_ref = max(glide, self._speed_ref - self.params["DEP_DECEL"] * self._dt_s)
         if self._speed_ref <= glide and abs(est.airspeed_m_s - glide) < self.params["DEP_DONE_VA"]:
             self._enter(Mode.GLIDE, time_us, "pull-out complete")
             return self._step_glide(est, time_us)
