@@ -270,6 +270,8 @@ def test_in_process_bridge_stats_object(plant, stations):
             plant.down.put(f)
         assert len(recv_n(stations[0], 3)) == 3
         _wait(lambda: bridge.stats.down_samples == 4, what="four samples")
+        # a sample is counted before it is sent to each endpoint in turn: wait for the last one
+        _wait(lambda: bridge.stats.endpoints[1].tx_datagrams == 4, what="four datagrams to the second endpoint")
         st = bridge.stats
         assert st.down_frames == 3 and st.down_malformed == 1
         assert st.endpoints[1].tx_datagrams == 4
