@@ -109,7 +109,9 @@ def test_time_tagged_command_executes_after_delay(interactive):
     assert rec.state == "received"
     assert s.wait_until(lambda _: rec.done, 40, wall_guard_s=WALL)
     assert rec.state == "executed"
-    assert rec.times["executed"] - rec.times["received"] >= 20e6 - 50_000  # station clock resolution
+    # on the station's clock the RECEIVED status may arrive late (load), so measure from the
+    # send: execution cannot come back sooner than 20 s after the command went up
+    assert rec.times["executed"] - rec.times["radiated"] >= 20e6 - 50_000  # station clock resolution
     assert rec.vehicle_time_us - rec.vehicle_received_us >= 20_000_000
 
 
