@@ -496,6 +496,10 @@ class Station:
             out["commands_pending"] = st[0].pending if st else (hl[0].custom0 if hl else None)
             out["last_executed_seq"] = (None if st is None or st[0].last_executed_seq == 0xFFFFFFFF
                                         else st[0].last_executed_seq)
+            mc = self._latest.get("MISSION_CURRENT")
+            put("mission_seq", None if mc is None else int(mc[0].seq), "MISSION_CURRENT" if mc else None,
+                mc[1] if mc else None)
+            out["mission_total"] = None if mc is None else int(mc[0].total)
             out["interactive"] = (s is not None and bool(s.get("in_contact"))
                                   and (_one_way_latency(s) or 0.0) < INTERACTIVE_LATENCY_S)
             return out

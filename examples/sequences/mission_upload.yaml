@@ -1,6 +1,6 @@
 # Mission upload on the interactive link: four waypoints ~3-12 km north of the release
 # point (1 deg of latitude on Mars is 59.2 km), MISSION_START, then the vehicle flies the
-# legs: MISSION mode and the first waypoint reached.
+# legs: MISSION mode, wings level enough, and the first two waypoints reached.
 name: mission_upload
 scenario: interactive
 duration_s: 900
@@ -27,3 +27,9 @@ steps:
   - name: on the legs, wings within 40 deg
     check_always: {mode: MISSION, truth.roll_deg: {abs_le: 40}}
     window_s: 60
+  - name: first waypoint reached (current item advances)
+    wait_until: {mission_seq: {ge: 1}}
+    timeout_s: 300
+  - name: second waypoint reached
+    wait_until: {mission_seq: {ge: 2}}
+    timeout_s: 400

@@ -18,27 +18,12 @@ import pytest
 
 pytestmark = pytest.mark.slow  # ~1650 s of sim time: minutes of wall time (make test-all)
 
-from protocols.mavlink import FrameParser, dialect, new_mav
+from protocols.mavlink import dialect
+from support.tlog import tlog_messages
 
 ROOT = Path(__file__).resolve().parents[2]
 SEQUENCE = ROOT / "examples" / "sequences" / "relay_latency.yaml"
 WALL_BOUND_S = 480.0  # a guard; the real check is sim time running ahead of wall time
-
-
-def tlog_messages(path: Path) -> list:
-    """The frames of a tlog (8-byte big-endian stamp + one MAVLink 2 frame each), decoded
-    with the sailplane dialect; frames the radio corrupted are skipped by the parser."""
-    data = path.read_bytes()
-    parser = FrameParser(new_mav(0, 0))
-    out, i = [], 0
-    while i + 8 + 12 <= len(data):
-        start = i + 8
-        if data[start] != 0xFD:
-            break
-        n = 12 + data[start + 1] + (13 if data[start + 2] & 0x01 else 0)
-        out += parser.feed_datagram(data[start:start + n])
-        i = start + n
-    return out
 
 
 @pytest.mark.timeout(int(WALL_BOUND_S) + 60)

@@ -1,0 +1,133 @@
+"""The example sequences over the whole stack, launched by ``sailplane run`` or attached to a
+running ``sailplane up`` with ``--connect``; checked on what crossed the ground bridge."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from protocols.mavlink import dialect
+from support.tlog import tlog_messages
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLES = ROOT / "examples" / "sequences"
+SAILPLANE = shutil.which("sailplane", path=str(Path(sys.executable).parent)) or "sailplane"
+MARS_RADIUS_M = 3_389_500.0
+
+
+def distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    """Local flat-Mars distance between two lat/lon points in degrees (a few km apart)."""
+    dn = math.radians(lat2 - lat1) * MARS_RADIUS_M
+    de = math.radians(lon2 - lon1) * MARS_RADIUS_M * math.cos(math.radians(lat1))
+    return math.hypot(dn, de)
+
+
+@pytest.mark.timeout(300)
+def test_mission_upload_sequence_flies_the_uploaded_legs(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "gcs", "run", str(EXAMPLES / "mission_upload.yaml"),
+                          "--report", str(tmp_path / "report"), "--runs-dir", str(tmp_path / "runs")],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=280)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert report["passed"] and [s["status"] for s in report["steps"]] == ["pass"] * 7
+
+    d = dialect()
+    run_dir = next((tmp_path / "runs").iterdir())
+    msgs = tlog_messages(run_dir / "flight.tlog")
+    # the ground's upload crossed the bridge: the four items, in order, as MISSION_ITEM_INT
+    up = [m for m in msgs if m.get_type() == "MISSION_ITEM_INT" and m.get_srcSystem() != 1]
+    by_seq = {m.seq: m for m in up}
+    assert sorted(by_seq) == [0, 1, 2, 3]
+    waypoints = [(by_seq[i].x * 1e-7, by_seq[i].y * 1e-7) for i in range(4)]
+    assert waypoints[0] == pytest.approx((-5.35, 137.80), abs=1e-6)
+    assert any(m.get_type() == "MISSION_ACK" and m.get_srcSystem() == 1
+               and m.type == d.MAV_MISSION_ACCEPTED for m in msgs)
+    # the vehicle's telemetry: when its current item advances past waypoint k it is within the
+    # 200 m acceptance radius of waypoint k (plus what it flies between two position reports)
+    position = None
+    advanced = {}
+    last_seq = None
+    for m in msgs:
+        if m.get_srcSystem() != 1:
+            continue
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            position = (m.lat * 1e-7, m.lon * 1e-7)
+        elif m.get_type() == "MISSION_CURRENT":
+            if last_seq is not None and m.seq > last_seq and position is not None:
+                advanced[last_seq] = distance_m(*position, *waypoints[last_seq])
+            last_seq = m.seq
+    assert set(advanced) >= {0, 1}, advanced
+    assert advanced[0] < 260 and advanced[1] < 260, advanced
+
+
+SHORT_SEQUENCE = """\
+name: attached
+duration_s: 600
+wall_guard_s: 120
+steps:
+  - name: reach GLIDE
+    wait_until: {mode: GLIDE}
+    timeout_s: 120
+  - name: loiter radius
+    set_param: {name: GD_LOIT_RAD, value: 1300}
+    timeout_s: 10
+  - name: LOITER
+    command: MAV_CMD_SAILPLANE_SET_MODE
+    params: [LOITER]
+    expect: executed
+    timeout_s: 20
+  - name: in LOITER
+    wait_until: {mode: LOITER}
+    timeout_s: 20
+"""
+
+
+@pytest.mark.timeout(300)
+def test_run_attaches_to_a_running_up_with_connect_and_leaves_it_running(tmp_path):
+    seq = tmp_path / "attached.yaml"
+    seq.write_text(SHORT_SEQUENCE)
+    up = subprocess.Popen([SAILPLANE, "up", "--scenario", "interactive", "--headless",
+                           "--runs-dir", str(tmp_path / "up"), "--endpoint", "udp:127.0.0.1:9"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = up.stdout.readline()
+        match = re.search(r"zenoh (tcp/127\.0\.0\.1:\d+)", line)
+        assert match, line
+        run = subprocess.run([sys.executable, "-m", "gcs", "run", str(seq), "--connect", match.group(1),
+                              "--report", str(tmp_path / "report"), "--runs-dir", str(tmp_path / "runs")],
+                             cwd=tmp_path, capture_output=True, text=True, timeout=240)
+        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+        assert f"attached to {match.group(1)}" in run.stdout
+        assert up.poll() is None, "the attached run must leave the stack running"
+        up.send_signal(signal.SIGTERM)
+        up.wait(timeout=60)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+    assert up.returncode == 0
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert report["passed"] and report["connect"] == match.group(1)
+    assert [c["state"] for c in report["commands"]] == ["executed"]
+
+    # the run's own bridge logged its traffic into the run folder: the command went up there,
+    # the vehicle's status for it and the new parameter value came back
+    d = dialect()
+    msgs = tlog_messages(next((tmp_path / "runs").iterdir()) / "flight.tlog")
+    seq_no = report["commands"][0]["seq"]
+    assert any(m.get_type() == "SAILPLANE_COMMAND" and m.seq == seq_no for m in msgs)
+    assert any(m.get_type() == "SAILPLANE_COMMAND_STATUS" and m.seq == seq_no
+               and m.state == d.SAILPLANE_COMMAND_STATE_EXECUTED for m in msgs)
+    assert any(m.get_type() == "PARAM_VALUE" and m.param_id.rstrip("\x00") == "GD_LOIT_RAD"
+               and m.param_value == pytest.approx(1300) for m in msgs)
+    # and the stack's own run folder is intact, stopped by the signal
+    (up_dir,) = list((tmp_path / "up").iterdir())
+    assert json.loads((up_dir / "summary.json").read_text())["stopped_by"] == "signal"
