@@ -112,6 +112,8 @@ class FlightSoftware:
             mission_current_seq=self.mission.current_seq,
             cycle_index=self.modes.cycle_index,
             cycle_phase=self.modes.cycle_phase,
+            planned_gain_j=self.modes.soaring.status.planned_gain_j,
+            measured_gain_j=self.modes.soaring.status.measured_gain_j,
             status_text=self.modes.reason,
         )
 
@@ -137,11 +139,7 @@ class FlightSoftware:
         if command == mod.MAV_CMD_DO_CHANGE_SPEED:
             return self.modes.set_airspeed(None if p[1] < 0 else p[1])
         if command == mod.MAV_CMD_SAILPLANE_DYNAMIC_SOARING:
-            if p[0] >= 0.5:
-                return self.modes.request(Mode.SOAR, time_us)
-            if self.modes.mode is Mode.SOAR:
-                return self.modes.request(Mode.GLIDE, time_us)
-            return MAV_RESULT.ACCEPTED, "not soaring"
+            return self.modes.soar(tuple(p), time_us)
         if command == mod.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] >= 0.5:
                 return MAV_RESULT.ACCEPTED, "always armed: a glider in flight"

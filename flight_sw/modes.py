@@ -25,9 +25,10 @@ from dataclasses import dataclass
 from flight_sw import guidance
 from flight_sw.mission import MissionStore
 from flight_sw.params import Param, ParamStore
+from flight_sw.soaring.onboard import Soaring, SoarPhase
 from flight_sw.types import AttitudeSetpoint, Estimate, Mode
 
-__all__ = ["PARAMS", "ModeManager", "SoarReference", "MAV_RESULT"]
+__all__ = ["PARAMS", "ModeManager", "MAV_RESULT"]
 
 PARAMS = (
     Param("DEP_CTRL_S", 15.0, "s", 0.0, 120.0, "time from release at which the controls are active"),
@@ -50,47 +51,6 @@ class MAV_RESULT:  # noqa: N801 (the MAVLink enum's own name)
     IN_PROGRESS = 5
 
 
-@dataclass(frozen=True)
-class SoarReference:
-    """A dynamic-soaring cycle as references: CL(t) and bank(t), repeated every period.
-
-    ``times_s`` start at 0 and increase; the last sample closes the cycle (period).
-    """
-
-    times_s: tuple[float, ...]
-    cl: tuple[float, ...]
-    roll_rad: tuple[float, ...]
-
-    def __post_init__(self) -> None:
-        n = len(self.times_s)
-        if n < 2 or len(self.cl) != n or len(self.roll_rad) != n:
-            raise ValueError("a soaring reference needs >= 2 samples of equal length")
-        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:])) or self.times_s[0] != 0.0:
-            raise ValueError("reference times must start at 0 and increase")
-        if not all(math.isfinite(v) for v in (*self.cl, *self.roll_rad)):
-            raise ValueError("reference values must be finite")
-
-    @property
-    def period_s(self) -> float:
-        return self.times_s[-1]
-
-    def sample(self, t_s: float) -> tuple[float, float, int, float]:
-        """(cl, roll, cycle index, phase in [0, 1)) at time ``t_s`` since engagement."""
-        cycle, rem = divmod(max(t_s, 0.0), self.period_s)
-        ts = self.times_s
-        lo, hi = 0, len(ts) - 1
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if ts[mid] <= rem:
-                lo = mid
-            else:
-                hi = mid
-        f = (rem - ts[lo]) / (ts[hi] - ts[lo])
-        cl = self.cl[lo] + f * (self.cl[hi] - self.cl[lo])
-        roll = self.roll_rad[lo] + f * (self.roll_rad[hi] - self.roll_rad[lo])
-        return cl, roll, int(cycle), rem / self.period_s
-
-
 class ModeManager:
     """The mode state machine and its guidance."""
 
@@ -111,10 +71,7 @@ class ModeManager:
         self.events: list[str] = []  # status texts for the ground, drained by the scheduler
         self.reason = "released"
         self.transitions = 0
-        self.soar_reference: SoarReference | None = None
-        self.soar_start_us = 0
-        self.cycle_index = 0
-        self.cycle_phase = 0.0
+        self.soaring = Soaring(params)
         self._speed_ref: float | None = None
         self._heading_rad = 0.0
         self._circle: guidance.Circle | None = None
@@ -138,8 +95,6 @@ class ModeManager:
                 self._circle = self._circle_from_here(est)
             if mode is Mode.MISSION:
                 self._leg_start_ne = (est.pos_ned_m[0], est.pos_ned_m[1])
-        if mode is Mode.SOAR:
-            self.soar_start_us = time_us
 
     def _circle_from_here(self, est: Estimate) -> guidance.Circle:
         """A clockwise circle the vehicle is already on: centre one radius to its right."""
@@ -164,8 +119,10 @@ class ModeManager:
             return MAV_RESULT.DENIED, "DEPLOY happens once, at release"
         if mode is Mode.MISSION and not self.mission.items:
             return MAV_RESULT.DENIED, "no mission loaded"
-        if mode is Mode.SOAR and self.soar_reference is None:
-            return MAV_RESULT.TEMPORARILY_REJECTED, "no soaring reference"
+        if mode is Mode.SOAR and self.soaring.phase is not SoarPhase.TRACK:
+            return MAV_RESULT.DENIED, "SOAR is entered by the dynamic-soaring command once a cycle is planned"
+        if mode is not Mode.SOAR and self.soaring.phase is not SoarPhase.IDLE:
+            self.soaring.disarm(f"mode {mode.name} commanded")
         self._circle = circle if mode in (Mode.LOITER, Mode.SAFE) else None
         self.last_contact_us = time_us
         self._enter(mode, time_us, f"commanded by {source}")
@@ -187,8 +144,41 @@ class ModeManager:
         self._heading_rad = guidance.wrap_pi(course_rad)
         return MAV_RESULT.ACCEPTED, f"course {math.degrees(self._heading_rad):.0f} deg"
 
-    def set_soar_reference(self, ref: SoarReference | None) -> None:
-        self.soar_reference = ref
+    def soar(self, params: tuple[float, ...], time_us: int) -> tuple[int, str]:
+        """MAV_CMD_SAILPLANE_DYNAMIC_SOARING: arm (param 1 = 1) or stop (0) soaring."""
+        if not params or not math.isfinite(params[0]):
+            return MAV_RESULT.DENIED, "param 1 must be 0 (stop) or 1 (start)"
+        if params[0] < 0.5:
+            if self.mode is Mode.SOAR:
+                self.soaring.disarm("stopped by the ground")
+                self._enter(Mode.GLIDE, time_us, "soaring stopped by the ground")
+                return MAV_RESULT.ACCEPTED, "soaring stopped"
+            if self.soaring.phase is not SoarPhase.IDLE:
+                self.soaring.disarm("stopped by the ground")
+                self.events.append("soaring disarmed by the ground")
+                return MAV_RESULT.ACCEPTED, "soaring disarmed"
+            return MAV_RESULT.ACCEPTED, "not soaring"
+        if self.boot_us is None or self._last_est is None or self.mode is Mode.DEPLOY:
+            return MAV_RESULT.TEMPORARILY_REJECTED, "not gliding yet"
+        if self.mode is Mode.SOAR:
+            return MAV_RESULT.ACCEPTED, "already soaring"
+        request = Soaring.parse(tuple(params))
+        if isinstance(request, str):
+            return MAV_RESULT.DENIED, request
+        self.last_contact_us = time_us
+        text = self.soaring.arm(request, time_us)
+        self.events.append(text)
+        if self.mode is Mode.SAFE:
+            self._enter(Mode.GLIDE, time_us, "soaring commanded by ground")
+        return MAV_RESULT.ACCEPTED, text
+
+    @property
+    def cycle_index(self) -> int:
+        return self.soaring.status.cycle_index
+
+    @property
+    def cycle_phase(self) -> float:
+        return self.soaring.status.cycle_phase if self.mode is Mode.SOAR else 0.0
 
     # -- the per-step work --------------------------------------------------------------------
     def _cruise_speed(self, est: Estimate) -> float:
@@ -212,6 +202,16 @@ class ModeManager:
                 and (time_us - self.last_contact_us) * 1e-6 > loss_s):
             self._circle = None
             self._enter(Mode.SAFE, time_us, f"no link for {loss_s:g} s")
+        if self.soaring.armed and self.mode in (Mode.GLIDE, Mode.LOITER, Mode.MISSION):
+            out = self.soaring.poll_engage(est, time_us)
+            if isinstance(out, AttitudeSetpoint):
+                return out
+            if out is not None:
+                verdict, why = out
+                if verdict == "engage":
+                    self._enter(Mode.SOAR, time_us, why)
+                else:
+                    self.events.append(why)
         handler = getattr(self, f"_step_{self.mode.name.lower()}")
         return handler(est, time_us)
 
@@ -286,16 +286,16 @@ class ModeManager:
         return AttitudeSetpoint(roll_rad=roll, airspeed_m_s=self._cruise_speed(est))
 
     def _step_soar(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
-        ref = self.soar_reference
-        if ref is None:
-            self._enter(Mode.GLIDE, time_us, "soaring reference withdrawn")
-            return self._step_glide(est, time_us)
         floor = self.params["SOAR_VA_MIN_K"] * self.stall_speed_m_s(est.density_kg_m3)
         if est.airspeed_m_s < floor:
+            self.soaring.disarm("airspeed floor")
             self._enter(Mode.GLIDE, time_us, f"airspeed {est.airspeed_m_s:.1f} m/s below the SOAR floor {floor:.1f}")
             return self._step_glide(est, time_us)
-        cl, roll, self.cycle_index, self.cycle_phase = ref.sample((time_us - self.soar_start_us) * 1e-6)
-        return AttitudeSetpoint(roll_rad=roll, cl=cl)
+        out = self.soaring.step(est, time_us)
+        if isinstance(out, AttitudeSetpoint):
+            return out
+        self._enter(Mode.GLIDE, time_us, f"left SOAR: {out[1]}")
+        return self._step_glide(est, time_us)
 
 
 def _is_position_item(item) -> bool:

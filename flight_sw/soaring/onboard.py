@@ -1,0 +1,395 @@
+"""Onboard dynamic soaring: engage on the ground's command, plan from the wind-gradient
+estimate, track the cycle, re-plan every cycle, leave when it does not pay.
+
+The ground's ``MAV_CMD_SAILPLANE_DYNAMIC_SOARING`` (param 1 enable, 2 minimum gradient,
+3–4 altitude band, 5 preferred mean heading, 6 imaging constraint) *arms* soaring
+(:meth:`Soaring.arm`); the vehicle keeps its mode while it waits. Each step of an armed,
+not yet soaring vehicle goes through :meth:`Soaring.poll_engage`:
+
+1. **wait** until the estimator's ``dW/dh`` is at least the minimum with a 1-sigma below
+   ``SOAR_GRAD_SIG`` (altitude changes are what make the gradient observable); give up after
+   ``SOAR_ARM_S`` of sim time, saying why;
+2. **plan** one cycle with :func:`flight_sw.soaring.planner.plan_cycle` at the estimated
+   gradient, the flight software's own airframe (``AF_*``), the estimated density and
+   ``ENV_G``, with tracking margins: bank ``SOAR_PLAN_PHI`` and load factor ``SOAR_PLAN_N``
+   (the hard limits the tracker clamps to are ``SOAR_PHI_LIM`` and ``AF_NLIM``). A plan that
+   did not converge, that loses energy, or that does not fit the altitude band is
+   **declined** with the reason (a status text, and soaring disarmed);
+3. **align**: the entry point is the node of the cycle whose airspeed and flight-path angle
+   are nearest the vehicle's (at small bank); the vehicle turns its air-relative heading onto
+   that node's heading wings-level-ish (``SOAR_ALIGN_RAD``), then enters SOAR there, with the
+   cycle's altitudes shifted to the vehicle's (with a linear profile only the gradient
+   matters, not the absolute wind).
+
+In SOAR, :meth:`Soaring.step` turns the cycle into attitude references every step (time
+``tau`` since the cycle start, wrapped by the period)::
+
+    gamma_cmd = gamma_r + SOAR_K_H (h_r - h) / Va
+    n_cmd     = n_r + Va SOAR_K_GAM (gamma_cmd - gamma) / (g cos(phi_r))      (n_r = CL_r q_r S / W)
+    CL_cmd    = n_cmd W / (q S)                       (the planned *load factor* at the actual q)
+    phi_cmd   = phi_r + atan(Va SOAR_K_PSI wrap(psi_r - psi) / g), clamped to +-SOAR_PHI_LIM
+
+``gamma`` and ``psi`` are the air-relative flight-path angle and heading from the estimated
+velocity minus the estimated wind; the cycle's frame has ``x`` along the estimated wind.
+Flying the planned load factor rather than the planned CL keeps the turn geometry when the
+airspeed is off the plan. At each cycle end the measured gain (estimated total energy at the
+end minus at the start) is recorded, the cycle is re-planned from the latest gradient
+estimate (warm-started from the current cycle), and the vehicle leaves SOAR for GLIDE if the
+new plan loses energy, or at any time if the estimated energy falls ``SOAR_E_MARGIN`` below
+the energy at engagement or the altitude leaves the band, or the ground disables soaring.
+
+Conventions of the planner (see :mod:`flight_sw.soaring.pointmass`): ``psi`` from the
+downwind direction, clockwise seen from above, bank positive right wing down. The mirror
+image of a cycle (``psi -> -psi``, ``phi -> -phi``) is the same cycle drifting to the other
+side of the wind; a preferred heading picks the mirror whose mean drift is nearest to it.
+
+Planning runs synchronously in the step that needs it (in lockstep the plant waits; warm
+solves take a fraction of a second of wall time, never of sim time). The planner is
+imported on first use so that a vehicle that never soars does not load CasADi.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from flight_sw.model import param_value
+from flight_sw.params import Param, ParamStore
+from flight_sw.types import AttitudeSetpoint, Estimate
+
+__all__ = ["PARAMS", "Soaring", "SoarPhase", "SoarRequest"]
+
+PARAMS = (
+    Param("SOAR_GRAD_MIN", 0.017, "1/s", 0.0, 0.5,
+          "minimum estimated dW/dh to engage when the command gives none (NaN or < 0)"),
+    Param("SOAR_GRAD_SIG", 0.004, "1/s", 1e-4, 0.1, "engage only when the gradient's 1-sigma is below this"),
+    Param("SOAR_ARM_S", 900.0, "s", 1.0, 1e6, "armed soaring gives up waiting for the gradient after this"),
+    Param("SOAR_E_MARGIN", 400.0, "J", 0.0, 1e6,
+          "SOAR is left when the estimated energy falls this far below the energy at engagement"),
+    Param("SOAR_PLAN_PHI", 0.873, "rad", 0.1, 1.5, "bank bound of the onboard plan (margin to SOAR_PHI_LIM)"),
+    Param("SOAR_PLAN_N", 1.7, "g", 1.0, 10.0, "load-factor bound of the onboard plan (margin to AF_NLIM)"),
+    Param("SOAR_PHI_LIM", 1.047, "rad", 0.1, 1.5, "bank limit while soaring (eq. 10): commands are clamped"),
+    Param("SOAR_K_GAM", 0.5, "1/s", 0.0, 5.0, "flight-path-angle tracking bandwidth"),
+    Param("SOAR_K_H", 0.05, "1/s", 0.0, 2.0, "altitude error into the flight-path reference"),
+    Param("SOAR_K_PSI", 0.5, "1/s", 0.0, 5.0, "air-relative heading tracking gain"),
+    Param("SOAR_ALIGN_RAD", 0.15, "rad", 0.01, 1.0, "enter the cycle when the heading is within this of the entry"),
+    Param("SOAR_ALIGN_BANK", 0.44, "rad", 0.05, 1.0, "bank limit while turning onto the entry heading"),
+)
+
+
+class SoarPhase(Enum):
+    IDLE = 0
+    ARMED = 1  # waiting for an engageable gradient
+    ALIGN = 2  # planned; turning onto the entry heading
+    TRACK = 3  # in SOAR, flying the cycle
+
+
+@dataclass(frozen=True)
+class SoarRequest:
+    """The ground's soaring command, validated (SI, radians)."""
+
+    min_gradient_per_s: float
+    alt_lower_m: float
+    alt_upper_m: float
+    heading_rad: float | None
+    imaging: bool
+
+
+@dataclass
+class _Anchor:
+    """How the planned cycle sits in the world: time, altitude and heading offsets."""
+
+    start_us: int  # sim time at tau = tau0
+    tau0_s: float  # phase of the cycle at start_us
+    h_offset_m: float
+    wind_dir_rad: float  # direction the wind blows toward (NED course)
+    mirror: float  # +1: psi_ned = wind_dir + psi; -1: the mirror image
+
+
+@dataclass
+class SoarStatus:
+    planned_gain_j: float = float("nan")
+    measured_gain_j: float = float("nan")
+    cycle_index: int = 0
+    cycle_phase: float = 0.0
+    engaged_energy_j: float = float("nan")
+    engaged_us: int | None = None
+    cycle_start_energy_j: float = float("nan")
+    gains_j: list = field(default_factory=list)  # measured gain of every completed cycle
+    plans: int = 0
+
+
+class Soaring:
+    """Arming, planning, entry, tracking and re-planning of dynamic-soaring cycles."""
+
+    def __init__(self, params: ParamStore, planner=None) -> None:
+        self.params = params
+        self.phase = SoarPhase.IDLE
+        self.request: SoarRequest | None = None
+        self.status = SoarStatus()
+        self.cycle = None  # the planner's Cycle being flown (or about to be)
+        self.anchor: _Anchor | None = None
+        self.reason = ""
+        self._armed_us = 0
+        self._planner = planner  # (model, beta, options, guess) -> Cycle; default: plan_cycle
+        self._entry_index = 0
+        self._last_tau = 0.0
+
+    # -- the ground's command -----------------------------------------------------------------
+    @staticmethod
+    def parse(params: tuple[float, ...]) -> SoarRequest | str:
+        """The command's parameters 2..6 as a request, or the reason they are refused."""
+        p = list(params) + [float("nan")] * (7 - len(params))
+        grad, lo, hi, hdg, imaging = p[1], p[2], p[3], p[4], p[5]
+        lo = -math.inf if not math.isfinite(lo) or (lo == 0.0 and (hi == 0.0 or not math.isfinite(hi))) else lo
+        hi = math.inf if not math.isfinite(hi) or hi == 0.0 else hi
+        if lo >= hi:
+            return f"altitude band [{lo:g}, {hi:g}] m is empty"
+        if math.isfinite(grad) and grad > 0.5:
+            return f"minimum gradient {grad:g} 1/s out of range (0..0.5)"
+        heading = None
+        if math.isfinite(hdg):
+            if not (0.0 <= hdg <= 360.0):
+                return f"heading {hdg:g} deg outside 0..360"
+            heading = math.radians(hdg)
+        return SoarRequest(grad if math.isfinite(grad) and grad >= 0.0 else float("nan"), lo, hi, heading,
+                           bool(math.isfinite(imaging) and imaging >= 0.5))
+
+    def arm(self, request: SoarRequest, time_us: int) -> str:
+        self.request = request
+        self.phase = SoarPhase.ARMED
+        self._armed_us = time_us
+        self.reason = "armed"
+        return (f"soaring armed: engage at dW/dh >= {self.min_gradient():.4f} 1/s"
+                + ("" if not math.isfinite(request.alt_lower_m) else f", band {request.alt_lower_m:.0f}"
+                   f"..{request.alt_upper_m:.0f} m"))
+
+    def disarm(self, reason: str) -> None:
+        self.phase = SoarPhase.IDLE
+        self.reason = reason
+        self.anchor = None
+
+    @property
+    def armed(self) -> bool:
+        return self.phase in (SoarPhase.ARMED, SoarPhase.ALIGN)
+
+    def min_gradient(self) -> float:
+        g = self.request.min_gradient_per_s if self.request else float("nan")
+        return g if math.isfinite(g) else self.params["SOAR_GRAD_MIN"]
+
+    # -- planning -------------------------------------------------------------------------------
+    def _plan(self, est: Estimate, beta: float, guess=None):
+        from flight_sw.soaring import planner as pl
+
+        plan = self._planner or pl.plan_cycle
+        model = pl.PointMass.from_params(self.params, est.density_kg_m3, param_value(self.params, "ENV_G"))
+        model = _replace(model, n_max=min(model.n_max, self.params["SOAR_PLAN_N"]))
+        options = pl.PlanOptions.from_params(self.params)
+        options = _replace(options, phi_max=min(options.phi_max, self.params["SOAR_PLAN_PHI"]),
+                           imaging=bool(self.request and self.request.imaging) or options.imaging)
+        floor = self.params["SOAR_VA_MIN_K"] * model.stall_speed_m_s(1.0) if "SOAR_VA_MIN_K" in self.params else 0.0
+        if hasattr(options, "va_min") and floor > 0.0:
+            options = _replace(options, va_min=max(options.va_min, 1.03 * floor))
+        self.status.plans += 1
+        return plan(model, beta, options, guess)
+
+    def poll_engage(self, est: Estimate, time_us: int) -> tuple[str, str] | AttitudeSetpoint | None:
+        """For an armed vehicle not yet in SOAR: None (keep the current mode), a setpoint
+        (turning onto the entry heading), ``("engage", why)`` or ``("decline", why)``."""
+        if self.phase is SoarPhase.ARMED:
+            waited = (time_us - self._armed_us) * 1e-6
+            beta, sigma = est.wind_gradient_per_s, est.wind_gradient_sigma_per_s
+            if not (est.aligned and est.nav_valid):
+                return None
+            if not (math.isfinite(beta) and beta >= self.min_gradient() and sigma <= self.params["SOAR_GRAD_SIG"]):
+                if waited > self.params["SOAR_ARM_S"]:
+                    why = (f"SOAR declined: dW/dh {beta:.4f} +- {sigma:.4f} 1/s not >= {self.min_gradient():.4f} "
+                           f"with sigma <= {self.params['SOAR_GRAD_SIG']:.4f} within {waited:.0f} s")
+                    self.disarm(why)
+                    return "decline", why
+                return None
+            cycle = self._plan(est, beta)
+            why = self._unusable(cycle, beta)
+            if why is None:
+                why = self._choose_entry(est, cycle, time_us)
+            if why is not None:
+                self.disarm(f"SOAR declined: {why}")
+                return "decline", self.reason
+            self.cycle = cycle
+            self.status.planned_gain_j = float(cycle.energy_gain_J)
+            self.phase = SoarPhase.ALIGN
+        if self.phase is SoarPhase.ALIGN:
+            a = self.anchor
+            target = a.wind_dir_rad + a.mirror * float(self.cycle.psi[self._entry_index])
+            err = _wrap(target - _air_heading(est))
+            if abs(err) < self.params["SOAR_ALIGN_RAD"]:
+                self._start_track(est, time_us)
+                return "engage", (f"planned gain {self.cycle.energy_gain_J:+.0f} J per {self.cycle.period_s:.0f} s "
+                                  f"cycle at dW/dh {self.cycle.beta:.4f} 1/s")
+            g = param_value(self.params, "ENV_G")
+            lim = self.params["SOAR_ALIGN_BANK"]
+            bank = max(-lim, min(lim, math.atan(est.airspeed_m_s * err / (g * self.params["GD_HDG_TAU"]))))
+            return AttitudeSetpoint(roll_rad=bank, airspeed_m_s=float(self.cycle.va[self._entry_index]))
+        return None
+
+    def _unusable(self, cycle, beta: float) -> str | None:
+        if not cycle.converged:
+            return f"the planner did not converge at dW/dh {beta:.4f} 1/s"
+        if not cycle.energy_gain_J > 0.0:
+            return (f"planned gain {cycle.energy_gain_J:+.0f} J per cycle at dW/dh {beta:.4f} 1/s "
+                    "(the shear cannot sustain the glider)")
+        return None
+
+    def _choose_entry(self, est: Estimate, cycle, time_us: int) -> str | None:
+        va, gamma = _air_speed_gamma(est)
+        cost = (((np.asarray(cycle.va) - est.airspeed_m_s) / 5.0) ** 2 + ((np.asarray(cycle.gamma) - gamma) / 0.1) ** 2
+                + (np.asarray(cycle.phi) / 0.5) ** 2)
+        k = int(np.argmin(cost[:-1]))
+        self._entry_index = k
+        h_offset = est.alt_m - float(cycle.h[k])
+        band = self.request
+        lo = max(band.alt_lower_m, -math.inf) if band else -math.inf
+        hi = band.alt_upper_m if band else math.inf
+        h_lo, h_hi = float(np.min(cycle.h)) + h_offset, float(np.max(cycle.h)) + h_offset
+        if h_lo < lo or h_hi > hi:
+            return f"the cycle spans {h_lo:.0f}..{h_hi:.0f} m from here, outside the band {lo:.0f}..{hi:.0f} m"
+        wind_dir = math.atan2(est.wind_ned_m_s[1], est.wind_ned_m_s[0])
+        mirror = 1.0
+        if band is not None and band.heading_rad is not None:
+            drift = _mean_drift(cycle)  # plan frame (x downwind, y right)
+            best = None
+            for s in (1.0, -1.0):
+                course = wind_dir + math.atan2(s * drift[1], drift[0])
+                e = abs(_wrap(course - band.heading_rad))
+                if best is None or e < best[0]:
+                    best = (e, s)
+            mirror = best[1]
+        self.anchor = _Anchor(time_us, float(cycle.t[k]), h_offset, wind_dir, mirror)
+        return None
+
+    def _start_track(self, est: Estimate, time_us: int) -> None:
+        a = self.anchor
+        k = self._entry_index
+        a.start_us = time_us
+        a.h_offset_m = est.alt_m - float(self.cycle.h[k])
+        self.phase = SoarPhase.TRACK
+        st = self.status
+        st.engaged_energy_j = est.total_energy_j
+        st.engaged_us = time_us
+        st.cycle_start_energy_j = est.total_energy_j
+        st.cycle_index = 0
+        st.gains_j = []
+        self._last_tau = a.tau0_s
+
+    # -- tracking -------------------------------------------------------------------------------
+    def step(self, est: Estimate, time_us: int) -> AttitudeSetpoint | tuple[str, str]:
+        """The setpoint in SOAR, or ``("leave", why)``."""
+        if self.phase is not SoarPhase.TRACK or self.cycle is None:
+            return "leave", "not tracking a cycle"
+        st, a, p = self.status, self.anchor, self.params
+        floor = st.engaged_energy_j - p["SOAR_E_MARGIN"]
+        if est.total_energy_j < floor:
+            why = (f"energy {est.total_energy_j:.0f} J below the floor {floor:.0f} J "
+                   f"({p['SOAR_E_MARGIN']:.0f} J under engagement)")
+            self.disarm(why)
+            return "leave", why
+        band = self.request
+        if band is not None and not (band.alt_lower_m <= est.alt_m <= band.alt_upper_m):
+            why = f"altitude {est.alt_m:.0f} m outside the band {band.alt_lower_m:.0f}..{band.alt_upper_m:.0f} m"
+            self.disarm(why)
+            return "leave", why
+        tau = a.tau0_s + (time_us - a.start_us) * 1e-6
+        period = float(self.cycle.period_s)
+        if tau >= period:
+            why = self._cycle_end(est, time_us)
+            if why is not None:
+                self.disarm(why)
+                return "leave", why
+            a, tau, period = self.anchor, 0.0, float(self.cycle.period_s)
+        st.cycle_phase = tau / period
+        self._last_tau = tau
+        return self._track(est, tau)
+
+    def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
+        st = self.status
+        st.measured_gain_j = est.total_energy_j - st.cycle_start_energy_j
+        st.gains_j.append(st.measured_gain_j)
+        st.cycle_index += 1
+        st.cycle_start_energy_j = est.total_energy_j
+        beta = est.wind_gradient_per_s
+        if not math.isfinite(beta) or beta <= 0.0:
+            beta = float(self.cycle.beta)
+        cycle = self._plan(est, beta, guess=self.cycle)
+        why = self._unusable(cycle, beta)
+        if why is not None:
+            return why
+        self.cycle = cycle
+        st.planned_gain_j = float(cycle.energy_gain_J)
+        a = self.anchor
+        a.start_us, a.tau0_s = time_us, 0.0
+        a.h_offset_m = est.alt_m - float(cycle.h[0])
+        return None
+
+    def _track(self, est: Estimate, tau: float) -> AttitudeSetpoint:
+        c, a, p = self.cycle, self.anchor, self.params
+        t = c.t
+        h_r = float(np.interp(tau, t, c.h)) + a.h_offset_m
+        va_r = float(np.interp(tau, t, c.va))
+        gam_r = float(np.interp(tau, t, c.gamma))
+        psi_r = float(np.interp(tau, t, c.psi))
+        cl_r = float(np.interp(tau, t, c.cl))
+        phi_r = float(np.interp(tau, t, c.phi))
+        g = param_value(p, "ENV_G")
+        weight = param_value(p, "AF_MASS") * g
+        area = param_value(p, "AF_S")
+        rho = est.density_kg_m3
+        n_r = cl_r * 0.5 * rho * va_r * va_r * area / weight
+        va, gamma = _air_speed_gamma(est)
+        va = max(est.airspeed_m_s, 1.0)
+        psi = a.mirror * _wrap(_air_heading(est) - a.wind_dir_rad)
+        gam_cmd = gam_r + p["SOAR_K_H"] * (h_r - est.alt_m) / va
+        n_cmd = n_r + va * p["SOAR_K_GAM"] * (gam_cmd - gamma) / (g * max(math.cos(phi_r), 0.5))
+        qbar = max(est.dynamic_pressure_pa, 0.5 * rho * va * va, 1e-3)
+        cl_cmd = n_cmd * weight / (qbar * area)
+        phi_cmd = phi_r + math.atan(va * p["SOAR_K_PSI"] * _wrap(psi_r - psi) / g) / max(n_r, 0.5)
+        lim = p["SOAR_PHI_LIM"]
+        phi_cmd = max(-lim, min(lim, phi_cmd))
+        return AttitudeSetpoint(roll_rad=a.mirror * phi_cmd, cl=cl_cmd)
+
+
+def _replace(obj, **changes):
+    import dataclasses
+
+    fields = {f.name for f in dataclasses.fields(obj)}
+    return dataclasses.replace(obj, **{k: v for k, v in changes.items() if k in fields})
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _air_velocity(est: Estimate) -> tuple[float, float, float]:
+    v, w = est.vel_ned_m_s, est.wind_ned_m_s
+    return v[0] - w[0], v[1] - w[1], v[2] - w[2]
+
+
+def _air_heading(est: Estimate) -> float:
+    an, ae, _ = _air_velocity(est)
+    if math.hypot(an, ae) < 1.0:
+        return est.euler_rad[2]
+    return math.atan2(ae, an)
+
+
+def _air_speed_gamma(est: Estimate) -> tuple[float, float]:
+    an, ae, ad = _air_velocity(est)
+    speed = math.sqrt(an * an + ae * ae + ad * ad)
+    return speed, (math.asin(max(-1.0, min(1.0, -ad / speed))) if speed > 1.0 else 0.0)
+
+
+def _mean_drift(cycle) -> tuple[float, float]:
+    """Mean ground velocity over the cycle in the plan frame (x downwind, y right)."""
+    period = float(cycle.period_s)
+    return (float(cycle.x[-1] - cycle.x[0]) / period, float(cycle.y[-1] - cycle.y[0]) / period)
