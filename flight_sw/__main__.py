@@ -1,4 +1,4 @@
-"""``python -m flight_sw``: run the flight software, print its control design or its parameters.
+"""``python -m flight_sw``: run the flight software, print its control design or its parameters, plan a soaring cycle.
 
 ``run`` (the default) connects to the plant's HIL port, answers every HIL_SENSOR with
 HIL_ACTUATOR_CONTROLS carrying the same stamp, and serves the ground on its radio port.
@@ -104,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "design":
         from flight_sw.control import design_cli
         return design_cli(argv[1:])
+    if argv and argv[0] in ("plan", "bench-plan"):
+        from flight_sw.soaring.cli import bench_cli, plan_cli
+        return (plan_cli if argv[0] == "plan" else bench_cli)(argv[1:])
     parser = argparse.ArgumentParser(prog="python -m flight_sw", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="cmd")
     r = sub.add_parser("run", help="run the flight software against a plant (default)")
@@ -116,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--spin-us", type=float, default=1000.0, help="busy-poll the HIL port this long (0 = never)")
     r.add_argument("--connect-timeout", type=float, default=30.0, help="wall seconds to wait for the plant")
     sub.add_parser("design", help="control design report per flight condition (--json)")
+    sub.add_parser("plan", help="plan a dynamic-soaring cycle (--gradient B | --min-gradient, --json, --plot DIR)")
+    sub.add_parser("bench-plan", help="planner solve times, cold and warm, N = 50/100/200 (--json)")
     p = sub.add_parser("params", help="the parameter table (markdown, or --json)")
     p.add_argument("--json", action="store_true")
     if not argv or argv[0] not in {"run", "design", "params", "-h", "--help"}:

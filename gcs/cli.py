@@ -19,6 +19,7 @@ BENCHMARKS = {
     "plant": ["-m", "sitl", "bench"],
     "lockstep": ["-m", "gcs.bench"],
     "link": ["-m", "gcs.bench_link"],
+    "plan": ["-m", "flight_sw", "bench-plan"],
 }
 
 
@@ -59,6 +60,11 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("run", add_help=False,
                    help="run a command sequence (YAML) against the stack (launched, or --connect); "
                         "report with plots; exit 0 only if every check passed")
+    sub.add_parser("plan", add_help=False,
+                   help="plan a dynamic-soaring cycle with the onboard planner "
+                        "(--gradient B | --min-gradient, --json, --plot DIR)")
+    if argv and argv[0] == "plan":
+        return _exec(["-m", "flight_sw", "plan", *argv[1:]])
     if argv and argv[0] == "run":
         return _exec(["-m", "gcs.sequence", *argv[1:]])
     if argv and argv[0] == "sitl":
