@@ -26,6 +26,7 @@ pure functions; :func:`density_kg_m3` is the plain-float fast path for the RK4 l
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Self
 
@@ -36,6 +37,7 @@ __all__ = [
     "AtmosphereState",
     "MODELS",
     "atmosphere",
+    "density_function",
     "density_kg_m3",
     "pressure_pa",
     "temperature_k",
@@ -150,6 +152,31 @@ def density_kg_m3(params: AtmosphereParams, altitude_m: float) -> float:
         t_k = _T_HIGH_C0 - _T_HIGH_SLOPE * altitude_m + _C_TO_K
     p_kpa = _P0_KPA * math.exp(-_P_DECAY_PER_M * altitude_m)
     return p_kpa / (_GLENN_R_KJ_KG_K * t_k)
+
+
+def density_function(params: AtmosphereParams) -> Callable[[float], float]:
+    """``h -> density_kg_m3(params, h)`` for one model, for the dynamics' every RK4 stage.
+
+    The same arithmetic as :func:`density_kg_m3`, with the model chosen once and the
+    constants bound (``test_density_function_is_density``).
+    """
+    if params.model == "constant":
+        rho = params.density_kg_m3
+        return lambda altitude_m: rho
+    exp = math.exp
+    branch, t_low, s_low, t_high, s_high = (_BRANCH_ALTITUDE_M, _T_LOW_C0, _T_LOW_SLOPE,
+                                            _T_HIGH_C0, _T_HIGH_SLOPE)
+    c_to_k, p0, decay, r_glenn = _C_TO_K, _P0_KPA, _P_DECAY_PER_M, _GLENN_R_KJ_KG_K
+
+    def glenn(altitude_m: float) -> float:
+        if altitude_m < branch:
+            t_k = t_low - s_low * altitude_m + c_to_k
+        else:
+            t_k = t_high - s_high * altitude_m + c_to_k
+        p_kpa = p0 * exp(-decay * altitude_m)
+        return p_kpa / (r_glenn * t_k)
+
+    return glenn
 
 
 def atmosphere(params: AtmosphereParams, altitude_m: float) -> AtmosphereState:

@@ -26,6 +26,7 @@ without waiting (non-lockstep HIL, for real hardware).
 from __future__ import annotations
 
 import math
+import struct
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -65,26 +66,92 @@ class HilStats:
     extra: dict = field(default_factory=dict)
 
 
+class _Frames:
+    """MAVLink 2 framing of the two messages the plant sends every step, with ``struct``.
+
+    The bytes are exactly those of pymavlink's ``mav.xxx_encode(...).pack(mav)`` (same
+    payload packing, trailing zeros trimmed, header with ``mav.seq`` and the source ids,
+    CRC-16/MCRF4XX with the message's CRC_EXTRA; ``test_frames_match_pymavlink``), at a
+    fraction of the cost: no message object, no header object. A ``mav`` that signs
+    falls back to pymavlink.
+    """
+
+    def __init__(self) -> None:
+        d = dialect()
+        self.sensor_payload = d.MAVLink_hil_sensor_message.unpacker
+        self.gps_payload = d.MAVLink_hil_gps_message.unpacker
+        self.sensor_id = d.MAVLINK_MSG_ID_HIL_SENSOR
+        self.gps_id = d.MAVLINK_MSG_ID_HIL_GPS
+        self.extra = {self.sensor_id: bytes((d.MAVLink_hil_sensor_message.crc_extra,)),
+                      self.gps_id: bytes((d.MAVLink_hil_gps_message.crc_extra,))}
+        self._header = struct.Struct("<BBBBBBBHB")
+        self._crc = struct.Struct("<H")
+        self._mcrf4xx = d.mcrf4xx
+        self._x25crc = d.x25crc
+
+    def frame(self, mav, msg_id: int, payload: bytes) -> bytes:
+        """One unsigned MAVLink 2 frame of ``payload`` stamped by ``mav``."""
+        body = payload.rstrip(b"\0") or payload[:1]
+        header = self._header.pack(253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                                   msg_id & 0xFFFF, msg_id >> 16)
+        crc_input = header[1:] + body
+        if self._mcrf4xx is not None:
+            crc = self._mcrf4xx(self.extra[msg_id], self._mcrf4xx(crc_input, 0xFFFF))
+        else:  # pragma: no cover - pymavlink without fastcrc
+            acc = self._x25crc(crc_input)
+            acc.accumulate(self.extra[msg_id])
+            crc = acc.crc
+        return header + body + self._crc.pack(crc)
+
+
+_frames: _Frames | None = None
+
+
 def encode_sensor_frame(mav, plant: Plant, f: SensorFrame) -> bytes:
     """Frames for one sample: HIL_GPS when a navigation fix is due, then HIL_SENSOR.
 
     HIL_SENSOR comes last so that it closes the step: a client that has read it has
     everything stamped with that time.
     """
+    global _frames
+    if mav.signing.sign_outgoing:
+        return _encode_sensor_frame_pymavlink(mav, plant, f)
+    frames = _frames or (_frames := _Frames())
     ax, ay, az = f.accel_body_m_s2
     gx, gy, gz = f.gyro_body_rad_s
     data = b""
     if f.nav is not None:
-        nav = f.nav
-        n, e, d = nav.pos_ned_m
-        vn, ve, vd = nav.vel_ned_m_s
-        lat, lon = plant.lat_lon_rad(n, e)
-        ground = math.hypot(vn, ve)
-        cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0
-        data = mav.hil_gps_encode(
-            f.time_us, 3, round(math.degrees(lat) * 1e7), round(math.degrees(lon) * 1e7),
+        data = frames.frame(mav, frames.gps_id, frames.gps_payload.pack(*_gps_fields(plant, f)))
+    return data + frames.frame(mav, frames.sensor_id, frames.sensor_payload.pack(
+        f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
+        f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,
+        f.temperature_k - 273.15, FIELDS_UPDATED, 0))
+
+
+def _gps_fields(plant: Plant, f: SensorFrame) -> tuple[int, ...]:
+    """HIL_GPS fields of a sample's fix, in wire order (time_usec, lat, lon, alt, eph, epv,
+    vel, vn, ve, vd, cog, fix_type, satellites_visible, id, yaw)."""
+    nav = f.nav
+    n, e, d = nav.pos_ned_m
+    vn, ve, vd = nav.vel_ned_m_s
+    lat, lon = plant.lat_lon_rad(n, e)
+    ground = math.hypot(vn, ve)
+    cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0
+    return (f.time_us, round(math.degrees(lat) * 1e7), round(math.degrees(lon) * 1e7),
             round(-d * 1000.0), 100, 100, min(65534, round(ground * 100.0)),
-            _cm_s(vn), _cm_s(ve), _cm_s(vd), round(cog) % 36000, 255, 0, 0).pack(mav)
+            _cm_s(vn), _cm_s(ve), _cm_s(vd), round(cog) % 36000, 3, 255, 0, 0)
+
+
+def _encode_sensor_frame_pymavlink(mav, plant: Plant, f: SensorFrame) -> bytes:
+    """:func:`encode_sensor_frame` through pymavlink's message objects (signing links)."""
+    data = b""
+    if f.nav is not None:
+        (t, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix, sats, gps_id,
+         yaw) = _gps_fields(plant, f)
+        data = mav.hil_gps_encode(t, fix, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, sats,
+                                  gps_id, yaw).pack(mav)
+    ax, ay, az = f.accel_body_m_s2
+    gx, gy, gz = f.gyro_body_rad_s
     return data + mav.hil_sensor_encode(
         f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
         f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,

@@ -13,10 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sitl.atmosphere import atmosphere, density_kg_m3
+from sitl.atmosphere import density_function, pressure_pa, temperature_k
 from sitl.airframe import ActuatorSpec
-from sitl.dynamics import (AeroScale, Environment, Outputs, euler_from_quat, inertia_inverse,
-                           outputs, quat_from_euler, rk4_step)
+from sitl.dynamics import AeroScale, Dynamics, Environment, Outputs, euler_from_quat, quat_from_euler
 from sitl.scenario import Scenario
 from sitl.sensors import NavFix, SensorSuite
 from sitl.wind import WindField
@@ -68,6 +67,11 @@ class Truth:
         return -self.pos_ned_m[2]
 
 
+def _clip_unit(u: float) -> float:
+    """A normalised command clipped to [-1, 1]; non-finite is 0."""
+    return max(-1.0, min(1.0, u)) if math.isfinite(u) else 0.0
+
+
 def pressure_altitude_m(pressure_pa: float) -> float:
     """Altitude from pressure by inverting the Glenn model's p = 0.699 exp(-0.00009 h) kPa."""
     return math.log(699.0 / max(pressure_pa, 1e-6)) / 0.00009
@@ -87,13 +91,17 @@ class Plant:
         atm = scenario.atmosphere
         self.env = Environment(
             g_m_s2=scenario.planet.g_m_s2,
-            density_kg_m3=lambda h, _atm=atm: density_kg_m3(_atm, h),
+            density_kg_m3=density_function(atm),
             wind_ned_m_s=self._wind_at,
         )
         self._t_s = 0.0
-        self._inertia_inv = inertia_inverse(self.af)
+        self.dynamics = Dynamics(self.af, self.env.g_m_s2, self.env.density_kg_m3)
         self._specs: tuple[ActuatorSpec, ActuatorSpec, ActuatorSpec] = (
             self.af.aileron, self.af.elevator, self.af.rudder)
+        # per surface, for one step: lag factor 1 - exp(-dt/tau) (None: no lag), slew, travel
+        self._servos = tuple(
+            ((1.0 - math.exp(-self.dt_s / s.time_constant_s)) if s.time_constant_s > 0.0 else None,
+             s.rate_rad_s * self.dt_s, s.limit_rad) for s in self._specs)
         self.surfaces = (0.0, 0.0, 0.0)
         self.command = ControlInput()
         self.ended: str | None = None
@@ -121,9 +129,13 @@ class Plant:
 
     # -- deployment -----------------------------------------------------------------------
     def aero_scale(self) -> AeroScale:
+        return AeroScale(self._wing())
+
+    def _wing(self) -> float:
+        """Inflated fraction of the wing now (:attr:`AeroScale.wing`)."""
         if self.scenario.initial.deployed or self.af.inflation_s <= 0.0:
-            return AeroScale(1.0)
-        return AeroScale(min(1.0, self._t_s / self.af.inflation_s))
+            return 1.0
+        return min(1.0, self._t_s / self.af.inflation_s)
 
     def controls_active(self) -> bool:
         return self.scenario.initial.deployed or self._t_s >= self.af.controls_active_s
@@ -136,24 +148,18 @@ class Plant:
         if not self.controls_active():
             return (0.0, 0.0, 0.0)
         c = self.command
-        clip = lambda u: max(-1.0, min(1.0, u)) if math.isfinite(u) else 0.0  # noqa: E731
         a, e, r = self._specs
         # Standard surface signs: +aileron rolls right, +elevator (TE down) pitches down,
         # +rudder (TE left) yaws left.
-        return (clip(c.roll) * a.limit_rad, -clip(c.pitch) * e.limit_rad, -clip(c.yaw) * r.limit_rad)
+        return (_clip_unit(c.roll) * a.limit_rad, -_clip_unit(c.pitch) * e.limit_rad,
+                -_clip_unit(c.yaw) * r.limit_rad)
 
     def _advance_actuators(self) -> None:
-        targets = self._surface_targets()
-        dt = self.dt_s
         new = []
-        for pos, target, spec in zip(self.surfaces, targets, self._specs):
-            if spec.time_constant_s > 0.0:
-                step = (target - pos) * (1.0 - math.exp(-dt / spec.time_constant_s))
-            else:
-                step = target - pos
-            max_step = spec.rate_rad_s * dt
+        for pos, target, (lag, max_step, limit) in zip(self.surfaces, self._surface_targets(), self._servos):
+            step = (target - pos) * lag if lag is not None else target - pos
             step = max(-max_step, min(max_step, step))
-            new.append(max(-spec.limit_rad, min(spec.limit_rad, pos + step)))
+            new.append(max(-limit, min(limit, pos + step)))
         self.surfaces = tuple(new)
 
     def step(self) -> None:
@@ -164,8 +170,7 @@ class Plant:
         x = self.state
         wn, we, wd = self._wind_at(-x[2])
         self.wind.advance(self._t_s, math.sqrt((x[3] - wn) ** 2 + (x[4] - we) ** 2 + (x[5] - wd) ** 2))
-        self.state = rk4_step(self.state, self.dt_s, self.surfaces, self.af, self.env,
-                              self.aero_scale(), self._inertia_inv)
+        self.state = self.dynamics.rk4_step(x, self.dt_s, self.surfaces, self._wing(), self._wind_at)
         self.time_us += self.dt_us
         self._t_s = self.time_us * 1e-6
         if -self.state[2] <= 0.0:
@@ -173,20 +178,19 @@ class Plant:
             self.ended = (f"ground contact at t={self._t_s:.3f} s, "
                           f"speed {math.sqrt(vn * vn + ve * ve + vd * vd):.1f} m/s, "
                           f"sink {vd:.1f} m/s")
-        elif not all(math.isfinite(v) for v in self.state):
+        elif not all(map(math.isfinite, self.state)):
             self.ended = f"numerical failure at t={self._t_s:.3f} s"
 
     # -- observation ----------------------------------------------------------------------
     def current_outputs(self) -> Outputs:
-        return outputs(self.state, self.surfaces, self.af, self.env, self.aero_scale())
+        return self.dynamics.outputs(self.state, self.surfaces, self._wing(), self._wind_at)
 
     def sample_sensors(self, out: Outputs | None = None) -> SensorFrame:
         """Sample every sensor at the current time (call exactly once per step)."""
         out = out or self.current_outputs()
         x = self.state
         accel, gyro = self.sensors.imu(out.specific_force_body_m_s2, (x[10], x[11], x[12]))
-        atm = atmosphere(self.scenario.atmosphere, -x[2])
-        p_pa, t_k = self.sensors.baro(atm.pressure_pa, atm.temperature_k)
+        p_pa, t_k = self.sensors.baro(pressure_pa(-x[2]), temperature_k(-x[2]))
         dp = self.sensors.pitot(out.dynamic_pressure_pa)
         nav = self.sensors.nav_fix(self._t_s, (x[0], x[1], x[2]), (x[3], x[4], x[5]))
         self.max_load_factor = max(self.max_load_factor, out.load_factor)

@@ -40,7 +40,8 @@ Barometer and pitot defaults are assumptions, stated on :class:`BaroParams` and
 :class:`PitotParams`. Randomness: each sensor has its own numpy Generator from
 ``SeedSequence(seed, spawn_key=(SENSORS_STREAM_KEY, index))`` (imu 0, baro 1, pitot 2,
 nav 3), so one sensor's draws never shift another's and a seed shared with the wind
-model does not correlate them. Sim time only; no wall clock.
+model does not correlate them; draws are taken from it in blocks
+(:class:`sitl.rng.NormalStream`, the same sequence). Sim time only; no wall clock.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from typing import Self
 import numpy as np
 
 from sitl.config import Section
+from sitl.rng import NormalStream
 
 __all__ = [
     "BaroParams",
@@ -361,10 +363,10 @@ class SensorSuite:
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
         self.params = params
         self.dt_s = float(dt_s)
-        self._rng_imu = _generator(seed, _STREAM_IMU)
-        self._rng_baro = _generator(seed, _STREAM_BARO)
-        self._rng_pitot = _generator(seed, _STREAM_PITOT)
-        self._rng_nav = _generator(seed, _STREAM_NAV)
+        self._rng_imu = NormalStream(_generator(seed, _STREAM_IMU))
+        self._rng_baro = NormalStream(_generator(seed, _STREAM_BARO))
+        self._rng_pitot = NormalStream(_generator(seed, _STREAM_PITOT))
+        self._rng_nav = NormalStream(_generator(seed, _STREAM_NAV), block=96)
 
         imu = params.imu
         rt_dt = math.sqrt(self.dt_s)
@@ -374,7 +376,7 @@ class SensorSuite:
             imu.gyro_bias_walk_rad_s2_rt_hz, imu.gyro_bias_tau_s, self.dt_s)
         self._accel_phi, self._accel_drive = _bias_step(
             imu.accel_bias_walk_m_s3_rt_hz, imu.accel_bias_tau_s, self.dt_s)
-        g0, g1, g2, a0, a1, a2 = self._rng_imu.standard_normal(6).tolist()
+        g0, g1, g2, a0, a1, a2 = self._rng_imu.take(6)
         sg, sa = imu.gyro_bias_initial_sigma_rad_s, imu.accel_bias_initial_sigma_m_s2
         self._gyro_bias = (sg * g0, sg * g1, sg * g2)
         self._accel_bias = (sa * a0, sa * a1, sa * a2)
@@ -411,7 +413,7 @@ class SensorSuite:
             ``truth + bias + white``, with the bias advanced by one step first.
         """
         (wg0, wg1, wg2, bg0, bg1, bg2,
-         wa0, wa1, wa2, ba0, ba1, ba2) = self._rng_imu.standard_normal(12).tolist()
+         wa0, wa1, wa2, ba0, ba1, ba2) = self._rng_imu.take(12)
         phi, drive = self._gyro_phi, self._gyro_drive
         b0, b1, b2 = self._gyro_bias
         gb = (phi * b0 + drive * bg0, phi * b1 + drive * bg1, phi * b2 + drive * bg2)
@@ -428,7 +430,7 @@ class SensorSuite:
 
     def baro(self, pressure_pa: float, temperature_k: float) -> tuple[float, float]:
         """Measured (static pressure [Pa], temperature [K])."""
-        n_p, n_t = self._rng_baro.standard_normal(2).tolist()
+        n_p, n_t = self._rng_baro.take(2)
         p = self.params.baro
         return (pressure_pa + p.bias_pa + p.noise_pa * n_p,
                 temperature_k + p.temperature_noise_k * n_t)
@@ -436,8 +438,7 @@ class SensorSuite:
     def pitot(self, dynamic_pressure_pa: float) -> float:
         """Measured differential pressure [Pa]; may be slightly negative near zero."""
         p = self.params.pitot
-        return dynamic_pressure_pa + p.bias_pa + p.noise_pa * float(
-            self._rng_pitot.standard_normal())
+        return dynamic_pressure_pa + p.bias_pa + p.noise_pa * self._rng_pitot.one()
 
     def nav_fix(self, t_s: float, pos_ned_m: tuple[float, float, float],
                 vel_ned_m_s: tuple[float, float, float]) -> NavFix | None:
@@ -454,7 +455,7 @@ class SensorSuite:
             return None
         self._nav_next_index = math.floor(periods) + 1
         nav = self.params.nav
-        e = self._rng_nav.standard_normal(6).tolist()
+        e = self._rng_nav.take(6)
         sh, sv, su = nav.position_sigma_m, nav.altitude_sigma_m, nav.velocity_sigma_m_s
         return NavFix(
             time_s=t_s,

@@ -32,7 +32,8 @@ duration, horizontal along their own ``direction_to`` and optionally vertical
 (``vertical_m_s`` positive *up*, i.e. an updraft gives negative ``wd``).
 
 Randomness: a numpy Generator from ``SeedSequence(seed, spawn_key=(WIND_STREAM_KEY,))``,
-so a scenario seed shared with the sensors gives independent streams.
+so a scenario seed shared with the sensors gives independent streams (drawn in blocks,
+:class:`sitl.rng.NormalStream`, the same sequence).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from typing import Self
 import numpy as np
 
 from sitl.config import Section
+from sitl.rng import NormalStream
 
 __all__ = [
     "GustParams",
@@ -240,10 +242,10 @@ class WindField:
             for g in params.gusts)
         self._sigma = params.turbulence.intensity_m_s
         self._length_m = params.turbulence.length_scale_m
-        self._rng = np.random.Generator(np.random.PCG64(
-            np.random.SeedSequence(seed, spawn_key=(WIND_STREAM_KEY,))))
+        self._rng = NormalStream(np.random.Generator(np.random.PCG64(
+            np.random.SeedSequence(seed, spawn_key=(WIND_STREAM_KEY,)))))
         if self._sigma > 0.0:
-            n, e, d = self._rng.standard_normal(3).tolist()
+            n, e, d = self._rng.take(3)
             self._turb = (self._sigma * n, self._sigma * e, self._sigma * d)
         else:
             self._turb = (0.0, 0.0, 0.0)
@@ -312,7 +314,7 @@ class WindField:
         x = -self.dt_s / self.correlation_time_s(airspeed_m_s)
         phi = math.exp(x)
         drive = sigma * math.sqrt(-math.expm1(2.0 * x))   # sigma sqrt(1 - phi^2)
-        n, e, d = self._rng.standard_normal(3).tolist()
+        n, e, d = self._rng.take(3)
         tn, te, td = self._turb
         self._turb = (phi * tn + drive * n, phi * te + drive * e, phi * td + drive * d)
 

@@ -5,7 +5,7 @@ import math
 import pytest
 from numpy.testing import assert_allclose
 
-from sitl.atmosphere import (AtmosphereParams, atmosphere, density_kg_m3, pressure_pa,
+from sitl.atmosphere import (AtmosphereParams, atmosphere, density_function, density_kg_m3, pressure_pa,
                              temperature_k, viscosity_pa_s)
 from sitl.config import ConfigError, Section
 
@@ -95,3 +95,10 @@ def test_bad_section_names_file_and_field(data, field):
     with pytest.raises(ConfigError, match=rf"^s\.toml: {field}: ") as info:
         AtmosphereParams.from_section(Section(data, source="s.toml", prefix="atmosphere"))
     assert info.value.field == field
+
+
+@pytest.mark.parametrize("params", [GLENN, AtmosphereParams(model="constant", density_kg_m3=0.0137)])
+def test_density_function_is_density(params):
+    rho = density_function(params)
+    for h in (-100.0, 0.0, 1800.0, 6999.999, 7000.0, 12000.0):
+        assert rho(h) == density_kg_m3(params, h)
