@@ -49,7 +49,7 @@ import json
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -384,18 +384,38 @@ class _Scales:
     v: float
     t: float
     length: float
-    energy: float
 
     @classmethod
     def of(cls, model: PointMass) -> _Scales:
         v = math.sqrt(2.0 * model.weight_n / (model.rho_kg_m3 * model.wing_area_m2))
         t = v / model.g_m_s2
-        return cls(v=v, t=t, length=v * t, energy=model.weight_n * v * t)
+        return cls(v=v, t=t, length=v * t)
+
+    @classmethod
+    def rounded(cls, model: PointMass) -> _Scales:
+        """V* and t* rounded to powers of 2^(1/4): the NLP's scaling, shared by nearby models
+        (a new density estimate each cycle reuses the same solver and its warm start)."""
+        exact = cls.of(model)
+        v = 2.0 ** (round(4.0 * math.log2(exact.v)) / 4.0)
+        t = 2.0 ** (round(4.0 * math.log2(exact.t)) / 4.0)
+        return cls(v=v, t=t, length=v * t)
+
+
+class _SymbolicModel:
+    """The model constants as NLP parameters (attribute names of :class:`PointMass`)."""
+
+    def __init__(self, p) -> None:
+        self.mass_kg, self.wing_area_m2, self.rho_kg_m3, self.g_m_s2, self.cd0, self.k = (p[i] for i in range(6))
+        self.weight_n = self.mass_kg * self.g_m_s2
+
+    @staticmethod
+    def values(model: PointMass) -> list[float]:
+        return [model.mass_kg, model.wing_area_m2, model.rho_kg_m3, model.g_m_s2, model.cd0, model.k]
 
 
 @dataclass(frozen=True)
 class _Key:
-    model: PointMass
+    scales: _Scales      # rounded (see _Scales.rounded); the model's constants are parameters
     nodes: int
     kind: str            # "gain", "rate" or "min_gradient"
     cl_rate: bool
@@ -411,14 +431,16 @@ class _Problem:
     Decision vector ``w = [vec(S), vec(U), T1, T2, (beta)]`` scaled: ``S`` is (4, M) of
     ``[h/L*, Va/V*, gamma, psi]``, ``U`` (2, M) of ``[CL, phi]``, ``T1, T2`` phase durations
     over t*, ``beta`` over 0.01 1/s; ``M = 2 N + 1`` points, the top at point ``N``.
+    Parameters ``p = [beta, m, S, rho, g, CD0, k]``; the CL, load-factor and every other
+    bound are set per solve.
     """
 
     def __init__(self, key: _Key) -> None:
         import casadi as ca  # on first use: a vehicle that never plans does not load CasADi
 
         self.key = key
-        model, n = key.model, key.nodes
-        sc = _Scales.of(model)
+        n = key.nodes
+        sc = key.scales
         self.scales = sc
         m_pts = 2 * n + 1
         half = n // 2
@@ -429,17 +451,19 @@ class _Problem:
         t_var = ca.SX.sym("T", 2)
         min_gradient = key.kind == "min_gradient"
         b_var = ca.SX.sym("beta_s", 1 if min_gradient else 0)
-        p_beta = ca.SX.sym("p_beta")
+        p_all = ca.SX.sym("p", 7)
+        p_beta = p_all[0]
+        model = _SymbolicModel(p_all[1:])
         beta = b_var[0] * _BETA_SCALE if min_gradient else p_beta
 
         s_phys = ca.mtimes(ca.diag(ca.DM(self.s_scale)), s_var)
         t1, t2 = t_var[0] * sc.t, t_var[1] * sc.t
-        sym_s, sym_u, sym_b = ca.SX.sym("s", 4), ca.SX.sym("u", 2), ca.SX.sym("b")
-        rates = _equations(ca.sin, ca.cos, model, sym_b, 0.0, 0.0,
+        sym_s, sym_u, sym_b, sym_m = ca.SX.sym("s", 4), ca.SX.sym("u", 2), ca.SX.sym("b"), ca.SX.sym("m", 6)
+        rates = _equations(ca.sin, ca.cos, _SymbolicModel(sym_m), sym_b, 0.0, 0.0,
                            ca.vertcat(0, 0, -sym_s[0], sym_s[1], sym_s[2], sym_s[3]), sym_u)
-        f = ca.Function("f", [sym_s, sym_u, sym_b], [ca.vertcat(-rates[2], rates[3], rates[4], rates[5])])
-        f_all = f.map(m_pts)(s_phys, u_var, ca.repmat(beta, 1, m_pts))
-        self.rates_fn = ca.Function("rates", [s_var, u_var, p_beta, b_var], [f_all])
+        f = ca.Function("f", [sym_s, sym_u, sym_b, sym_m], [ca.vertcat(-rates[2], rates[3], rates[4], rates[5])])
+        f_all = f.map(m_pts)(s_phys, u_var, ca.repmat(beta, 1, m_pts), ca.repmat(p_all[1:], 1, m_pts))
+        self.rates_fn = ca.Function("rates", [s_var, u_var, p_all, b_var], [f_all])
 
         groups: list[tuple[str, ca.SX, float, float]] = []  # name, expr, lb, ub (scalars or arrays)
         defects = []
@@ -453,7 +477,7 @@ class _Problem:
         groups.append(("collocation", ca.vertcat(*defects), 0.0, 0.0))
         qs = 0.5 * model.rho_kg_m3 * model.wing_area_m2
         n_load = u_var[0, :] * s_phys[1, :] ** 2 * qs / model.weight_n
-        groups.append(("load_factor", n_load.T, -model.n_max, model.n_max))
+        groups.append(("load_factor", n_load.T, None, None))  # +-n_max, set per solve
         periodic = [s_var[2, -1] - s_var[2, 0], s_var[3, -1] - s_var[3, 0],
                     u_var[0, -1] - u_var[0, 0], u_var[1, -1] - u_var[1, 0]]
         if min_gradient:
@@ -487,7 +511,7 @@ class _Problem:
 
         e_start = total_energy_j(model, s_phys[0, 0], s_phys[1, 0])
         e_end = total_energy_j(model, s_phys[0, -1], s_phys[1, -1])
-        gain_scaled = (e_end - e_start) / sc.energy
+        gain_scaled = (e_end - e_start) / (model.weight_n * sc.length)
         smooth = _SMOOTHING * ca.sumsqr(u_var[:, 1:] - u_var[:, :-1])
         if min_gradient:
             objective = b_var[0]
@@ -512,13 +536,13 @@ class _Problem:
                          "ipopt.warm_start_slack_bound_push": 1e-9, "ipopt.warm_start_slack_bound_frac": 1e-9,
                          "ipopt.warm_start_mult_bound_push": 1e-9})
         t0 = time.perf_counter()
-        self.solver = ca.nlpsol("dscycle", "ipopt", {"x": w, "f": objective + smooth, "g": g, "p": p_beta}, opts)
+        self.solver = ca.nlpsol("dscycle", "ipopt", {"x": w, "f": objective + smooth, "g": g, "p": p_all}, opts)
         self.build_s = time.perf_counter() - t0
-        self.g_fn = ca.Function("g", [w, p_beta], [g])
+        self.g_fn = ca.Function("g", [w, p_all], [g])
 
     # -- bounds ----------------------------------------------------------------------------
-    def bounds(self, opts: PlanOptions) -> tuple[np.ndarray, ...]:
-        model, sc, m_pts, n = self.key.model, self.scales, self.m_pts, self.key.nodes
+    def bounds(self, model: PointMass, opts: PlanOptions) -> tuple[np.ndarray, ...]:
+        sc, m_pts, n = self.scales, self.m_pts, self.key.nodes
         lb_s = np.empty((4, m_pts))
         ub_s = np.empty((4, m_pts))
         lb_s[0], ub_s[0] = opts.h_min, np.inf
@@ -546,7 +570,9 @@ class _Problem:
         lbg = np.zeros(self.n_g)
         ubg = np.zeros(self.n_g)
         for name, sl, lb, ub in self.groups:
-            if name == "period":
+            if name == "load_factor":
+                lb, ub = -model.n_max, model.n_max
+            elif name == "period":
                 lb, ub = opts.t_min, opts.t_max
             elif name == "cl_rate":
                 lb, ub = -opts.cl_rate_max, opts.cl_rate_max
@@ -567,10 +593,12 @@ class _Problem:
             parts.append([cyc.beta / _BETA_SCALE])
         return np.concatenate(parts)
 
-    def solve(self, w0: np.ndarray, beta: float, opts: PlanOptions, lam_x0=None, lam_g0=None) -> dict:
-        lbw, ubw, lbg, ubg = self.bounds(opts)
+    def solve(self, w0: np.ndarray, beta: float, model: PointMass, opts: PlanOptions, lam_x0=None,
+              lam_g0=None) -> dict:
+        lbw, ubw, lbg, ubg = self.bounds(model, opts)
         w0 = np.clip(w0, lbw, ubw)
-        args = dict(x0=w0, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg, p=beta)
+        p = np.array([beta, *_SymbolicModel.values(model)])
+        args = dict(x0=w0, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg, p=p)
         if lam_x0 is not None:
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)
         t0 = time.perf_counter()
@@ -578,7 +606,7 @@ class _Problem:
         elapsed = time.perf_counter() - t0
         stats = self.solver.stats()
         w = np.array(out["x"]).ravel()
-        g = np.array(self.g_fn(w, beta)).ravel()
+        g = np.array(self.g_fn(w, p)).ravel()
         viol = max(float(np.max(np.maximum(lbg - g, 0.0), initial=0.0)),
                    float(np.max(np.maximum(g - ubg, 0.0), initial=0.0)),
                    float(np.max(np.maximum(lbw - w, 0.0), initial=0.0)),
@@ -587,10 +615,10 @@ class _Problem:
         ok = bool(stats.get("success", False)) and viol <= 10 * _CONSTRAINT_TOL
         return {"w": w, "lam_x": np.array(out["lam_x"]).ravel(), "lam_g": np.array(out["lam_g"]).ravel(),
                 "status": status, "converged": ok, "iterations": int(stats.get("iter_count", 0)),
-                "solve_s": elapsed, "objective": float(out["f"]), "violation": viol}
+                "solve_s": elapsed, "objective": float(out["f"]), "violation": viol, "p": p}
 
-    def unpack(self, res: dict, beta: float, opts: PlanOptions, start: str) -> Cycle:
-        model, sc, m_pts, n = self.key.model, self.scales, self.m_pts, self.key.nodes
+    def unpack(self, res: dict, beta: float, model: PointMass, opts: PlanOptions, start: str) -> Cycle:
+        sc, m_pts, n = self.scales, self.m_pts, self.key.nodes
         w = res["w"]
         s = w[: 4 * m_pts].reshape(m_pts, 4).T
         u = w[4 * m_pts: 6 * m_pts].reshape(m_pts, 2).T
@@ -598,7 +626,7 @@ class _Problem:
         if self.key.kind == "min_gradient":
             beta = float(w[6 * m_pts + 2] * _BETA_SCALE)
         b_arg = [w[6 * m_pts + 2]] if self.key.kind == "min_gradient" else []
-        rates = np.array(self.rates_fn(s, u, beta, np.array(b_arg, float))).reshape(4, m_pts)
+        rates = np.array(self.rates_fn(s, u, res["p"], np.array(b_arg, float))).reshape(4, m_pts)
         s = s * self.s_scale[:, None]
         t = np.concatenate([np.linspace(0.0, t1, n + 1)[:-1], np.linspace(t1, t1 + t2, n + 1)])
         x, y = _drift(t, s, beta, opts)
@@ -648,7 +676,7 @@ def _problem(key: _Key) -> _Problem:
 
 def _key(model: PointMass, opts: PlanOptions, kind: str, nodes: int | None = None, warm: bool = False) -> _Key:
     n = opts.nodes if nodes is None else nodes
-    return _Key(model=model, nodes=n, kind=kind, cl_rate=opts.cl_rate_max > 0,
+    return _Key(scales=_Scales.rounded(model), nodes=n, kind=kind, cl_rate=opts.cl_rate_max > 0,
                 phi_rate=opts.phi_rate_max > 0,
                 imaging_intervals=_imaging_intervals(replace(opts, nodes=n)), max_iter=opts.max_iter, warm=warm)
 
@@ -725,10 +753,8 @@ def _resample(cyc: Cycle, nodes: int) -> Cycle:
     """The cycle on ``nodes`` intervals, each phase resampled at uniform fractions."""
     if cyc.nodes == nodes:
         return cyc
-    half = nodes // 2
     t1, t2 = cyc.climb_s, cyc.period_s - cyc.climb_s
     t = np.concatenate([np.linspace(0.0, t1, nodes + 1)[:-1], np.linspace(t1, t1 + t2, nodes + 1)])
-    assert len(t) == 2 * nodes + 1 and half * 2 == nodes
     h, va, gamma, psi = cyc.states_at(np.minimum(t, cyc.period_s * (1 - 1e-12)))
     h[-1], va[-1], gamma[-1], psi[-1] = cyc.h[-1], cyc.va[-1], cyc.gamma[-1], cyc.psi[-1]
     cl, phi = cyc.controls_at(np.minimum(t, cyc.period_s * (1 - 1e-12)))
@@ -743,27 +769,26 @@ def _resample(cyc: Cycle, nodes: int) -> Cycle:
 # =========================================================================================
 
 
-def _solve_from(problem: _Problem, start_cycle: Cycle, beta: float, opts: PlanOptions, start: str) -> Cycle:
+def _solve_from(problem: _Problem, start_cycle: Cycle, beta: float, model: PointMass, opts: PlanOptions,
+                start: str) -> Cycle:
     warm = start_cycle._warm
     if warm is not None and warm["key"] == replace(problem.key, warm=False):
         warm_problem = _problem(replace(problem.key, warm=True))
-        res = warm_problem.solve(warm["w"], beta, opts, warm["lam_x"], warm["lam_g"])
-        return problem.unpack(res, beta, opts, start)
-    res = problem.solve(problem.pack(_resample(start_cycle, problem.key.nodes)), beta, opts)
-    return problem.unpack(res, beta, opts, start)
+        res = warm_problem.solve(warm["w"], beta, model, opts, warm["lam_x"], warm["lam_g"])
+        return problem.unpack(res, beta, model, opts, start)
+    res = problem.solve(problem.pack(_resample(start_cycle, problem.key.nodes)), beta, model, opts)
+    return problem.unpack(res, beta, model, opts, start)
 
 
-def _better(a: Cycle | None, b: Cycle) -> bool:
-    """Is ``b`` a better cycle than ``a`` (converged first, then objective)?"""
-    if a is None:
-        return True
-    if a.converged != b.converged:
-        return b.converged
-    if b.objective == "min_gradient":
-        return b.beta < a.beta
-    if b.objective == "rate":
-        return b.mean_power_w > a.mean_power_w
-    return b.energy_gain_J > a.energy_gain_J
+def _score(c: Cycle) -> tuple[bool, float]:
+    """Ranking of candidate cycles: converged first, then the objective (higher is better)."""
+    if c.objective == "min_gradient":
+        value = -c.beta
+    elif c.objective == "rate":
+        value = c.mean_power_w
+    else:
+        value = c.energy_gain_J
+    return (c.converged, value)
 
 
 def _default_starts(model: PointMass, beta: float, opts: PlanOptions) -> list[Cycle]:
@@ -783,19 +808,19 @@ def _plan_cold(model: PointMass, beta: float, opts: PlanOptions, kind: str) -> C
     coarse = _problem(_key(model, coarse_opts, kind))
     candidates = []
     for guess in _default_starts(model, beta, coarse_opts):
-        cyc = _solve_from(coarse, guess, beta, coarse_opts, "cold")
+        cyc = _solve_from(coarse, guess, beta, model, coarse_opts, "cold")
         iterations += cyc.iterations
         candidates.append(cyc)
-    ranked = sorted(candidates, key=functools.cmp_to_key(lambda a, b: -1 if _better(b, a) else 1))
+    ranked = sorted(candidates, key=_score, reverse=True)
     fine = _problem(_key(model, opts, kind))
     best = None
     for cand in ranked:
         if coarse_n == opts.nodes:
             cyc = cand
         else:
-            cyc = _solve_from(fine, replace(cand, _warm=None), beta, opts, "cold")
+            cyc = _solve_from(fine, replace(cand, _warm=None), beta, model, opts, "cold")
             iterations += cyc.iterations
-        if _better(best, cyc):
+        if best is None or _score(cyc) > _score(best):
             best = cyc
         if best.converged:
             break
@@ -831,7 +856,7 @@ def plan_cycle(model: PointMass, beta: float, options: PlanOptions | None = None
     if guess is None:
         return _plan_cold(model, beta, opts, kind)
     t0 = time.perf_counter()
-    cyc = _solve_from(_problem(_key(model, opts, kind)), guess, beta, opts, "guess")
+    cyc = _solve_from(_problem(_key(model, opts, kind)), guess, beta, model, opts, "guess")
     if cyc.converged:
         return cyc
     cold = _plan_cold(model, beta, opts, kind)
@@ -844,28 +869,42 @@ def plan_min_gradient(model: PointMass, options: PlanOptions | None = None, gues
     """The energy-neutral periodic cycle (``[h, Va, gamma, psi]`` periodic) at the smallest
     wind gradient: ``beta`` is a decision variable, minimised; ``Cycle.beta`` is beta_min.
 
-    Without ``guess`` it first plans the maximum-gain cycle at ``beta_start`` (default:
-    ``1 / t*`` scaled, 0.18 g/V*, about 0.018 1/s for the paper's sailplane) cold and
-    starts from it. ``solve_s`` and ``iterations`` include that first plan.
+    Without ``guess`` (cold): the maximum-gain cycle at ``beta_start`` on the coarse grid
+    (default ``0.18 / t*``, 0.0176 1/s for the paper's sailplane; raised by 25 % steps
+    until that cycle gains), the minimum-gradient problem on that grid from it, then refined
+    at full N (solved at full N directly it can stop at a slightly higher beta, with a kink
+    of negative lift). With ``guess`` (any cycle,
+    any beta): one solve from it, the cold procedure if that fails. ``solve_s`` and
+    ``iterations`` include every stage.
     """
     opts = replace(options or PlanOptions(), objective="gain")
     t0 = time.perf_counter()
-    iterations = 0
-    start = "guess"
-    if guess is None:
-        sc = _Scales.of(model)
-        b0 = 0.18 / sc.t if beta_start is None else beta_start
-        guess = _plan_cold(model, b0, opts, "gain")
-        iterations += guess.iterations
-        start = "cold"
     problem = _problem(_key(model, opts, "min_gradient"))
-    cyc = _solve_from(problem, guess, guess.beta, opts, start)
-    iterations += cyc.iterations
-    if not cyc.converged and start == "guess":
-        return plan_min_gradient(model, options, None, beta_start)
-    return replace(cyc, solve_s=time.perf_counter() - t0, iterations=iterations)
-
-
-def cycle_fields() -> tuple[str, ...]:
-    """Names of the :class:`Cycle` fields (for documentation and tests)."""
-    return tuple(f.name for f in fields(Cycle))
+    if guess is not None:
+        cyc = _solve_from(problem, guess, guess.beta, model, opts, "guess")
+        if cyc.converged:
+            return cyc
+        cold = plan_min_gradient(model, options, None, beta_start)
+        return replace(cold, solve_s=time.perf_counter() - t0, iterations=cold.iterations + cyc.iterations,
+                       start="guess->cold")
+    b0 = 0.18 / _Scales.of(model).t if beta_start is None else beta_start
+    coarse_opts = replace(opts, nodes=min(_COARSE_NODES, opts.nodes))
+    first = _plan_cold(model, b0, coarse_opts, "gain")
+    iterations = first.iterations
+    for _ in range(8):  # start from a gaining cycle: below beta_min the best one can be degenerate
+        if first.energy_gain_J > 0.0 or b0 <= 0.0:
+            break
+        b0 *= 1.25
+        first = _plan_cold(model, b0, coarse_opts, "gain")
+        iterations += first.iterations
+    coarse = _solve_from(_problem(_key(model, coarse_opts, "min_gradient")), first, b0, model, coarse_opts, "cold")
+    iterations += coarse.iterations
+    cyc = coarse
+    if coarse_opts.nodes != opts.nodes:
+        cyc = _solve_from(problem, replace(coarse, _warm=None), coarse.beta, model, opts, "cold")
+        iterations += cyc.iterations
+        if not cyc.converged:  # the direct route from the maximum-gain cycle at full N
+            direct = _solve_from(problem, _plan_cold(model, b0, opts, "gain"), b0, model, opts, "cold")
+            iterations += direct.iterations
+            cyc = direct if _score(direct) > _score(cyc) else cyc
+    return replace(cyc, solve_s=time.perf_counter() - t0, iterations=iterations, start="cold")

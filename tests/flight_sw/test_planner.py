@@ -69,6 +69,14 @@ def test_min_gradient_lies_strictly_between_0015_and_0019_and_is_energy_neutral(
     assert abs(c.energy_gain_J) < 1e-3
 
 
+@pytest.mark.parametrize("beta_start", [0.012, 0.023])
+def test_min_gradient_is_the_same_from_other_starting_gradients(min_cycle, beta_start):
+    c = plan_min_gradient(MODEL, OPTS, beta_start=beta_start)
+    assert c.converged
+    assert_allclose(c.beta, min_cycle.beta, rtol=1e-5)
+    assert_allclose(c.period_s, min_cycle.period_s, rtol=1e-3)
+
+
 def test_min_gradient_agrees_with_the_maximum_gain_problem(min_cycle):
     """Just below beta_min the best cycle loses energy, just above it gains."""
     below = plan_cycle(MODEL, 0.97 * min_cycle.beta, OPTS)
