@@ -152,18 +152,19 @@ def test_open_loop_scipy_integration_reproduces_the_planned_energy_gain(cycles, 
 # -- reliability and warm start ------------------------------------------------------------
 
 
-def test_default_start_and_very_different_guesses_reach_the_same_best_cycle():
+@pytest.mark.parametrize("beta", [0.019, 0.023])
+def test_default_start_and_very_different_guesses_reach_the_same_best_cycle(beta):
     opts = PlanOptions(nodes=40)
-    best = plan_cycle(MODEL, 0.023, opts)
-    assert best.converged and best.start == "cold"
-    level = initial_guess(MODEL, 0.023, opts, height_m=0.1, period_s=60.0, va_bottom_m_s=40.0)
-    guesses = [level, initial_guess(MODEL, 0.023, opts, height_m=5.0, period_s=12.0, va_bottom_m_s=36.0)]
+    best = plan_cycle(MODEL, beta, opts)
+    assert best.converged and best.start == "cold" and best.energy_gain_J > 0.0
+    level = initial_guess(MODEL, beta, opts, height_m=0.1, period_s=60.0, va_bottom_m_s=40.0)
+    guesses = [level, initial_guess(MODEL, beta, opts, height_m=5.0, period_s=12.0, va_bottom_m_s=36.0)]
     for seed in range(4):
         rng = np.random.default_rng(seed)
-        guesses.append(initial_guess(MODEL, 0.023, opts, height_m=rng.uniform(20, 2500), period_s=rng.uniform(15, 300),
+        guesses.append(initial_guess(MODEL, beta, opts, height_m=rng.uniform(20, 2500), period_s=rng.uniform(15, 300),
                                      va_bottom_m_s=rng.uniform(36, 120), rng=rng, noise=0.1))
     for guess in guesses:
-        c = plan_cycle(MODEL, 0.023, opts, guess=guess)
+        c = plan_cycle(MODEL, beta, opts, guess=guess)
         assert c.converged and c.start == "guess"  # from the guess itself, not the cold fallback
         assert_allclose(c.energy_gain_J, best.energy_gain_J, rtol=1e-3)
         assert_allclose(c.period_s, best.period_s, rtol=1e-2)
@@ -179,6 +180,11 @@ def test_warm_start_converges_in_fewer_iterations_to_the_same_cycle():
     assert warm.iterations < from_analytic.iterations / 2 and warm.iterations < cold.iterations / 4
     assert_allclose(warm.energy_gain_J, cold.energy_gain_J, rtol=1e-4)
     assert_allclose(warm.period_s, cold.period_s, rtol=1e-4)
+    # from a cycle planned for another density (onboard: a new estimate each cycle)
+    denser = replace(MODEL, rho_kg_m3=1.03 * MODEL.rho_kg_m3)
+    replanned = plan_cycle(denser, 0.019, opts, guess=cold)
+    assert replanned.converged and replanned.iterations < from_analytic.iterations / 2
+    assert_allclose(replanned.energy_gain_J, plan_cycle(denser, 0.019, opts).energy_gain_J, rtol=1e-4)
     # from a cycle of another resolution (onboard: a coarse plan refined)
     coarse = plan_cycle(MODEL, 0.019, PlanOptions(nodes=20))
     refined = plan_cycle(MODEL, 0.019, opts, guess=coarse)
