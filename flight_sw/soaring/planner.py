@@ -15,8 +15,10 @@ lowest point (``h = h_min``, the ground-clearance floor) to its single top, and 
 means: without it the optimiser is free to fly two or three sub-cycles in one period
 (more gain per "cycle"), and from a naive start it does so or stops at shorter, losing
 ones. With it, every start we tried (level flight, tiny or random cycles) reaches the same
-optimum; the default start still runs a coarse multi-start then refines (see
-:func:`plan_cycle`).
+optimum when a gaining cycle exists; the default start still runs a coarse multi-start then
+refines (see :func:`plan_cycle`). Below ``beta_min`` every cycle loses and the per-cycle
+objective is degenerate (the shortest non-manoeuvre loses least); the default start then
+usually returns the soaring-shaped local optimum, ``objective="rate"`` is not degenerate.
 
 The linear shear makes the air-relative dynamics independent of altitude (only ``beta``
 enters, eq. 12), so a cycle can be flown at any height: ``h_min`` only places it. ``x`` and
@@ -38,8 +40,9 @@ controls periodic (the next cycle starts where this one ends), period in ``[T_mi
 Imaging option: during a window of ``PL_IMG_FRAC`` of the period around the top, ``|phi|``
 and the body rates ``p, q, r`` (from the point-mass rates) are bounded.
 
-A tiny smoothing term ``1e-4 sum (du)^2`` (per collocation step, scaled controls) keeps the
-bang-bang bank arcs free of midpoint ringing; it moves the energy gain by ~1e-6 (measured).
+A tiny smoothing term ``1e-4 sum (du)^2`` (per collocation step, scaled controls) guards
+the bang-bang bank arcs against midpoint ringing; it moves the energy gain by ~1e-6
+(measured).
 """
 
 from __future__ import annotations
