@@ -330,15 +330,17 @@ def bench_cli(argv: list[str]) -> int:
                               "from_cycle": _result(mgw)}
     if "100" in report["nodes"]:
         r100 = report["nodes"]["100"]
-        report["goals_n100"] = {"cold_le_1s": r100["cold_median_s"] <= 1.0, "warm_le_0_2s": r100["warm_median_s"] <= 0.2}
+        report["goals_n100"] = {"cold_le_1s": r100["cold_median_s"] <= 1.0,
+                                "warm_le_0_2s": r100["warm_median_s"] <= 0.2}
     if args.json:
         print(json.dumps(report, indent=2))
     else:
         print(f"planner at dW/dh {beta} 1/s, median of {args.repeats} (casadi {casadi.__version__}, IPOPT + MUMPS):")
         for n, r in report["nodes"].items():
             print(f"  N={n:>4}: cold {r['cold_median_s']:.3f} s ({r['cold']['iterations']} it, gain "
-                  f"{r['cold']['energy_gain_J']:+.1f} J), warm {r['warm_median_s']:.3f} s ({r['warm']['iterations']} it, "
-                  f"gain {r['warm']['energy_gain_J']:+.1f} J), first call {r['first_call_s']:.2f} s")
+                  f"{r['cold']['energy_gain_J']:+.1f} J), warm {r['warm_median_s']:.3f} s "
+                  f"({r['warm']['iterations']} it, gain {r['warm']['energy_gain_J']:+.1f} J), "
+                  f"first call {r['first_call_s']:.2f} s")
         m = report["min_gradient"]
         print(f"  beta_min (N={n_min}): cold {m['cold_median_s']:.3f} s -> {m['cold']['gradient_per_s']:.5f} 1/s; "
               f"from the {beta} cycle {m['from_cycle_median_s']:.3f} s")
