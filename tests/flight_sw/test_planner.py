@@ -220,6 +220,18 @@ def test_imaging_window_bounds_bank_and_body_rates_around_the_top(cycles, imagin
     assert 0.0 < c.energy_gain_J < free.energy_gain_J
 
 
+def test_rate_limits_bound_the_control_rates_between_points(cycles):
+    limits = replace(OPTS, phi_rate_max=0.05, cl_rate_max=0.05)
+    c = plan_cycle(MODEL, 0.023, limits)
+    assert c.converged
+    dt = np.diff(c.t)
+    assert np.max(np.abs(np.diff(c.phi)) / dt) <= 0.05 + 1e-6
+    assert np.max(np.abs(np.diff(c.cl)) / dt) <= 0.05 + 1e-6
+    free = cycles[0.023]
+    assert np.max(np.abs(np.diff(free.phi)) / np.diff(free.t)) > 0.06  # the limit is active
+    assert 0.0 < c.energy_gain_J < free.energy_gain_J
+
+
 # -- sign conventions ----------------------------------------------------------------------
 
 
