@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -48,6 +49,7 @@ __all__ = [
     "Trim",
     "glenn_density_kg_m3",
     "param_value",
+    "servo_move",
 ]
 
 DEFAULT_G_M_S2 = 3.72  # Mars surface gravity, used when ENV_G is not in the store
@@ -254,14 +256,25 @@ class AirframeModel:
         )
 
     # -- polar ------------------------------------------------------------------------------
-    @property
+    # (cached: the controller reads these several times per 4 ms step)
+    @cached_property
     def k_induced(self) -> float:
         """k of CD = CD0 + k CL^2 (paper eq. 2)."""
         return 1.0 / (math.pi * self.oswald * self.aspect_ratio)
 
-    @property
+    @cached_property
     def weight_n(self) -> float:
         return self.mass_kg * self.g_m_s2
+
+    @cached_property
+    def _roll_yaw_det(self) -> float:
+        """Determinant of the (da, dr) -> (Cl, Cn) system of :meth:`lateral_trim_surfaces`."""
+        return self.croll_da * self.cyaw_dr - self.croll_dr * self.cyaw_da
+
+    @cached_property
+    def _lift_pitch_det(self) -> float:
+        """Determinant of the (alpha, de) -> (CL, Cm) system of :meth:`alpha_elevator_for`."""
+        return self.cl_alpha * self.cm_de - self.cl_de * self.cm_alpha
 
     @property
     def cl_best_glide(self) -> float:
@@ -300,7 +313,7 @@ class AirframeModel:
         a11, a12, a21, a22 = self.cl_alpha, self.cl_de, self.cm_alpha, self.cm_de
         b1 = cl - self.cl0 - self.cl_q * qhat
         b2 = -self.cm0 - self.cm_q * qhat
-        det = a11 * a22 - a12 * a21
+        det = self._lift_pitch_det
         return (b1 * a22 - a12 * b2) / det, (a11 * b2 - a21 * b1) / det
 
     def alpha_from_cl(self, cl: float, qhat: float, de_rad: float) -> float:
@@ -316,34 +329,61 @@ class AirframeModel:
         the Euler bank is taken equal to the bank about the velocity (small-alpha).
         """
         v = airspeed_m_s
-        qbar = 0.5 * density_kg_m3 * v * v
-        qs = qbar * self.wing_area_m2
-        w = self.weight_n
-        cphi = math.cos(bank_rad)
-        gamma = 0.0
-        for _ in range(50):
-            n = math.cos(gamma) / cphi
-            cl = n * w / qs
-            cd = self.drag_coefficient(cl)
-            new = math.asin(max(-1.0, min(1.0, -cd * qs / w)))
-            if abs(new - gamma) < 1e-15:
-                break
-            gamma = new
-        n = math.cos(gamma) / cphi
-        cl = n * w / qs
-        cd = self.drag_coefficient(cl)
-        psi_dot = self.g_m_s2 * n * math.sin(bank_rad) / (v * math.cos(gamma))
-        # alpha and theta depend on each other only through q, r (tiny): two passes.
-        alpha, theta = 0.0, gamma
-        for _ in range(3):
-            p = -psi_dot * math.sin(theta)
-            q = psi_dot * math.sin(bank_rad) * math.cos(theta)
-            r = psi_dot * cphi * math.cos(theta)
-            alpha, de = self.alpha_elevator_for(cl, q * self.chord_m / (2.0 * v))
-            theta = _pitch_for_path(gamma, alpha, bank_rad)
+        qbar, qs, cl, cd, n, alpha, gamma, theta, p, q, r, de = self._trim_solution(v, density_kg_m3, bank_rad)
         da, dr = self.lateral_trim_surfaces(v, qs, cl, p, q, r)
         return Trim(v, density_kg_m3, bank_rad, cl, cd, n, alpha, gamma, theta, p, q, r,
                     da, de, dr, qbar)
+
+    def trim_reference(self, airspeed_m_s: float, density_kg_m3: float,
+                       bank_rad: float = 0.0) -> tuple[float, float, float]:
+        """``(cl, q_rad_s, theta_rad)`` of :meth:`trim` (the pitch law's references), without
+        the lateral trim surfaces and the :class:`Trim` record."""
+        sol = self._trim_solution(airspeed_m_s, density_kg_m3, bank_rad)
+        return sol[2], sol[9], sol[7]
+
+    def _trim_solution(self, v: float, density_kg_m3: float, bank_rad: float) -> tuple[float, ...]:
+        """(qbar, qbar S, CL, CD, n, alpha, gamma, theta, p, q, r, de) of :meth:`trim`."""
+        cos, sin, asin = math.cos, math.sin, math.asin
+        qbar = 0.5 * density_kg_m3 * v * v
+        qs = qbar * self.wing_area_m2
+        w = self.weight_n
+        cd0, k = self.cd0, self.k_induced
+        cphi = cos(bank_rad)
+        gamma = 0.0
+        for _ in range(50):
+            n = cos(gamma) / cphi
+            cl = n * w / qs
+            cd = cd0 + k * cl * cl
+            new = asin(max(-1.0, min(1.0, -cd * qs / w)))
+            if abs(new - gamma) < 1e-15:
+                break
+            gamma = new
+        n = cos(gamma) / cphi
+        cl = n * w / qs
+        cd = cd0 + k * cl * cl
+        sphi = sin(bank_rad)
+        psi_dot = self.g_m_s2 * n * sphi / (v * cos(gamma))
+        # alpha and theta depend on each other only through q, r (tiny): two passes.
+        # (alpha_elevator_for and _pitch_for_path written out, the same arithmetic)
+        a11, a12, a21, a22 = self.cl_alpha, self.cl_de, self.cm_alpha, self.cm_de
+        b1_0, cl_q, cm0, cm_q = cl - self.cl0, self.cl_q, self.cm0, self.cm_q
+        det = self._lift_pitch_det
+        sin_gamma = sin(gamma)
+        psi_sphi, psi_cphi = psi_dot * sphi, psi_dot * cphi
+        alpha, theta = 0.0, gamma
+        for _ in range(3):
+            sth, cth = sin(theta), cos(theta)
+            p = -psi_dot * sth
+            q = psi_sphi * cth
+            r = psi_cphi * cth
+            qhat = q * self.chord_m / (2.0 * v)
+            b1 = b1_0 - cl_q * qhat
+            b2 = -cm0 - cm_q * qhat
+            alpha, de = (b1 * a22 - a12 * b2) / det, (a11 * b2 - a21 * b1) / det
+            a_, b_ = cos(alpha), cphi * sin(alpha)
+            rr = math.hypot(a_, b_)
+            theta = math.atan2(b_, a_) + asin(max(-1.0, min(1.0, sin_gamma / rr)))
+        return qbar, qs, cl, cd, n, alpha, gamma, theta, p, q, r, de
 
     def lateral_trim_surfaces(self, v: float, qbar_s: float, cl: float, p: float, q: float,
                               r: float) -> tuple[float, float]:
@@ -354,10 +394,15 @@ class AirframeModel:
         qs = qbar_s
         b = self.span_m
         phat, rhat = p * b / (2 * v), r * b / (2 * v)
-        gx, _, gz = self._gyroscopic(p, q, r)
+        # x and z of _gyroscopic(p, q, r), written out
+        ixz = self.ixz_kg_m2
+        hx = self.ixx_kg_m2 * p - ixz * r
+        hy = self.iyy_kg_m2 * q
+        hz = self.izz_kg_m2 * r - ixz * p
+        gx, gz = -(q * hz - r * hy), -(p * hy - q * hx)
         cl_need = -gx / (qs * b) - (self.croll_p * phat + self.croll_r_per_cl * cl * rhat)
         cn_need = -gz / (qs * b) - (self.cyaw_p_per_cl * cl * phat + self.cyaw_r * rhat)
-        det = self.croll_da * self.cyaw_dr - self.croll_dr * self.cyaw_da
+        det = self._roll_yaw_det
         da = (cl_need * self.cyaw_dr - self.croll_dr * cn_need) / det
         dr = (self.croll_da * cn_need - self.cyaw_da * cl_need) / det
         return da, dr
@@ -456,19 +501,29 @@ class AirframeModel:
 
     def servo_step(self, position_rad: float, command_rad: float, limit_rad: float, dt_s: float) -> float:
         """One step of the servo model: first-order lag, slew limit, travel limit."""
+        lag, max_step = self.servo_coefficients(dt_s)
+        return servo_move(position_rad, command_rad, limit_rad, lag, max_step)
+
+    def servo_coefficients(self, dt_s: float) -> tuple[float | None, float]:
+        """(lag factor ``1 - exp(-dt/tau)``, None without lag; slew per step) for :func:`servo_move`."""
         tau = self.actuator_tau_s
-        step = command_rad - position_rad
-        if tau > 0.0:
-            step *= 1.0 - math.exp(-dt_s / tau)
-        max_step = self.actuator_rate_rad_s * dt_s
-        step = max(-max_step, min(max_step, step))
-        return max(-limit_rad, min(limit_rad, position_rad + step))
+        return (1.0 - math.exp(-dt_s / tau) if tau > 0.0 else None), self.actuator_rate_rad_s * dt_s
 
     # -- command mapping --------------------------------------------------------------------
     def surfaces_to_command(self, da: float, de: float, dr: float) -> tuple[float, float, float]:
         """Standard-sign surfaces (rad) -> normalised (roll, pitch, yaw) in [-1, 1]."""
         clip = lambda x: max(-1.0, min(1.0, x))  # noqa: E731
         return clip(da / self.da_max_rad), clip(-de / self.de_max_rad), clip(-dr / self.dr_max_rad)
+
+
+def servo_move(position_rad: float, command_rad: float, limit_rad: float, lag: float | None,
+               max_step_rad: float) -> float:
+    """The servo step of :meth:`AirframeModel.servo_step` with its coefficients for one dt."""
+    step = command_rad - position_rad
+    if lag is not None:
+        step *= lag
+    step = max(-max_step_rad, min(max_step_rad, step))
+    return max(-limit_rad, min(limit_rad, position_rad + step))
 
 
 def _pitch_for_path(gamma: float, alpha: float, bank: float) -> float:

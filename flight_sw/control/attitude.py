@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from flight_sw.control.design import DESIGN_PARAMS, Schedule, design_schedule
+from flight_sw.control.design import DESIGN_PARAMS, Gains, Schedule, design_schedule
 from flight_sw.control.lateral import LateralLoop
 from flight_sw.control.longitudinal import LIFT, SPEED, LongitudinalLoop
 from flight_sw.model import AirframeModel, param_value
@@ -119,7 +119,8 @@ class AttitudeController:
         # within 0.5 m/s and ~0.5 % of density instead of redoing it every step
         key = (round(va * 2.0), round(rho * 1.5e4))
         if key != self._gains_key:
-            self._gains_key, self._gains = key, self.schedule.gains(va, rho)
+            # as lists of floats: the loops' arithmetic on numpy scalars costs ~4x more
+            self._gains_key, self._gains = key, Gains(*self.schedule.gain_lists(va, rho))
         gains = self._gains
 
         phi_ref = max(-self.roll_max_rad, min(self.roll_max_rad, sp.roll_rad if math.isfinite(sp.roll_rad) else 0.0))
@@ -174,11 +175,13 @@ class AttitudeController:
             load_factor = 1.0
         cn = load_factor * m.weight_n / qbar_s
         de = self.longitudinal.de
-        alpha = m.alpha_from_cl(cn, qhat, de)
+        # m.alpha_from_cl and m.drag_coefficient written out (the same arithmetic)
+        cl0, cl_q, cl_de, cl_alpha, cd0, k = m.cl0, m.cl_q, m.cl_de, m.cl_alpha, m.cd0, m.k_induced
+        alpha = (cn - cl0 - cl_q * qhat - cl_de * de) / cl_alpha
         cl = cn
         for _ in range(2):
-            cl = (cn - m.drag_coefficient(cl) * math.sin(alpha)) / math.cos(alpha)
-            alpha = m.alpha_from_cl(cl, qhat, de)
+            cl = (cn - (cd0 + k * cl * cl) * math.sin(alpha)) / math.cos(alpha)
+            alpha = (cl - cl0 - cl_q * qhat - cl_de * de) / cl_alpha
         return alpha, cl
 
 

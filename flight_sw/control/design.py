@@ -354,9 +354,13 @@ class Schedule:
         object.__setattr__(self, "points", tuple(tuple(r) for r in rows))
         object.__setattr__(self, "_rho", [r[0].density_kg_m3 for r in rows])
         object.__setattr__(self, "_v", [[p.airspeed_m_s for p in r] for r in rows])
-        object.__setattr__(self, "_lat", [np.array([p.gains.k_lat for p in r]) for r in rows])
-        object.__setattr__(self, "_spd", [np.array([p.gains.k_spd for p in r]) for r in rows])
-        object.__setattr__(self, "_cl", [np.array([p.gains.k_cl for p in r]) for r in rows])
+        # per row and airspeed, every gain as one flat list of floats (k_lat row-major, then
+        # k_spd, then k_cl): the interpolation runs every few steps and is cheaper on floats
+        object.__setattr__(self, "_k", [[np.concatenate([np.ravel(p.gains.k_lat), p.gains.k_spd,
+                                                          p.gains.k_cl]).tolist() for p in r] for r in rows])
+        g = rows[0][0].gains
+        object.__setattr__(self, "_split", (np.size(g.k_lat), np.size(g.k_lat) + np.size(g.k_spd),
+                                            np.shape(g.k_lat)[1]))
 
     def all_points(self) -> list[DesignPoint]:
         return [p for row in self.points for p in row]
@@ -370,21 +374,26 @@ class Schedule:
         j = bisect.bisect_right(xs, x)
         return j - 1, j, (x - xs[j - 1]) / (xs[j] - xs[j - 1])
 
-    def _row(self, i: int, v: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _row(self, i: int, v: float) -> list[float]:
         a, b, t = self._bracket(self._v[i], v)
-        lat, spd, cl = self._lat[i], self._spd[i], self._cl[i]
+        ka = self._k[i][a]
         if t == 0.0:
-            return lat[a], spd[a], cl[a]
-        return (lat[a] + t * (lat[b] - lat[a]), spd[a] + t * (spd[b] - spd[a]), cl[a] + t * (cl[b] - cl[a]))
+            return ka
+        return [x + t * (y - x) for x, y in zip(ka, self._k[i][b])]
+
+    def gain_lists(self, airspeed_m_s: float, density_kg_m3: float) -> tuple[list[list[float]], list[float], list[float]]:
+        """:meth:`gains` as lists of floats: ``([aileron row, rudder row], k_spd, k_cl)``."""
+        i, j, t = self._bracket(self._rho, density_kg_m3)
+        k = self._row(i, airspeed_m_s)
+        if t != 0.0:
+            k = [x + t * (y - x) for x, y in zip(k, self._row(j, airspeed_m_s))]
+        n_lat, n_spd, width = self._split
+        return ([k[r:r + width] for r in range(0, n_lat, width)], k[n_lat:n_spd], k[n_spd:])
 
     def gains(self, airspeed_m_s: float, density_kg_m3: float) -> Gains:
         """Interpolated gains at a flight condition."""
-        i, j, t = self._bracket(self._rho, density_kg_m3)
-        lo = self._row(i, airspeed_m_s)
-        if t == 0.0:
-            return Gains(*lo)
-        hi = self._row(j, airspeed_m_s)
-        return Gains(*(x + t * (y - x) for x, y in zip(lo, hi)))
+        k_lat, k_spd, k_cl = self.gain_lists(airspeed_m_s, density_kg_m3)
+        return Gains(np.array(k_lat), np.array(k_spd), np.array(k_cl))
 
     def min_airspeed_m_s(self, density_kg_m3: float) -> float:
         i, j, t = self._bracket(self._rho, density_kg_m3)

@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
-from flight_sw.model import AirframeModel
+from flight_sw.model import AirframeModel, servo_move
 
 __all__ = ["LateralLoop"]
 
@@ -38,6 +36,8 @@ class LateralLoop:
     def __init__(self, model: AirframeModel, integrator_frac: float) -> None:
         self.model = model
         self.integrator_frac = integrator_frac
+        self._servo_dt: float | None = None
+        self._servo = (None, 0.0)
         self.reset()
 
     def reset(self) -> None:
@@ -45,25 +45,34 @@ class LateralLoop:
         self.da = 0.0
         self.dr = 0.0
 
-    def update(self, k_lat: np.ndarray, phi_ref: float, airspeed_m_s: float, density_kg_m3: float,
+    def update(self, k_lat, phi_ref: float, airspeed_m_s: float, density_kg_m3: float,
                beta: float, p: float, r: float, phi: float, theta: float, cl: float,
                dt_s: float) -> tuple[float, float]:
-        """Surface commands (da, dr) in rad, saturated at the travel limits."""
+        """Surface commands (da, dr) in rad, saturated at the travel limits.
+
+        ``k_lat``: the two gain rows (aileron, rudder), each indexable by the 7 states of
+        ``z`` (lists of floats are the fast case).
+        """
         m = self.model
         v = airspeed_m_s
         psi_dot = m.g_m_s2 * math.tan(phi_ref) / v
-        p_ref = -psi_dot * math.sin(theta)
-        q_ref = psi_dot * math.sin(phi_ref) * math.cos(theta)
-        r_ref = psi_dot * math.cos(phi_ref) * math.cos(theta)
+        sin_th, cos_th = math.sin(theta), math.cos(theta)
+        p_ref = -psi_dot * sin_th
+        q_ref = psi_dot * math.sin(phi_ref) * cos_th
+        r_ref = psi_dot * math.cos(phi_ref) * cos_th
         qs = 0.5 * density_kg_m3 * v * v * m.wing_area_m2
         da_ref, dr_ref = m.lateral_trim_surfaces(v, qs, cl, p_ref, q_ref, r_ref)
         e_phi = phi - phi_ref
-        z = (beta, p - p_ref, r - r_ref, e_phi, self.da - da_ref, self.dr - dr_ref, self.int_phi)
+        z1, z2, z4, z5, z6 = p - p_ref, r - r_ref, self.da - da_ref, self.dr - dr_ref, self.int_phi
         k0, k1 = k_lat[0], k_lat[1]
-        da_u = da_ref - sum(k0[i] * z[i] for i in range(7))
-        dr_u = dr_ref - sum(k1[i] * z[i] for i in range(7))
-        da = min(m.da_max_rad, max(-m.da_max_rad, da_u))
-        dr = min(m.dr_max_rad, max(-m.dr_max_rad, dr_u))
+        # u_ref - K z, summed left to right from 0 as sum() does
+        da_u = da_ref - (0.0 + k0[0] * beta + k0[1] * z1 + k0[2] * z2 + k0[3] * e_phi + k0[4] * z4
+                         + k0[5] * z5 + k0[6] * z6)
+        dr_u = dr_ref - (0.0 + k1[0] * beta + k1[1] * z1 + k1[2] * z2 + k1[3] * e_phi + k1[4] * z4
+                         + k1[5] * z5 + k1[6] * z6)
+        da_max, dr_max = m.da_max_rad, m.dr_max_rad
+        da = min(da_max, max(-da_max, da_u))
+        dr = min(dr_max, max(-dr_max, dr_u))
         # Integrate unless that pushes a saturated surface further into its limit.
         d_int = e_phi * dt_s
         push_a = -k0[6] * d_int * (da_u - da)
@@ -72,8 +81,11 @@ class LateralLoop:
             self.int_phi += d_int
             ki = abs(k0[6])
             if ki > 0.0:
-                lim = self.integrator_frac * m.da_max_rad / ki
+                lim = self.integrator_frac * da_max / ki
                 self.int_phi = max(-lim, min(lim, self.int_phi))
-        self.da = m.servo_step(self.da, da, m.da_max_rad, dt_s)
-        self.dr = m.servo_step(self.dr, dr, m.dr_max_rad, dt_s)
+        if dt_s != self._servo_dt:
+            self._servo_dt, self._servo = dt_s, m.servo_coefficients(dt_s)
+        lag, max_step = self._servo
+        self.da = servo_move(self.da, da, da_max, lag, max_step)
+        self.dr = servo_move(self.dr, dr, dr_max, lag, max_step)
         return da, dr

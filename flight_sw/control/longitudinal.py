@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 
-from flight_sw.model import AirframeModel
+from flight_sw.model import AirframeModel, servo_move
 
 __all__ = ["LongitudinalLoop", "SPEED", "LIFT"]
 
@@ -64,7 +64,10 @@ class LongitudinalLoop:
         self.integrator_frac = integrator_frac
         self.speed_tau_s = speed_tau_s
         self._trim_key: tuple[int, int, int] | None = None
-        self._trim_value = None
+        self._trim_value: tuple[float, float, float] | None = None
+        self._dt: float | None = None  # dt of the cached per-step coefficients below
+        self._servo = (None, 0.0)
+        self._speed_lag = 1.0
         self.reset()
 
     def reset(self) -> None:
@@ -83,54 +86,65 @@ class LongitudinalLoop:
         n_cl = self.n_frac * m.load_limit * m.weight_n / max(qbar_s, 1e-6)
         return max(self.cl_frac * m.cl_min, -n_cl), min(self.cl_frac * m.cl_max, n_cl)
 
-    def _trim(self, airspeed_m_s: float, density_kg_m3: float, bank_rad: float):
-        """The model's trim, reused while the condition is within 0.05 m/s, ~0.05 % of
-        density and 0.5 deg of bank: the trim solve is the costliest part of a step and
-        the reference condition changes slowly at 250 Hz."""
+    def _trim(self, airspeed_m_s: float, density_kg_m3: float, bank_rad: float) -> tuple[float, float, float]:
+        """The model's trim ``(cl, q, theta)``, reused while the condition is within 0.05 m/s,
+        ~0.05 % of density and 0.5 deg of bank: the trim solve is the costliest part of a
+        step and the reference condition changes slowly at 250 Hz."""
         key = (round(airspeed_m_s * 20.0), round(density_kg_m3 * 1.5e5), round(bank_rad * 115.0))
         if key != self._trim_key:
             self._trim_key = key
-            self._trim_value = self.model.trim(airspeed_m_s, density_kg_m3, bank_rad)
+            self._trim_value = self.model.trim_reference(airspeed_m_s, density_kg_m3, bank_rad)
         return self._trim_value
 
     def update(self, gains, *, mode: str, target: float, airspeed_m_s: float, density_kg_m3: float,
                qbar_s: float, alpha: float, q: float, theta: float, phi: float, gamma: float,
                dt_s: float) -> float:
-        """Elevator command (rad, standard sign: positive nose down)."""
+        """Elevator command (rad, standard sign: positive nose down).
+
+        ``gains.k_spd`` and ``gains.k_cl`` are indexable (lists of floats are the fast case).
+        """
         m = self.model
         v = airspeed_m_s
         cl_lo, cl_hi = self.cl_limits(qbar_s)
         c2v = m.chord_m / (2.0 * v)
+        if dt_s != self._dt:
+            self._dt = dt_s
+            self._servo = m.servo_coefficients(dt_s)
+            if self.speed_tau_s > 0.0:
+                self._speed_lag = 1.0 - math.exp(-dt_s / self.speed_tau_s)
         if self.v_filt is None or not math.isfinite(self.v_filt):
             self.v_filt = v
         elif self.speed_tau_s > 0.0:
-            self.v_filt += (v - self.v_filt) * (1.0 - math.exp(-dt_s / self.speed_tau_s))
+            self.v_filt += (v - self.v_filt) * self._speed_lag
         else:
             self.v_filt = v
-        g = m.g_m_s2
+        cos_phi, sin_phi, cos_gamma, cos_theta = math.cos(phi), math.sin(phi), math.cos(gamma), math.cos(theta)
+        de_now = self.de
         if mode == SPEED:
             if self.mode != SPEED or self.v_ref is None:
                 self.v_ref = self.v_filt
             step = self.speed_slew_m_s2 * dt_s
-            v_min = 1.1 * m.stall_speed_m_s(density_kg_m3, 1.0 / max(math.cos(phi), 0.3))
+            v_min = 1.1 * m.stall_speed_m_s(density_kg_m3, 1.0 / max(cos_phi, 0.3))
             goal = max(target, v_min)
             self.v_ref += max(-step, min(step, goal - self.v_ref))
-            trim = self._trim(self.v_ref, density_kg_m3, phi)
-            cl_ref = min(cl_hi, max(cl_lo, trim.cl))
-            alpha_ref, de_ref = m.alpha_elevator_for(cl_ref, trim.q_rad_s * c2v)
+            trim_cl, q_ref, theta_ref = self._trim(self.v_ref, density_kg_m3, phi)
+            cl_ref = min(cl_hi, max(cl_lo, trim_cl))
+            alpha_ref, de_ref = m.alpha_elevator_for(cl_ref, q_ref * c2v)
             e_v = max(-self.speed_err_m_s, min(self.speed_err_m_s, self.v_filt - self.v_ref))
             k = gains.k_spd
-            z_p = (e_v, alpha - alpha_ref, q - trim.q_rad_s, theta - trim.theta_rad, self.de - de_ref)
-            q_ref = trim.q_rad_s
+            # K z_p over z_p = (e_v, alpha - alpha_ref, q - q_ref, theta - theta_ref, de - de_ref),
+            # summed left to right from 0 as sum() does
+            prop = (0.0 + k[0] * e_v + k[1] * (alpha - alpha_ref) + k[2] * (q - q_ref)
+                    + k[3] * (theta - theta_ref) + k[4] * (de_now - de_ref))
+            ki = k[5]
         else:
             cl_ref = min(cl_hi, max(cl_lo, target))
-            q_ref = self._pull_rate(cl_ref, qbar_s, v, phi, theta, gamma)
+            q_ref = self._pull_rate(cl_ref, qbar_s, v, cos_phi, sin_phi, cos_gamma, cos_theta)
             alpha_ref, de_ref = m.alpha_elevator_for(cl_ref, q_ref * c2v)
             k = gains.k_cl
-            z_p = (alpha - alpha_ref, q - q_ref, self.de - de_ref)
+            prop = 0.0 + k[0] * (alpha - alpha_ref) + k[1] * (q - q_ref) + k[2] * (de_now - de_ref)
+            ki = k[3]
             e_v = 0.0
-        ki = k[-1]
-        prop = sum(k[i] * z_p[i] for i in range(len(z_p)))
         if mode != self.mode and self.mode is not None and ki != 0.0:
             # Bumpless transfer: preset the new integral to reproduce the last command.
             preset = (de_ref - prop - self.de_cmd) / ki
@@ -142,8 +156,12 @@ class LongitudinalLoop:
         integ = self.int_v if mode == SPEED else self.int_alpha
         de_u = de_ref - prop - ki * integ
         # Elevator range: travel, and the CL law's commands towards the CL limits.
-        de_floor = max(-m.de_max_rad, self._limit_command(gains.k_cl, cl_hi, qbar_s, v, phi, theta, gamma, alpha, q))
-        de_ceil = min(m.de_max_rad, self._limit_command(gains.k_cl, cl_lo, qbar_s, v, phi, theta, gamma, alpha, q))
+        k_cl = gains.k_cl
+        de_max = m.de_max_rad
+        de_floor = max(-de_max, self._limit_command(k_cl, cl_hi, qbar_s, v, cos_phi, sin_phi, cos_gamma,
+                                                    cos_theta, alpha, q))
+        de_ceil = min(de_max, self._limit_command(k_cl, cl_lo, qbar_s, v, cos_phi, sin_phi, cos_gamma,
+                                                  cos_theta, alpha, q))
         de = min(de_ceil, max(de_floor, de_u))
         err = e_v if mode == SPEED else alpha - alpha_ref
         d_int = err * dt_s
@@ -153,7 +171,7 @@ class LongitudinalLoop:
         if not large and -ki * d_int * (de_u - de) <= 0.0:
             integ += d_int
             if ki != 0.0:
-                lim = self.integrator_frac * m.de_max_rad / abs(ki)
+                lim = self.integrator_frac * de_max / abs(ki)
                 integ = max(-lim, min(lim, integ))
             if mode == SPEED:
                 self.int_v = integ
@@ -161,22 +179,25 @@ class LongitudinalLoop:
                 self.int_alpha = integ
         self.cl_ref, self.alpha_ref = cl_ref, alpha_ref
         self.de_cmd = de
-        self.de = m.servo_step(self.de, de, m.de_max_rad, dt_s)
+        lag, max_step = self._servo
+        self.de = servo_move(de_now, de, de_max, lag, max_step)
         return de
 
-    def _pull_rate(self, cl: float, qbar_s: float, v: float, phi: float, theta: float, gamma: float) -> float:
-        """Body pitch rate of the manoeuvre flown at lift coefficient ``cl`` and bank ``phi``."""
+    def _pull_rate(self, cl: float, qbar_s: float, v: float, cos_phi: float, sin_phi: float,
+                   cos_gamma: float, cos_theta: float) -> float:
+        """Body pitch rate of the manoeuvre flown at lift coefficient ``cl`` and bank ``phi``
+        (cosines and sine of bank, path and pitch angles given)."""
         m = self.model
         g = m.g_m_s2
         n = cl * qbar_s / m.weight_n
-        gamma_dot = g * (n * math.cos(phi) - math.cos(gamma)) / v
-        psi_dot = g * n * math.sin(phi) / (v * max(math.cos(gamma), 0.1))
-        return gamma_dot * math.cos(phi) + psi_dot * math.cos(theta) * math.sin(phi)
+        gamma_dot = g * (n * cos_phi - cos_gamma) / v
+        psi_dot = g * n * sin_phi / (v * max(cos_gamma, 0.1))
+        return gamma_dot * cos_phi + psi_dot * cos_theta * sin_phi
 
-    def _limit_command(self, k_cl, cl: float, qbar_s: float, v: float, phi: float, theta: float,
-                       gamma: float, alpha: float, q: float) -> float:
+    def _limit_command(self, k_cl, cl: float, qbar_s: float, v: float, cos_phi: float, sin_phi: float,
+                       cos_gamma: float, cos_theta: float, alpha: float, q: float) -> float:
         """Elevator the CL law (proportional part) commands to fly the lift coefficient ``cl``."""
         m = self.model
-        q_c = self._pull_rate(cl, qbar_s, v, phi, theta, gamma)
+        q_c = self._pull_rate(cl, qbar_s, v, cos_phi, sin_phi, cos_gamma, cos_theta)
         alpha_c, de_c = m.alpha_elevator_for(cl, q_c * m.chord_m / (2.0 * v))
         return de_c - (k_cl[0] * (alpha - alpha_c) + k_cl[1] * (q - q_c) + k_cl[2] * (self.de - de_c))
