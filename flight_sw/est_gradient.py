@@ -72,6 +72,13 @@ class WindGradientEstimator:
     def sigma_per_s(self) -> float:
         return math.sqrt(max(self._p11, 0.0))
 
+    @property
+    def direction(self) -> tuple[float, float]:
+        """Unit vector (north, east) of the mean wind the gradient is measured along; (0, 0)
+        before there is one."""
+        norm = math.hypot(self._dir_n, self._dir_e)
+        return (self._dir_n / norm, self._dir_e / norm) if norm > 1e-3 else (0.0, 0.0)
+
     def update(self, altitude_m: float, wind_n_m_s: float, wind_e_m_s: float,
                wind_sigma_m_s: float) -> None:
         """One sample: altitude [m], horizontal wind [m/s] and its 1-sigma [m/s]."""

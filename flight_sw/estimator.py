@@ -13,7 +13,9 @@ taken as 0). Error state (17): ``dtheta`` (small rotation in NED, ``R_true = (I 
 * Propagation, every step, pure float arithmetic: trapezoid of the previous and the
   current IMU sample, quaternion by the exact rotation of ``omega dt``, specific force
   rotated to NED at mid-step plus gravity ``(0, 0, ENV_G)``, position by the trapezoid of
-  velocity. Flat, non-rotating Mars (the plant is: no Coriolis, no transport rate).
+  velocity, the wind along the estimated shear (``dw = beta dh`` along the gradient
+  estimator's mean wind direction, once its sigma is below ``EST_GRAD_FF_SD``). Flat,
+  non-rotating Mars (the plant is: no Coriolis, no transport rate).
 * Covariance: propagated at ``EST_COV_RATE`` (50 Hz) with the increments accumulated
   since the last covariance step (``int R dt``, ``int R f dt``), first-order transition
   ``F = I + A T`` with ``A`` the usual INS error dynamics (``dv' = -[R f]x dtheta - R dba``,
@@ -118,6 +120,8 @@ PARAMS = (
     Param("EST_GRAD_TAU", 120.0, "s", 5.0, 3600.0, "wind-gradient memory (forgetting time constant)"),
     Param("EST_GRAD_CORR", 5.0, "s", 0.0, 600.0, "correlation time of wind-estimate errors"),
     Param("EST_GRAD_SD0", 0.05, "1/s", 1e-4, 1.0, "initial and largest wind-gradient 1-sigma"),
+    Param("EST_GRAD_FF_SD", 0.004, "1/s", 0.0, 1.0,
+          "the wind follows the estimated gradient with altitude once its 1-sigma is below this (0: never)"),
     Param("EST_ERATE_TAU", 1.0, "s", 0.05, 30.0, "energy-rate filter time constant"),
     Param("ENV_G", 3.72, "m/s^2", 0.1, 30.0, "planet gravity (flight software's belief)"),
     Param("ENV_R_PLANET", 3_389_500.0, "m", 1.0e5, 1.0e8, "planet radius for the nav frame"),
@@ -204,6 +208,7 @@ class Estimator:
         self._q_bg = p["EST_GYR_BWALK"] ** 2
         self._q_ba = p["EST_ACC_BWALK"] ** 2
         self._q_wind = p["EST_WIND_PSD"]
+        self._grad_ff_sigma = p["EST_GRAD_FF_SD"]
         self._r_pos = p["EST_NAV_POS_SD"] ** 2
         self._r_vel = p["EST_NAV_VEL_SD"] ** 2
         self._r_tas = p["EST_TAS_SD"] ** 2
@@ -439,6 +444,17 @@ class Estimator:
         p[0] += 0.5 * (vn0 + v[0]) * dt
         p[1] += 0.5 * (ve0 + v[1]) * dt
         p[2] += 0.5 * (vd0 + v[2]) * dt
+        # the wind follows the estimated shear as the altitude changes (dW = beta dh along the
+        # mean wind) once the gradient is well known (EST_GRAD_FF_SD): in a soaring
+        # dive of 15 m/s of sink the wind changes ~0.35 m/s every second, far faster than its
+        # random walk lets the filter follow, and a lagging wind reads as a weaker gradient
+        grad = self._grad
+        if grad.sigma_per_s < self._grad_ff_sigma:
+            un, ue = grad.direction
+            dw = grad.beta_per_s * -0.5 * (vd0 + v[2]) * dt
+            w = self._w
+            w[0] += dw * un
+            w[1] += dw * ue
         self._acc_R = [a + r * dt for a, r in zip(self._acc_R, R_new)]
         dv = self._acc_dv
         dv[0] += fn * dt
@@ -570,8 +586,24 @@ class Estimator:
         self.counters["air_fused"] += 1
 
     def _feed_gradient(self) -> None:
-        """One regression sample: altitude, wind, and the wind variance along the wind."""
+        """One regression sample: altitude, wind, and the wind variance along the wind.
+
+        The wind sample is the filter's wind corrected along the air-velocity direction by
+        the current airspeed: ``w + (|v - w| - Va_pitot) (v - w) / |v - w|``. The filter's
+        wind lags a fast climb or dive through the shear (its random walk cannot follow a
+        ramp without error); the lag is mostly along the flight direction, where the pitot
+        measures it at once. Without the correction the regression reads the lagged slope
+        (8 % low in soaring cycles of a 0.023 1/s shear)."""
         wn, we = self._w
+        rho = self._rho
+        if rho > 0.0 and self._dp > 0.0:
+            va_meas = math.sqrt(2.0 * self._dp / rho)
+            v = self._v
+            an, ae, ad = v[0] - wn, v[1] - we, v[2]
+            va = math.sqrt(an * an + ae * ae + ad * ad)
+            if va > self._tas_min and va_meas > self._tas_min:
+                k = (va - va_meas) / va
+                wn, we = wn + k * an, we + k * ae
         norm = math.hypot(wn, we)
         P = self._P
         if norm > 0.5:

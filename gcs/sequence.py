@@ -45,7 +45,9 @@ Predicates
 A predicate is a mapping ``{key: condition, ...}``; all entries must hold. Keys are
 :meth:`Station.state` keys (``mode``, ``altitude_m``, ``airspeed_m_s``, ``total_energy_j``,
 ``bank_rad``, ``in_contact``, ``one_way_latency_s``, ``queue_frames``, ``mission_seq`` (the
-vehicle's current mission item, from MISSION_CURRENT), ``mission_total``, ...), plus the
+vehicle's current mission item, from MISSION_CURRENT), ``mission_total``, from SOARING_STATUS
+``wind_gradient_per_s``, ``planned_gain_j``, ``measured_gain_j``, ``cycle_index``,
+``cycle_phase``, ...), plus the
 derived ``bank_deg``, ``link.<field>`` (the latest ``link/stats``) and ground truth from
 the latest ``HIL_STATE_QUATERNION`` (for oracles; never what the vehicle sees):
 ``truth.altitude_m``, ``truth.airspeed_m_s``, ``truth.load_factor`` (lift over Mars weight,

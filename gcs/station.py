@@ -496,6 +496,14 @@ class Station:
             out["commands_pending"] = st[0].pending if st else (hl[0].custom0 if hl else None)
             out["last_executed_seq"] = (None if st is None or st[0].last_executed_seq == 0xFFFFFFFF
                                         else st[0].last_executed_seq)
+            so = self._latest.get("SOARING_STATUS")
+            for key, fld in (("wind_gradient_per_s", "wind_gradient"), ("planned_gain_j", "planned_gain"),
+                             ("measured_gain_j", "measured_gain"), ("cycle_index", "cycle_index"),
+                             ("cycle_phase", "cycle_phase")):
+                value = None if so is None else getattr(so[0], fld)
+                if isinstance(value, float) and not math.isfinite(value):
+                    value = None
+                put(key, value, "SOARING_STATUS" if so else None, so[1] if so else None)
             mc = self._latest.get("MISSION_CURRENT")
             put("mission_seq", None if mc is None else int(mc[0].seq), "MISSION_CURRENT" if mc else None,
                 mc[1] if mc else None)

@@ -36,6 +36,7 @@ __all__ = [
     "AtmosphereParams",
     "AtmosphereState",
     "MODELS",
+    "air_temperature_k",
     "atmosphere",
     "density_function",
     "density_kg_m3",
@@ -70,9 +71,13 @@ class AtmosphereParams:
     model : {"mars_glenn", "constant"}
         ``mars_glenn``: the NASA Glenn fit for everything. ``constant``: density fixed at
         `density_kg_m3` (the paper's soaring study, rho = 0.0137 kg/m^3, Table 1) while
-        pressure and temperature still follow the Glenn fit so that the barometer and the
-        pitot-static chain keep working. That mix is deliberately inconsistent
-        (``p != rho R T``); it exists only to compare with the paper's results.
+        pressure still follows the Glenn fit so that the barometer keeps working; the
+        temperature is then the one the gas law gives, ``T = p / (rho R)`` (about 230 K at
+        the surface, falling ~20 K/km with the pressure), so that a flight computer that
+        derives density from ``p`` and ``T`` finds ``rho`` and its pitot airspeed is right
+        at every altitude (with Glenn's temperature it was 2.5 % off and the error varied
+        with height, which reads as a false wind gradient). It exists to compare with the
+        paper's results.
     density_kg_m3 : float
         Density of the ``constant`` model [kg/m^3]; ignored by ``mars_glenn``.
     gas_constant_j_kg_k : float
@@ -125,6 +130,14 @@ def temperature_k(altitude_m: float) -> float:
     else:
         t_c = _T_HIGH_C0 - _T_HIGH_SLOPE * altitude_m
     return t_c + _C_TO_K
+
+
+def air_temperature_k(params: AtmosphereParams, altitude_m: float) -> float:
+    """Temperature [K] the plant's sensors see: Glenn's, or in the ``constant`` model the gas
+    law's ``p / (rho R)`` (consistent with the fixed density)."""
+    if params.model == "constant":
+        return pressure_pa(altitude_m) / (params.density_kg_m3 * params.gas_constant_j_kg_k)
+    return temperature_k(altitude_m)
 
 
 def pressure_pa(altitude_m: float) -> float:
@@ -191,10 +204,10 @@ def atmosphere(params: AtmosphereParams, altitude_m: float) -> AtmosphereState:
     Returns
     -------
     AtmosphereState
-        Pressure and temperature from the Glenn fit (both models), density from the
-        model, speed of sound ``sqrt(gamma R T)`` and Sutherland viscosity at T.
+        Pressure from the Glenn fit (both models), temperature from
+        :func:`air_temperature_k`, density from the model, speed of sound ``sqrt(gamma R T)`` and Sutherland viscosity at T.
     """
-    t_k = temperature_k(altitude_m)
+    t_k = air_temperature_k(params, altitude_m)
     return AtmosphereState(
         pressure_pa=pressure_pa(altitude_m),
         temperature_k=t_k,

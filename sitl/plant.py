@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sitl.atmosphere import density_function, pressure_pa, temperature_k
+from sitl.atmosphere import air_temperature_k, density_function, pressure_pa
 from sitl.airframe import ActuatorSpec
 from sitl.dynamics import AeroScale, Dynamics, Environment, Outputs, euler_from_quat, quat_from_euler
 from sitl.scenario import Scenario
@@ -190,7 +190,7 @@ class Plant:
         out = out or self.current_outputs()
         x = self.state
         accel, gyro = self.sensors.imu(out.specific_force_body_m_s2, (x[10], x[11], x[12]))
-        p_pa, t_k = self.sensors.baro(pressure_pa(-x[2]), temperature_k(-x[2]))
+        p_pa, t_k = self.sensors.baro(pressure_pa(-x[2]), air_temperature_k(self.scenario.atmosphere, -x[2]))
         dp = self.sensors.pitot(out.dynamic_pressure_pa)
         nav = self.sensors.nav_fix(self._t_s, (x[0], x[1], x[2]), (x[3], x[4], x[5]))
         self.max_load_factor = max(self.max_load_factor, out.load_factor)

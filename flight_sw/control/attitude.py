@@ -32,7 +32,8 @@ from flight_sw.types import AttitudeSetpoint, Estimate, SurfaceCommand
 __all__ = ["RUNTIME_PARAMS", "AttitudeController", "ControllerStatus"]
 
 RUNTIME_PARAMS: tuple[Param, ...] = (
-    Param("CTL_ROLL_MAX", 0.7, "rad", 0.05, 1.2, "Bank-angle limit applied to every roll setpoint"),
+    Param("CTL_ROLL_MAX", 1.047, "rad", 0.05, 1.2,
+          "Bank-angle limit applied to every roll setpoint (the paper's 60 deg, eq. 10; guidance modes bank at most GD_BANK_MAX)"),
     Param("CTL_SPD_SLEW", 1.0, "m/s^2", 0.05, 10.0, "Slew rate of the airspeed reference"),
     Param("CTL_SPD_ERR", 5.0, "m/s", 0.5, 50.0, "Airspeed error clamp seen by the pitch law"),
     Param("CTL_CL_FRAC", 0.9, "", 0.5, 1.0, "Usable fraction of CLmax and CLmin (stall margin)"),

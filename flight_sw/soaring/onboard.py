@@ -65,13 +65,17 @@ __all__ = ["PARAMS", "Soaring", "SoarPhase", "SoarRequest"]
 PARAMS = (
     Param("SOAR_GRAD_MIN", 0.017, "1/s", 0.0, 0.5,
           "minimum estimated dW/dh to engage when the command gives none (NaN or < 0)"),
-    Param("SOAR_GRAD_SIG", 0.004, "1/s", 1e-4, 0.1, "engage only when the gradient's 1-sigma is below this"),
+    Param("SOAR_GRAD_SIG", 0.006, "1/s", 1e-4, 0.1, "engage only when the gradient's 1-sigma is below this"),
     Param("SOAR_ARM_S", 900.0, "s", 1.0, 1e6, "armed soaring gives up waiting for the gradient after this"),
-    Param("SOAR_E_MARGIN", 400.0, "J", 0.0, 1e6,
-          "SOAR is left when the estimated energy falls this far below the energy at engagement"),
-    Param("SOAR_PLAN_PHI", 0.873, "rad", 0.1, 1.5, "bank bound of the onboard plan (margin to SOAR_PHI_LIM)"),
-    Param("SOAR_PLAN_N", 1.7, "g", 1.0, 10.0, "load-factor bound of the onboard plan (margin to AF_NLIM)"),
-    Param("SOAR_PHI_LIM", 1.047, "rad", 0.1, 1.5, "bank limit while soaring (eq. 10): commands are clamped"),
+    Param("SOAR_E_MARGIN", 600.0, "J", 0.0, 1e6,
+          "SOAR is left when the estimated energy falls this far below the plan's"),
+    Param("SOAR_PLAN_PHI", 0.96, "rad", 0.1, 1.5, "bank bound of the onboard plan (margin to SOAR_PHI_LIM)"),
+    Param("SOAR_PLAN_N", 1.75, "g", 1.0, 10.0,
+          "load-factor bound of the onboard plan (the controller flies at most CTL_N_FRAC AF_NLIM)"),
+    Param("SOAR_PLAN_CLK", 0.85, "", 0.3, 1.0,
+          "the onboard plan's CL limits as a fraction of AF_CLMAX/AF_CLMIN (the controller's: CTL_CL_FRAC)"),
+    Param("SOAR_PHI_LIM", 1.0, "rad", 0.1, 1.5,
+          "bank command limit while soaring (57 deg: margin under the paper's 60 deg of eq. 10 for overshoot)"),
     Param("SOAR_K_GAM", 0.5, "1/s", 0.0, 5.0, "flight-path-angle tracking bandwidth"),
     Param("SOAR_K_H", 0.05, "1/s", 0.0, 2.0, "altitude error into the flight-path reference"),
     Param("SOAR_K_PSI", 0.5, "1/s", 0.0, 5.0, "air-relative heading tracking gain"),
@@ -107,6 +111,7 @@ class _Anchor:
     h_offset_m: float
     wind_dir_rad: float  # direction the wind blows toward (NED course)
     mirror: float  # +1: psi_ned = wind_dir + psi; -1: the mirror image
+    energy_offset_j: float = 0.0  # vehicle energy minus the plan's at the cycle's start
 
 
 @dataclass
@@ -137,6 +142,7 @@ class Soaring:
         self._planner = planner  # (model, beta, options, guess) -> Cycle; default: plan_cycle
         self._entry_index = 0
         self._last_tau = 0.0
+        self.last_reference = None  # the cycle's references at the last step (for logs and tests)
 
     # -- the ground's command -----------------------------------------------------------------
     @staticmethod
@@ -185,14 +191,18 @@ class Soaring:
         from flight_sw.soaring import planner as pl
 
         plan = self._planner or pl.plan_cycle
-        model = pl.PointMass.from_params(self.params, est.density_kg_m3, param_value(self.params, "ENV_G"))
-        model = _replace(model, n_max=min(model.n_max, self.params["SOAR_PLAN_N"]))
-        options = pl.PlanOptions.from_params(self.params)
-        options = _replace(options, phi_max=min(options.phi_max, self.params["SOAR_PLAN_PHI"]),
-                           imaging=bool(self.request and self.request.imaging) or options.imaging)
-        floor = self.params["SOAR_VA_MIN_K"] * model.stall_speed_m_s(1.0) if "SOAR_VA_MIN_K" in self.params else 0.0
-        if hasattr(options, "va_min") and floor > 0.0:
-            options = _replace(options, va_min=max(options.va_min, 1.03 * floor))
+        p = self.params
+        model = pl.PointMass.from_params(p, est.density_kg_m3, param_value(p, "ENV_G"))
+        n_ctl = p["CTL_N_FRAC"] * model.n_max if "CTL_N_FRAC" in p else model.n_max
+        model = _replace(model, n_max=min(n_ctl, p["SOAR_PLAN_N"]), cl_max=p["SOAR_PLAN_CLK"] * model.cl_max,
+                         cl_min=p["SOAR_PLAN_CLK"] * model.cl_min)
+        options = pl.PlanOptions.from_params(p)
+        floor_va = p["SOAR_VA_MIN_K"] * model.stall_speed_m_s(1.0) if "SOAR_VA_MIN_K" in p else 0.0
+        band_lo = self.request.alt_lower_m if self.request else -math.inf
+        options = _replace(options, phi_max=min(options.phi_max, p["SOAR_PLAN_PHI"]),
+                           imaging=bool(self.request and self.request.imaging) or options.imaging,
+                           va_min=max(options.va_min, 1.03 * floor_va),
+                           h_min=max(options.h_min, band_lo))
         self.status.plans += 1
         return plan(model, beta, options, guess)
 
@@ -244,18 +254,23 @@ class Soaring:
         return None
 
     def _choose_entry(self, est: Estimate, cycle, time_us: int) -> str | None:
-        va, gamma = _air_speed_gamma(est)
-        cost = (((np.asarray(cycle.va) - est.airspeed_m_s) / 5.0) ** 2 + ((np.asarray(cycle.gamma) - gamma) / 0.1) ** 2
-                + (np.asarray(cycle.phi) / 0.5) ** 2)
+        """The entry node (airspeed, flight-path angle, small bank), the heading mirror and the
+        altitude offset; or why the cycle cannot be entered from here."""
+        _, gamma = _air_speed_gamma(est)
+        cost = (((cycle.va - est.airspeed_m_s) / 5.0) ** 2 + ((cycle.gamma - gamma) / 0.1) ** 2
+                + (cycle.phi / 0.5) ** 2)
         k = int(np.argmin(cost[:-1]))
         self._entry_index = k
         h_offset = est.alt_m - float(cycle.h[k])
+        if h_offset < 0.0:
+            return (f"the cycle is entered at {float(cycle.h[k]):.0f} m and {float(cycle.va[k]):.0f} m/s; "
+                    f"the vehicle is {-h_offset:.0f} m lower (the cycle would go below its floor "
+                    f"{float(np.min(cycle.h)):.0f} m)")
         band = self.request
-        lo = max(band.alt_lower_m, -math.inf) if band else -math.inf
         hi = band.alt_upper_m if band else math.inf
-        h_lo, h_hi = float(np.min(cycle.h)) + h_offset, float(np.max(cycle.h)) + h_offset
-        if h_lo < lo or h_hi > hi:
-            return f"the cycle spans {h_lo:.0f}..{h_hi:.0f} m from here, outside the band {lo:.0f}..{hi:.0f} m"
+        h_hi = float(np.max(cycle.h)) + h_offset
+        if h_hi > hi:
+            return f"the cycle reaches {h_hi:.0f} m from here, above the band's top {hi:.0f} m"
         wind_dir = math.atan2(est.wind_ned_m_s[1], est.wind_ned_m_s[0])
         mirror = 1.0
         if band is not None and band.heading_rad is not None:
@@ -275,6 +290,8 @@ class Soaring:
         k = self._entry_index
         a.start_us = time_us
         a.h_offset_m = est.alt_m - float(self.cycle.h[k])
+        a.energy_offset_j = 0.0
+        a.energy_offset_j = est.total_energy_j - self._planned_energy(a.tau0_s)
         self.phase = SoarPhase.TRACK
         st = self.status
         st.engaged_energy_j = est.total_energy_j
@@ -290,10 +307,11 @@ class Soaring:
         if self.phase is not SoarPhase.TRACK or self.cycle is None:
             return "leave", "not tracking a cycle"
         st, a, p = self.status, self.anchor, self.params
-        floor = st.engaged_energy_j - p["SOAR_E_MARGIN"]
-        if est.total_energy_j < floor:
-            why = (f"energy {est.total_energy_j:.0f} J below the floor {floor:.0f} J "
-                   f"({p['SOAR_E_MARGIN']:.0f} J under engagement)")
+        tau = a.tau0_s + (time_us - a.start_us) * 1e-6
+        deficit = self._planned_energy(tau) - est.total_energy_j
+        if deficit > p["SOAR_E_MARGIN"]:
+            why = (f"energy {est.total_energy_j:.0f} J is {deficit:.0f} J below the plan "
+                   f"(floor {p['SOAR_E_MARGIN']:.0f} J)")
             self.disarm(why)
             return "leave", why
         band = self.request
@@ -301,7 +319,6 @@ class Soaring:
             why = f"altitude {est.alt_m:.0f} m outside the band {band.alt_lower_m:.0f}..{band.alt_upper_m:.0f} m"
             self.disarm(why)
             return "leave", why
-        tau = a.tau0_s + (time_us - a.start_us) * 1e-6
         period = float(self.cycle.period_s)
         if tau >= period:
             why = self._cycle_end(est, time_us)
@@ -312,6 +329,15 @@ class Soaring:
         st.cycle_phase = tau / period
         self._last_tau = tau
         return self._track(est, tau)
+
+    def _planned_energy(self, tau: float) -> float:
+        """The plan's energy at ``tau`` where the vehicle flies it (altitude offset), plus the
+        energy mismatch the vehicle had when the cycle started (its airspeed is not the plan's)."""
+        c, a = self.cycle, self.anchor
+        h, va, _, _ = c.states_at(min(max(tau, 0.0), float(c.period_s)))
+        m = param_value(self.params, "AF_MASS")
+        g = param_value(self.params, "ENV_G")
+        return m * (g * (float(h) + a.h_offset_m) + 0.5 * float(va) ** 2) + a.energy_offset_j
 
     def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
         st = self.status
@@ -330,33 +356,35 @@ class Soaring:
         st.planned_gain_j = float(cycle.energy_gain_J)
         a = self.anchor
         a.start_us, a.tau0_s = time_us, 0.0
-        a.h_offset_m = est.alt_m - float(cycle.h[0])
+        # the next cycle sits where its start energy equals the vehicle's: energy gained
+        # becomes height (never below the cycle's floor), not ever more speed
+        g = param_value(self.params, "ENV_G")
+        e_per_weight = est.total_energy_j / (param_value(self.params, "AF_MASS") * g)
+        a.h_offset_m = max(0.0, e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
+        a.energy_offset_j = 0.0
+        a.energy_offset_j = est.total_energy_j - self._planned_energy(0.0)
         return None
 
     def _track(self, est: Estimate, tau: float) -> AttitudeSetpoint:
-        c, a, p = self.cycle, self.anchor, self.params
-        t = c.t
-        h_r = float(np.interp(tau, t, c.h)) + a.h_offset_m
-        va_r = float(np.interp(tau, t, c.va))
-        gam_r = float(np.interp(tau, t, c.gamma))
-        psi_r = float(np.interp(tau, t, c.psi))
-        cl_r = float(np.interp(tau, t, c.cl))
-        phi_r = float(np.interp(tau, t, c.phi))
+        a, p = self.anchor, self.params
+        ref = self.cycle.reference(tau)
+        h_r = ref.h_m + a.h_offset_m
         g = param_value(p, "ENV_G")
         weight = param_value(p, "AF_MASS") * g
         area = param_value(p, "AF_S")
         rho = est.density_kg_m3
-        n_r = cl_r * 0.5 * rho * va_r * va_r * area / weight
-        va, gamma = _air_speed_gamma(est)
+        n_r = ref.cl * 0.5 * rho * ref.va_m_s ** 2 * area / weight
+        _, gamma = _air_speed_gamma(est)
         va = max(est.airspeed_m_s, 1.0)
         psi = a.mirror * _wrap(_air_heading(est) - a.wind_dir_rad)
-        gam_cmd = gam_r + p["SOAR_K_H"] * (h_r - est.alt_m) / va
-        n_cmd = n_r + va * p["SOAR_K_GAM"] * (gam_cmd - gamma) / (g * max(math.cos(phi_r), 0.5))
-        qbar = max(est.dynamic_pressure_pa, 0.5 * rho * va * va, 1e-3)
+        gam_cmd = ref.gamma_rad + p["SOAR_K_H"] * (h_r - est.alt_m) / va
+        n_cmd = n_r + va * p["SOAR_K_GAM"] * (gam_cmd - gamma) / (g * max(math.cos(ref.phi_rad), 0.5))
+        qbar = max(est.dynamic_pressure_pa, 1e-3)
         cl_cmd = n_cmd * weight / (qbar * area)
-        phi_cmd = phi_r + math.atan(va * p["SOAR_K_PSI"] * _wrap(psi_r - psi) / g) / max(n_r, 0.5)
+        phi_cmd = ref.phi_rad + math.atan(va * p["SOAR_K_PSI"] * _wrap(ref.psi_rad - psi) / g) / max(abs(n_r), 0.5)
         lim = p["SOAR_PHI_LIM"]
         phi_cmd = max(-lim, min(lim, phi_cmd))
+        self.last_reference = ref
         return AttitudeSetpoint(roll_rad=a.mirror * phi_cmd, cl=cl_cmd)
 
 

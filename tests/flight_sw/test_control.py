@@ -249,4 +249,4 @@ def test_bad_input_gives_neutral_or_finite_commands(schedule):
         assert all(math.isfinite(c) and -1.0 <= c <= 1.0 for c in (cmd.roll, cmd.pitch, cmd.yaw))
     assert ctl.status.roll_ref_rad == pytest.approx(0.2)
     ctl.update(Estimate(**base), AttitudeSetpoint(3.0, 45.0), 0.004)
-    assert ctl.status.roll_ref_rad == pytest.approx(0.7)  # CTL_ROLL_MAX
+    assert ctl.status.roll_ref_rad == pytest.approx(ctl.roll_max_rad) == pytest.approx(1.047)  # CTL_ROLL_MAX

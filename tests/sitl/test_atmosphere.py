@@ -5,7 +5,7 @@ import math
 import pytest
 from numpy.testing import assert_allclose
 
-from sitl.atmosphere import (AtmosphereParams, atmosphere, density_function, density_kg_m3, pressure_pa,
+from sitl.atmosphere import (AtmosphereParams, air_temperature_k, atmosphere, density_function, density_kg_m3, pressure_pa,
                              temperature_k, viscosity_pa_s)
 from sitl.config import ConfigError, Section
 
@@ -63,14 +63,17 @@ def test_documented_jump_at_7000_m():
     assert 0.0 < jump < 0.005
 
 
-def test_constant_mode_is_exact_but_keeps_glenn_pressure():
+def test_constant_mode_is_exact_keeps_glenn_pressure_and_obeys_the_gas_law():
     params = AtmosphereParams(model="constant")
     for h in (0.0, 500.0, 7500.0):
         assert density_kg_m3(params, h) == 0.0137
         state = atmosphere(params, h)
         assert state.density_kg_m3 == 0.0137
         assert state.pressure_pa == atmosphere(GLENN, h).pressure_pa
-        assert state.temperature_k == atmosphere(GLENN, h).temperature_k
+        # what a flight computer computes from the sensed p and T is the plant's density
+        assert state.pressure_pa / (params.gas_constant_j_kg_k * state.temperature_k) == pytest.approx(0.0137, rel=1e-12)
+        assert state.temperature_k == air_temperature_k(params, h)
+    assert air_temperature_k(GLENN, 500.0) == atmosphere(GLENN, 500.0).temperature_k
 
 
 def test_from_empty_section_gives_defaults():

@@ -8,6 +8,7 @@ processes. The end-to-end tests (tests/e2e) run the real processes.
 from __future__ import annotations
 
 import math
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -41,7 +42,10 @@ class ClosedLoop:
     def __init__(self, scenario: str | Scenario = "deploy", overrides: dict[str, float] | None = None) -> None:
         sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
         self.plant = Plant(sc)
-        self.fsw = FlightSoftware(ParamStore(all_params(), overrides or {}))
+        # the scenario's [flight_software.params], as the launcher passes them, then overrides
+        with open(sc.source, "rb") as f:
+            boot = tomllib.load(f).get("flight_software", {}).get("params", {})
+        self.fsw = FlightSoftware(ParamStore(all_params(), {**boot, **(overrides or {})}))
         self._mav = new_mav(1, 51)
         self._parser = FrameParser(new_mav(1, 1))
         self.record = Record()
