@@ -29,12 +29,10 @@ def _overrides(pairs: list[str]) -> dict[str, float]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from flight_sw.app import FlightSoftware
+    from flight_sw.app import ActuatorEncoder, FlightSoftware
     from flight_sw.params import ParamError, ParamStore, all_params
     from protocols.link import open_link
-    from protocols.mavlink import dialect
 
-    mod = dialect()
     try:
         params = ParamStore(all_params(), _overrides(args.param))
     except ParamError as exc:
@@ -55,9 +53,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             radio_addr = {"address": radio.address, "local_port": radio.local_port}
     print(json.dumps({"event": "ready", "hil": args.hil, "radio": radio_addr,
                       "params": len(params)}), flush=True)
-    mav = hil.mav
-    controls = [0.0] * 16
-    armed = mod.MAV_MODE_FLAG_SAFETY_ARMED
+    encoder = ActuatorEncoder(hil.mav)
     try:
         while True:
             msgs = hil.recv(None)
@@ -65,10 +61,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 if not hil.connected():
                     break  # the plant ended the run (TCP closed); a serial line just goes quiet
                 continue
-            out = b""
-            for stamp, cmd in fsw.on_hil_messages(msgs):
-                controls[0], controls[1], controls[2] = cmd.roll, cmd.pitch, cmd.yaw
-                out += mav.hil_actuator_controls_encode(stamp, controls, armed, 1).pack(mav)
+            out = encoder.encode(fsw.on_hil_messages(msgs))
             if out:
                 hil.send_bytes(out)
     finally:

@@ -15,6 +15,7 @@ All time is the HIL stamp; the wall clock only paces I/O polling.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from flight_sw.control import AttitudeController
@@ -28,7 +29,7 @@ from flight_sw.types import AirData, Estimate, ImuSample, Mode, NavFix, SensorSa
 from protocols.link import Link
 from protocols.mavlink import dialect
 
-__all__ = ["FlightSoftware", "HilStats", "decode_sensor", "decode_nav"]
+__all__ = ["ActuatorEncoder", "FlightSoftware", "HilStats", "decode_sensor", "decode_nav"]
 
 _DEG7 = math.pi / 180.0 * 1e-7
 
@@ -50,6 +51,51 @@ def decode_nav(msg) -> NavFix:
                   (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01))
 
 
+class ActuatorEncoder:
+    """HIL_ACTUATOR_CONTROLS frames of the answers of :meth:`FlightSoftware.on_hil_messages`.
+
+    ``controls[0..2]`` = roll, pitch, yaw, the rest 0; ``mode`` = armed; ``flags`` = 1. The
+    bytes are exactly pymavlink's ``hil_actuator_controls_encode(...).pack(mav)`` (payload
+    packing, header with ``mav.seq`` and the source ids, CRC-16/MCRF4XX with CRC_EXTRA;
+    ``test_actuator_frames_match_pymavlink``), framed with ``struct`` at a fraction of
+    the cost. A ``mav`` that signs goes through pymavlink.
+    """
+
+    def __init__(self, mav) -> None:
+        d = dialect()
+        self._mav = mav
+        self._mode = d.MAV_MODE_FLAG_SAFETY_ARMED
+        self._id = d.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+        self._extra = bytes((d.MAVLink_hil_actuator_controls_message.crc_extra,))
+        # time_usec, flags, controls[16], mode: controls 3..15 are 0.0, i.e. zero bytes
+        self._payload = struct.Struct("<QQfff52xB")
+        self._header = struct.Struct("<BBBBBBBHB")
+        self._crc = struct.Struct("<H")
+        self._mcrf4xx = d.mcrf4xx
+        self._controls = [0.0] * 16
+
+    def encode(self, answers: list[tuple[int, SurfaceCommand]]) -> bytes:
+        mav = self._mav
+        if mav.signing.sign_outgoing or self._mcrf4xx is None:
+            return self._encode_pymavlink(answers)
+        out = b""
+        for stamp, cmd in answers:
+            payload = self._payload.pack(stamp, 1, cmd.roll, cmd.pitch, cmd.yaw, self._mode)
+            # MAVLink 2 trims trailing zero bytes (mode, the last byte, is never 0 here)
+            header = self._header.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                                       self._id & 0xFFFF, self._id >> 16)
+            crc = self._mcrf4xx(self._extra, self._mcrf4xx(header[1:] + payload, 0xFFFF))
+            out += header + payload + self._crc.pack(crc)
+        return out
+
+    def _encode_pymavlink(self, answers: list[tuple[int, SurfaceCommand]]) -> bytes:
+        mav, controls, out = self._mav, self._controls, b""
+        for stamp, cmd in answers:
+            controls[0], controls[1], controls[2] = cmd.roll, cmd.pitch, cmd.yaw
+            out += mav.hil_actuator_controls_encode(stamp, controls, self._mode, 1).pack(mav)
+        return out
+
+
 @dataclass
 class HilStats:
     steps: int = 0
@@ -65,6 +111,8 @@ class FlightSoftware:
     def __init__(self, params: ParamStore | None = None, radio_link: Link | None = None) -> None:
         self.params = params or ParamStore(all_params())
         self.model = AirframeModel.from_params(self.params)
+        self._glide_model: AirframeModel | None = None
+        self._glide_factors = (0.0, 1.0, 1.0)
         self.estimator = Estimator(self.params)
         self.controller = AttitudeController(self.params)
         self.mission = MissionStore(self.params)
@@ -84,9 +132,12 @@ class FlightSoftware:
     def _glide_speed(self, density_kg_m3: float) -> float:
         """Best-L/D airspeed at this density: sqrt(2 W cos(gamma) / (rho S CL*))."""
         m = self.model
-        cl = m.cl_best_glide
-        cos_gamma = math.cos(math.atan(m.drag_coefficient(cl) / cl))
-        return math.sqrt(2.0 * m.weight_n * cos_gamma / (max(density_kg_m3, 1e-4) * m.wing_area_m2 * cl))
+        if self._glide_model is not m:  # the density-free factors, once per airframe model
+            cl = m.cl_best_glide
+            cos_gamma = math.cos(math.atan(m.drag_coefficient(cl) / cl))
+            self._glide_model, self._glide_factors = m, (2.0 * m.weight_n * cos_gamma, m.wing_area_m2, cl)
+        num, area, cl = self._glide_factors
+        return math.sqrt(num / (max(density_kg_m3, 1e-4) * area * cl))
 
     def _param_changed(self, name: str, value: float) -> None:
         if name.startswith("AF_"):
