@@ -19,6 +19,7 @@ within the stall margin), wait: the vehicle stays in SAFE until the ground comma
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -69,6 +70,7 @@ class ModeManager:
         self.entered_us = 0
         self.last_contact_us = 0
         self.events: list[str] = []  # status texts for the ground, drained by the scheduler
+        self.event_log: deque[tuple[int, str]] = deque(maxlen=64)  # (stamp, text), kept for logs
         self.reason = "released"
         self.transitions = 0
         self.soaring = Soaring(params)
@@ -82,13 +84,17 @@ class ModeManager:
         self._dt_s = 0.0
 
     # -- transitions ----------------------------------------------------------------------
+    def _event(self, text: str) -> None:
+        self.events.append(text)
+        self.event_log.append((self._step_us or 0, text))
+
     def _enter(self, mode: Mode, time_us: int, reason: str) -> None:
         est = self._last_est
         self.mode = mode
         self.entered_us = time_us
         self.reason = reason
         self.transitions += 1
-        self.events.append(f"mode {mode.name}: {reason}")
+        self._event(f"mode {mode.name}: {reason}")
         if est is not None:
             self._heading_rad = guidance._course(est)
             if mode in (Mode.LOITER, Mode.SAFE) and self._circle is None:
@@ -155,7 +161,7 @@ class ModeManager:
                 return MAV_RESULT.ACCEPTED, "soaring stopped"
             if self.soaring.phase is not SoarPhase.IDLE:
                 self.soaring.disarm("stopped by the ground")
-                self.events.append("soaring disarmed by the ground")
+                self._event("soaring disarmed by the ground")
                 return MAV_RESULT.ACCEPTED, "soaring disarmed"
             return MAV_RESULT.ACCEPTED, "not soaring"
         if self.boot_us is None or self._last_est is None or self.mode is Mode.DEPLOY:
@@ -167,7 +173,7 @@ class ModeManager:
             return MAV_RESULT.DENIED, request
         self.last_contact_us = time_us
         text = self.soaring.arm(request, time_us)
-        self.events.append(text)
+        self._event(text)
         if self.mode is Mode.SAFE:
             self._enter(Mode.GLIDE, time_us, "soaring commanded by ground")
         return MAV_RESULT.ACCEPTED, text
@@ -191,7 +197,7 @@ class ModeManager:
         if self.boot_us is None:
             self.boot_us = time_us
             self.last_contact_us = time_us
-            self.events.append("released: DEPLOY")
+            self._event("released: DEPLOY")
         self._last_est = est
         self._dt_s = (time_us - self._step_us) * 1e-6 if self._step_us is not None else 0.0
         self._step_us = time_us
@@ -211,7 +217,7 @@ class ModeManager:
                 if verdict == "engage":
                     self._enter(Mode.SOAR, time_us, why)
                 else:
-                    self.events.append(why)
+                    self._event(why)
         handler = getattr(self, f"_step_{self.mode.name.lower()}")
         return handler(est, time_us)
 
@@ -272,7 +278,7 @@ class ModeManager:
         accept_m = self.mission.acceptance_radius_m(item)
         if math.hypot(target[0] - est.pos_ned_m[0], target[1] - est.pos_ned_m[1]) <= accept_m:
             self.on_item_reached(seq)
-            self.events.append(f"mission item {seq} reached")
+            self._event(f"mission item {seq} reached")
             self._leg_start_ne = target
             if seq + 1 < len(items):
                 self.mission.set_current(seq + 1)

@@ -55,8 +55,9 @@ class ClosedLoop:
     def time_s(self) -> float:
         return self.plant.time_us * 1e-6
 
-    def run(self, until_s: float, hook: Callable[["ClosedLoop"], None] | None = None,
+    def run(self, until_s: float, hook: Callable[["ClosedLoop"], bool | None] | None = None,
             record_every: int = 25) -> None:
+        """Step until ``until_s`` of sim time, the plant's end, or ``hook`` returning True."""
         plant, fsw = self.plant, self.fsw
         k = 0
         while self.time_s < until_s - 1e-9 and plant.ended is None:
@@ -83,8 +84,8 @@ class ClosedLoop:
                 r.est_yaw_rad.append(est.euler_rad[2])
                 r.north_m.append(plant.state[0])
                 r.east_m.append(plant.state[1])
-            if hook is not None:
-                hook(self)
+            if hook is not None and hook(self):
+                break  # the hook says: done
             plant.set_controls(ControlInput(cmd.roll, cmd.pitch, cmd.yaw))
             plant.step()
             k += 1

@@ -1,0 +1,120 @@
+"""Dynamic soaring in the 6-DOF plant with the real estimator, planner and controller
+(tests/support/closed_loop.py): the ground's soaring command arms it, the flight software
+estimates dW/dh, plans, enters and tracks cycles; ground truth decides whether it gains."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from flight_sw.soaring.onboard import SoarPhase
+from flight_sw.types import Mode
+from protocols.mavlink import dialect
+from sitl.scenario import load_scenario
+from support.closed_loop import ClosedLoop
+
+d = dialect()
+SOAR = d.MAV_CMD_SAILPLANE_DYNAMIC_SOARING
+NAN = float("nan")
+
+
+def truth_energy(cl: ClosedLoop) -> float:
+    """m (g h + Va^2 / 2) of the plant (air-relative, as the paper's E)."""
+    out = cl.plant.current_outputs()
+    af = cl.plant.af
+    return af.mass_kg * (cl.plant.scenario.planet.g_m_s2 * -cl.plant.state[2] + 0.5 * out.airspeed_m_s ** 2)
+
+
+class Watch:
+    """Per-step oracle: truth energy at engagement and at each cycle end, limits in SOAR."""
+
+    def __init__(self) -> None:
+        self.engaged_energy = None
+        self.cycle_end_energy: list[float] = []
+        self.max_load_factor = 0.0
+        self.max_bank_deg = 0.0
+        self.modes: list[tuple[float, str, str]] = []
+        self._cycle = 0
+        self._mode = None
+
+    def __call__(self, cl: ClosedLoop) -> None:
+        m = cl.fsw.modes
+        if m.mode is not self._mode:
+            self.modes.append((cl.time_s, m.mode.name, m.reason))
+            self._mode = m.mode
+            if m.mode is Mode.SOAR and self.engaged_energy is None:
+                self.engaged_energy = truth_energy(cl)
+        if m.mode is not Mode.SOAR:
+            return
+        out = cl.plant.current_outputs()
+        self.max_load_factor = max(self.max_load_factor, out.load_factor)
+        self.max_bank_deg = max(self.max_bank_deg, abs(math.degrees(cl.plant.truth(out).euler_rad[0])))
+        if m.cycle_index != self._cycle:
+            self._cycle = m.cycle_index
+            self.cycle_end_energy.append(truth_energy(cl))
+
+
+@pytest.mark.timeout(600)
+def test_ten_soaring_cycles_gain_energy_within_load_and_bank_limits():
+    cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0})
+    cl.run(20.0)
+    assert cl.fsw.modes.mode is Mode.GLIDE
+    # the ground's command: start, no minimum gradient beyond the default, band 30..8000 m
+    result, text = cl.fsw.command(SOAR, (1, NAN, 30, 8000, NAN, 0), cl.plant.time_us)
+    assert result == 0 and "armed" in text
+    watch = Watch()
+    soaring = cl.fsw.modes.soaring
+    cl.run(1400.0, hook=lambda c: watch(c) or len(watch.cycle_end_energy) >= 11)
+    assert watch.engaged_energy is not None, watch.modes
+    assert cl.fsw.modes.mode is Mode.SOAR, watch.modes
+    # the first "cycle" is the part from the entry point (the top) to the first bottom
+    full = watch.cycle_end_energy[1:]
+    assert len(full) >= 10, (watch.cycle_end_energy, watch.modes)
+    assert min(full) >= watch.engaged_energy, (watch.engaged_energy, full)
+    assert watch.max_load_factor <= 2.0
+    assert watch.max_bank_deg <= 60.0
+    # the vehicle's own account agrees: planned and measured gains positive, estimate near truth
+    st = soaring.status
+    assert st.planned_gain_j > 0 and all(g > 0 for g in st.gains_j[1:])
+    assert cl.fsw.estimate.wind_gradient_per_s == pytest.approx(0.023, rel=0.08)
+    # and it said why it engaged
+    assert any(mode == "SOAR" and "planned gain" in why for _, mode, why in watch.modes)
+
+
+@pytest.mark.timeout(300)
+def test_weak_shear_is_declined_with_the_reason():
+    sc = load_scenario("soar_shear")
+    sc = dataclasses.replace(sc, wind=dataclasses.replace(sc.wind, gradient_per_s=0.015))
+    cl = ClosedLoop(sc, overrides={"MODE_LOSS_S": 0.0})
+    cl.run(20.0)
+    result, _ = cl.fsw.command(SOAR, (1, 0.005, 30, 8000, NAN, 0), cl.plant.time_us)
+    assert result == 0
+    cl.run(600.0, hook=lambda c: c.fsw.modes.soaring.phase is SoarPhase.IDLE)
+    texts = [text for _, text in cl.fsw.modes.event_log]
+    soaring = cl.fsw.modes.soaring
+    assert soaring.phase is SoarPhase.IDLE
+    assert cl.fsw.modes.mode is Mode.GLIDE  # never entered SOAR
+    assert "SOAR declined: planned gain" in soaring.reason and "1/s" in soaring.reason
+    assert any("SOAR declined" in t for t in texts)  # the status text for the ground
+    assert cl.fsw.estimate.wind_gradient_per_s == pytest.approx(0.015, abs=0.003)
+
+
+def test_soaring_command_validation_and_stop():
+    cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0})
+    modes = cl.fsw.modes
+    assert cl.fsw.command(SOAR, (1,), 0)[0] == 1  # before the first step: temporarily rejected
+    cl.run(20.0)
+    assert modes.mode is Mode.GLIDE
+    now = cl.plant.time_us
+    assert cl.fsw.command(SOAR, (1, NAN, 3000, 1000, NAN, 0), now) == (2, "altitude band [3000, 1000] m is empty")
+    assert cl.fsw.command(SOAR, (1, 0.9, 0, 0, NAN, 0), now)[0] == 2
+    assert cl.fsw.command(SOAR, (1, NAN, 0, 0, 400, 0), now)[0] == 2  # heading outside 0..360
+    assert cl.fsw.command(d.MAV_CMD_SAILPLANE_SET_MODE, (Mode.SOAR,), now)[0] == 2  # only via the command
+    assert cl.fsw.command(SOAR, (1, 0.01, 100, 5000, 90, 1), now)[0] == 0
+    req = modes.soaring.request
+    assert (req.min_gradient_per_s, req.alt_lower_m, req.alt_upper_m, req.imaging) == (0.01, 100, 5000, True)
+    assert req.heading_rad == pytest.approx(math.pi / 2)
+    assert modes.soaring.armed
+    assert cl.fsw.command(SOAR, (0,), now) == (0, "soaring disarmed")
+    assert not modes.soaring.armed and modes.mode is Mode.GLIDE
