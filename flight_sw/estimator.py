@@ -91,6 +91,10 @@ _GYRO_MAX_RAD_S = 35.0        # 2000 deg/s: beyond, the sample is garbage
 _ACCEL_MAX_M_S2 = 160.0
 _DT_MAX_S = 0.1               # longer stamp gaps are propagated as this (and counted)
 _NAV_FORCE_ACCEPT = 5         # consecutive gated fixes after which the next is accepted
+# (rows, cols) of F's non-identity 3x3 blocks, row-major, in _propagate_covariance's order
+_F_BLOCKS = tuple(np.array(ix) for ix in zip(*(
+    (r0 + i, c0 + j) for r0, c0 in ((0, 9), (3, 0), (3, 12), (6, 3), (6, 0), (6, 12))
+    for i in range(3) for j in range(3))))
 
 PARAMS = (
     Param("EST_GYR_NSD", 3.4e-4, "rad/s/rtHz", 1e-6, 0.1,
@@ -196,6 +200,7 @@ class Estimator:
     # -- parameters -----------------------------------------------------------------------
     def _load_params(self) -> None:
         p = self.params
+        self._q_diag_T: float | None = None  # the process-noise diagonal is for this T
         self._g = p["ENV_G"]
         self._radius = p["ENV_R_PLANET"]
         self._mass = p["AF_MASS"] if "AF_MASS" in p else _DEFAULT_MASS_KG
@@ -467,26 +472,26 @@ class Estimator:
         if T <= 0.0:
             return
         F = self._F
-        Ri = np.array(self._acc_R).reshape(3, 3)
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._acc_R
         dvn, dve, dvd = self._acc_dv
-        skew = np.array(((0.0, -dvd, dve), (dvd, 0.0, -dvn), (-dve, dvn, 0.0)))
-        F[0:3, 9:12] = -Ri
-        F[3:6, 0:3] = -skew
-        F[3:6, 12:15] = -Ri
-        F[6:9, 3:6] = np.eye(3) * T
-        F[6:9, 0:3] = -0.5 * T * skew
-        F[6:9, 12:15] = -0.5 * T * Ri
+        c = -0.5 * T
+        # the blocks of F = I + A T, written into their slots (_F_BLOCKS) in one assignment:
+        # [0:3, 9:12] = -R, [3:6, 0:3] = -[dv]x, [3:6, 12:15] = -R, [6:9, 3:6] = I T,
+        # [6:9, 0:3] = -T/2 [dv]x, [6:9, 12:15] = -T/2 R  (R = int R dt, dv = int R f dt)
+        F[_F_BLOCKS] = (
+            -r0, -r1, -r2, -r3, -r4, -r5, -r6, -r7, -r8,
+            -0.0, dvd, -dve, -dvd, -0.0, dvn, dve, -dvn, -0.0,
+            -r0, -r1, -r2, -r3, -r4, -r5, -r6, -r7, -r8,
+            T, 0.0, 0.0, 0.0, T, 0.0, 0.0, 0.0, T,
+            c * 0.0, c * -dvd, c * dve, c * dvd, c * 0.0, c * -dvn, c * -dve, c * dvn, c * 0.0,
+            c * r0, c * r1, c * r2, c * r3, c * r4, c * r5, c * r6, c * r7, c * r8)
         P = F @ self._P @ F.T
-        qd = P.flat
-        qg, qa = self._q_gyro * T, self._q_acc * T
-        for i in range(3):
-            qd[i * 18] += qg
-            qd[(3 + i) * 18] += qa
-            qd[(6 + i) * 18] += qa * T * T / 3.0
-            qd[(9 + i) * 18] += self._q_bg * T
-            qd[(12 + i) * 18] += self._q_ba * T
-        qd[15 * 18] += self._q_wind * T
-        qd[16 * 18] += self._q_wind * T
+        if T != self._q_diag_T:
+            qg, qa = self._q_gyro * T, self._q_acc * T
+            qp, qbg, qba, qw = qa * T * T / 3.0, self._q_bg * T, self._q_ba * T, self._q_wind * T
+            self._q_diag_T = T
+            self._q_diag = np.array((qg, qg, qg, qa, qa, qa, qp, qp, qp, qbg, qbg, qbg, qba, qba, qba, qw, qw))
+        P.flat[::N_STATES + 1] += self._q_diag   # process noise on the diagonal
         self._P = 0.5 * (P + P.T)
         self._sig = None
 
