@@ -417,8 +417,10 @@ def _validate_step(raw: Any, index: int, where: str, base_dir: Path | None = Non
         if not isinstance(params, list) or len(params) > 7:
             raise err("params", f"must be a list of at most 7 values, got {params!r}", name)
         for i, p in enumerate(params):
-            if isinstance(p, bool) or not (_is_number(p) or (isinstance(p, str) and p)):
-                raise err(f"params[{i}]", f"must be a number or an enum name, got {p!r}", name)
+            # NaN is a value (MAVLink: "no value / use the default"), infinities are not
+            nan = isinstance(p, float) and math.isnan(p)
+            if isinstance(p, bool) or not (_is_number(p) or nan or (isinstance(p, str) and p)):
+                raise err(f"params[{i}]", f"must be a number (or .nan) or an enum name, got {p!r}", name)
         if "at" in raw and "after" in raw:
             raise err("after", "give either 'at' (absolute sim s) or 'after' (s after receipt), not both", name)
         if "at" in raw and not (_is_number(raw["at"]) and raw["at"] >= 0):

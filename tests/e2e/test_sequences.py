@@ -131,3 +131,33 @@ def test_run_attaches_to_a_running_up_with_connect_and_leaves_it_running(tmp_pat
     # and the stack's own run folder is intact, stopped by the signal
     (up_dir,) = list((tmp_path / "up").iterdir())
     assert json.loads((up_dir / "summary.json").read_text())["stopped_by"] == "signal"
+
+
+@pytest.mark.timeout(400)
+def test_soaring_commanded_from_the_ground_engages_and_gains(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "gcs", "run", str(EXAMPLES / "soar_shear.yaml"),
+                          "--report", str(tmp_path / "report"), "--runs-dir", str(tmp_path / "runs")],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=380)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert report["passed"] and [c["state"] for c in report["commands"]] == ["executed"]
+
+    d = dialect()
+    msgs = tlog_messages(next((tmp_path / "runs").iterdir()) / "flight.tlog")
+    # up: the deep-space soaring command with its parameters; down: executed, once
+    (cmd,) = {m.seq: m for m in msgs if m.get_type() == "SAILPLANE_COMMAND"}.values()
+    assert cmd.command == d.MAV_CMD_SAILPLANE_DYNAMIC_SOARING
+    assert (cmd.param1, cmd.param2, cmd.param3, cmd.param4) == pytest.approx((1, 0.01, 30, 8000))
+    assert math.isnan(cmd.param5)
+    statuses = [m for m in msgs if m.get_type() == "SAILPLANE_COMMAND_STATUS" and m.seq == cmd.seq]
+    assert any(m.state == d.SAILPLANE_COMMAND_STATE_EXECUTED and m.result == d.MAV_RESULT_ACCEPTED
+               for m in statuses)
+    # the vehicle said why it engaged, and its soaring summaries count cycles and gains
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert any("soaring armed" in t for t in texts) and any("mode SOAR: planned gain" in t for t in texts)
+    soar = [m for m in msgs if m.get_type() == "SOARING_STATUS" and m.mode == d.SAILPLANE_MODE_SOAR]
+    assert soar and max(m.cycle_index for m in soar) >= 2
+    assert all(m.planned_gain > 0 for m in soar)
+    last = soar[-1]
+    assert last.measured_gain > 0 and 0.0 <= last.cycle_phase < 1.0
+    assert last.wind_gradient == pytest.approx(0.023, rel=0.1)
