@@ -35,6 +35,11 @@ with COMMAND_ACK. Every state change and every repeat of a known seq sends a
 ``SAILPLANE_COMMAND_STATUS`` (42502) at once; besides, one of the ``CMDQ_STAT_N`` most
 recently changed statuses is sent again every 1/``CMDQ_STAT_HZ`` s of sim time, in turn,
 so a status lost on the link comes round again. A refusal's text also goes as STATUSTEXT.
+With a signing key (``--signing-key``, :mod:`protocols.signing`) a ``SAILPLANE_COMMAND``
+must carry a valid MAVLink 2 signature; one that does not is dropped before the queue (so
+it cannot burn a seq), counted in ``stats.commands_unsigned`` and reported by STATUSTEXT
+(the first, then every 100th). The interactive protocols (COMMAND_LONG, parameters,
+missions: MAVSDK cannot sign) are not covered.
 HIGH_LATENCY2 carries the queue's summary in its custom fields: ``custom0`` = commands
 pending onboard (clamped to 127), ``custom1`` = low 8 bits of ``last_executed_seq``
 (two's complement int8; -1 = none yet when the seq is UINT32_MAX), ``custom2`` = low 8
@@ -87,6 +92,7 @@ from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
 from flight_sw.params import Param, ParamError, ParamStore
 from flight_sw.types import Mode, Telemetry
 from protocols.mavlink import dialect
+from protocols.signing import signature_ok
 
 __all__ = ["PARAMS", "STREAMS", "RadioLink", "RadioStats", "Stream", "Vehicle"]
 
@@ -197,6 +203,7 @@ class RadioStats:
     statustexts: int = 0
     command_statuses: int = 0  # SAILPLANE_COMMAND_STATUS sent on a change or a repeat of a seq
     command_status_repeats: int = 0  # ... sent again by the repetition cycle
+    commands_unsigned: int = 0  # SAILPLANE_COMMAND without a valid signature (signing on): dropped
     mission: MissionStats = field(default_factory=MissionStats)
 
 
@@ -224,8 +231,9 @@ class RadioLink:
     """
 
     def __init__(self, link: Any, params: ParamStore, vehicle: Vehicle, mission: MissionStore, *,
-                 system_id: int = 1, component_id: int = 1) -> None:
+                 system_id: int = 1, component_id: int = 1, signing_key: bytes | None = None) -> None:
         self.link = link
+        self.signing_key = signing_key  # None: deep-space commands need no signature
         self.params = params
         self.vehicle = vehicle
         self.mission = mission
@@ -478,6 +486,14 @@ class RadioLink:
     # -- handlers: deep-space commands --------------------------------------------------
 
     def _handle_sailplane_command(self, msg: Any) -> None:
+        if self.signing_key is not None and not signature_ok(msg.get_msgbuf(), self.signing_key):
+            # never queued: a forged frame must not burn a seq the station has not used yet
+            self.stats.commands_unsigned += 1
+            n = self.stats.commands_unsigned
+            if n == 1 or n % 100 == 0:
+                self.status_text(_d.MAV_SEVERITY_WARNING,
+                                 f"dropped {n} commands: no valid signature")
+            return
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         for status in self.cmdq.receive(msg.seq, msg.command, params, msg.execute_at_usec,
                                         msg.time_reference, self._now_us):

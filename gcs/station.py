@@ -14,6 +14,9 @@ MAVSDK use:
   ``sim/truth`` — **ground truth, for oracles and plots only**; nothing the station
   decides uses it (:attr:`Station.truth`).
 
+With ``signing_key`` every frame the station sends is MAVLink 2 signed
+(:mod:`protocols.signing`); a vehicle started with the same key drops unsigned commands.
+
 Deep-space commanding (:meth:`Station.send_command`): ``SAILPLANE_COMMAND`` with the
 station's own increasing seq (a time-based base, nothing persisted), optionally time-tagged
 (absolute ``at_s`` or ``after_s`` relative to receipt, sim seconds), repeated with the same
@@ -49,6 +52,7 @@ import zenoh
 
 from protocols.link import open_link
 from protocols.mavlink import dialect
+from protocols.signing import sign_outgoing
 from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_link_stats, decode_truth, encode_link_set,
                                  session_config)
 
@@ -248,7 +252,7 @@ class Station:
 
     def __init__(self, zenoh_endpoint: str, vehicle_id: str = "sp1", *, resend_s: float = 5.0,
                  max_sends: int = 10, heartbeat_s: float = 1.0, history_period_s: float = 1.0,
-                 mass_kg: float = DEFAULT_MASS_KG) -> None:
+                 mass_kg: float = DEFAULT_MASS_KG, signing_key: bytes | None = None) -> None:
         self.keys = Keys(vehicle_id)
         self.vehicle_id = vehicle_id
         self.zenoh_endpoint = zenoh_endpoint
@@ -259,8 +263,11 @@ class Station:
         self.mass_kg = mass_kg
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
+        self.signing_key = signing_key  # every frame the station sends is signed with it
         self._link = open_link("udp:127.0.0.1:0", listen=True, source_system=STATION_SYSTEM,
                                source_component=STATION_COMPONENT)
+        if signing_key is not None:
+            sign_outgoing(self._link.mav, signing_key)
         self._uplink = None  # a client link to the bridge's endpoint socket, if known
         self._link_lock = threading.Lock()
         self.port: int = self._link.local_port
@@ -341,6 +348,8 @@ class Station:
         """
         link = open_link(f"udp:{host}:{int(port)}", listen=False, source_system=STATION_SYSTEM,
                          source_component=STATION_COMPONENT)
+        if self.signing_key is not None:
+            sign_outgoing(link.mav, self.signing_key)
         with self._link_lock:
             old, self._uplink = self._uplink, link
         if old is not None:

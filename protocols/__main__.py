@@ -1,4 +1,5 @@
-"""``python -m protocols``: show the sailplane MAVLink dialect and its generated bindings."""
+"""``python -m protocols``: show the sailplane MAVLink dialect and its generated bindings;
+``--new-key FILE`` writes a signing key (:mod:`protocols.signing`)."""
 
 from __future__ import annotations
 
@@ -43,7 +44,19 @@ def main(argv: list[str] | None = None) -> int:
         description="Generate (if needed) and describe the sailplane MAVLink dialect bindings.",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    parser.add_argument("--new-key", metavar="FILE", default=None,
+                        help="write a new random 32-byte signing key to FILE (hex, mode 0600) and exit")
     args = parser.parse_args(argv)
+    if args.new_key:
+        from protocols.signing import new_key_file
+
+        try:
+            new_key_file(args.new_key)
+        except OSError as exc:
+            print(f"error: {args.new_key}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
+        print(f"signing key written to {args.new_key}")
+        return 0
     try:
         info = _summary()
     except RuntimeError as exc:

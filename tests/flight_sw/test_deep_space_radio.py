@@ -21,6 +21,7 @@ from flight_sw.radio import RadioLink
 from flight_sw.types import Estimate, Mode, Telemetry
 from protocols.link import open_link
 from protocols.mavlink import dialect
+from protocols.signing import sign_outgoing
 
 d = dialect()
 DT_US = 4000
@@ -62,13 +63,14 @@ class StubVehicle:
 
 
 class Rig:
-    def __init__(self, overrides: dict[str, float] | None = None) -> None:
+    def __init__(self, overrides: dict[str, float] | None = None, signing_key: bytes | None = None) -> None:
         self.params = ParamStore(radio_mod.PARAMS + mission_mod.PARAMS + cq.PARAMS, overrides)
         self.vehicle = StubVehicle()
         self.vlink = open_link("udp:127.0.0.1:0", listen=True, source_system=1, source_component=1)
         self.ground = open_link(f"udp:127.0.0.1:{self.vlink.local_port}", listen=False,
                                 source_system=GCS_SYS, source_component=GCS_COMP)
-        self.radio = RadioLink(self.vlink, self.params, self.vehicle, MissionStore(self.params))
+        self.radio = RadioLink(self.vlink, self.params, self.vehicle, MissionStore(self.params),
+                               signing_key=signing_key)
         self.now_us = 0
         self.ground.mav.heartbeat_send(d.MAV_TYPE_GCS, d.MAV_AUTOPILOT_INVALID, 0, 0, d.MAV_STATE_ACTIVE)
 
@@ -203,3 +205,37 @@ def test_a_command_for_another_system_is_ignored(rig):
             break
     assert rig.radio.stats.wrong_target == 1 and rig.radio.cmdq.stats.received == 0
     assert rig.vehicle.calls == []
+
+
+def test_with_a_signing_key_only_signed_commands_reach_the_queue():
+    key = bytes(range(32))
+    rig = Rig({"RAD_ATT_HZ": 0, "RAD_POS_HZ": 0, "RAD_VFR_HZ": 0}, signing_key=key)
+    forger = open_link(f"udp:127.0.0.1:{rig.vlink.local_port}", listen=False, source_system=GCS_SYS,
+                       source_component=GCS_COMP)
+    try:
+        # unsigned, then signed with the wrong key: both dropped before the queue, counted,
+        # and the seq they carried stays free for the station
+        forger.mav.sailplane_command_send(1, 1, 50, 0, ABS, d.MAV_CMD_SAILPLANE_SET_MODE, d.SAILPLANE_MODE_SAFE,
+                                          0, 0, 0, 0, 0, 0)
+        sign_outgoing(forger.mav, bytes(32))
+        forger.mav.sailplane_command_send(1, 1, 50, 0, ABS, d.MAV_CMD_SAILPLANE_SET_MODE, d.SAILPLANE_MODE_SAFE,
+                                          0, 0, 0, 0, 0, 0)
+        msgs = []
+        for _ in range(250):
+            msgs += rig.step()
+            if rig.radio.stats.commands_unsigned >= 2:
+                break
+        msgs += rig.run(0.1)
+        msgs += [(rig.now_us, m) for m in forger.recv(0.1)]  # the radio answers the last sender
+        assert rig.radio.stats.commands_unsigned == 2 and rig.radio.cmdq.stats.received == 0
+        assert not statuses(msgs) and rig.vehicle.mode == Mode.GLIDE
+        assert any("commands: no valid signature" in m.text for _, m in msgs if m.get_type() == "STATUSTEXT")
+        # the station's signed command with that seq executes
+        sign_outgoing(rig.ground.mav, key)
+        rig.send(50, d.MAV_CMD_SAILPLANE_SET_MODE, d.SAILPLANE_MODE_LOITER)
+        msgs = wait_received(rig, 1) + rig.run(0.1)
+        assert rig.vehicle.mode == Mode.LOITER
+        assert [s.state for s in statuses(msgs, 50)][:2] == [State.RECEIVED, State.EXECUTED]
+    finally:
+        forger.close()
+        rig.close()
