@@ -38,11 +38,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ParamError as exc:
         print(f"flight_sw: error: {exc}", file=sys.stderr)
         return 2
+    key = None
+    if args.signing_key:
+        from protocols.signing import SigningError, load_key
+
+        try:
+            key = load_key(args.signing_key)
+        except SigningError as exc:
+            print(f"flight_sw: error: {exc}", file=sys.stderr)
+            return 2
     radio = None
     if args.radio or args.radio_listen:
         radio = open_link(args.radio or args.radio_listen, listen=bool(args.radio_listen),
                           source_system=1, source_component=1)
-    fsw = FlightSoftware(params, radio)  # designs the controller: before the plant waits on us
+    fsw = FlightSoftware(params, radio, signing_key=key)  # designs the controller: before the plant waits
     hil = open_link(args.hil, listen=False, source_system=1, source_component=1,
                     connect_timeout_s=args.connect_timeout)
     hil.spin_s = max(0.0, args.spin_us) * 1e-6
@@ -52,7 +61,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if radio.local_port is not None:
             radio_addr = {"address": radio.address, "local_port": radio.local_port}
     print(json.dumps({"event": "ready", "hil": args.hil, "radio": radio_addr,
-                      "params": len(params)}), flush=True)
+                      "params": len(params), "signed_commands": key is not None}), flush=True)
     encoder = ActuatorEncoder(hil.mav)
     try:
         while True:
@@ -109,6 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--radio-listen", default=None, help="radio port: listen on this address instead")
     r.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a parameter at boot (validated against its declared range)")
+    r.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="accept SAILPLANE_COMMAND only with a valid MAVLink 2 signature by this key "
+                        "(64 hex digits; python -m protocols --new-key FILE)")
     r.add_argument("--spin-us", type=float, default=1000.0, help="busy-poll the HIL port this long (0 = never)")
     r.add_argument("--connect-timeout", type=float, default=30.0, help="wall seconds to wait for the plant")
     sub.add_parser("design", help="control design report per flight condition (--json)")

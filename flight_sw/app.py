@@ -108,7 +108,8 @@ class HilStats:
 class FlightSoftware:
     """All flight-software components for one vehicle, stepped by HIL stamps."""
 
-    def __init__(self, params: ParamStore | None = None, radio_link: Link | None = None) -> None:
+    def __init__(self, params: ParamStore | None = None, radio_link: Link | None = None, *,
+                 signing_key: bytes | None = None) -> None:
         self.params = params or ParamStore(all_params())
         self.model = AirframeModel.from_params(self.params)
         self._glide_model: AirframeModel | None = None
@@ -119,7 +120,8 @@ class FlightSoftware:
         self.modes = ModeManager(self.params, self.mission, self._glide_speed,
                                  on_item_reached=self._item_reached,
                                  stall_speed_m_s=lambda rho: self.model.stall_speed_m_s(rho))
-        self.radio = RadioLink(radio_link, self.params, self, self.mission) if radio_link else None
+        self.radio = (RadioLink(radio_link, self.params, self, self.mission, signing_key=signing_key)
+                      if radio_link else None)
         self.params.on_change(self._param_changed)
         self.stats = HilStats()
         self.estimate: Estimate | None = None

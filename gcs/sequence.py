@@ -958,6 +958,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--endpoint", action="append", default=[], metavar="udp:HOST:PORT",
                         help="extra bridge endpoints (QGroundControl, MAVProxy)")
     parser.add_argument("--runs-dir", default="runs", help="parent folder of the run folders")
+    parser.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="sign the station's commands (and make a launched vehicle require it)")
     parser.add_argument("--wall-guard", type=float, default=None, metavar="S",
                         help="wall-clock guard per wait (default: the sequence's)")
     args = parser.parse_args(argv)
@@ -970,6 +972,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--duration must be > 0")
     from gcs.station import Station, StationError
     from gcs.up import Child, ProcessError, Stack
+    from protocols.signing import SigningError, load_key
+
+    try:
+        key = load_key(args.signing_key) if args.signing_key else None
+    except SigningError as exc:
+        print(f"sailplane run: {exc}", file=sys.stderr)
+        return 2
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
     run_dir = Path(args.runs_dir) / stamp
@@ -990,7 +999,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.connect:
             # Our own bridge on the running stack's Zenoh: it subscribes to the same radio/down
             # and publishes to the same radio/up, and sends to the station's port.
-            station = Station(args.connect, vehicle_id=args.vehicle_id)
+            station = Station(args.connect, vehicle_id=args.vehicle_id, signing_key=key)
             own_bridge = Child("bridge", [sys.executable, "-m", "gcs.bridge", "--zenoh-connect", args.connect,
                                           "--vehicle-id", args.vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
                                           "--endpoint", f"udp:127.0.0.1:{station.port}",
@@ -1002,8 +1011,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"attached to {args.connect}: run {run_dir}, station udp:127.0.0.1:{station.port}", flush=True)
         else:
             stack = Stack(run_dir, scenario, args.duration or seq.duration_s, args.realtime, endpoints,
-                          vehicle_id=args.vehicle_id)
-            station = Station(stack.zenoh, vehicle_id=args.vehicle_id)
+                          vehicle_id=args.vehicle_id, signing_key_file=args.signing_key)
+            station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key)
             endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
             stack.start()
             station.start()

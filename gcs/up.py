@@ -23,6 +23,8 @@ import threading
 import time
 from pathlib import Path
 
+from protocols.signing import SigningError
+
 __all__ = ["Stack", "main"]
 
 GRACE_S = 10.0
@@ -115,11 +117,19 @@ def scenario_fsw_params(scenario: str) -> list[str]:
     return [f"{name}={value}" for name, value in params.items()]
 
 
+def _signing_key(path: str | None) -> bytes | None:
+    """The key in ``path`` (SigningError if unusable), or None without one."""
+    from protocols.signing import load_key
+
+    return load_key(path) if path else None
+
+
 class Stack:
     """The three processes of one run."""
 
     def __init__(self, run_dir: Path, scenario: str, duration_s: float | None, realtime: bool,
-                 endpoints: list[str], vehicle_id: str = "sp1", zenoh_endpoint: str | None = None) -> None:
+                 endpoints: list[str], vehicle_id: str = "sp1", zenoh_endpoint: str | None = None,
+                 signing_key_file: str | None = None) -> None:
         from protocols.zenoh_net import free_tcp_endpoint
 
         self.run_dir = run_dir
@@ -129,6 +139,7 @@ class Stack:
         self.plant = self.bridge = self.fsw = None
         self.listening: dict = {}
         self._config = (scenario, duration_s, realtime, endpoints)
+        self.signing_key_file = signing_key_file  # the flight software accepts commands signed with it
 
     def start(self) -> None:
         """Start the three in order, each once the previous one is ready."""
@@ -153,6 +164,8 @@ class Stack:
                                              *sum((["--endpoint", e] for e in endpoints), [])])
         self.bridge.wait_event("ready")
         boot = sum((["--param", p] for p in scenario_fsw_params(scenario)), [])
+        if self.signing_key_file:
+            boot += ["--signing-key", str(self.signing_key_file)]
         self.fsw = self._start("flight_sw", [py, "-m", "flight_sw", "run", "--hil", listening["hil"],
                                              "--radio", radio, *boot])
         self.fsw.wait_event("ready")
@@ -199,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="where the bridge sends the downlink (default udp:127.0.0.1:14550)")
     parser.add_argument("--runs-dir", default="runs", help="parent folder of the run folders")
     parser.add_argument("--console-interval", type=float, default=10.0, help="sim seconds between console lines")
+    parser.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="sign the station's commands and make the vehicle require it (hex key file)")
     args = parser.parse_args(argv)
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
@@ -216,10 +231,11 @@ def main(argv: list[str] | None = None) -> int:
         from protocols.zenoh_net import free_tcp_endpoint
 
         zenoh_endpoint = free_tcp_endpoint()
-        station = Station(zenoh_endpoint)  # the station's own connection: one more bridge endpoint
+        key = _signing_key(args.signing_key)
+        station = Station(zenoh_endpoint, signing_key=key)  # the station's own connection: one more endpoint
         stack = Stack(run_dir, args.scenario, args.duration, args.realtime,
                       [*(args.endpoint or ["udp:127.0.0.1:14550"]), f"udp:127.0.0.1:{station.port}"],
-                      zenoh_endpoint=zenoh_endpoint)
+                      zenoh_endpoint=zenoh_endpoint, signing_key_file=args.signing_key)
         stack.start()
         station.start()
         station.use_bridge(stack)
@@ -230,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         while not stop.is_set() and stack.plant.proc.poll() is None:
             stop.wait(0.2)
         summary["stopped_by"] = "signal" if stop.is_set() else "end of run"
-    except ProcessError as exc:
+    except (ProcessError, SigningError) as exc:
         print(f"sailplane up: error: {exc}", file=sys.stderr)
         summary["error"] = str(exc)
     finally:

@@ -161,3 +161,59 @@ def test_soaring_commanded_from_the_ground_engages_and_gains(tmp_path):
     last = soar[-1]
     assert last.measured_gain > 0 and 0.0 <= last.cycle_phase < 1.0
     assert last.wind_gradient == pytest.approx(0.023, rel=0.1)
+
+
+COMMAND_SEQUENCE = """\
+name: signed
+duration_s: 600
+wall_guard_s: 120
+steps:
+  - name: reach GLIDE
+    wait_until: {mode: GLIDE}
+    timeout_s: 120
+  - name: LOITER
+    command: MAV_CMD_SAILPLANE_SET_MODE
+    params: [LOITER]
+    expect: executed
+    timeout_s: 15
+"""
+
+
+@pytest.mark.timeout(300)
+def test_a_vehicle_with_a_signing_key_executes_signed_commands_only(tmp_path):
+    key = tmp_path / "uplink.key"
+    assert subprocess.run([sys.executable, "-m", "protocols", "--new-key", str(key)]).returncode == 0
+    seq = tmp_path / "signed.yaml"
+    seq.write_text(COMMAND_SEQUENCE)
+    up = subprocess.Popen([SAILPLANE, "up", "--scenario", "interactive", "--headless", "--signing-key", str(key),
+                           "--runs-dir", str(tmp_path / "up"), "--endpoint", "udp:127.0.0.1:9"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = up.stdout.readline()
+        zenoh = re.search(r"zenoh (tcp/127\.0\.0\.1:\d+)", line).group(1)
+
+        def run(name: str, *extra: str) -> subprocess.CompletedProcess:
+            return subprocess.run([sys.executable, "-m", "gcs", "run", str(seq), "--connect", zenoh, *extra,
+                                   "--report", str(tmp_path / name), "--runs-dir", str(tmp_path / f"runs-{name}")],
+                                  cwd=tmp_path, capture_output=True, text=True, timeout=200)
+
+        unsigned = run("unsigned")
+        signed = run("signed", "--signing-key", str(key))
+    finally:
+        up.send_signal(signal.SIGTERM)
+        up.wait(timeout=60)
+    assert signed.returncode == 0, signed.stdout[-3000:] + signed.stderr[-3000:]
+    assert unsigned.returncode == 1, unsigned.stdout[-3000:]
+    bad = json.loads((tmp_path / "unsigned" / "report.json").read_text())
+    good = json.loads((tmp_path / "signed" / "report.json").read_text())
+    assert [s["status"] for s in bad["steps"]] == ["pass", "fail"]
+    assert bad["commands"][0]["state"] == "radiated" and bad["commands"][0]["sends"] >= 2
+    assert good["commands"][0]["state"] == "executed"
+    # what crossed the bridges: the unsigned frames and the vehicle's complaint; signed ones
+    unsigned_msgs = tlog_messages(next((tmp_path / "runs-unsigned").iterdir()) / "flight.tlog")
+    assert all(not m._signed and m.get_msgbuf()[2] & 1 == 0
+               for m in unsigned_msgs if m.get_type() == "SAILPLANE_COMMAND")
+    assert any(m.get_type() == "STATUSTEXT" and "no valid signature" in m.text for m in unsigned_msgs)
+    signed_msgs = tlog_messages(next((tmp_path / "runs-signed").iterdir()) / "flight.tlog")
+    cmds = [m for m in signed_msgs if m.get_type() == "SAILPLANE_COMMAND"]
+    assert cmds and all(m.get_msgbuf()[2] & 1 for m in cmds)
