@@ -478,7 +478,13 @@ class Station:
                 put("altitude_m", alt, a[0], a[2])
             else:
                 put("altitude_m", None, None, None)
-            v = newest("VFR_HUD", "HIGH_LATENCY2")
+            # HIGH_LATENCY2 carries airspeed in 0.2 m/s steps up to 51 m/s (uint8): it is the
+            # source only without a VFR_HUD of the last 5 s, and a saturated 255 is no value
+            v = self._latest.get("VFR_HUD")
+            v = None if v is None else ("VFR_HUD", v[0], v[1])
+            hl = self._latest.get("HIGH_LATENCY2")
+            if hl is not None and hl[0].airspeed < 255 and (v is None or hl[1] - v[2] > 5_000_000):
+                v = ("HIGH_LATENCY2", hl[0], hl[1])
             va = None
             if v is not None:
                 va = float(v[1].airspeed) if v[0] == "VFR_HUD" else v[1].airspeed / 5.0

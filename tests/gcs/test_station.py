@@ -179,3 +179,26 @@ def test_relay_is_not_interactive_and_mavsdk_refuses_at_once(tmp_path):
     finally:
         stack.stop()
         station.close()
+
+
+def test_airspeed_prefers_vfr_hud_over_the_saturating_high_latency_summary():
+    d = dialect()
+    st = Station("tcp/127.0.0.1:9")  # never started: frames are handed in directly
+    try:
+        def at(t_s: float, msg) -> None:
+            st._sim_us = int(t_s * 1e6)
+            st._handle(msg)
+
+        hl2 = lambda speed: d.MAVLink_high_latency2_message(  # noqa: E731
+            0, d.MAV_TYPE_FIXED_WING, d.MAV_AUTOPILOT_GENERIC, 2, 0, 0, 900, 0, 0, 0, 0, 0, speed, 0, 0, 0, 0,
+            0, 0, 0, 0, -1, 0, 0, 0, 0, 0)
+        at(10.0, d.MAVLink_vfr_hud_message(97.3, 90.0, 0, 0, 900.0, 0.0))
+        at(11.0, hl2(255))  # 97 m/s saturates the uint8 at 51 m/s
+        assert st.state()["airspeed_m_s"] == pytest.approx(97.3)
+        at(12.0, hl2(240))  # a valid 48 m/s, but VFR_HUD is fresh: still VFR_HUD
+        assert st.state()["airspeed_m_s_source"] == "VFR_HUD"
+        at(30.0, hl2(240))  # no VFR_HUD for 20 s (the deep-space link): the summary it is
+        assert st.state()["airspeed_m_s"] == pytest.approx(48.0)
+        assert st.state()["airspeed_m_s_source"] == "HIGH_LATENCY2"
+    finally:
+        st.close()
