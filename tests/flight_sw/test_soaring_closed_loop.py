@@ -118,3 +118,37 @@ def test_soaring_command_validation_and_stop():
     assert modes.soaring.armed
     assert cl.fsw.command(SOAR, (0,), now) == (0, "soaring disarmed")
     assert not modes.soaring.armed and modes.mode is Mode.GLIDE
+
+
+@pytest.mark.timeout(300)
+def test_preferred_heading_and_imaging_constraint_shape_the_flown_cycle():
+    cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0})
+    cl.run(20.0)
+    # preferred mean heading east (the wind blows to the north), imaging on
+    assert cl.fsw.command(SOAR, (1, NAN, 30, 8000, 90.0, 1), cl.plant.time_us)[0] == 0
+    soaring = cl.fsw.modes.soaring
+    banks_in_window = []
+    track = []
+
+    def hook(c):
+        if c.fsw.modes.mode is not Mode.SOAR:
+            return c.time_s > 400.0
+        a, cyc = soaring.anchor, soaring.cycle
+        tau = a.tau0_s + (c.plant.time_us - a.start_us) * 1e-6
+        out = c.plant.current_outputs()
+        track.append((c.plant.state[0], c.plant.state[1]))
+        lo, hi = cyc.imaging_window_s
+        if soaring.status.cycle_index >= 1 and lo + 3.0 <= tau % cyc.period_s <= hi:
+            banks_in_window.append(abs(math.degrees(c.plant.truth(out).euler_rad[0])))
+        return soaring.status.cycle_index >= 2
+
+    cl.run(700.0, hook=hook)
+    assert soaring.status.cycle_index >= 2, cl.fsw.modes.reason
+    cyc = soaring.cycle
+    assert cyc.options.imaging and cyc.imaging_window_s is not None and cyc.energy_gain_J > 0
+    # the mirror image that drifts east was chosen, and the vehicle went east
+    assert soaring.anchor.mirror == -1.0
+    east = track[-1][1] - track[0][1]
+    assert east > 500.0, track[-1]
+    # in the imaging window (after the roll-out from the turn) the wings stay near level
+    assert banks_in_window and max(banks_in_window) <= math.degrees(cyc.options.imaging_phi_max) + 5.0
