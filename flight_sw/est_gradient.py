@@ -67,17 +67,23 @@ class WindGradientEstimator:
         self._res_var = 1.0          # (m/s)^2, learnt
         self._dir_n, self._dir_e = 0.0, 0.0  # low-passed wind vector (direction)
         self.samples = 0
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """Sigma and direction as read every estimator step (the state changes at 1 Hz)."""
+        self._sigma = math.sqrt(max(self._p11, 0.0))
+        norm = math.hypot(self._dir_n, self._dir_e)
+        self._direction = (self._dir_n / norm, self._dir_e / norm) if norm > 1e-3 else (0.0, 0.0)
 
     @property
     def sigma_per_s(self) -> float:
-        return math.sqrt(max(self._p11, 0.0))
+        return self._sigma
 
     @property
     def direction(self) -> tuple[float, float]:
         """Unit vector (north, east) of the mean wind the gradient is measured along; (0, 0)
         before there is one."""
-        norm = math.hypot(self._dir_n, self._dir_e)
-        return (self._dir_n / norm, self._dir_e / norm) if norm > 1e-3 else (0.0, 0.0)
+        return self._direction
 
     def update(self, altitude_m: float, wind_n_m_s: float, wind_e_m_s: float,
                wind_sigma_m_s: float) -> None:
@@ -131,3 +137,4 @@ class WindGradientEstimator:
         post = y - (self.w_ref_m_s + self.beta_per_s * x)
         self._res_var += a * (post * post - self._res_var)
         self.samples += 1
+        self._refresh()

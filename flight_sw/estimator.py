@@ -436,9 +436,25 @@ class Estimator:
         fn = R[0] * mx + R[1] * my + R[2] * mz
         fe = R[3] * mx + R[4] * my + R[5] * mz
         fd = R[6] * mx + R[7] * my + R[8] * mz
-        q = _quat_normalise(_quat_mul(self._q, _quat_from_rotvec(wx, wy, wz)))
-        self._q = q
-        R_new = _rot(q)
+        # q <- normalise(q * exp(omega dt)): _quat_from_rotvec, _quat_mul, _quat_normalise
+        # and _rot written out (the same arithmetic; this runs at 250 Hz)
+        angle = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if angle < 1e-9:
+            b0, b1, b2, b3 = 1.0, 0.5 * wx, 0.5 * wy, 0.5 * wz
+        else:
+            sa = math.sin(0.5 * angle) / angle
+            b0, b1, b2, b3 = math.cos(0.5 * angle), wx * sa, wy * sa, wz * sa
+        c0, c1, c2, c3 = self._q
+        q0 = c0 * b0 - c1 * b1 - c2 * b2 - c3 * b3
+        q1 = c0 * b1 + c1 * b0 + c2 * b3 - c3 * b2
+        q2 = c0 * b2 - c1 * b3 + c2 * b0 + c3 * b1
+        q3 = c0 * b3 + c1 * b2 - c2 * b1 + c3 * b0
+        n = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        q0, q1, q2, q3 = q0 * n, q1 * n, q2 * n, q3 * n
+        self._q = (q0, q1, q2, q3)
+        R_new = (1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2),
+                 2 * (q1 * q2 + q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 - q0 * q1),
+                 2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2))
         self._R = R_new
         v = self._v
         vn0, ve0, vd0 = v
@@ -460,7 +476,7 @@ class Estimator:
             w = self._w
             w[0] += dw * un
             w[1] += dw * ue
-        self._acc_R = [a + r * dt for a, r in zip(self._acc_R, R_new)]
+        self._acc_R = [x + r * dt for x, r in zip(self._acc_R, R_new)]
         dv = self._acc_dv
         dv[0] += fn * dt
         dv[1] += fe * dt
