@@ -91,6 +91,9 @@ _GYRO_MAX_RAD_S = 35.0        # 2000 deg/s: beyond, the sample is garbage
 _ACCEL_MAX_M_S2 = 160.0
 _DT_MAX_S = 0.1               # longer stamp gaps are propagated as this (and counted)
 _NAV_FORCE_ACCEPT = 5         # consecutive gated fixes after which the next is accepted
+# (rows, cols) of the air-data Jacobian's non-zero entries, in _fuse_air's order
+_H_AIR_NONZERO = (np.array((0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1)),
+                  np.array((3, 4, 5, 15, 16, 0, 1, 2, 3, 4, 5, 15, 16)))
 # (rows, cols) of F's non-identity 3x3 blocks, row-major, in _propagate_covariance's order
 _F_BLOCKS = tuple(np.array(ix) for ix in zip(*(
     (r0 + i, c0 + j) for r0, c0 in ((0, 9), (3, 0), (3, 12), (6, 3), (6, 0), (6, 12))
@@ -572,23 +575,21 @@ class Estimator:
         if va < 1.0:
             return
         H = self._H_air
-        H[0, 3], H[0, 4], H[0, 5] = an / va, ae / va, ad / va
-        H[0, 15], H[0, 16] = -an / va, -ae / va
         r0, r1, r2 = R[1], R[4], R[7]          # body y axis in NED
-        H[1, 0], H[1, 1], H[1, 2] = r1 * ad - r2 * ae, r2 * an - r0 * ad, r0 * ae - r1 * an
-        H[1, 3], H[1, 4], H[1, 5] = r0, r1, r2
-        H[1, 15], H[1, 16] = -r0, -r1
+        # row 0: d|v - w| / d(dv, dw); row 1: d(R^T (v - w))_y / d(dtheta, dv, dw)
+        H[_H_AIR_NONZERO] = (an / va, ae / va, ad / va, -an / va, -ae / va,
+                             r1 * ad - r2 * ae, r2 * an - r0 * ad, r0 * ae - r1 * an, r0, r1, r2, -r0, -r1)
         y0 = va_meas - va
         y1 = -(r0 * an + r1 * ae + r2 * ad)
         P = self._P
         PHt = P @ H.T
-        S = H @ PHt
-        s00 = S[0, 0] + self._r_tas
-        s11 = S[1, 1] + self._beta_var * va_meas * va_meas
+        S00, S01, _, S11 = (H @ PHt).ravel().tolist()
+        s00 = S00 + self._r_tas
+        s11 = S11 + self._beta_var * va_meas * va_meas
         use0 = y0 * y0 < 36.0 * s00
         use1 = y1 * y1 < 36.0 * s11
         if use0 and use1:
-            s01 = S[0, 1]
+            s01 = S01
             det = s00 * s11 - s01 * s01
             Sinv = np.array(((s11, -s01), (-s01, s00))) / det
             K = PHt @ Sinv

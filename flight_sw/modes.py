@@ -74,6 +74,7 @@ class ModeManager:
         self.reason = "released"
         self.transitions = 0
         self.soaring = Soaring(params)
+        self._handlers = {m: getattr(self, f"_step_{m.name.lower()}") for m in Mode}  # per-step dispatch
         self._speed_ref: float | None = None
         self._heading_rad = 0.0
         self._circle: guidance.Circle | None = None
@@ -218,8 +219,7 @@ class ModeManager:
                     self._enter(Mode.SOAR, time_us, why)
                 else:
                     self._event(why)
-        handler = getattr(self, f"_step_{self.mode.name.lower()}")
-        return handler(est, time_us)
+        return self._handlers[self.mode](est, time_us)
 
     def _step_deploy(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
         t_s = (time_us - self.boot_us) * 1e-6
