@@ -354,7 +354,9 @@ class AirframeModel:
             n = cos(gamma) / cphi
             cl = n * w / qs
             cd = cd0 + k * cl * cl
-            new = asin(max(-1.0, min(1.0, -cd * qs / w)))
+            new = -cd * qs / w
+            new = new if new < 1.0 else 1.0          # max(-1, min(1, new)), written out
+            new = asin(new if new > -1.0 else -1.0)
             if abs(new - gamma) < 1e-15:
                 break
             gamma = new
@@ -382,7 +384,9 @@ class AirframeModel:
             alpha, de = (b1 * a22 - a12 * b2) / det, (a11 * b2 - a21 * b1) / det
             a_, b_ = cos(alpha), cphi * sin(alpha)
             rr = math.hypot(a_, b_)
-            theta = math.atan2(b_, a_) + asin(max(-1.0, min(1.0, sin_gamma / rr)))
+            x = sin_gamma / rr
+            x = x if x < 1.0 else 1.0                # max(-1, min(1, x)), written out
+            theta = math.atan2(b_, a_) + asin(x if x > -1.0 else -1.0)
         return qbar, qs, cl, cd, n, alpha, gamma, theta, p, q, r, de
 
     def lateral_trim_surfaces(self, v: float, qbar_s: float, cl: float, p: float, q: float,
@@ -512,8 +516,8 @@ class AirframeModel:
     # -- command mapping --------------------------------------------------------------------
     def surfaces_to_command(self, da: float, de: float, dr: float) -> tuple[float, float, float]:
         """Standard-sign surfaces (rad) -> normalised (roll, pitch, yaw) in [-1, 1]."""
-        clip = lambda x: max(-1.0, min(1.0, x))  # noqa: E731
-        return clip(da / self.da_max_rad), clip(-de / self.de_max_rad), clip(-dr / self.dr_max_rad)
+        return (_clip_unit(da / self.da_max_rad), _clip_unit(-de / self.de_max_rad),
+                _clip_unit(-dr / self.dr_max_rad))
 
 
 def servo_move(position_rad: float, command_rad: float, limit_rad: float, lag: float | None,
@@ -522,8 +526,18 @@ def servo_move(position_rad: float, command_rad: float, limit_rad: float, lag: f
     step = command_rad - position_rad
     if lag is not None:
         step *= lag
-    step = max(-max_step_rad, min(max_step_rad, step))
-    return max(-limit_rad, min(limit_rad, position_rad + step))
+    # max(lo, min(hi, x)) written out (the same result, NaN and signed zeros included)
+    step = step if step < max_step_rad else max_step_rad
+    step = step if step > -max_step_rad else -max_step_rad
+    x = position_rad + step
+    x = x if x < limit_rad else limit_rad
+    return x if x > -limit_rad else -limit_rad
+
+
+def _clip_unit(x: float) -> float:
+    """max(-1, min(1, x)), written out."""
+    x = x if x < 1.0 else 1.0
+    return x if x > -1.0 else -1.0
 
 
 def _pitch_for_path(gamma: float, alpha: float, bank: float) -> float:

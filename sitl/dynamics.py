@@ -284,7 +284,9 @@ def _equations_function(af: Airframe, g_m_s2: float, density_kg_m3: Callable[[fl
         if va < va_min:
             va = va_min
         alpha = atan2(w, u)
-        beta = asin(max(-1.0, min(1.0, v / va)))
+        beta = v / va
+        beta = beta if beta < 1.0 else 1.0      # max(-1, min(1, v / va)), written out
+        beta = asin(beta if beta > -1.0 else -1.0)
         qbar = 0.5 * rho * va * va
         phat = p * b / (2 * va)
         qhat = q * c / (2 * va)

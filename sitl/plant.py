@@ -158,8 +158,12 @@ class Plant:
         new = []
         for pos, target, (lag, max_step, limit) in zip(self.surfaces, self._surface_targets(), self._servos):
             step = (target - pos) * lag if lag is not None else target - pos
-            step = max(-max_step, min(max_step, step))
-            new.append(max(-limit, min(limit, pos + step)))
+            # max(lo, min(hi, x)) written out (the same result, NaN and signed zeros included)
+            step = step if step < max_step else max_step
+            step = step if step > -max_step else -max_step
+            x = pos + step
+            x = x if x < limit else limit
+            new.append(x if x > -limit else -limit)
         self.surfaces = tuple(new)
 
     def step(self) -> None:
