@@ -358,6 +358,9 @@ class Schedule:
         # k_spd, then k_cl): the interpolation runs every few steps and is cheaper on floats
         object.__setattr__(self, "_k", [[np.concatenate([np.ravel(p.gains.k_lat), p.gains.k_spd,
                                                           p.gains.k_cl]).tolist() for p in r] for r in rows])
+        # and the differences to the next airspeed's (interpolation is x + t (y - x))
+        object.__setattr__(self, "_dk", [[[y - x for x, y in zip(ka, kb)] for ka, kb in zip(r, r[1:])]
+                                         for r in self._k])
         g = rows[0][0].gains
         object.__setattr__(self, "_split", (np.size(g.k_lat), np.size(g.k_lat) + np.size(g.k_spd),
                                             np.shape(g.k_lat)[1]))
@@ -379,7 +382,7 @@ class Schedule:
         ka = self._k[i][a]
         if t == 0.0:
             return ka
-        return [x + t * (y - x) for x, y in zip(ka, self._k[i][b])]
+        return [x + t * d for x, d in zip(ka, self._dk[i][a])]  # b = a + 1
 
     def gain_lists(self, airspeed_m_s: float, density_kg_m3: float) -> tuple[list[list[float]], list[float], list[float]]:
         """:meth:`gains` as lists of floats: ``([aileron row, rudder row], k_spd, k_cl)``."""
