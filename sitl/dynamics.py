@@ -145,13 +145,16 @@ class Dynamics:
         Gravity [m/s^2].
     density_kg_m3 : callable
         Density [kg/m^3] of altitude [m].
+    inertia_inv : tuple of 4 float, optional
+        :func:`inertia_inverse` of ``af`` (computed when omitted).
     """
 
-    def __init__(self, af: Airframe, g_m_s2: float, density_kg_m3: Callable[[float], float]) -> None:
+    def __init__(self, af: Airframe, g_m_s2: float, density_kg_m3: Callable[[float], float],
+                 inertia_inv: tuple[float, float, float, float] | None = None) -> None:
         self.af = af
         self.g_m_s2 = g_m_s2
         self.density_kg_m3 = density_kg_m3
-        self.inertia_inv = inertia_inverse(af)
+        self.inertia_inv = tuple(inertia_inv) if inertia_inv is not None else inertia_inverse(af)
         self._equations = _equations_function(af, g_m_s2, density_kg_m3, self.inertia_inv)
 
     def derivative(self, x: State, surfaces: Surfaces, wing: float,
@@ -358,31 +361,32 @@ def inertia_inverse(af: Airframe) -> tuple[float, float, float, float]:
     return izz / det, ixz / det, 1.0 / iyy, ixx / det
 
 
-_dynamics_cache: dict[tuple[int, int], tuple[Airframe, Environment, Dynamics]] = {}
+_dynamics_cache: dict[tuple, tuple[Airframe, Environment, Dynamics]] = {}
 
 
-def _dynamics(af: Airframe, env: Environment) -> Dynamics:
-    """The :class:`Dynamics` of (af, env) for the functional API below (kept per pair)."""
-    hit = _dynamics_cache.get((id(af), id(env)))
+def _dynamics(af: Airframe, env: Environment, inertia_inv: tuple[float, ...] | None = None) -> Dynamics:
+    """The :class:`Dynamics` of (af, env, inertia_inv) for the functional API below (kept)."""
+    key = (id(af), id(env), None if inertia_inv is None else tuple(inertia_inv))
+    hit = _dynamics_cache.get(key)
     if hit is not None and hit[0] is af and hit[1] is env:
         return hit[2]
     if len(_dynamics_cache) > 64:
         _dynamics_cache.clear()
-    dyn = Dynamics(af, env.g_m_s2, env.density_kg_m3)
-    _dynamics_cache[(id(af), id(env))] = (af, env, dyn)
+    dyn = Dynamics(af, env.g_m_s2, env.density_kg_m3, inertia_inv)
+    _dynamics_cache[key] = (af, env, dyn)
     return dyn
 
 
 def derivative(x: State, surfaces: Surfaces, af: Airframe, env: Environment,
                scale: AeroScale, inertia_inv: tuple[float, ...]) -> State:
     """dx/dt for the state, with surfaces held (zero-order hold over the step)."""
-    return _dynamics(af, env).derivative(x, surfaces, scale.wing, env.wind_ned_m_s)
+    return _dynamics(af, env, inertia_inv).derivative(x, surfaces, scale.wing, env.wind_ned_m_s)
 
 
 def rk4_step(x: State, dt_s: float, surfaces: Surfaces, af: Airframe, env: Environment,
              scale: AeroScale, inertia_inv: tuple[float, ...]) -> State:
     """One classical Runge-Kutta step; the quaternion is renormalised afterwards."""
-    return _dynamics(af, env).rk4_step(x, dt_s, surfaces, scale.wing, env.wind_ned_m_s)
+    return _dynamics(af, env, inertia_inv).rk4_step(x, dt_s, surfaces, scale.wing, env.wind_ned_m_s)
 
 
 def outputs(x: State, surfaces: Surfaces, af: Airframe, env: Environment, scale: AeroScale) -> Outputs:
