@@ -16,7 +16,6 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow  # ~1650 s of sim time: minutes of wall time (make test-all)
 
 from protocols.mavlink import dialect
 from support.tlog import tlog_messages
