@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/sailplane run examples/sequences/deploy_checkout.yaml --report runs/demo-report
 
-# The suite; tests marked slow (a whole relay round trip, minutes of wall time) run in test-all.
+# The suite; tests marked slow (none at present: for runs of many minutes) run only in test-all.
 test: $(STAMP)
 	$(PY) -m pytest -n 2 -m "not slow" tests
 
