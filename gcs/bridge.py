@@ -270,6 +270,7 @@ class GroundBridge:
         self.stats = BridgeStats(endpoints=[ep.stats for ep in self._eps])
         self.tlog_path = os.fspath(tlog) if tlog is not None else None
         self._tlog: Any = None
+        self._down_lock = threading.Lock()  # the downlink callback against close()
         self._session: Any = None
         self._subs: list[Any] = []
         self._pub: Any = None
@@ -327,15 +328,16 @@ class GroundBridge:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         close_quietly(self._pub, self._session)
-        for ep in self._eps:
-            ep.sock.close()
+        with self._down_lock:  # a downlink sample in flight finishes (logged and sent) first
+            for ep in self._eps:
+                ep.sock.close()
+            if self._tlog is not None:
+                try:
+                    self._tlog.close()
+                except Exception:
+                    pass
         self._wake_r.close()
         self._wake_w.close()
-        if self._tlog is not None:
-            try:
-                self._tlog.close()
-            except Exception:
-                pass
 
     def __enter__(self) -> GroundBridge:
         return self.start()
@@ -368,48 +370,52 @@ class GroundBridge:
         pack = _STAMP.pack
         wall = time.time_ns
 
+        lock = self._down_lock
+
         def on_down(sample: Any) -> None:
-            try:
-                data = sample.payload.to_bytes()
-                n = len(data)
-                # Fast path: exactly one MAVLink 2 frame.
-                if n >= 12 and data[0] == 0xFD and n == data[1] + (25 if data[2] & 1 else 12):
-                    frames = None
-                    count = 1
-                else:
-                    frames = split_frames(data)
-                    count = len(frames) if frames else 0
-                st.down_samples += 1
-                st.down_bytes += n
-                st.down_frames += count
-                for sendto, dest, es in targets:
-                    try:
-                        sendto(data, dest)
-                    except OSError:
-                        es.tx_errors += 1
-                        continue
-                    es.tx_datagrams += 1
-                    es.tx_frames += count
-                    es.tx_bytes += n
-                if count == 0:
-                    st.down_malformed += 1
-                    st.down_malformed_bytes += n
-                    return
-                if tlog_write is not None:
-                    t = st.sim_time_usec
-                    if t is None:
-                        t = wall() // 1000
-                        st.tlog_wall_stamped += count
-                    stamp = pack(t & ~3)  # LINK_DOWN = 0
-                    if frames is None:
-                        tlog_write(stamp + data)
+            # The tlog is written before the frame goes to the endpoints, and close() takes the
+            # lock before it closes the tlog: whatever an endpoint received is in the log.
+            with lock:
+                try:
+                    data = sample.payload.to_bytes()
+                    n = len(data)
+                    # Fast path: exactly one MAVLink 2 frame.
+                    if n >= 12 and data[0] == 0xFD and n == data[1] + (25 if data[2] & 1 else 12):
+                        frames = None
+                        count = 1
                     else:
-                        tlog_write(b"".join(stamp + f for f in frames))
-                    st.tlog_frames += count
-            except ValueError:  # tlog closed while a last sample was in flight
-                pass
-            except Exception:
-                st.callback_errors += 1
+                        frames = split_frames(data)
+                        count = len(frames) if frames else 0
+                    st.down_samples += 1
+                    st.down_bytes += n
+                    st.down_frames += count
+                    if count == 0:
+                        st.down_malformed += 1
+                        st.down_malformed_bytes += n
+                    elif tlog_write is not None:
+                        t = st.sim_time_usec
+                        if t is None:
+                            t = wall() // 1000
+                            st.tlog_wall_stamped += count
+                        stamp = pack(t & ~3)  # LINK_DOWN = 0
+                        if frames is None:
+                            tlog_write(stamp + data)
+                        else:
+                            tlog_write(b"".join(stamp + f for f in frames))
+                        st.tlog_frames += count
+                    for sendto, dest, es in targets:
+                        try:
+                            sendto(data, dest)
+                        except OSError:
+                            es.tx_errors += 1
+                            continue
+                        es.tx_datagrams += 1
+                        es.tx_frames += count
+                        es.tx_bytes += n
+                except ValueError:  # the tlog was closed: the bridge is stopping
+                    pass
+                except Exception:
+                    st.callback_errors += 1
 
         return on_down
 

@@ -141,7 +141,6 @@ class Soaring:
         self._armed_us = 0
         self._planner = planner  # (model, beta, options, guess) -> Cycle; default: plan_cycle
         self._entry_index = 0
-        self._last_tau = 0.0
         self.last_reference = None  # the cycle's references at the last step (for logs and tests)
 
     # -- the ground's command -----------------------------------------------------------------
@@ -299,7 +298,6 @@ class Soaring:
         st.cycle_start_energy_j = est.total_energy_j
         st.cycle_index = 0
         st.gains_j = []
-        self._last_tau = a.tau0_s
 
     # -- tracking -------------------------------------------------------------------------------
     def step(self, est: Estimate, time_us: int) -> AttitudeSetpoint | tuple[str, str]:
@@ -327,7 +325,6 @@ class Soaring:
                 return "leave", why
             a, tau, period = self.anchor, 0.0, float(self.cycle.period_s)
         st.cycle_phase = tau / period
-        self._last_tau = tau
         return self._track(est, tau)
 
     def _planned_energy(self, tau: float) -> float:
