@@ -203,6 +203,9 @@ class Link:
                 out = self._read_available()
                 if out:
                     return out
+                # give the core away if anyone else is runnable (the peer we wait for, on a
+                # machine with fewer cores than busy processes); returns at once otherwise
+                os.sched_yield()
         while True:
             out = self._read_available()
             if out:
