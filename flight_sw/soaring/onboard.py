@@ -50,12 +50,14 @@ imported on first use so that a vehicle that never soars does not load CasADi.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
 
+from flight_sw.guidance import wrap_pi
 from flight_sw.model import param_value
 from flight_sw.params import Param, ParamStore
 from flight_sw.types import AttitudeSetpoint, Estimate
@@ -193,12 +195,12 @@ class Soaring:
         p = self.params
         model = pl.PointMass.from_params(p, est.density_kg_m3, param_value(p, "ENV_G"))
         n_ctl = p["CTL_N_FRAC"] * model.n_max if "CTL_N_FRAC" in p else model.n_max
-        model = _replace(model, n_max=min(n_ctl, p["SOAR_PLAN_N"]), cl_max=p["SOAR_PLAN_CLK"] * model.cl_max,
+        model = dataclasses.replace(model, n_max=min(n_ctl, p["SOAR_PLAN_N"]), cl_max=p["SOAR_PLAN_CLK"] * model.cl_max,
                          cl_min=p["SOAR_PLAN_CLK"] * model.cl_min)
         options = pl.PlanOptions.from_params(p)
         floor_va = p["SOAR_VA_MIN_K"] * model.stall_speed_m_s(1.0) if "SOAR_VA_MIN_K" in p else 0.0
         band_lo = self.request.alt_lower_m if self.request else -math.inf
-        options = _replace(options, phi_max=min(options.phi_max, p["SOAR_PLAN_PHI"]),
+        options = dataclasses.replace(options, phi_max=min(options.phi_max, p["SOAR_PLAN_PHI"]),
                            imaging=bool(self.request and self.request.imaging) or options.imaging,
                            va_min=max(options.va_min, 1.03 * floor_va),
                            h_min=max(options.h_min, band_lo))
@@ -233,7 +235,7 @@ class Soaring:
         if self.phase is SoarPhase.ALIGN:
             a = self.anchor
             target = a.wind_dir_rad + a.mirror * float(self.cycle.psi[self._entry_index])
-            err = _wrap(target - _air_heading(est))
+            err = wrap_pi(target - _air_heading(est))
             if abs(err) < self.params["SOAR_ALIGN_RAD"]:
                 self._start_track(est, time_us)
                 return "engage", (f"planned gain {self.cycle.energy_gain_J:+.0f} J per {self.cycle.period_s:.0f} s "
@@ -255,7 +257,7 @@ class Soaring:
     def _choose_entry(self, est: Estimate, cycle, time_us: int) -> str | None:
         """The entry node (airspeed, flight-path angle, small bank), the heading mirror and the
         altitude offset; or why the cycle cannot be entered from here."""
-        _, gamma = _air_speed_gamma(est)
+        gamma = _air_gamma(est)
         cost = (((cycle.va - est.airspeed_m_s) / 5.0) ** 2 + ((cycle.gamma - gamma) / 0.1) ** 2
                 + (cycle.phi / 0.5) ** 2)
         k = int(np.argmin(cost[:-1]))
@@ -277,7 +279,7 @@ class Soaring:
             best = None
             for s in (1.0, -1.0):
                 course = wind_dir + math.atan2(s * drift[1], drift[0])
-                e = abs(_wrap(course - band.heading_rad))
+                e = abs(wrap_pi(course - band.heading_rad))
                 if best is None or e < best[0]:
                     best = (e, s)
             mirror = best[1]
@@ -289,8 +291,7 @@ class Soaring:
         k = self._entry_index
         a.start_us = time_us
         a.h_offset_m = est.alt_m - float(self.cycle.h[k])
-        a.energy_offset_j = 0.0
-        a.energy_offset_j = est.total_energy_j - self._planned_energy(a.tau0_s)
+        a.energy_offset_j = est.total_energy_j - self._plan_energy(self.cycle.reference(a.tau0_s))
         self.phase = SoarPhase.TRACK
         st = self.status
         st.engaged_energy_j = est.total_energy_j
@@ -306,7 +307,9 @@ class Soaring:
             return "leave", "not tracking a cycle"
         st, a, p = self.status, self.anchor, self.params
         tau = a.tau0_s + (time_us - a.start_us) * 1e-6
-        deficit = self._planned_energy(tau) - est.total_energy_j
+        period = float(self.cycle.period_s)
+        ref = self.cycle.reference(min(tau, period))
+        deficit = self._plan_energy(ref) + a.energy_offset_j - est.total_energy_j
         if deficit > p["SOAR_E_MARGIN"]:
             why = (f"energy {est.total_energy_j:.0f} J is {deficit:.0f} J below the plan "
                    f"(floor {p['SOAR_E_MARGIN']:.0f} J)")
@@ -317,24 +320,23 @@ class Soaring:
             why = f"altitude {est.alt_m:.0f} m outside the band {band.alt_lower_m:.0f}..{band.alt_upper_m:.0f} m"
             self.disarm(why)
             return "leave", why
-        period = float(self.cycle.period_s)
         if tau >= period:
             why = self._cycle_end(est, time_us)
             if why is not None:
                 self.disarm(why)
                 return "leave", why
-            a, tau, period = self.anchor, 0.0, float(self.cycle.period_s)
+            tau, period = 0.0, float(self.cycle.period_s)
+            ref = self.cycle.reference(tau)
         st.cycle_phase = tau / period
-        return self._track(est, tau)
+        return self._track(est, ref)
 
-    def _planned_energy(self, tau: float) -> float:
-        """The plan's energy at ``tau`` where the vehicle flies it (altitude offset), plus the
-        energy mismatch the vehicle had when the cycle started (its airspeed is not the plan's)."""
-        c, a = self.cycle, self.anchor
-        h, va, _, _ = c.states_at(min(max(tau, 0.0), float(c.period_s)))
+    def _plan_energy(self, ref) -> float:
+        """The plan's energy at a reference, at the altitude the vehicle flies it (offset).
+        ``anchor.energy_offset_j`` (the vehicle's energy minus this at the cycle's start, as
+        its airspeed is not the plan's) is added where it is compared."""
         m = param_value(self.params, "AF_MASS")
         g = param_value(self.params, "ENV_G")
-        return m * (g * (float(h) + a.h_offset_m) + 0.5 * float(va) ** 2) + a.energy_offset_j
+        return m * (g * (ref.h_m + self.anchor.h_offset_m) + 0.5 * ref.va_m_s ** 2)
 
     def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
         st = self.status
@@ -358,42 +360,29 @@ class Soaring:
         g = param_value(self.params, "ENV_G")
         e_per_weight = est.total_energy_j / (param_value(self.params, "AF_MASS") * g)
         a.h_offset_m = max(0.0, e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
-        a.energy_offset_j = 0.0
-        a.energy_offset_j = est.total_energy_j - self._planned_energy(0.0)
+        a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(0.0))
         return None
 
-    def _track(self, est: Estimate, tau: float) -> AttitudeSetpoint:
+    def _track(self, est: Estimate, ref) -> AttitudeSetpoint:
         a, p = self.anchor, self.params
-        ref = self.cycle.reference(tau)
         h_r = ref.h_m + a.h_offset_m
         g = param_value(p, "ENV_G")
         weight = param_value(p, "AF_MASS") * g
         area = param_value(p, "AF_S")
         rho = est.density_kg_m3
         n_r = ref.cl * 0.5 * rho * ref.va_m_s ** 2 * area / weight
-        _, gamma = _air_speed_gamma(est)
+        gamma = _air_gamma(est)
         va = max(est.airspeed_m_s, 1.0)
-        psi = a.mirror * _wrap(_air_heading(est) - a.wind_dir_rad)
+        psi = a.mirror * wrap_pi(_air_heading(est) - a.wind_dir_rad)
         gam_cmd = ref.gamma_rad + p["SOAR_K_H"] * (h_r - est.alt_m) / va
         n_cmd = n_r + va * p["SOAR_K_GAM"] * (gam_cmd - gamma) / (g * max(math.cos(ref.phi_rad), 0.5))
         qbar = max(est.dynamic_pressure_pa, 1e-3)
         cl_cmd = n_cmd * weight / (qbar * area)
-        phi_cmd = ref.phi_rad + math.atan(va * p["SOAR_K_PSI"] * _wrap(ref.psi_rad - psi) / g) / max(abs(n_r), 0.5)
+        phi_cmd = ref.phi_rad + math.atan(va * p["SOAR_K_PSI"] * wrap_pi(ref.psi_rad - psi) / g) / max(abs(n_r), 0.5)
         lim = p["SOAR_PHI_LIM"]
         phi_cmd = max(-lim, min(lim, phi_cmd))
         self.last_reference = ref
         return AttitudeSetpoint(roll_rad=a.mirror * phi_cmd, cl=cl_cmd)
-
-
-def _replace(obj, **changes):
-    import dataclasses
-
-    fields = {f.name for f in dataclasses.fields(obj)}
-    return dataclasses.replace(obj, **{k: v for k, v in changes.items() if k in fields})
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _air_velocity(est: Estimate) -> tuple[float, float, float]:
@@ -408,10 +397,11 @@ def _air_heading(est: Estimate) -> float:
     return math.atan2(ae, an)
 
 
-def _air_speed_gamma(est: Estimate) -> tuple[float, float]:
+def _air_gamma(est: Estimate) -> float:
+    """Air-relative flight-path angle from the estimated velocity and wind."""
     an, ae, ad = _air_velocity(est)
     speed = math.sqrt(an * an + ae * ae + ad * ad)
-    return speed, (math.asin(max(-1.0, min(1.0, -ad / speed))) if speed > 1.0 else 0.0)
+    return math.asin(max(-1.0, min(1.0, -ad / speed))) if speed > 1.0 else 0.0
 
 
 def _mean_drift(cycle) -> tuple[float, float]:
