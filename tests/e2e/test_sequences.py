@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -23,6 +24,40 @@ SAILPLANE = shutil.which("sailplane", path=str(Path(sys.executable).parent)) or 
 MARS_RADIUS_M = 3_389_500.0
 
 
+@dataclass
+class SequenceRun:
+    proc: subprocess.CompletedProcess
+    report: dict | None  # report.json, if written
+    msgs: list  # the frames in the run's tlog (its bridge's), decoded
+
+
+def sailplane_run(tmp_path: Path, sequence: Path, *extra: str, name: str = "run",
+                  timeout_s: float = 280.0) -> SequenceRun:
+    """``sailplane run SEQUENCE`` with its report and run folder under ``tmp_path/name``."""
+    report_dir, runs_dir = tmp_path / name / "report", tmp_path / name / "runs"
+    proc = subprocess.run([sys.executable, "-m", "gcs", "run", str(sequence), *extra, "--report", str(report_dir),
+                           "--runs-dir", str(runs_dir)], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=timeout_s)
+    report_file = report_dir / "report.json"
+    report = json.loads(report_file.read_text()) if report_file.exists() else None
+    run_dirs = list(runs_dir.iterdir()) if runs_dir.exists() else []
+    return SequenceRun(proc, report, tlog_messages(run_dirs[0] / "flight.tlog") if run_dirs else [])
+
+
+def start_up(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, str]:
+    """``sailplane up --headless`` on the interactive scenario; the process and its Zenoh endpoint."""
+    up = subprocess.Popen([SAILPLANE, "up", "--scenario", "interactive", "--headless", *extra,
+                           "--runs-dir", str(tmp_path / "up"), "--endpoint", "udp:127.0.0.1:9"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = up.stdout.readline()
+    match = re.search(r"zenoh (tcp/127\.0\.0\.1:\d+)", line)
+    if match is None:
+        up.kill()
+        up.wait()
+        raise AssertionError(f"sailplane up printed {line!r}")
+    return up, match.group(1)
+
+
 def distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
     """Local flat-Mars distance between two lat/lon points in degrees (a few km apart)."""
     dn = math.radians(lat2 - lat1) * MARS_RADIUS_M
@@ -32,16 +67,12 @@ def distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
 
 @pytest.mark.timeout(300)
 def test_mission_upload_sequence_flies_the_uploaded_legs(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "gcs", "run", str(EXAMPLES / "mission_upload.yaml"),
-                          "--report", str(tmp_path / "report"), "--runs-dir", str(tmp_path / "runs")],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=280)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    report = json.loads((tmp_path / "report" / "report.json").read_text())
-    assert report["passed"] and [s["status"] for s in report["steps"]] == ["pass"] * 7
+    run = sailplane_run(tmp_path, EXAMPLES / "mission_upload.yaml")
+    assert run.proc.returncode == 0, run.proc.stdout[-3000:] + run.proc.stderr[-3000:]
+    assert run.report["passed"] and [s["status"] for s in run.report["steps"]] == ["pass"] * 7
 
     d = dialect()
-    run_dir = next((tmp_path / "runs").iterdir())
-    msgs = tlog_messages(run_dir / "flight.tlog")
+    msgs = run.msgs
     # the ground's upload crossed the bridge: the four items, in order, as MISSION_ITEM_INT
     up = [m for m in msgs if m.get_type() == "MISSION_ITEM_INT" and m.get_srcSystem() != 1]
     by_seq = {m.seq: m for m in up}
@@ -94,18 +125,11 @@ steps:
 def test_run_attaches_to_a_running_up_with_connect_and_leaves_it_running(tmp_path):
     seq = tmp_path / "attached.yaml"
     seq.write_text(SHORT_SEQUENCE)
-    up = subprocess.Popen([SAILPLANE, "up", "--scenario", "interactive", "--headless",
-                           "--runs-dir", str(tmp_path / "up"), "--endpoint", "udp:127.0.0.1:9"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    up, zenoh = start_up(tmp_path)
     try:
-        line = up.stdout.readline()
-        match = re.search(r"zenoh (tcp/127\.0\.0\.1:\d+)", line)
-        assert match, line
-        run = subprocess.run([sys.executable, "-m", "gcs", "run", str(seq), "--connect", match.group(1),
-                              "--report", str(tmp_path / "report"), "--runs-dir", str(tmp_path / "runs")],
-                             cwd=tmp_path, capture_output=True, text=True, timeout=240)
-        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-        assert f"attached to {match.group(1)}" in run.stdout
+        run = sailplane_run(tmp_path, seq, "--connect", zenoh, timeout_s=240)
+        assert run.proc.returncode == 0, run.proc.stdout[-3000:] + run.proc.stderr[-3000:]
+        assert f"attached to {zenoh}" in run.proc.stdout
         assert up.poll() is None, "the attached run must leave the stack running"
         up.send_signal(signal.SIGTERM)
         up.wait(timeout=60)
@@ -114,14 +138,14 @@ def test_run_attaches_to_a_running_up_with_connect_and_leaves_it_running(tmp_pat
             up.kill()
             up.wait()
     assert up.returncode == 0
-    report = json.loads((tmp_path / "report" / "report.json").read_text())
-    assert report["passed"] and report["connect"] == match.group(1)
+    report = run.report
+    assert report["passed"] and report["connect"] == zenoh
     assert [c["state"] for c in report["commands"]] == ["executed"]
 
     # the run's own bridge logged its traffic into the run folder: the command went up there,
     # the vehicle's status for it and the new parameter value came back
     d = dialect()
-    msgs = tlog_messages(next((tmp_path / "runs").iterdir()) / "flight.tlog")
+    msgs = run.msgs
     seq_no = report["commands"][0]["seq"]
     assert any(m.get_type() == "SAILPLANE_COMMAND" and m.seq == seq_no for m in msgs)
     assert any(m.get_type() == "SAILPLANE_COMMAND_STATUS" and m.seq == seq_no
@@ -135,15 +159,12 @@ def test_run_attaches_to_a_running_up_with_connect_and_leaves_it_running(tmp_pat
 
 @pytest.mark.timeout(400)
 def test_soaring_commanded_from_the_ground_engages_and_gains(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "gcs", "run", str(EXAMPLES / "soar_shear.yaml"),
-                          "--report", str(tmp_path / "report"), "--runs-dir", str(tmp_path / "runs")],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=380)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    report = json.loads((tmp_path / "report" / "report.json").read_text())
-    assert report["passed"] and [c["state"] for c in report["commands"]] == ["executed"]
+    run = sailplane_run(tmp_path, EXAMPLES / "soar_shear.yaml", timeout_s=380)
+    assert run.proc.returncode == 0, run.proc.stdout[-3000:] + run.proc.stderr[-3000:]
+    assert run.report["passed"] and [c["state"] for c in run.report["commands"]] == ["executed"]
 
     d = dialect()
-    msgs = tlog_messages(next((tmp_path / "runs").iterdir()) / "flight.tlog")
+    msgs = run.msgs
     # up: the deep-space soaring command with its parameters; down: executed, once
     (cmd,) = {m.seq: m for m in msgs if m.get_type() == "SAILPLANE_COMMAND"}.values()
     assert cmd.command == d.MAV_CMD_SAILPLANE_DYNAMIC_SOARING
@@ -185,35 +206,25 @@ def test_a_vehicle_with_a_signing_key_executes_signed_commands_only(tmp_path):
     assert subprocess.run([sys.executable, "-m", "protocols", "--new-key", str(key)]).returncode == 0
     seq = tmp_path / "signed.yaml"
     seq.write_text(COMMAND_SEQUENCE)
-    up = subprocess.Popen([SAILPLANE, "up", "--scenario", "interactive", "--headless", "--signing-key", str(key),
-                           "--runs-dir", str(tmp_path / "up"), "--endpoint", "udp:127.0.0.1:9"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    up, zenoh = start_up(tmp_path, "--signing-key", str(key))
     try:
-        line = up.stdout.readline()
-        zenoh = re.search(r"zenoh (tcp/127\.0\.0\.1:\d+)", line).group(1)
-
-        def run(name: str, *extra: str) -> subprocess.CompletedProcess:
-            return subprocess.run([sys.executable, "-m", "gcs", "run", str(seq), "--connect", zenoh, *extra,
-                                   "--report", str(tmp_path / name), "--runs-dir", str(tmp_path / f"runs-{name}")],
-                                  cwd=tmp_path, capture_output=True, text=True, timeout=200)
-
-        unsigned = run("unsigned")
-        signed = run("signed", "--signing-key", str(key))
+        unsigned = sailplane_run(tmp_path, seq, "--connect", zenoh, name="unsigned", timeout_s=200)
+        signed = sailplane_run(tmp_path, seq, "--connect", zenoh, "--signing-key", str(key), name="signed",
+                               timeout_s=200)
     finally:
         up.send_signal(signal.SIGTERM)
         up.wait(timeout=60)
-    assert signed.returncode == 0, signed.stdout[-3000:] + signed.stderr[-3000:]
-    assert unsigned.returncode == 1, unsigned.stdout[-3000:]
-    bad = json.loads((tmp_path / "unsigned" / "report.json").read_text())
-    good = json.loads((tmp_path / "signed" / "report.json").read_text())
+    assert signed.proc.returncode == 0, signed.proc.stdout[-3000:] + signed.proc.stderr[-3000:]
+    assert unsigned.proc.returncode == 1, unsigned.proc.stdout[-3000:]
+    bad, good = unsigned.report, signed.report
     assert [s["status"] for s in bad["steps"]] == ["pass", "fail"]
     assert bad["commands"][0]["state"] == "radiated" and bad["commands"][0]["sends"] >= 2
     assert good["commands"][0]["state"] == "executed"
     # what crossed the bridges: the unsigned frames and the vehicle's complaint; signed ones
-    unsigned_msgs = tlog_messages(next((tmp_path / "runs-unsigned").iterdir()) / "flight.tlog")
+    unsigned_msgs = unsigned.msgs
     assert all(not m._signed and m.get_msgbuf()[2] & 1 == 0
                for m in unsigned_msgs if m.get_type() == "SAILPLANE_COMMAND")
     assert any(m.get_type() == "STATUSTEXT" and "no valid signature" in m.text for m in unsigned_msgs)
-    signed_msgs = tlog_messages(next((tmp_path / "runs-signed").iterdir()) / "flight.tlog")
+    signed_msgs = signed.msgs
     cmds = [m for m in signed_msgs if m.get_type() == "SAILPLANE_COMMAND"]
     assert cmds and all(m.get_msgbuf()[2] & 1 for m in cmds)
