@@ -971,7 +971,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
     from gcs.station import Station, StationError
-    from gcs.up import Child, ProcessError, Stack
+    from gcs.up import OPERATOR_STOP, Child, ProcessError, Stack
     from protocols.signing import SigningError, load_key
 
     try:
@@ -1014,7 +1014,9 @@ def main(argv: list[str] | None = None) -> int:
                           vehicle_id=args.vehicle_id, signing_key_file=args.signing_key)
             station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key)
             endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
-            stack.start()
+            # supervised: a child's failure closes the station, so every wait ends at once
+            stack.start(sim_time_s=lambda: station.sim_time_s,
+                        on_end=lambda failure: station.close() if failure else None)
             station.start()
             station.use_bridge(stack)  # commands can go up before the first downlink arrives
             print(f"run {run_dir}: scenario {scenario}, zenoh {stack.zenoh}, station udp:127.0.0.1:{station.port}",
@@ -1024,6 +1026,10 @@ def main(argv: list[str] | None = None) -> int:
         report.info.update({"scenario": scenario, "connect": args.connect, "run_dir": str(run_dir),
                             "source": str(args.sequence)})
         code = 0 if report.passed else 1
+        if stack is not None and stack.failure is not None:
+            report.info["failure"] = stack.failure
+            print(f"sailplane run: error: {stack.failure['reason']} (log: {stack.failure['log']})", file=sys.stderr)
+            code = 1
     except (ProcessError, StationError) as exc:
         print(f"sailplane run: error: {exc}", file=sys.stderr)
     except KeyboardInterrupt:
@@ -1038,7 +1044,7 @@ def main(argv: list[str] | None = None) -> int:
         if own_bridge is not None:
             own_bridge.stop()
         if stack is not None:
-            stack.stop()
+            stack.stop(OPERATOR_STOP if code == 130 else "end of sequence")
     if report is not None:
         path = report.write(report_dir)
         print(report.table(), flush=True)

@@ -1,54 +1,145 @@
-"""``sailplane up``: the plant, the flight software and the ground bridge as three processes.
+"""``sailplane up``: the plant, the flight software and the ground bridge as three supervised processes.
 
 Starts ``python -m sitl run`` (lockstep HIL, the radio link emulator, a Zenoh peer),
 ``python -m flight_sw run`` (HIL client, radio to the emulator) and ``python -m
 gcs.bridge`` (Zenoh radio ⇄ MAVLink UDP endpoints, tlog), waits until each reports itself
-ready, streams a console line per interval of sim time, and stops all three cleanly on
-Ctrl-C, SIGTERM or the end of the duration (terminate, then kill after a grace period;
-no orphans). Each run gets ``runs/<UTC timestamp>/`` with per-process logs, the tlog and
-``summary.json``.
+ready, and streams a console line per interval of sim time.
+
+The launcher supervises: every child is watched (``waitpid`` in a thread per child), and
+one that exits unexpectedly ends the run as failed, naming the process, its exit status
+or signal and the sim time; the others are then stopped (SIGTERM to the process group,
+SIGKILL after a grace period). Children never outlive the launcher: each runs in its own
+process group and gets SIGKILL from the kernel when the launcher dies (Linux
+``PR_SET_PDEATHSIG``). Ctrl-C and SIGTERM stop the run cleanly (verdict ``stopped``).
+Each run gets ``runs/<UTC timestamp>/`` with per-process logs, ``processes.json`` (each
+child's pid, written as it starts), the tlog and ``summary.json`` (always a verdict).
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import datetime as _dt
 import json
-import math
 import os
+import queue
 import signal
 import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 from protocols.signing import SigningError
 
-__all__ = ["Stack", "main"]
+__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "main", "shipped_scenarios"]
 
-GRACE_S = 10.0
+GRACE_S = 10.0  # wall seconds a child gets to stop on SIGTERM before SIGKILL (an I/O guard)
+SETTLE_S = 0.5  # wall seconds after an unexpected exit to collect the exits it caused, so the first is named
 _READY_TIMEOUT_S = 180.0  # an I/O guard: process start-up on a loaded 2-core machine can be slow
+
+# summary.json "verdict" values
+COMPLETED, STOPPED, FAILED = "completed", "stopped", "failed"
+OPERATOR_STOP = "signal"  # the stopped_by of a run the operator stopped (Ctrl-C, SIGTERM)
 
 
 class ProcessError(RuntimeError):
     pass
 
 
-class Child:
-    """One child process: its stdout JSON events are parsed, everything is also logged."""
+class ChildFailed(ProcessError):
+    """A child ended the run: ``failure`` is the ``summary.json`` record, ``str()`` its reason."""
 
-    def __init__(self, name: str, argv: list[str], log_path: Path) -> None:
+    def __init__(self, failure: dict) -> None:
+        super().__init__(failure["reason"])
+        self.failure = failure
+
+
+# -- children die with the launcher --------------------------------------------------------------
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+try:
+    _prctl = ctypes.CDLL(None, use_errno=True).prctl if sys.platform.startswith("linux") else None
+except (OSError, AttributeError):  # pragma: no cover (no libc prctl)
+    _prctl = None
+
+
+def _die_with(parent_pid: int) -> Callable[[], None] | None:
+    """``preexec_fn`` for a child: SIGKILL when the forking thread of ``parent_pid`` dies.
+
+    The kernel sends it when the *thread* that forked exits, so children are started from
+    the main thread (or one that outlives them). Everything is resolved before the fork;
+    the child only makes two system calls. If the launcher died between fork and prctl
+    the child is already an orphan and kills itself.
+    """
+    if _prctl is None:
+        return None
+    prctl, sigkill = _prctl, int(signal.SIGKILL)
+
+    def setup() -> None:
+        prctl(_PR_SET_PDEATHSIG, sigkill, 0, 0, 0)
+        if os.getppid() != parent_pid:
+            os.kill(os.getpid(), sigkill)
+
+    return setup
+
+
+def _error_line(log_path: Path) -> str | None:
+    """The child's own one-line error from its log: the last ``...: error: ...`` line, else
+    the last line of a traceback, else the last line that is not a JSON event."""
+    try:
+        lines = [l.strip() for l in log_path.read_text(errors="replace").splitlines()[-200:]]
+    except OSError:
+        return None
+    lines = [l for l in lines if l and not l.startswith("{")]
+    for l in reversed(lines):
+        if ": error: " in l or l.startswith("error: "):
+            return l[:500]
+    return lines[-1][:500] if lines else None
+
+
+def _status(returncode: int | None) -> dict:
+    """``exit_status`` (a number) or ``signal`` (a name) from a Popen return code."""
+    if returncode is None:
+        return {"exit_status": None, "signal": None}
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return {"exit_status": None, "signal": name}
+    return {"exit_status": returncode, "signal": None}
+
+
+class Child:
+    """One child process: its stdout JSON events are parsed, everything is also logged.
+
+    It runs in its own process group (``stop`` signals the group) and dies with the thread
+    that created it (see :func:`_die_with`): create children from the main thread.
+    ``on_exit(child)`` is called from a watcher thread once the child has exited and its
+    stdout is drained (``returncode`` and ``events`` are then final).
+    """
+
+    def __init__(self, name: str, argv: list[str], log_path: Path,
+                 on_exit: Callable[[Child], None] | None = None) -> None:
         self.name = name
+        self.argv = argv
+        self.log_path = log_path
         self.log = log_path.open("w")
         self.events: list[dict] = []
+        self.exited = threading.Event()
         self._cond = threading.Condition()
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self.log, text=True,
-                                     start_new_session=True)
-        self._reader = threading.Thread(target=self._read, daemon=True)
+                                     start_new_session=True, preexec_fn=_die_with(os.getpid()))
+        self.pid = self.proc.pid
+        self._reader = threading.Thread(target=self._read, name=f"{name}-stdout", daemon=True)
         self._reader.start()
+        self._watcher = threading.Thread(target=self._watch, args=(on_exit,), name=f"{name}-wait", daemon=True)
+        self._watcher.start()
 
     def _read(self) -> None:
+        assert self.proc.stdout is not None
         for line in self.proc.stdout:
             self.log.write(line)
             self.log.flush()
@@ -61,17 +152,41 @@ class Child:
                     self.events.append(event)
                     self._cond.notify_all()
 
-    def wait_event(self, kind: str, timeout_s: float = _READY_TIMEOUT_S) -> dict:
-        """The first stdout event of this kind; an I/O guard, not a model timer."""
+    def _watch(self, on_exit: Callable[[Child], None] | None) -> None:
+        self.proc.wait()
+        self._reader.join(5.0)  # its last events (``finished``) before anyone judges the exit
+        with self._cond:
+            self.exited.set()
+            self._cond.notify_all()
+        if on_exit is not None:
+            on_exit(self)
+
+    @property
+    def returncode(self) -> int | None:
+        return self.proc.returncode if self.exited.is_set() else None
+
+    def describe_exit(self) -> str:
+        """``exited with status 2: sitl: error: ...`` or ``was killed by SIGKILL``."""
+        st = _status(self.proc.returncode)
+        if st["signal"] is not None:
+            return f"{self.name} was killed by {st['signal']}"
+        error = _error_line(self.log_path) if st["exit_status"] else None
+        return f"{self.name} exited with status {st['exit_status']}" + (f": {error}" if error else "")
+
+    def wait_event(self, kind: str, timeout_s: float = _READY_TIMEOUT_S,
+                   abort: threading.Event | None = None) -> dict:
+        """The first stdout event of this kind; an I/O guard, not a model timer. Raises
+        ProcessError if the child exits first, the guard passes or ``abort`` is set."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
                 for e in self.events:
                     if e.get("event") == kind:
                         return e
-                if self.proc.poll() is not None:
-                    raise ProcessError(f"{self.name} exited ({self.proc.returncode}) before '{kind}': "
-                                       f"see {self.log.name}")
+                if self.exited.is_set():
+                    raise ProcessError(f"{self.describe_exit()} before '{kind}' (log: {self.log_path})")
+                if abort is not None and abort.is_set():
+                    raise ProcessError(f"the run ended while waiting for {self.name} '{kind}'")
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise ProcessError(f"{self.name} did not report '{kind}' within {timeout_s:g} s")
@@ -82,19 +197,37 @@ class Child:
             return next((e for e in reversed(self.events) if e.get("event") == kind), None)
 
     def stop(self) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(GRACE_S)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
+        """SIGTERM to the child's process group, SIGKILL after GRACE_S; its return code."""
+        if not self.exited.is_set():
+            self._signal_group(signal.SIGTERM)
+            if not self.exited.wait(GRACE_S):
+                self._signal_group(signal.SIGKILL)
+                self.exited.wait(GRACE_S)
+        self._signal_group(signal.SIGKILL)  # anything the child left in its group
         self._reader.join(5.0)
         self.log.close()
         return self.proc.returncode
 
+    def _signal_group(self, sig: signal.Signals) -> None:
+        try:
+            os.killpg(self.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
 
 _SCENARIO_DIR = Path(__file__).resolve().parent.parent / "examples" / "scenarios"
+
+
+def shipped_scenarios() -> list[str]:
+    """The names ``--scenario`` accepts without a path (``examples/scenarios/NAME.toml``)."""
+    return sorted(p.stem for p in _SCENARIO_DIR.glob("*.toml"))
+
+
+def _is_path(scenario: str) -> bool:
+    """A scenario argument is a path when it has a suffix or a folder, else a shipped name
+    (the rule the plant applies)."""
+    p = Path(scenario)
+    return bool(p.suffix) or p.parent != Path(".")
 
 
 def scenario_fsw_params(scenario: str) -> list[str]:
@@ -105,16 +238,15 @@ def scenario_fsw_params(scenario: str) -> list[str]:
     """
     import tomllib
 
-    path = Path(scenario)
-    if not path.suffix and path.parent == Path("."):
-        path = _SCENARIO_DIR / f"{scenario}.toml"
+    path = Path(scenario) if _is_path(scenario) else _SCENARIO_DIR / f"{scenario}.toml"
     try:
         with path.open("rb") as fh:
             table = tomllib.load(fh)
-    except (OSError, tomllib.TOMLDecodeError):
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return []  # the plant reports the problem with the file, naming it
-    params = table.get("flight_software", {}).get("params", {})
-    return [f"{name}={value}" for name, value in params.items()]
+    fsw = table.get("flight_software", {})
+    params = fsw.get("params", {}) if isinstance(fsw, dict) else {}
+    return [f"{name}={value}" for name, value in params.items()] if isinstance(params, dict) else []
 
 
 def _signing_key(path: str | None) -> bytes | None:
@@ -124,8 +256,29 @@ def _signing_key(path: str | None) -> bytes | None:
     return load_key(path) if path else None
 
 
+@dataclass(frozen=True)
+class _Exit:
+    child: Child
+    returncode: int
+    wall_s: float  # time.monotonic() when the launcher reaped it
+    sim_time_s: float | None
+    during: str  # "start-up" or "run"
+
+
+_STOP_SUPERVISOR = object()
+
+
 class Stack:
-    """The three processes of one run."""
+    """The three processes of one run, supervised.
+
+    ``start()`` launches them in order; from then on a supervisor thread judges every exit:
+    the plant's clean exit after its ``finished`` event is the end of the run; the flight
+    software's clean exit is expected once the plant has ended (it leaves when the plant
+    closes the HIL link); every other exit before ``stop()`` is a failure. The first
+    failure is kept in ``failure`` (the ``summary.json`` record), ``ended`` is set and
+    ``on_end(failure or None)`` is called, from the supervisor thread. The caller then calls
+    ``stop()``, which stops every child and writes ``summary.json``.
+    """
 
     def __init__(self, run_dir: Path, scenario: str, duration_s: float | None, realtime: bool,
                  endpoints: list[str], vehicle_id: str = "sp1", zenoh_endpoint: str | None = None,
@@ -136,13 +289,46 @@ class Stack:
         self.children: list[Child] = []
         self.zenoh = zenoh_endpoint or free_tcp_endpoint()
         self.vehicle_id = vehicle_id
-        self.plant = self.bridge = self.fsw = None
+        self.plant: Child | None = None
+        self.bridge: Child | None = None
+        self.fsw: Child | None = None
         self.listening: dict = {}
         self._config = (scenario, duration_s, realtime, endpoints)
         self.signing_key_file = signing_key_file  # the flight software accepts commands signed with it
+        self.failure: dict | None = None
+        self.end_of_run = False  # the plant ended the run at its duration
+        self.ended = threading.Event()  # failure or end of run
+        self.summary: dict | None = None
+        self._lock = threading.Lock()
+        self._starting = False
+        self._stopping = False
+        self._sim_time_s: Callable[[], float | None] = lambda: None
+        self._on_end: Callable[[dict | None], Any] | None = None
+        self._exits: queue.Queue = queue.Queue()
+        self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
 
-    def start(self) -> None:
-        """Start the three in order, each once the previous one is ready."""
+    # -- start ------------------------------------------------------------------------------
+
+    def start(self, sim_time_s: Callable[[], float | None] | None = None,
+              on_end: Callable[[dict | None], Any] | None = None) -> None:
+        """Start the three in order, each once the previous one is ready; raises ChildFailed
+        if one exits (or never gets ready) first. Call from the main thread (see Child).
+
+        ``sim_time_s()`` is the sim time a failure is stamped with (the station's clock).
+        """
+        if sim_time_s is not None:
+            self._sim_time_s = sim_time_s
+        self._on_end = on_end
+        self._supervisor.start()
+        self._starting = True
+        try:
+            self._start_all()
+        except ProcessError as exc:
+            raise self._start_failure(exc) from None
+        finally:
+            self._starting = False
+
+    def _start_all(self) -> None:
         scenario, duration_s, realtime, endpoints = self._config
         run_dir, vehicle_id = self.run_dir, self.vehicle_id
         py = sys.executable
@@ -153,7 +339,7 @@ class Stack:
         if realtime:
             plant_args.append("--realtime")
         self.plant = self._start("sitl", plant_args)
-        listening = self.plant.wait_event("listening")
+        listening = self.plant.wait_event("listening", abort=self.ended)
         radio = listening.get("radio")
         if isinstance(radio, dict):
             radio = radio.get("address")
@@ -162,24 +348,168 @@ class Stack:
         self.bridge = self._start("bridge", [py, "-m", "gcs.bridge", "--zenoh-connect", self.zenoh,
                                              "--vehicle-id", vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
                                              *sum((["--endpoint", e] for e in endpoints), [])])
-        self.bridge.wait_event("ready")
+        self.bridge.wait_event("ready", abort=self.ended)
         boot = sum((["--param", p] for p in scenario_fsw_params(scenario)), [])
         if self.signing_key_file:
             boot += ["--signing-key", str(self.signing_key_file)]
         self.fsw = self._start("flight_sw", [py, "-m", "flight_sw", "run", "--hil", listening["hil"],
                                              "--radio", radio, *boot])
-        self.fsw.wait_event("ready")
+        self.fsw.wait_event("ready", abort=self.ended)
         self.listening = listening
 
     def _start(self, name: str, argv: list[str]) -> Child:
-        child = Child(name, argv, self.run_dir / f"{name}.log")
+        child = Child(name, argv, self.run_dir / f"{name}.log", on_exit=self._on_exit)
         self.children.append(child)
+        self._write_processes()
         return child
 
-    def stop(self) -> dict:
-        # the plant first (it owns time); then the others
+    def _write_processes(self) -> None:
+        """``processes.json``: each child's pid, argv and log, as soon as it runs (for tools
+        that watch or fault the run from outside)."""
+        table = {c.name: {"pid": c.pid, "argv": c.argv, "log": str(c.log_path)} for c in self.children}
+        tmp = self.run_dir / "processes.json.tmp"
+        tmp.write_text(json.dumps(table, indent=2))
+        tmp.replace(self.run_dir / "processes.json")
+
+    def _start_failure(self, exc: ProcessError) -> ChildFailed:
+        """The failure that ended the start-up: a child's exit (as the supervisor judged it)
+        or the launcher's own finding (no ready event in time)."""
+        if any(c.exited.is_set() for c in self.children):
+            self.ended.wait(GRACE_S + SETTLE_S + 1.0)  # the supervisor's judgement of that exit
+        with self._lock:
+            if self.failure is None:
+                name = self.children[-1].name if self.children else "sitl"
+                self._record_failure({"process": name, "pid": self.children[-1].pid if self.children else None,
+                                      "returncode": None, "exit_status": None, "signal": None,
+                                      "sim_time_s": None, "during": "start-up", "error": str(exc),
+                                      "log": str(self.run_dir / f"{name}.log"),
+                                      "reason": f"{exc} (during start-up)"})
+            failure = self.failure
+        assert failure is not None
+        return ChildFailed(failure)
+
+    # -- supervision ------------------------------------------------------------------------
+
+    def _on_exit(self, child: Child) -> None:
+        """From the child's watcher thread: stamp the exit and hand it to the supervisor."""
+        try:
+            sim = None if self._starting else self._sim_time_s()
+        except Exception:  # the clock is the caller's; a broken one must not hide the exit
+            sim = None
+        self._exits.put(_Exit(child, child.proc.returncode, time.monotonic(), sim,
+                              "start-up" if self._starting else "run"))
+
+    def _finished_normally(self, child: Child) -> bool:
+        fin = child.last_event("finished")
+        return child is self.plant and child.proc.returncode == 0 and fin is not None \
+            and fin.get("stopped_by") != "signal"
+
+    def _judge_at(self, ex: _Exit) -> float:
+        # the flight software leaves cleanly when the plant closes the link at the end of the
+        # run: its clean exit waits for the plant's; any other exit waits only for the exits it causes
+        clean = ex.returncode == 0 and ex.child is not self.plant
+        return ex.wall_s + (GRACE_S if clean else SETTLE_S)
+
+    def _supervise(self) -> None:
+        pending: list[_Exit] = []
+        while True:
+            due_at = min((self._judge_at(e) for e in pending), default=None)
+            try:
+                item = self._exits.get(timeout=None if due_at is None else max(0.0, due_at - time.monotonic()))
+            except queue.Empty:
+                item = None
+            if item is _STOP_SUPERVISOR:
+                return
+            ended: tuple[dict | None] | None = None
+            with self._lock:
+                if self._stopping or self.failure is not None:
+                    pending.clear()
+                    continue
+                if isinstance(item, _Exit):
+                    if self._finished_normally(item.child):
+                        self.end_of_run = True
+                        pending = [e for e in pending if e.returncode != 0]
+                        if not self.ended.is_set():
+                            self.ended.set()
+                            ended = (None,)
+                    elif not (self.end_of_run and item.returncode == 0):
+                        pending.append(item)
+                now = time.monotonic()
+                due = [e for e in pending if self._judge_at(e) <= now]
+                if due:
+                    # the plant owns time: when it went, the others' exits are its consequences
+                    root = next((e for e in due if e.child is self.plant), min(due, key=lambda e: e.wall_s))
+                    self._record_failure(self._failure_record(root))
+                    pending.clear()
+                    ended = (self.failure,)
+            if ended is not None and self._on_end is not None:
+                self._on_end(ended[0])
+
+    def _failure_record(self, ex: _Exit) -> dict:
+        st = _status(ex.returncode)
+        error = _error_line(ex.child.log_path) if st["exit_status"] else None
+        when = "during start-up" if ex.during == "start-up" else (
+            f"at sim time {ex.sim_time_s:.1f} s" if ex.sim_time_s is not None else "at an unknown sim time")
+        what = f"was killed by {st['signal']}" if st["signal"] else f"exited with status {st['exit_status']}"
+        if ex.returncode == 0 and ex.child is self.fsw:
+            what += " while the plant was running"
+        return {"process": ex.child.name, "pid": ex.child.pid, "returncode": ex.returncode, **st,
+                "sim_time_s": ex.sim_time_s, "during": ex.during, "error": error, "log": str(ex.child.log_path),
+                "reason": f"{ex.child.name} {what} {when}" + (f": {error}" if error else "")}
+
+    def _record_failure(self, failure: dict) -> None:
+        """Keep the first failure (caller holds the lock)."""
+        if self.failure is None and not self._stopping:
+            self.failure = failure
+            self.ended.set()
+
+    # -- stop ---------------------------------------------------------------------------------
+
+    def stop(self, stopped_by: str = "stopped by the launcher", **extra: Any) -> dict:
+        """Stop every child (the plant first: it owns time), write ``summary.json`` with
+        ``extra`` fields, and return it. ``stopped_by`` is the caller's reason, used unless a
+        failure or the plant's end of run decided: OPERATOR_STOP gives the verdict ``stopped``.
+        Idempotent: a second call returns the first summary."""
+        with self._lock:
+            if self.summary is not None:
+                return self.summary
+            self._stopping = True
+        for child in self.children:
+            if child is self.fsw and self.end_of_run:
+                child.exited.wait(GRACE_S)  # it leaves by itself once the plant closed the HIL link
         codes = {c.name: c.stop() for c in self.children}
-        return codes
+        self._exits.put(_STOP_SUPERVISOR)
+        if self._supervisor.is_alive():
+            self._supervisor.join(5.0)
+        self.summary = {**self._verdict(stopped_by), **extra,
+                        "processes": {c.name: {"pid": c.pid, "returncode": c.proc.returncode,
+                                               **_status(c.proc.returncode), "log": str(c.log_path)}
+                                      for c in self.children},
+                        "exit_codes": codes}
+        for key, child in (("plant", self.plant), ("fsw", self.fsw), ("bridge", self.bridge)):
+            self.summary[key] = child.last_event("finished") if child is not None else None
+        (self.run_dir / "summary.json").write_text(json.dumps(self.summary, indent=2, default=str))
+        return self.summary
+
+    def _verdict(self, stopped_by: str) -> dict:
+        fin = self.plant.last_event("finished") if self.plant is not None else None
+        sim = fin.get("sim_time_s") if fin else None
+        if sim is None:
+            try:
+                sim = self._sim_time_s()
+            except Exception:
+                sim = None
+        at = f" at sim time {sim:.1f} s" if isinstance(sim, (int, float)) else ""
+        if self.failure is not None:
+            return {"verdict": FAILED, "reason": self.failure["reason"], "stopped_by": "failure",
+                    "failure": self.failure, "error": self.failure["reason"], "sim_time_s": sim}
+        if self.end_of_run:
+            return {"verdict": COMPLETED, "reason": f"end of run{at}", "stopped_by": "end of run",
+                    "failure": None, "error": None, "sim_time_s": sim}
+        verdict = STOPPED if stopped_by == OPERATOR_STOP else COMPLETED
+        reason = f"stopped by the operator{at}" if verdict == STOPPED else f"{stopped_by}{at}"
+        return {"verdict": verdict, "reason": reason, "stopped_by": stopped_by, "failure": None, "error": None,
+                "sim_time_s": sim}
 
 
 def _console(station, stop: threading.Event, interval_s: float, headless: bool) -> None:
@@ -202,9 +532,19 @@ def _console(station, stop: threading.Event, interval_s: float, headless: bool) 
             live.update(console.panel(station))
 
 
+def _scenario_arg(value: str) -> str:
+    """A path to a scenario file, or one of the shipped names (an unknown name lists them)."""
+    if _is_path(value) or value in shipped_scenarios():
+        return value
+    raise argparse.ArgumentTypeError(f"unknown scenario {value!r}: shipped are {', '.join(shipped_scenarios())} "
+                                     "(or give a path to a .toml file)")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sailplane up", description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="deploy")
+    parser.add_argument("--scenario", default="deploy", type=_scenario_arg, metavar="NAME|FILE",
+                        help=f"a shipped scenario ({', '.join(shipped_scenarios())}) or a path to a .toml "
+                             "file (default: deploy)")
     parser.add_argument("--duration", type=float, default=None, help="sim seconds (default: the scenario's)")
     parser.add_argument("--realtime", action="store_true", help="pace the plant to the wall clock")
     parser.add_argument("--headless", action="store_true", help="plain console lines (no live view)")
@@ -221,11 +561,19 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = Path(args.runs_dir) / stamp
     run_dir.mkdir(parents=True, exist_ok=False)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    operator_signal: list[str] = []
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        operator_signal.append(signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     started = time.monotonic()
-    stack = station = None
+    stack: Stack | None = None
+    station: Any = None
     summary: dict = {"run_dir": str(run_dir), "scenario": args.scenario}
+    error: str | None = None
     try:
         from gcs.station import Station
         from protocols.zenoh_net import free_tcp_endpoint
@@ -236,33 +584,42 @@ def main(argv: list[str] | None = None) -> int:
         stack = Stack(run_dir, args.scenario, args.duration, args.realtime,
                       [*(args.endpoint or ["udp:127.0.0.1:14550"]), f"udp:127.0.0.1:{station.port}"],
                       zenoh_endpoint=zenoh_endpoint, signing_key_file=args.signing_key)
-        stack.start()
+        # failures are stamped with the plant's sim/clock as the station receives it
+        stack.start(sim_time_s=lambda: station.sim_time_s, on_end=lambda _failure: stop.set())
         station.start()
         station.use_bridge(stack)
         print(f"run {run_dir}: plant {stack.listening['hil']}, zenoh {stack.zenoh}", flush=True)
         console = threading.Thread(target=_console, args=(station, stop, args.console_interval, args.headless),
                                    daemon=True)
         console.start()
-        while not stop.is_set() and stack.plant.proc.poll() is None:
+        while not stop.is_set():
             stop.wait(0.2)
-        summary["stopped_by"] = "signal" if stop.is_set() else "end of run"
     except (ProcessError, SigningError) as exc:
-        print(f"sailplane up: error: {exc}", file=sys.stderr)
-        summary["error"] = str(exc)
+        error = str(exc)
     finally:
         stop.set()
         if station is not None:
             summary["commands"] = [c.as_dict() for c in station.commands]
             station.close()
-        if stack is not None:
-            summary["exit_codes"] = stack.stop()
-            for name in ("plant", "fsw", "bridge"):
-                child = getattr(stack, name)
-                summary[name] = child.last_event("finished") if child is not None else None
+        if operator_signal:
+            summary["operator_signal"] = operator_signal[0]
         summary["wall_s"] = time.monotonic() - started
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        if stack is not None:
+            summary = stack.stop(OPERATOR_STOP if operator_signal else "stopped by the launcher", **summary)
+        else:
+            summary.update(verdict=FAILED, reason=error, stopped_by="error", failure=None, error=error)
+            (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        if summary["verdict"] == FAILED:
+            failure = summary.get("failure") or {}
+            where = f" (log: {failure['log']})" if failure.get("log") else ""
+            print(f"sailplane up: failed: {summary['reason']}{where}", file=sys.stderr, flush=True)
+        else:
+            print(f"sailplane up: {summary['verdict']}: {summary['reason']}", flush=True)
         print(f"summary: {run_dir / 'summary.json'}", flush=True)
-    return 0 if "error" not in summary else 1
+    if summary["verdict"] != FAILED:
+        return 0
+    failure = summary.get("failure") or {}
+    return 2 if failure.get("during") == "start-up" and failure.get("exit_status") == 2 else 1
 
 
 if __name__ == "__main__":

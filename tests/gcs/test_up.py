@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -9,10 +10,12 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from pymavlink import mavutil
 
 from protocols.link import open_link
 
+ROOT = Path(__file__).resolve().parents[2]
 SAILPLANE = shutil.which("sailplane", path=str(Path(sys.executable).parent)) or "sailplane"
 
 
@@ -50,6 +53,9 @@ def test_up_runs_the_stack_for_a_duration_and_leaves_a_run_folder(tmp_path):
     (run_dir,) = list(tmp_path.iterdir())
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["stopped_by"] == "end of run"
+    assert summary["verdict"] == "completed" and summary["failure"] is None and summary["error"] is None
+    assert summary["reason"] == "end of run at sim time 30.0 s"
+    assert {p["exit_status"] for p in summary["processes"].values()} == {0}
     assert summary["plant"]["sim_time_s"] == 30.0
     assert summary["fsw"]["steps"] == 7500
     for name in ("sitl.log", "flight_sw.log", "bridge.log", "flight.tlog"):
@@ -69,7 +75,8 @@ def test_up_runs_the_stack_for_a_duration_and_leaves_a_run_folder(tmp_path):
     assert "GLIDE" in console[-1]
 
 
-def test_sigterm_stops_all_three_and_leaves_no_child(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_an_operator_signal_stops_all_three_and_leaves_no_child(tmp_path, sig):
     proc = subprocess.Popen([SAILPLANE, "up", "--scenario", "interactive", "--headless", "--runs-dir", str(tmp_path),
                              "--endpoint", "udp:127.0.0.1:9"], stdout=subprocess.PIPE, text=True)
     try:
@@ -77,7 +84,7 @@ def test_sigterm_stops_all_three_and_leaves_no_child(tmp_path):
         assert line.startswith("run "), line
         kids = children_of(proc.pid)
         assert len(kids) == 3
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
@@ -88,4 +95,25 @@ def test_sigterm_stops_all_three_and_leaves_no_child(tmp_path):
         time.sleep(0.05)
     assert not any(alive(k) for k in kids)
     (run_dir,) = list(tmp_path.iterdir())
-    assert json.loads((run_dir / "summary.json").read_text())["stopped_by"] == "signal"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stopped_by"] == "signal" and summary["operator_signal"] == sig.name
+    assert summary["verdict"] == "stopped" and summary["failure"] is None
+    assert summary["reason"].startswith("stopped by the operator")
+
+
+def test_a_scenario_that_fails_validation_prints_the_plants_error(tmp_path):
+    scenario = tmp_path / "bad.toml"
+    text = (ROOT / "examples" / "scenarios" / "interactive.toml").read_text()
+    text = text.replace('airframe = "', f'airframe = "{ROOT / "examples" / "scenarios"}/', 1)
+    scenario.write_text(re.sub(r"(?m)^duration_s = .*$", "duration_s = -5", text))
+    run = subprocess.run([SAILPLANE, "up", "--scenario", str(scenario), "--headless", "--runs-dir", str(tmp_path / "runs"),
+                          "--endpoint", "udp:127.0.0.1:9"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2, run.stderr
+    # the plant's own one-line error, naming file and field, on the launcher's stderr
+    assert f"sitl: error: {scenario}: duration_s: must be > 0" in run.stderr, run.stderr
+    (run_dir,) = list((tmp_path / "runs").iterdir())
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["verdict"] == "failed"
+    failure = summary["failure"]
+    assert failure["process"] == "sitl" and failure["exit_status"] == 2 and failure["during"] == "start-up"
+    assert failure["error"].startswith(f"sitl: error: {scenario}: duration_s:")
