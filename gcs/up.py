@@ -486,8 +486,8 @@ class Stack:
                                                **_status(c.proc.returncode), "log": str(c.log_path)}
                                       for c in self.children},
                         "exit_codes": codes}
-        for key, child in (("plant", self.plant), ("fsw", self.fsw), ("bridge", self.bridge)):
-            self.summary[key] = child.last_event("finished") if child is not None else None
+        for key, role in (("plant", self.plant), ("fsw", self.fsw), ("bridge", self.bridge)):
+            self.summary[key] = role.last_event("finished") if role is not None else None
         (self.run_dir / "summary.json").write_text(json.dumps(self.summary, indent=2, default=str))
         return self.summary
 
