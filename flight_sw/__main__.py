@@ -12,7 +12,10 @@ import json
 import signal
 import sys
 
+from protocols.prog import typed_prog
+
 DEFAULT_HIL = "tcp:127.0.0.1:4560"
+COMMANDS = ("run", "design", "plan", "bench-plan", "params")  # the first argument; run when it is none of these
 
 
 def _overrides(pairs: list[str]) -> dict[str, float]:
@@ -103,15 +106,21 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "design":
+    if not argv or argv[0] not in {*COMMANDS, "-h", "--help"}:
+        argv.insert(0, "run")
+    # what the user typed for this command (``sailplane fsw design``), when run by the sailplane command
+    prog = typed_prog() or ("python -m flight_sw" if argv[0] in ("-h", "--help") else f"python -m flight_sw {argv[0]}")
+    if argv[0] == "design":
         from flight_sw.control import design_cli
-        return design_cli(argv[1:])
-    if argv and argv[0] in ("plan", "bench-plan"):
+        return design_cli(argv[1:], prog=prog)
+    if argv[0] in ("plan", "bench-plan"):
         from flight_sw.soaring.cli import bench_cli, plan_cli
-        return (plan_cli if argv[0] == "plan" else bench_cli)(argv[1:])
-    parser = argparse.ArgumentParser(prog="python -m flight_sw", description=__doc__.splitlines()[0])
+        return (plan_cli if argv[0] == "plan" else bench_cli)(argv[1:], prog=prog)
+    parser = argparse.ArgumentParser(prog=prog if argv[0] in ("-h", "--help") else "python -m flight_sw",
+                                     description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="cmd")
-    r = sub.add_parser("run", help="run the flight software against a plant (default)")
+    r = sub.add_parser("run", prog=prog if argv[0] == "run" else None,
+                       help="run the flight software against a plant (default)")
     r.add_argument("--hil", default=DEFAULT_HIL, help=f"plant HIL address to connect to (default {DEFAULT_HIL}); "
                    "tcp:HOST:PORT, udp:HOST:PORT or serial:/dev/X:BAUD")
     r.add_argument("--radio", default=None, help="radio port: send to this ground address (udp:HOST:PORT, ...)")
@@ -126,11 +135,12 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("design", help="control design report per flight condition (--json)")
     sub.add_parser("plan", help="plan a dynamic-soaring cycle (--gradient B | --min-gradient, --json, --plot DIR)")
     sub.add_parser("bench-plan", help="planner solve times, cold and warm, N = 50/100/200 (--json)")
-    p = sub.add_parser("params", help="the parameter table (markdown, or --json)")
+    p = sub.add_parser("params", prog=prog if argv[0] == "params" else None,
+                       help="the parameter table (markdown, or --json)")
     p.add_argument("--json", action="store_true")
-    if not argv or argv[0] not in {"run", "design", "params", "-h", "--help"}:
-        argv.insert(0, "run")
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # reported by the command's own parser: its usage line, its name
+        sub.choices[args.cmd].error(f"unrecognized arguments: {' '.join(extra)}")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     try:
         if args.cmd == "run":

@@ -11,8 +11,15 @@ import argparse
 import os
 import subprocess
 import sys
+from importlib.metadata import PackageNotFoundError, version
+
+from protocols.prog import PROG_ENV
 
 __all__ = ["main"]
+
+# the commands of ``python -m flight_sw`` (flight_sw/__main__.py COMMANDS: this package may
+# not import it; a test checks that the two agree); any other first argument means ``run``
+FSW_COMMANDS = ("run", "design", "plan", "bench-plan", "params")
 
 BENCHMARKS = {
     # name -> the program that measures it
@@ -23,14 +30,28 @@ BENCHMARKS = {
 }
 
 
-def _exec(module_args: list[str]) -> int:
-    """Replace this process by ``python <module_args>`` (signals go straight to it)."""
+def _exec(module_args: list[str], prog: str | None = None) -> int:
+    """Replace this process by ``python <module_args>`` (signals go straight to it).
+
+    ``prog``: the command the user typed, for the program's usage line (protocols.prog).
+    """
     argv = [sys.executable, *module_args]
+    env = dict(os.environ)
+    env.pop(PROG_ENV, None)
+    if prog is not None:
+        env[PROG_ENV] = prog
     if os.name == "posix":
         sys.stdout.flush()
         sys.stderr.flush()
-        os.execv(sys.executable, argv)
-    return subprocess.call(argv)  # pragma: no cover (non-POSIX)
+        os.execve(sys.executable, argv, env)
+    return subprocess.call(argv, env=env)  # pragma: no cover (non-POSIX)
+
+
+def _version() -> str:
+    try:
+        return version("sailplane")
+    except PackageNotFoundError:  # pragma: no cover (run from a checkout that was never installed)
+        return "unknown (not installed)"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="sailplane", description="Mars sailplane HIL/SITL stack",
         epilog="Run 'sailplane COMMAND --help' for a command's options.")
+    parser.add_argument("--version", action="version", version=f"sailplane {_version()}")
     sub = parser.add_subparsers(dest="cmd", metavar="COMMAND")
     sub.add_parser("sitl", add_help=False,
                    help="run the plant (default: deploy scenario, lockstep HIL on tcp:127.0.0.1:4560)")
@@ -49,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--repeats", type=int, default=None, help="lockstep: runs to take the median of")
     sub.add_parser("fsw", add_help=False,
                    help="run the flight software (connects to the plant's HIL port); "
-                        "'fsw design --json': control design margins; 'fsw params': parameter table")
+                        "'fsw design --json': control design margins; 'fsw params': parameter table; "
+                        "'fsw plan': plan a soaring cycle; 'fsw bench-plan': planner solve times")
     sub.add_parser("up", add_help=False,
                    help="start plant, flight software and ground bridge; console; runs/<timestamp>/")
     sub.add_parser("demo", add_help=False,
@@ -64,16 +87,18 @@ def main(argv: list[str] | None = None) -> int:
                    help="plan a dynamic-soaring cycle with the onboard planner "
                         "(--gradient B | --min-gradient, --json, --plot DIR)")
     if argv and argv[0] == "plan":
-        return _exec(["-m", "flight_sw", "plan", *argv[1:]])
+        return _exec(["-m", "flight_sw", "plan", *argv[1:]], prog="sailplane plan")
     if argv and argv[0] == "run":
         return _exec(["-m", "gcs.sequence", *argv[1:]])
     if argv and argv[0] == "sitl":
-        return _exec(["-m", "sitl", "run", *argv[1:]])
+        return _exec(["-m", "sitl", "run", *argv[1:]], prog="sailplane sitl")
     if argv and argv[0] == "fsw":
         rest = argv[1:]
-        if not rest or rest[0] not in {"run", "design", "params", "-h", "--help"}:
-            rest = ["run", *rest]
-        return _exec(["-m", "flight_sw", *rest])
+        if rest and rest[0] in FSW_COMMANDS:
+            return _exec(["-m", "flight_sw", *rest], prog=f"sailplane fsw {rest[0]}")
+        if rest and rest[0] in ("-h", "--help"):
+            return _exec(["-m", "flight_sw", *rest], prog="sailplane fsw")
+        return _exec(["-m", "flight_sw", "run", *rest], prog="sailplane fsw")
     if argv and argv[0] == "bridge":
         return _exec(["-m", "gcs.bridge", *argv[1:]])
     if argv and argv[0] == "demo":

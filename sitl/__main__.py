@@ -11,11 +11,12 @@ import json
 import signal
 import sys
 
+from protocols.prog import typed_prog
 from sitl.config import ConfigError
 
 
-def _add_run(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="run the plant as a lockstep HIL server (default)")
+def _add_run(sub: argparse._SubParsersAction, prog: str | None) -> None:
+    p = sub.add_parser("run", prog=prog, help="run the plant as a lockstep HIL server (default)")
     p.add_argument("--scenario", default="deploy", help="scenario name or path (default: deploy)")
     p.add_argument("--hil", default=None,
                    help="HIL address the plant listens on: tcp:HOST:PORT, udp:HOST:PORT or "
@@ -103,9 +104,10 @@ def _bound(link) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    typed = typed_prog()  # "sailplane sitl": what the user typed for `run`, when run by the sailplane command
     parser = argparse.ArgumentParser(prog="python -m sitl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="cmd")
-    _add_run(sub)
+    _add_run(sub, typed)
     b = sub.add_parser("bench", help="plant steps per second, alone and in lockstep")
     b.add_argument("--json", action="store_true")
     b.add_argument("--steps", type=int, default=20_000)
@@ -115,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--duration", type=float, default=300.0)
     if not argv or argv[0] not in {"run", "bench", "demo", "-h", "--help"}:
         argv.insert(0, "run")
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # reported by the command's own parser: its usage line, its name
+        sub.choices[args.cmd].error(f"unrecognized arguments: {' '.join(extra)}")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     try:
         if args.cmd == "run":

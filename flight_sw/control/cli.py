@@ -28,9 +28,9 @@ def format_table(report: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def design_cli(argv: list[str] | None = None, params=None) -> int:
+def design_cli(argv: list[str] | None = None, params=None, prog: str = "python -m flight_sw design") -> int:
     """Print the schedule's margins (JSON list with ``--json``, else a table). Returns 0."""
-    parser = argparse.ArgumentParser(prog="python -m flight_sw design",
+    parser = argparse.ArgumentParser(prog=prog,
                                      description="Design the attitude gain schedule and print its stability margins.")
     parser.add_argument("--json", action="store_true", help="print a JSON list, one object per flight condition")
     args = parser.parse_args(argv)

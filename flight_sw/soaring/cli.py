@@ -104,10 +104,10 @@ def _common(parser: argparse.ArgumentParser) -> None:
 # =========================================================================================
 
 
-def plan_cli(argv: list[str]) -> int:
+def plan_cli(argv: list[str], prog: str = "python -m flight_sw plan") -> int:
     from flight_sw.soaring.planner import plan_cycle, plan_min_gradient
 
-    parser = argparse.ArgumentParser(prog="python -m flight_sw plan", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--gradient", type=_positive, help="wind gradient dW/dh [1/s], e.g. 0.019")
     what.add_argument("--min-gradient", action="store_true", help="the energy-neutral cycle at the smallest gradient")
@@ -265,12 +265,12 @@ def _result(c) -> dict:
             "period_s": round(c.period_s, 3), "iterations": c.iterations, "start": c.start}
 
 
-def bench_cli(argv: list[str]) -> int:
+def bench_cli(argv: list[str], prog: str = "python -m flight_sw bench-plan") -> int:
     import casadi
 
     from flight_sw.soaring.planner import plan_cycle, plan_min_gradient
 
-    parser = argparse.ArgumentParser(prog="python -m flight_sw bench-plan", description="planner solve times")
+    parser = argparse.ArgumentParser(prog=prog, description="planner solve times")
     parser.add_argument("--gradient", type=_positive, default=0.019, help="wind gradient of the cycles [1/s]")
     parser.add_argument("--repeats", type=int, default=5, help="solves to take the median of")
     parser.add_argument("--node-counts", default="50,100,200", help="comma-separated N")

@@ -1,6 +1,7 @@
 """The ``sailplane`` command runs the other packages as processes."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -72,3 +73,72 @@ def test_open_loop_demo_flies_the_plant_alone():
                          timeout=300)
     assert run.returncode == 0, run.stderr
     assert "max load factor" in run.stdout and "still flying" in run.stdout
+
+
+def test_version_comes_from_the_package_metadata():
+    from importlib.metadata import version
+
+    run = subprocess.run([SAILPLANE, "--version"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == f"sailplane {version('sailplane')}"
+
+
+def test_fsw_help_lists_plan_and_bench_plan_and_both_run():
+    run = subprocess.run([SAILPLANE, "fsw", "--help"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert "plan" in run.stdout and "bench-plan" in run.stdout
+    for cmd in ("plan", "bench-plan"):  # the planner's own parser answers (was: run's 'unrecognized arguments')
+        run = subprocess.run([SAILPLANE, "fsw", cmd, "--help"], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+        assert run.stdout.startswith(f"usage: sailplane fsw {cmd} "), run.stdout
+    run = subprocess.run([SAILPLANE, "fsw", "plan", "--gradient", "0.023", "--nodes", "40", "--json"],
+                         capture_output=True, text=True, timeout=180)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)["converged"] is True
+
+
+def test_the_cli_knows_every_flight_software_command():
+    from flight_sw.__main__ import COMMANDS
+    from gcs.cli import FSW_COMMANDS
+
+    assert FSW_COMMANDS == COMMANDS
+
+
+@pytest.mark.parametrize("command", ["sitl", "fsw", "fsw run", "fsw design", "fsw params", "fsw plan",
+                                     "fsw bench-plan", "plan", "up", "run", "demo", "bridge"])
+def test_a_usage_line_names_the_command_the_user_typed(command):
+    run = subprocess.run([SAILPLANE, *command.split(), "--help"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.startswith(f"usage: sailplane {command} "), run.stdout[:200]
+
+
+@pytest.mark.parametrize("command", ["sitl", "fsw", "fsw run"])
+def test_an_argument_error_names_the_command_the_user_typed(command):
+    run = subprocess.run([SAILPLANE, *command.split(), "--bogus"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert run.stderr.splitlines()[-1] == f"sailplane {command}: error: unrecognized arguments: --bogus", run.stderr
+    assert "python -m" not in run.stderr
+
+
+def test_the_programs_keep_their_own_name_when_run_directly():
+    run = subprocess.run([sys.executable, "-m", "sitl", "run", "--help"], capture_output=True, text=True,
+                         timeout=60, env={k: v for k, v in os.environ.items() if k != "SAILPLANE_PROG"})
+    assert run.stdout.startswith("usage: python -m sitl run "), run.stdout[:200]
+
+
+SCENARIOS = sorted(p.stem for p in (Path(__file__).resolve().parents[2] / "examples" / "scenarios").glob("*.toml"))
+
+
+def test_up_help_lists_the_shipped_scenarios():
+    run = subprocess.run([SAILPLANE, "up", "--help"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    help_text = " ".join(run.stdout.split())  # argparse wraps lines
+    assert len(SCENARIOS) >= 5 and all(name in help_text for name in SCENARIOS), help_text
+
+
+def test_up_rejects_an_unknown_scenario_with_the_list(tmp_path):
+    run = subprocess.run([SAILPLANE, "up", "--scenario", "interactiv", "--runs-dir", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert "unknown scenario 'interactiv'" in run.stderr and ", ".join(SCENARIOS) in run.stderr, run.stderr
+    assert not any(tmp_path.iterdir()), "rejected before any run folder or process"
