@@ -12,7 +12,11 @@ SIGKILL after a grace period). Children never outlive the launcher: each runs in
 process group and gets SIGKILL from the kernel when the launcher dies (Linux
 ``PR_SET_PDEATHSIG``). Ctrl-C and SIGTERM stop the run cleanly (verdict ``stopped``).
 Each run gets ``runs/<UTC timestamp>/`` with per-process logs, ``processes.json`` (each
-child's pid, written as it starts), the tlog and ``summary.json`` (always a verdict).
+child's pid, written as it starts), the tlog and ``summary.json``: ``verdict``
+(``completed``, ``stopped`` or ``failed``), ``reason``, ``stopped_by``, ``failure`` (the
+process, its ``exit_status`` or ``signal``, ``sim_time_s``, its own ``error`` line),
+``processes`` and each child's ``finished`` event. Exit status: 0 unless failed; 1, or 2
+when a child rejected its input at start-up (a scenario that fails validation).
 """
 
 from __future__ import annotations
@@ -574,10 +578,10 @@ def main(argv: list[str] | None = None) -> int:
     station: Any = None
     summary: dict = {"run_dir": str(run_dir), "scenario": args.scenario}
     error: str | None = None
-    try:
-        from gcs.station import Station
-        from protocols.zenoh_net import free_tcp_endpoint
+    from gcs.station import Station, StationError
+    from protocols.zenoh_net import free_tcp_endpoint
 
+    try:
         zenoh_endpoint = free_tcp_endpoint()
         key = _signing_key(args.signing_key)
         station = Station(zenoh_endpoint, signing_key=key)  # the station's own connection: one more endpoint
@@ -594,7 +598,7 @@ def main(argv: list[str] | None = None) -> int:
         console.start()
         while not stop.is_set():
             stop.wait(0.2)
-    except (ProcessError, SigningError) as exc:
+    except (ProcessError, SigningError, StationError) as exc:
         error = str(exc)
     finally:
         stop.set()
@@ -607,7 +611,8 @@ def main(argv: list[str] | None = None) -> int:
         if stack is not None:
             summary = stack.stop(OPERATOR_STOP if operator_signal else "stopped by the launcher", **summary)
         else:
-            summary.update(verdict=FAILED, reason=error, stopped_by="error", failure=None, error=error)
+            summary.update(verdict=FAILED, reason=error, stopped_by="error", failure=None, error=error,
+                           sim_time_s=None, processes={})
             (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
         if summary["verdict"] == FAILED:
             failure = summary.get("failure") or {}
