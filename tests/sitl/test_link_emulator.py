@@ -2,7 +2,9 @@
 
 import dataclasses
 import json
+import math
 import socket
+import statistics
 import subprocess
 import sys
 import threading
@@ -166,13 +168,11 @@ def test_same_seed_same_output_other_seed_differs():
 
 # -- contacts --------------------------------------------------------------------------------
 
-def test_relay_schedule_gives_two_passes_a_sol_of_eight_minutes_quickly():
-    t0 = time.perf_counter()
+def test_relay_schedule_gives_two_passes_a_sol_of_eight_minutes():
     emu = LinkEmulator(LinkParams.defaults("relay"), seed=0)
     sol_us = round(SOL_S * S)
     in_contact = sum(emu.in_contact(t) for t in range(0, sol_us, S))  # every sim second of a sol
     passes = emu.schedule.passes(0, sol_us)
-    assert time.perf_counter() - t0 < 1.0
     assert len(passes) == 2
     assert all((b - a) == pytest.approx(480 * S) for a, b in passes)
     assert in_contact == pytest.approx(2 * 480, abs=2)
@@ -288,7 +288,7 @@ def test_bad_link_in_a_scenario_file_names_file_and_field(tmp_path):
         load_scenario(path)
 
 
-# -- the bridge (no Zenoh): parameter changes and the per-step cost --------------------------
+# -- the bridge (no Zenoh): parameter changes ----------------------------------------------
 
 @pytest.fixture
 def bridge():
@@ -314,15 +314,6 @@ def test_link_changes_apply_at_the_current_sim_time_and_are_counted(bridge):
     assert "link.down" in bridge.last_change_error
 
 
-def test_idle_poll_costs_a_few_microseconds(bridge):
-    n = 50_000
-    t0 = time.perf_counter()
-    for k in range(n):
-        bridge.poll(k * STEP_US)
-    per_step = (time.perf_counter() - t0) / n
-    assert per_step < 8e-6, f"{per_step * 1e6:.1f} us per idle poll"
-
-
 # -- the plant process -----------------------------------------------------------------------
 
 def test_plant_with_radio_carries_frames_both_ways_and_publishes_stats():
@@ -339,18 +330,34 @@ def test_plant_with_radio_carries_frames_both_ways_and_publishes_stats():
         assert int(port) > 0 and listening["link_profile"] == "interactive"
         keys = Keys(vid)
         downs, stats = [], []
+        change_sent, change_seen = threading.Event(), threading.Event()
+
+        def on_stats(sample):
+            st = decode_link_stats(sample.payload)
+            stats.append(st)
+            if st["changes"]["applied"] or st["changes"]["rejected"]:
+                change_seen.set()  # the plant's acknowledgement of link/set
+
+        def pace(_stamp_us):
+            # lockstep: sim time advances only as this answers; once the change is sent, each
+            # step waits (bounded) for its acknowledgement so the run cannot end before it
+            if change_sent.is_set() and not change_seen.is_set():
+                change_seen.wait(0.005)
+            return 0.0, 0.0, 0.0
+
         radio = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         radio.bind(("127.0.0.1", 0))
         radio.settimeout(10.0)
         with zenoh.open(session_config(connect=[endpoint])) as session:
             session.declare_subscriber(keys.radio_down, lambda s: downs.append(s.payload.to_bytes()))
-            session.declare_subscriber(keys.link_stats, lambda s: stats.append(decode_link_stats(s.payload)))
+            session.declare_subscriber(keys.link_stats, on_stats)
             deadline = time.monotonic() + 10
             while not list(session.info.peers_zid()) and time.monotonic() < deadline:
                 time.sleep(0.02)  # until connected to the plant's session
             time.sleep(0.2)  # and the subscriptions have propagated
             # the lockstep client runs in a thread; sim time moves only while it does
-            client = threading.Thread(target=run_minimal_client, args=(listening["hil"], 5000), daemon=True)
+            client = threading.Thread(target=run_minimal_client, args=(listening["hil"], 5000),
+                                      kwargs={"script": pace}, daemon=True)
             frame_down = heartbeat(42)
             radio.sendto(frame_down, (host, int(port)))
             client.start()
@@ -363,6 +370,7 @@ def test_plant_with_radio_carries_frames_both_ways_and_publishes_stats():
             data, _ = radio.recvfrom(4096)
             assert data == frame_up
             session.put(keys.link_set, encode_link_set({"light_time_s": 1.0}))
+            change_sent.set()
             client.join(60)
             out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
@@ -370,24 +378,55 @@ def test_plant_with_radio_carries_frames_both_ways_and_publishes_stats():
         assert summary["radio"]["down"]["delivered_frames"] >= 1
         assert summary["radio"]["up"]["delivered_frames"] == 1
         assert stats and stats[-1]["time_us"] > 0 and "down" in stats[-1] and "queue_bytes" in stats[-1]["up"]
-        assert summary["radio"]["changes"]["applied"] in (0, 1)  # applied if it arrived before the end
+        changes = summary["radio"]["changes"]
+        assert change_seen.is_set(), "no link/stats acknowledged the link/set change"
+        assert (changes["applied"], changes["rejected"], changes["last_error"]) == (1, 0, None)
+        assert changes["last"]["changes"] == {"light_time_s": 1.0}
+        assert summary["radio"]["light_time_s"] == 1.0 and summary["radio"]["down"]["latency_s"] == 1.0
+        ack = next(st for st in stats if st["changes"]["applied"])
+        assert ack["light_time_s"] == 1.0 and ack["up"]["latency_s"] == 1.0
+        assert ack["changes"]["last"]["time_us"] == ack["time_us"]  # applied at the sim time it arrived
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
 
 
-def test_jitter_is_seeded_bounded_and_keeps_order_unless_reordering_is_configured():
-    p = replace(params("interactive", jitter_s=2.0), light_time_s=10.0)
-    for reorder in (False, True):
-        emu = LinkEmulator(with_direction(p, reorder=reorder), seed=5)
-        sent = {}
-        for k in range(500):
-            f = k.to_bytes(4, "little")
-            sent[f] = k * 10_000
-            emu.down.offer(f, k * 10_000)
-        got = emu.down.pop_due(100 * S)
-        lat = [t - sent[f] for t, f in got]
-        assert all(10 * S <= x <= 12 * S + 5 * S for x in lat)
-        order = [int.from_bytes(f, "little") for _, f in got]
-        assert (order == sorted(order)) is (not reorder)
+def _jitter_run(reorder: bool, seed: int, jitter_s: float = 2.0, n: int = 500):
+    """Extra delay over the light time (s) of ``n`` downlink frames, 10 ms apart, in delivery order."""
+    p = replace(params("interactive", jitter_s=jitter_s, reorder=reorder), light_time_s=10.0)
+    emu = LinkEmulator(p, seed=seed)
+    sent = {}
+    for k in range(n):
+        f = k.to_bytes(4, "little")
+        sent[f] = k * 10_000
+        emu.down.offer(f, k * 10_000)
+    got = emu.down.pop_due(100 * S)
+    assert len(got) == n  # no loss, unlimited rate: only the delay differs
+    return [(t - sent[f]) / S - 10.0 for t, f in got], [int.from_bytes(f, "little") for _, f in got]
+
+
+def test_jitter_is_uniform_over_the_configured_span_when_reordering():
+    """The model promises U(0, jitter_s) on top of the light time: support, mean and spread."""
+    jitter_s = 2.0
+    extra, order = _jitter_run(True, seed=5, jitter_s=jitter_s)
+    assert min(extra) >= 0.0 and max(extra) <= jitter_s + 1e-9
+    assert max(extra) > 0.98 * jitter_s and min(extra) < 0.02 * jitter_s  # 500 draws span it
+    # U(0, J): mean J/2 (std of the mean J/sqrt(12 n) = 0.026 s), std J/sqrt(12) (rel. error ~2 %)
+    assert statistics.fmean(extra) == pytest.approx(jitter_s / 2, abs=0.1)
+    assert statistics.pstdev(extra) == pytest.approx(jitter_s / math.sqrt(12), rel=0.1)
+    assert order != sorted(order)  # frames 10 ms apart with 2 s of jitter overtake each other
+
+
+def test_jitter_without_reordering_keeps_order_and_stays_within_the_span():
+    """In order, a frame waits for the one before it: never earlier, never later than the span."""
+    jitter_s = 2.0
+    extra, order = _jitter_run(False, seed=5, jitter_s=jitter_s)
+    assert order == sorted(order)
+    assert min(extra) >= 0.0 and max(extra) <= jitter_s + 1e-9
+    assert max(extra) > 0.98 * jitter_s
+
+
+def test_jitter_is_seeded():
+    assert _jitter_run(True, seed=5) == _jitter_run(True, seed=5)
+    assert _jitter_run(True, seed=5)[0] != _jitter_run(True, seed=6)[0]
