@@ -15,24 +15,21 @@ import threading
 import time
 
 import pytest
+from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.plugins.mavlink_direct import MavlinkMessage
+from mavsdk.plugins.mission_raw import MissionItem as RawItem
 
-pytest.importorskip("mavsdk")
-
-from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle  # noqa: E402
-from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync  # noqa: E402
-from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
-from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
-from mavsdk.plugins.mavlink_direct import MavlinkMessage  # noqa: E402
-from mavsdk.plugins.mission_raw import MissionItem as RawItem  # noqa: E402
-
-from flight_sw import mission as mission_mod  # noqa: E402
-from flight_sw import radio as radio_mod  # noqa: E402
-from flight_sw.mission import MissionStore  # noqa: E402
-from flight_sw.params import Param, ParamStore  # noqa: E402
-from flight_sw.radio import RadioLink  # noqa: E402
-from flight_sw.types import Estimate, Mode, Telemetry  # noqa: E402
-from protocols.link import open_link  # noqa: E402
-from protocols.mavlink import dialect  # noqa: E402
+from flight_sw import mission as mission_mod
+from flight_sw import radio as radio_mod
+from flight_sw.mission import MissionStore
+from flight_sw.params import Param, ParamStore
+from flight_sw.radio import RadioLink
+from flight_sw.types import Estimate, Mode, Telemetry
+from protocols.link import open_link
+from protocols.mavlink import dialect
 
 d = dialect()
 SIM_SPEEDUP = 10.0
