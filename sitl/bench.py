@@ -3,7 +3,13 @@
 * alone: ``Plant.step`` plus one sensor sample and HIL_SENSOR encoding per step, in
   process, no sockets;
 * lockstep: the plant as its own process (``python -m sitl run``) on loopback TCP against
-  :mod:`sitl.minimal_client` in this process, which answers every HIL_SENSOR.
+  :mod:`sitl.minimal_client` in this process, which answers every HIL_SENSOR;
+* transport: the HIL link alone (two :func:`protocols.link.open_link` ends on loopback TCP
+  in this process), one HIL_SENSOR down and one HIL_ACTUATOR_CONTROLS back per step: the
+  ceiling the transport puts on lockstep;
+* link emulator: the cost per step of an idle radio bridge's poll (what ``--radio`` adds
+  to every step when nothing is in flight) and of evaluating a relay contact schedule
+  at every second of a sol.
 
 Real-time factor = simulated seconds per wall second at the scenario's HIL rate.
 """
@@ -20,7 +26,7 @@ import time
 from sitl.plant import Plant
 from sitl.scenario import load_scenario
 
-__all__ = ["bench_alone", "bench_lockstep", "main"]
+__all__ = ["bench_alone", "bench_link_emulator", "bench_lockstep", "bench_transport", "main"]
 
 
 def bench_alone(scenario_name: str, steps: int, repeats: int = 3) -> dict:
@@ -67,6 +73,60 @@ def bench_lockstep(scenario_name: str, steps: int) -> dict:
             "plant_stats": finished.get("stats")}
 
 
+def bench_transport(steps: int) -> dict:
+    from protocols.link import open_link
+    from protocols.mavlink import dialect
+    from sitl.hil import HIL_COMPONENT_ID, HIL_SYSTEM_ID
+
+    d = dialect()
+    server = open_link("tcp:127.0.0.1:0", listen=True, source_system=HIL_SYSTEM_ID,
+                       source_component=HIL_COMPONENT_ID)
+    client = open_link(f"tcp:127.0.0.1:{server.local_port}", listen=False, source_system=1, source_component=1)
+    try:
+        controls = [0.0] * 16
+        t0 = time.perf_counter()
+        for k in range(steps):
+            server.send(d.MAVLink_hil_sensor_message(k, 0, 0, -3.7, 0, 0, 0, 0, 0, 0, 6.1, 0, 0, 210.0, 0x1FFF))
+            (sensor,) = client.recv(1.0)
+            client.send(d.MAVLink_hil_actuator_controls_message(sensor.time_usec, controls, 128, 1))
+            (act,) = server.recv(1.0)
+            if act.time_usec != k:
+                raise RuntimeError(f"step {k}: answer for {act.time_usec}")
+        wall = time.perf_counter() - t0
+    finally:
+        client.close()
+        server.close()
+    return {"steps": steps, "round_trips_per_s": steps / wall}
+
+
+def bench_link_emulator(polls: int = 50_000, repeats: int = 3) -> dict:
+    from protocols.link import open_link
+    from sitl.link_emulator import SOL_S, LinkEmulator, LinkParams
+    from sitl.radio import RadioBridge
+
+    step_us = 4000
+    link = open_link("udp:127.0.0.1:0", listen=True, source_system=1, source_component=51)
+    bridge = RadioBridge(LinkParams.defaults("interactive"), link, seed=0)
+    try:
+        per_poll = []
+        for r in range(repeats):
+            t0 = time.perf_counter()
+            for k in range(r * polls, (r + 1) * polls):
+                bridge.poll(k * step_us)
+            per_poll.append((time.perf_counter() - t0) / polls)
+    finally:
+        bridge.close()
+        link.close()
+    emu = LinkEmulator(LinkParams.defaults("relay"), seed=0)
+    sol_us = round(SOL_S * 1e6)
+    t0 = time.perf_counter()
+    in_contact = sum(emu.in_contact(t) for t in range(0, sol_us, 1_000_000))
+    passes = emu.schedule.passes(0, sol_us)
+    sol_wall = time.perf_counter() - t0
+    return {"idle_poll_us": statistics.median(per_poll) * 1e6, "polls": polls, "repeats": repeats,
+            "relay_sol_schedule_s": sol_wall, "relay_passes": len(passes), "relay_contact_s": in_contact}
+
+
 def main(args: argparse.Namespace) -> int:
     report = {
         "benchmark": "plant",
@@ -74,6 +134,8 @@ def main(args: argparse.Namespace) -> int:
         "command": f"sailplane bench plant --steps {args.steps}",
         "alone": bench_alone(args.scenario, args.steps),
         "lockstep": bench_lockstep(args.scenario, args.steps),
+        "transport": bench_transport(args.steps),
+        "link_emulator": bench_link_emulator(),
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -81,4 +143,8 @@ def main(args: argparse.Namespace) -> int:
         a, l = report["alone"], report["lockstep"]
         print(f"plant alone:    {a['steps_per_s']:8.0f} steps/s  = {a['real_time_factor']:5.1f}x real time at {a['rate_hz']:g} Hz")
         print(f"plant lockstep: {l['steps_per_s']:8.0f} steps/s  = {l['real_time_factor']:5.1f}x real time at {l['rate_hz']:g} Hz")
+        t, e = report["transport"], report["link_emulator"]
+        print(f"HIL transport:  {t['round_trips_per_s']:8.0f} round trips/s (TCP loopback, no plant)")
+        print(f"radio idle poll: {e['idle_poll_us']:7.2f} us per step; relay schedule over a sol "
+              f"(every second): {e['relay_sol_schedule_s']:.3f} s")
     return 0

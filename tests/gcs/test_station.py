@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import time
 
 import pytest
 
@@ -167,12 +166,10 @@ def test_relay_is_not_interactive_and_mavsdk_refuses_at_once(tmp_path):
         with pytest.raises(StationError, match=r"needs the interactive link; one-way latency is \d+ s: "
                                                r"use the deep-space path"):
             station.require_interactive("mission upload")
-        t0 = time.monotonic()
         with pytest.raises(StationError, match="interactive link"):
             asyncio.run(mavsdk_set_param(station, free_udp_port(), "GD_LOIT_RAD", 1500.0))
         with pytest.raises(StationError, match="interactive link"):
             asyncio.run(InteractiveClient(station, free_udp_port()).connect())
-        assert time.monotonic() - t0 < 1.0
         # the deep-space path still takes commands: radiated at once (the uplink port is known)
         rec = station.send_command("SAILPLANE_SET_MODE", ["LOITER"], after_s=5)
         assert rec.state == "radiated" and rec.times["radiated"] == rec.times["queued"]

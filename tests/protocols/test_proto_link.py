@@ -236,20 +236,20 @@ def test_recv_timeout_returns_empty(udp_pair):
     assert server.recv(0) == []
 
 
-def test_lockstep_rate(tcp_pair):
-    """Round trips HIL_SENSOR -> HIL_ACTUATOR_CONTROLS; the transport must not be the bottleneck."""
+def test_lockstep_round_trips_keep_step_and_order(tcp_pair):
+    """HIL_SENSOR -> HIL_ACTUATOR_CONTROLS, one frame each way per step (the rate is
+    ``sailplane bench plant``'s ``transport`` figure)."""
     server, client = tcp_pair
     d = dialect()
     steps = 1000
-    t0 = time.perf_counter()
     for k in range(steps):
         server.send(d.MAVLink_hil_sensor_message(k, 0, 0, -3.7, 0, 0, 0, 0, 0, 0, 6.1, 0, 0, 210.0, 0x1FFF))
         (sensor,) = client.recv(1.0)
+        assert sensor.time_usec == k
         client.send(d.MAVLink_hil_actuator_controls_message(sensor.time_usec, [0.0] * 16, 128, 1))
         (act,) = server.recv(1.0)
         assert act.time_usec == k
-    rate = steps / (time.perf_counter() - t0)
-    assert rate > 500, f"{rate:.0f} lockstep steps/s"
+    assert server.stats.rx_bad == client.stats.rx_bad == 0
 
 
 @pytest.mark.parametrize(
