@@ -51,6 +51,8 @@ def test_bench_plant_json_report_has_both_real_time_factors():
         assert report[mode]["real_time_factor"] > 0
         assert report[mode]["rate_hz"] == 250.0
     assert report["lockstep"]["plant_stats"]["controls_accepted"] == 300
+    assert report["transport"]["steps"] == 300 and report["transport"]["round_trips_per_s"] > 0
+    assert report["link_emulator"]["idle_poll_us"] > 0 and report["link_emulator"]["relay_passes"] == 2
 
 
 def test_bench_rejects_a_bad_argument():
