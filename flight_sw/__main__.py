@@ -55,7 +55,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     hil = open_link(args.hil, listen=False, source_system=1, source_component=1,
                     connect_timeout_s=args.connect_timeout)
     hil.spin_s = max(0.0, args.spin_us) * 1e-6
-    radio_addr = None
+    radio_addr: str | dict[str, object] | None = None  # a dict when the port was chosen by the OS
     if radio is not None:
         radio_addr = radio.address
         if radio.local_port is not None:

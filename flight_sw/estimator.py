@@ -90,6 +90,8 @@ _DEFAULT_MASS_KG = 5.5
 _GYRO_MAX_RAD_S = 35.0        # 2000 deg/s: beyond, the sample is garbage
 _ACCEL_MAX_M_S2 = 160.0
 _DT_MAX_S = 0.1               # longer stamp gaps are propagated as this (and counted)
+#: roll, pitch, yaw [rad], position [m], velocity [m/s], wind [m/s] 1-sigma
+_Sigmas = tuple[float, float, float, float, float, float]
 _NAV_FORCE_ACCEPT = 5         # consecutive gated fixes after which the next is accepted
 # (rows, cols) of the air-data Jacobian's non-zero entries, in _fuse_air's order
 _H_AIR_NONZERO = (np.array((0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1)),
@@ -255,7 +257,7 @@ class Estimator:
         self._pressure_alt = 0.0
         self._air_good = False
         self._aligned = False
-        self._sig = None
+        self._sig: _Sigmas | None = None  # cached until P changes
         self._reset_accumulators()
         self._grad.reset()
         self._grad_t = 0.0
@@ -276,11 +278,13 @@ class Estimator:
 
     @property
     def gyro_bias_rad_s(self) -> tuple[float, float, float]:
-        return tuple(self._bg)
+        b = self._bg
+        return (b[0], b[1], b[2])
 
     @property
     def accel_bias_m_s2(self) -> tuple[float, float, float]:
-        return tuple(self._ba)
+        b = self._ba
+        return (b[0], b[1], b[2])
 
     @property
     def covariance(self) -> np.ndarray:
@@ -667,6 +671,7 @@ class Estimator:
         if self._sig is None:
             self._sig = self._sigmas(eul[2])
         s_roll, s_pitch, s_yaw, s_pos, s_vel, s_wind = self._sig
+        assert self._origin is not None  # the first fix sets it before it initialises the filter
         lat0, lon0, _ = self._origin
         p, v, w = self._p, self._v, self._w
         nav_valid = self._last_nav_us is not None and t_us - self._last_nav_us <= self._nav_tmo_us
@@ -686,7 +691,7 @@ class Estimator:
             total_energy_j=energy, energy_rate_w=self._e_rate,
             aligned=self._aligned, nav_valid=nav_valid)
 
-    def _sigmas(self, yaw: float) -> tuple[float, ...]:
+    def _sigmas(self, yaw: float) -> _Sigmas:
         """Roll/pitch/yaw, position, velocity and wind 1-sigma from P (when P changed).
 
         The NED tilt covariance is resolved along the heading (roll) and across it

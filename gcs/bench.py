@@ -38,6 +38,7 @@ def lockstep_run(steps: int, scenario: str = "deploy", profile_dir: Path | None 
     plant = _start(["sitl", "run", "--scenario", scenario, "--hil", "tcp:127.0.0.1:0", "--no-zenoh",
                     "--steps", str(steps), *spin], profile_dir / "sitl.prof" if profile_dir else None)
     fsw = None
+    assert plant.stdout is not None  # PIPE
     try:
         listening = json.loads(plant.stdout.readline())
         fsw = _start(["flight_sw", "run", "--hil", listening["hil"], *spin],
@@ -59,9 +60,11 @@ def lockstep_run(steps: int, scenario: str = "deploy", profile_dir: Path | None 
 
 
 def _profile_summary(path: Path, top: int = 10) -> list[dict]:
-    stats = pstats.Stats(str(path))
-    total = sum(v[2] for v in stats.stats.values()) or 1.0
-    rows = sorted(stats.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:top]
+    # Stats.stats {(file, line, function): (primitive calls, calls, self time, cumulative, callers)}
+    # is what pstats itself reads; typeshed does not declare it
+    raw = pstats.Stats(str(path)).stats  # type: ignore[attr-defined]
+    total = sum(v[2] for v in raw.values()) or 1.0
+    rows = sorted(raw.items(), key=lambda kv: kv[1][2], reverse=True)[:top]
     return [{"function": f"{Path(f).name}:{line}({name})", "self_fraction": round(v[2] / total, 3),
              "calls": v[1]} for (f, line, name), v in rows]
 

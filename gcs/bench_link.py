@@ -27,6 +27,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -138,6 +139,7 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
                                 "--hil", "tcp:127.0.0.1:0", "--radio", "udp:127.0.0.1:0",
                                 "--zenoh-listen", endpoint, "--vehicle-id", _VID, "--duration", "86400"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert sim.stdout is not None  # stdout=PIPE
         listening = json.loads(sim.stdout.readline())
         stepper = subprocess.Popen([sys.executable, "-m", "sitl.minimal_client", listening["hil"]],
                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -145,7 +147,7 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         tx.connect((radio_host, int(radio_port)))
         plant = None
-        put = tx.send
+        put: Callable[[bytes], object] = tx.send
     else:
         plant = zenoh.open(session_config(listen=[endpoint]))
         pub = plant.declare_publisher(keys.radio_down, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -154,6 +156,7 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
                            "_receiver(sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))",
                            "zenoh" if mode == "direct" else "udp", endpoint, str(total), str(timeout_s)],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert rx.stdout is not None and rx.stderr is not None  # PIPE
     try:
         line = rx.stdout.readline()
         if not line:
@@ -165,6 +168,7 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
                 proc = subprocess.Popen([sys.executable, "-m", "gcs.bridge", "--zenoh-connect", endpoint,
                                          "--vehicle-id", _VID, "--endpoint", target],
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                assert proc.stdout is not None and proc.stderr is not None  # PIPE
                 if not proc.stdout.readline():
                     raise RuntimeError(f"bridge failed: {proc.stderr.read()}")
             else:
@@ -172,7 +176,8 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
 
                 bridge = GroundBridge(zenoh_connect=[endpoint], vehicle_id=_VID, endpoints=[target]).start()
         deadline = time.monotonic() + 15
-        while plant is not None and not pub.matching_status.matching:
+        # zenoh 1.x's stub types matching_status as bool; it returns a MatchingStatus
+        while plant is not None and not pub.matching_status.matching:  # type: ignore[attr-defined]
             if time.monotonic() > deadline:
                 raise RuntimeError("nobody subscribed to radio/down")
             time.sleep(0.01)
@@ -247,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps <= 0:
         p.error(f"--steps must be > 0, got {args.steps}")
     mode = "inprocess" if args.in_process else "process"
-    report = {
+    report: dict[str, Any] = {
         "command": f"sailplane bench link --steps {args.steps}",
         "emulator_and_bridge_throughput": measure(args.steps, None, "emulator"),
         "emulator_and_bridge_paced": measure(args.steps, args.rate, "emulator"),

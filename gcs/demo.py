@@ -59,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
              "--zenoh-listen", endpoint, "--duration", str(args.duration), "--vehicle-id", "demo"],
             stdout=subprocess.PIPE, text=True)
         procs.append(plant)
+        assert plant.stdout is not None  # PIPE
         listening = json.loads(plant.stdout.readline())
         session = zenoh.open(session_config(connect=[endpoint]))
 
@@ -71,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         fsw = subprocess.Popen([sys.executable, "-m", "flight_sw", "run", "--hil", listening["hil"],
                                 "--radio", f"udp:127.0.0.1:{ground.local_port}"], stdout=subprocess.PIPE, text=True)
         procs.append(fsw)
+        assert fsw.stdout is not None  # PIPE
         fsw.stdout.readline()
         print(f"flight software: radio telemetry to udp:127.0.0.1:{ground.local_port}\n")
         print(f"{'t_s':>6} {'mode':8} {'alt_m':>7} {'Va_m_s':>7} {'n':>5} {'roll_deg':>8} {'pitch_deg':>9}")

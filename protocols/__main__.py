@@ -15,15 +15,15 @@ def _summary() -> dict:
     """What the dialect XML itself defines (beyond common.xml), checked against the bindings."""
     root = ET.parse(mavlink.DIALECT_XML).getroot()
     d = mavlink.dialect()
-    messages = {m.get("name"): int(m.get("id")) for m in root.iter("message")}
+    messages = {m.attrib["name"]: int(m.attrib["id"]) for m in root.iter("message")}
     commands: dict[str, int] = {}
     enums: dict[str, dict[str, int]] = {}
     for enum in root.iter("enum"):
-        entries = {e.get("name"): int(e.get("value")) for e in enum.iter("entry")}
-        if enum.get("name") == "MAV_CMD":
+        entries = {e.attrib["name"]: int(e.attrib["value"]) for e in enum.iter("entry")}
+        if enum.attrib["name"] == "MAV_CMD":
             commands.update(entries)
         else:
-            enums[enum.get("name")] = entries
+            enums[enum.attrib["name"]] = entries
     for name, msg_id in messages.items():
         if getattr(d, f"MAVLINK_MSG_ID_{name}", None) != msg_id:
             raise RuntimeError(f"bindings {mavlink.bindings_path()} do not match the XML for {name}")

@@ -57,6 +57,7 @@ def bench_lockstep(scenario_name: str, steps: int) -> dict:
         [sys.executable, "-m", "sitl", "run", "--scenario", scenario_name, "--hil", "tcp:127.0.0.1:0",
          "--no-zenoh", "--steps", str(steps)],
         stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None  # PIPE
     try:
         listening = json.loads(proc.stdout.readline())
         t0 = time.perf_counter()

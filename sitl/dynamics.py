@@ -46,6 +46,7 @@ __all__ = [
 
 State = tuple[float, ...]
 Surfaces = tuple[float, float, float]  # (aileron, elevator, rudder) rad, standard signs
+InertiaInverse = tuple[float, float, float, float]  # entries 00, 02, 11, 22 of I^-1 [1/(kg m^2)]
 
 _MIN_AIRSPEED_M_S = 0.1
 
@@ -150,11 +151,14 @@ class Dynamics:
     """
 
     def __init__(self, af: Airframe, g_m_s2: float, density_kg_m3: Callable[[float], float],
-                 inertia_inv: tuple[float, float, float, float] | None = None) -> None:
+                 inertia_inv: InertiaInverse | None = None) -> None:
         self.af = af
         self.g_m_s2 = g_m_s2
         self.density_kg_m3 = density_kg_m3
-        self.inertia_inv = tuple(inertia_inv) if inertia_inv is not None else inertia_inverse(af)
+        if inertia_inv is None:
+            inertia_inv = inertia_inverse(af)
+        i00, i02, i11, i22 = inertia_inv  # any sequence of four (a list, an array row)
+        self.inertia_inv: InertiaInverse = (i00, i02, i11, i22)
         self._equations = _equations_function(af, g_m_s2, density_kg_m3, self.inertia_inv)
 
     def derivative(self, x: State, surfaces: Surfaces, wing: float,
@@ -353,7 +357,7 @@ def _equations_function(af: Airframe, g_m_s2: float, density_kg_m3: Callable[[fl
     return equations
 
 
-def inertia_inverse(af: Airframe) -> tuple[float, float, float, float]:
+def inertia_inverse(af: Airframe) -> InertiaInverse:
     """Entries (00, 02, 11, 22) of the inverse inertia tensor (xz-symmetric airframe)."""
     ixx, iyy, izz = af.inertia_kg_m2
     ixz = af.ixz_kg_m2
@@ -364,7 +368,7 @@ def inertia_inverse(af: Airframe) -> tuple[float, float, float, float]:
 _dynamics_cache: dict[tuple, tuple[Airframe, Environment, Dynamics]] = {}
 
 
-def _dynamics(af: Airframe, env: Environment, inertia_inv: tuple[float, ...] | None = None) -> Dynamics:
+def _dynamics(af: Airframe, env: Environment, inertia_inv: InertiaInverse | None = None) -> Dynamics:
     """The :class:`Dynamics` of (af, env, inertia_inv) for the functional API below (kept)."""
     key = (id(af), id(env), None if inertia_inv is None else tuple(inertia_inv))
     hit = _dynamics_cache.get(key)
@@ -378,13 +382,13 @@ def _dynamics(af: Airframe, env: Environment, inertia_inv: tuple[float, ...] | N
 
 
 def derivative(x: State, surfaces: Surfaces, af: Airframe, env: Environment,
-               scale: AeroScale, inertia_inv: tuple[float, ...]) -> State:
+               scale: AeroScale, inertia_inv: InertiaInverse) -> State:
     """dx/dt for the state, with surfaces held (zero-order hold over the step)."""
     return _dynamics(af, env, inertia_inv).derivative(x, surfaces, scale.wing, env.wind_ned_m_s)
 
 
 def rk4_step(x: State, dt_s: float, surfaces: Surfaces, af: Airframe, env: Environment,
-             scale: AeroScale, inertia_inv: tuple[float, ...]) -> State:
+             scale: AeroScale, inertia_inv: InertiaInverse) -> State:
     """One classical Runge-Kutta step; the quaternion is renormalised afterwards."""
     return _dynamics(af, env, inertia_inv).rk4_step(x, dt_s, surfaces, scale.wing, env.wind_ned_m_s)
 

@@ -155,7 +155,7 @@ class Plant:
                 -_clip_unit(c.yaw) * r.limit_rad)
 
     def _advance_actuators(self) -> None:
-        new = []
+        new: list[float] = []
         for pos, target, (lag, max_step, limit) in zip(self.surfaces, self._surface_targets(), self._servos):
             step = (target - pos) * lag if lag is not None else target - pos
             # max(lo, min(hi, x)) written out (the same result, NaN and signed zeros included)
@@ -164,7 +164,7 @@ class Plant:
             x = pos + step
             x = x if x < limit else limit
             new.append(x if x > -limit else -limit)
-        self.surfaces = tuple(new)
+        self.surfaces = (new[0], new[1], new[2])
 
     def step(self) -> None:
         """Integrate one HIL step with the current command. No-op once the flight ended."""

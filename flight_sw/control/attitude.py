@@ -92,7 +92,7 @@ class AttitudeController:
         self.status = ControllerStatus()
 
     _gains_key: tuple[int, int] | None = None
-    _gains = None
+    _gains: Gains | None = None
 
     def reset(self) -> None:
         """Forget integrators and the servo model (e.g. on entering a controlled mode)."""
@@ -119,10 +119,11 @@ class AttitudeController:
         # the schedule is smooth (8 airspeeds over 36-100 m/s): reuse its interpolation
         # within 0.5 m/s and ~0.5 % of density instead of redoing it every step
         key = (round(va * 2.0), round(rho * 1.5e4))
-        if key != self._gains_key:
-            # as lists of floats: the loops' arithmetic on numpy scalars costs ~4x more
-            self._gains_key, self._gains = key, Gains(*self.schedule.gain_lists(va, rho))
         gains = self._gains
+        if key != self._gains_key or gains is None:
+            # as lists of floats: the loops' arithmetic on numpy scalars costs ~4x more
+            gains = self._gains = Gains(*self.schedule.gain_lists(va, rho))
+            self._gains_key = key
 
         phi_ref = max(-self.roll_max_rad, min(self.roll_max_rad, sp.roll_rad if math.isfinite(sp.roll_rad) else 0.0))
         da, dr = self.lateral.update(gains.k_lat, phi_ref, va, rho, beta, p, r, phi, theta, cl, dt_s)

@@ -39,7 +39,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import control
 import numpy as np
@@ -102,9 +102,11 @@ LOOPS = ("aileron", "rudder", "elevator_speed", "elevator_cl")
 class Gains:
     """State-feedback gains ``u = u_ref - K z`` (see the module docstring for ``z``)."""
 
-    k_lat: np.ndarray  # (2, 7): rows aileron, rudder
-    k_spd: np.ndarray  # (6,)
-    k_cl: np.ndarray  # (4,)
+    # arrays from the design; lists of floats from Schedule.gain_lists (the controller's
+    # fast case: its arithmetic on numpy scalars costs ~4x more)
+    k_lat: np.ndarray | list[list[float]]  # (2, 7): rows aileron, rudder
+    k_spd: np.ndarray | list[float]  # (6,)
+    k_cl: np.ndarray | list[float]  # (4,)
 
 
 @dataclass(frozen=True)
@@ -122,13 +124,11 @@ class DesignPoint:
 
     def report(self) -> dict:
         """JSON-able summary of this point."""
-        out = {"airspeed_m_s": float(self.airspeed_m_s), "density_kg_m3": float(self.density_kg_m3),
-               "altitude_m": float(self.altitude_m), "loops": {}}
-        for name, m in self.margins.items():
-            out["loops"][name] = {k: (float(v) if math.isfinite(v) else None) for k, v in m.items()}
-        out["max_closed_loop_real_part"] = {
-            k: float(np.max(v.real)) for k, v in self.closed_loop_poles.items()}
-        return out
+        loops = {name: {k: (float(v) if math.isfinite(v) else None) for k, v in m.items()}
+                 for name, m in self.margins.items()}
+        return {"airspeed_m_s": float(self.airspeed_m_s), "density_kg_m3": float(self.density_kg_m3),
+                "altitude_m": float(self.altitude_m), "loops": loops,
+                "max_closed_loop_real_part": {k: float(np.max(v.real)) for k, v in self.closed_loop_poles.items()}}
 
 
 def _w(params, name: str) -> float:
@@ -348,6 +348,12 @@ class Schedule:
     """
 
     points: tuple[tuple[DesignPoint, ...], ...]
+    # derived in __post_init__ (rows by increasing density):
+    _rho: list[float] = field(init=False, repr=False, compare=False)  # kg/m^3 per row
+    _v: list[list[float]] = field(init=False, repr=False, compare=False)  # m/s per row and point
+    _k: list[list[list[float]]] = field(init=False, repr=False, compare=False)  # flat gains per point
+    _dk: list[list[list[float]]] = field(init=False, repr=False, compare=False)  # to the next airspeed's
+    _split: tuple[int, int, int] = field(init=False, repr=False, compare=False)  # ends of k_lat, k_spd; row width
 
     def __post_init__(self) -> None:
         rows = sorted(self.points, key=lambda row: row[0].density_kg_m3)

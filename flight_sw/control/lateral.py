@@ -37,7 +37,7 @@ class LateralLoop:
         self.model = model
         self.integrator_frac = integrator_frac
         self._servo_dt: float | None = None
-        self._servo = (None, 0.0)
+        self._servo: tuple[float | None, float] = (None, 0.0)  # (lag factor, slew per step)
         self.reset()
 
     def reset(self) -> None:

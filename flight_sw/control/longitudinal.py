@@ -66,7 +66,7 @@ class LongitudinalLoop:
         self._trim_key: tuple[int, int, int] | None = None
         self._trim_value: tuple[float, float, float] | None = None
         self._dt: float | None = None  # dt of the cached per-step coefficients below
-        self._servo = (None, 0.0)
+        self._servo: tuple[float | None, float] = (None, 0.0)  # (lag factor, slew per step)
         self._speed_lag = 1.0
         self.reset()
 
@@ -91,10 +91,11 @@ class LongitudinalLoop:
         ~0.05 % of density and 0.5 deg of bank: the trim solve is the costliest part of a
         step and the reference condition changes slowly at 250 Hz."""
         key = (round(airspeed_m_s * 20.0), round(density_kg_m3 * 1.5e5), round(bank_rad * 115.0))
-        if key != self._trim_key:
+        value = self._trim_value
+        if key != self._trim_key or value is None:
             self._trim_key = key
-            self._trim_value = self.model.trim_reference(airspeed_m_s, density_kg_m3, bank_rad)
-        return self._trim_value
+            value = self._trim_value = self.model.trim_reference(airspeed_m_s, density_kg_m3, bank_rad)
+        return value
 
     def update(self, gains, *, mode: str, target: float, airspeed_m_s: float, density_kg_m3: float,
                qbar_s: float, alpha: float, q: float, theta: float, phi: float, gamma: float,

@@ -300,7 +300,7 @@ def bench_cli(argv: list[str]) -> int:
         "gradient_per_s": beta,
         "warm_from_gradient_per_s": neighbour,
         "repeats": args.repeats,
-        "casadi": casadi.__version__,
+        "casadi": casadi.CasadiMeta.version(),
         "linear_solver": "mumps",
         "cpus": os.cpu_count(),
         "nodes": {},
@@ -335,7 +335,7 @@ def bench_cli(argv: list[str]) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
     else:
-        print(f"planner at dW/dh {beta} 1/s, median of {args.repeats} (casadi {casadi.__version__}, IPOPT + MUMPS):")
+        print(f"planner at dW/dh {beta} 1/s, median of {args.repeats} (casadi {casadi.CasadiMeta.version()}, IPOPT + MUMPS):")
         for n, r in report["nodes"].items():
             print(f"  N={n:>4}: cold {r['cold_median_s']:.3f} s ({r['cold']['iterations']} it, gain "
                   f"{r['cold']['energy_gain_J']:+.1f} J), warm {r['warm_median_s']:.3f} s "

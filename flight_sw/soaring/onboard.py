@@ -54,6 +54,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -61,6 +62,9 @@ from flight_sw.guidance import wrap_pi
 from flight_sw.model import param_value
 from flight_sw.params import Param, ParamStore
 from flight_sw.types import AttitudeSetpoint, Estimate
+
+if TYPE_CHECKING:  # the planner loads CasADi: imported on first use (see the module docstring)
+    from flight_sw.soaring.planner import Cycle, CycleReference
 
 __all__ = ["PARAMS", "Soaring", "SoarPhase", "SoarRequest"]
 
@@ -137,13 +141,13 @@ class Soaring:
         self.phase = SoarPhase.IDLE
         self.request: SoarRequest | None = None
         self.status = SoarStatus()
-        self.cycle = None  # the planner's Cycle being flown (or about to be)
+        self.cycle: Cycle | None = None  # the planner's cycle being flown (or about to be)
         self.anchor: _Anchor | None = None
         self.reason = ""
         self._armed_us = 0
         self._planner = planner  # (model, beta, options, guess) -> Cycle; default: plan_cycle
         self._entry_index = 0
-        self.last_reference = None  # the cycle's references at the last step (for logs and tests)
+        self.last_reference: CycleReference | None = None  # the cycle's references at the last step (for logs and tests)
 
     # -- the ground's command -----------------------------------------------------------------
     @staticmethod
@@ -188,7 +192,7 @@ class Soaring:
         return g if math.isfinite(g) else self.params["SOAR_GRAD_MIN"]
 
     # -- planning -------------------------------------------------------------------------------
-    def _plan(self, est: Estimate, beta: float, guess=None):
+    def _plan(self, est: Estimate, beta: float, guess: Cycle | None = None) -> Cycle:
         from flight_sw.soaring import planner as pl
 
         plan = self._planner or pl.plan_cycle
@@ -217,10 +221,10 @@ class Soaring:
                 return None
             if not (math.isfinite(beta) and beta >= self.min_gradient() and sigma <= self.params["SOAR_GRAD_SIG"]):
                 if waited > self.params["SOAR_ARM_S"]:
-                    why = (f"SOAR declined: dW/dh {beta:.4f} +- {sigma:.4f} 1/s not >= {self.min_gradient():.4f} "
-                           f"with sigma <= {self.params['SOAR_GRAD_SIG']:.4f} within {waited:.0f} s")
-                    self.disarm(why)
-                    return "decline", why
+                    gave_up = (f"SOAR declined: dW/dh {beta:.4f} +- {sigma:.4f} 1/s not >= {self.min_gradient():.4f} "
+                               f"with sigma <= {self.params['SOAR_GRAD_SIG']:.4f} within {waited:.0f} s")
+                    self.disarm(gave_up)
+                    return "decline", gave_up
                 return None
             cycle = self._plan(est, beta)
             why = self._unusable(cycle, beta)
@@ -233,20 +237,26 @@ class Soaring:
             self.status.planned_gain_j = float(cycle.energy_gain_J)
             self.phase = SoarPhase.ALIGN
         if self.phase is SoarPhase.ALIGN:
-            a = self.anchor
-            target = a.wind_dir_rad + a.mirror * float(self.cycle.psi[self._entry_index])
+            cycle, a = self._flown()
+            target = a.wind_dir_rad + a.mirror * float(cycle.psi[self._entry_index])
             err = wrap_pi(target - _air_heading(est))
             if abs(err) < self.params["SOAR_ALIGN_RAD"]:
                 self._start_track(est, time_us)
-                return "engage", (f"planned gain {self.cycle.energy_gain_J:+.0f} J per {self.cycle.period_s:.0f} s "
-                                  f"cycle at dW/dh {self.cycle.beta:.4f} 1/s")
+                return "engage", (f"planned gain {cycle.energy_gain_J:+.0f} J per {cycle.period_s:.0f} s "
+                                  f"cycle at dW/dh {cycle.beta:.4f} 1/s")
             g = param_value(self.params, "ENV_G")
             lim = self.params["SOAR_ALIGN_BANK"]
             bank = max(-lim, min(lim, math.atan(est.airspeed_m_s * err / (g * self.params["GD_HDG_TAU"]))))
-            return AttitudeSetpoint(roll_rad=bank, airspeed_m_s=float(self.cycle.va[self._entry_index]))
+            return AttitudeSetpoint(roll_rad=bank, airspeed_m_s=float(cycle.va[self._entry_index]))
         return None
 
-    def _unusable(self, cycle, beta: float) -> str | None:
+    def _flown(self) -> tuple[Cycle, _Anchor]:
+        """The cycle and where it sits: both set from ALIGN on (an invariant of the phases)."""
+        if self.cycle is None or self.anchor is None:
+            raise RuntimeError(f"soaring in {self.phase.name} without a cycle and its anchor")
+        return self.cycle, self.anchor
+
+    def _unusable(self, cycle: Cycle, beta: float) -> str | None:
         if not cycle.converged:
             return f"the planner did not converge at dW/dh {beta:.4f} 1/s"
         if not cycle.energy_gain_J > 0.0:
@@ -254,7 +264,7 @@ class Soaring:
                     "(the shear cannot sustain the glider)")
         return None
 
-    def _choose_entry(self, est: Estimate, cycle, time_us: int) -> str | None:
+    def _choose_entry(self, est: Estimate, cycle: Cycle, time_us: int) -> str | None:
         """The entry node (airspeed, flight-path angle, small bank), the heading mirror and the
         altitude offset; or why the cycle cannot be entered from here."""
         gamma = _air_gamma(est)
@@ -276,22 +286,21 @@ class Soaring:
         mirror = 1.0
         if band is not None and band.heading_rad is not None:
             drift = _mean_drift(cycle)  # plan frame (x downwind, y right)
-            best = None
-            for s in (1.0, -1.0):
-                course = wind_dir + math.atan2(s * drift[1], drift[0])
-                e = abs(wrap_pi(course - band.heading_rad))
-                if best is None or e < best[0]:
-                    best = (e, s)
-            mirror = best[1]
+            heading = band.heading_rad
+
+            def course_error(s: float) -> float:
+                return abs(wrap_pi(wind_dir + math.atan2(s * drift[1], drift[0]) - heading))
+
+            mirror = min((1.0, -1.0), key=course_error)  # the image drifting nearer the heading; a tie: +1
         self.anchor = _Anchor(time_us, float(cycle.t[k]), h_offset, wind_dir, mirror)
         return None
 
     def _start_track(self, est: Estimate, time_us: int) -> None:
-        a = self.anchor
+        cycle, a = self._flown()
         k = self._entry_index
         a.start_us = time_us
-        a.h_offset_m = est.alt_m - float(self.cycle.h[k])
-        a.energy_offset_j = est.total_energy_j - self._plan_energy(self.cycle.reference(a.tau0_s))
+        a.h_offset_m = est.alt_m - float(cycle.h[k])
+        a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(a.tau0_s))
         self.phase = SoarPhase.TRACK
         st = self.status
         st.engaged_energy_j = est.total_energy_j
@@ -303,7 +312,7 @@ class Soaring:
     # -- tracking -------------------------------------------------------------------------------
     def step(self, est: Estimate, time_us: int) -> AttitudeSetpoint | tuple[str, str]:
         """The setpoint in SOAR, or ``("leave", why)``."""
-        if self.phase is not SoarPhase.TRACK or self.cycle is None:
+        if self.phase is not SoarPhase.TRACK or self.cycle is None or self.anchor is None:
             return "leave", "not tracking a cycle"
         st, a, p = self.status, self.anchor, self.params
         tau = a.tau0_s + (time_us - a.start_us) * 1e-6
@@ -321,24 +330,26 @@ class Soaring:
             self.disarm(why)
             return "leave", why
         if tau >= period:
-            why = self._cycle_end(est, time_us)
-            if why is not None:
-                self.disarm(why)
-                return "leave", why
+            unusable = self._cycle_end(est, time_us)
+            if unusable is not None:
+                self.disarm(unusable)
+                return "leave", unusable
             tau, period = 0.0, float(self.cycle.period_s)
             ref = self.cycle.reference(tau)
         st.cycle_phase = tau / period
         return self._track(est, ref)
 
-    def _plan_energy(self, ref) -> float:
+    def _plan_energy(self, ref: CycleReference) -> float:
         """The plan's energy at a reference, at the altitude the vehicle flies it (offset).
         ``anchor.energy_offset_j`` (the vehicle's energy minus this at the cycle's start, as
         its airspeed is not the plan's) is added where it is compared."""
         m = param_value(self.params, "AF_MASS")
         g = param_value(self.params, "ENV_G")
-        return m * (g * (ref.h_m + self.anchor.h_offset_m) + 0.5 * ref.va_m_s ** 2)
+        _, a = self._flown()
+        return m * (g * (ref.h_m + a.h_offset_m) + 0.5 * ref.va_m_s ** 2)
 
     def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
+        flown, a = self._flown()
         st = self.status
         st.measured_gain_j = est.total_energy_j - st.cycle_start_energy_j
         st.gains_j.append(st.measured_gain_j)
@@ -346,14 +357,13 @@ class Soaring:
         st.cycle_start_energy_j = est.total_energy_j
         beta = est.wind_gradient_per_s
         if not math.isfinite(beta) or beta <= 0.0:
-            beta = float(self.cycle.beta)
-        cycle = self._plan(est, beta, guess=self.cycle)
+            beta = float(flown.beta)
+        cycle = self._plan(est, beta, guess=flown)
         why = self._unusable(cycle, beta)
         if why is not None:
             return why
         self.cycle = cycle
         st.planned_gain_j = float(cycle.energy_gain_J)
-        a = self.anchor
         a.start_us, a.tau0_s = time_us, 0.0
         # the next cycle sits where its start energy equals the vehicle's: energy gained
         # becomes height (never below the cycle's floor), not ever more speed
@@ -363,8 +373,9 @@ class Soaring:
         a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(0.0))
         return None
 
-    def _track(self, est: Estimate, ref) -> AttitudeSetpoint:
-        a, p = self.anchor, self.params
+    def _track(self, est: Estimate, ref: CycleReference) -> AttitudeSetpoint:
+        _, a = self._flown()
+        p = self.params
         h_r = ref.h_m + a.h_offset_m
         g = param_value(p, "ENV_G")
         weight = param_value(p, "AF_MASS") * g
@@ -404,7 +415,7 @@ def _air_gamma(est: Estimate) -> float:
     return math.asin(max(-1.0, min(1.0, -ad / speed))) if speed > 1.0 else 0.0
 
 
-def _mean_drift(cycle) -> tuple[float, float]:
+def _mean_drift(cycle: Cycle) -> tuple[float, float]:
     """Mean ground velocity over the cycle in the plan frame (x downwind, y right)."""
     period = float(cycle.period_s)
     return (float(cycle.x[-1] - cycle.x[0]) / period, float(cycle.y[-1] - cycle.y[0]) / period)

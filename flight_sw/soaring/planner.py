@@ -53,6 +53,7 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -161,7 +162,7 @@ class PlanOptions:
         """From the ``PL_*`` parameters (missing names take their defaults); keywords override."""
         v = lambda name: _param(params, name)  # noqa: E731
         nodes = int(v("PL_NODES"))
-        values = dict(
+        values: dict[str, Any] = dict(
             nodes=nodes + (nodes % 2), phi_max=v("PL_PHI_MAX"), psi_min=v("PL_PSI_MIN"),
             psi_max=v("PL_PSI_MAX"), h_min=v("PL_H_MIN"), va_min=v("PL_VA_MIN"),
             va_max=v("PL_VA_MAX"), gamma_max=v("PL_GAMMA_MAX"), t_min=v("PL_T_MIN"),
@@ -227,8 +228,8 @@ class Cycle:
     objective: str           # "gain", "rate" or "min_gradient"
     model: PointMass
     options: PlanOptions
+    rates: np.ndarray = field(repr=False)  # (4, 2N+1) d[h, Va, gamma, psi]/dt
     imaging_window_s: tuple[float, float] | None = None
-    rates: np.ndarray = field(default=None, repr=False)  # (4, 2N+1) d[h, Va, gamma, psi]/dt
     _warm: dict | None = field(default=None, repr=False)  # primal/dual point for IPOPT warm start
 
     # -- figures ---------------------------------------------------------------------------
@@ -468,7 +469,8 @@ class _Problem:
         f_all = f.map(m_pts)(s_phys, u_var, ca.repmat(beta, 1, m_pts), ca.repmat(p_all[1:], 1, m_pts))
         self.rates_fn = ca.Function("rates", [s_var, u_var, p_all, b_var], [f_all])
 
-        groups: list[tuple[str, ca.SX, float, float]] = []  # name, expr, lb, ub (scalars or arrays)
+        # name, expr, lb, ub (scalars or arrays; None: set per solve in bounds())
+        groups: list[tuple[str, ca.SX, float | None, float | None]] = []
         defects = []
         inv = ca.DM(1.0 / self.s_scale)
         for k in range(n):
@@ -516,6 +518,7 @@ class _Problem:
         e_end = total_energy_j(model, s_phys[0, -1], s_phys[1, -1])
         gain_scaled = (e_end - e_start) / (model.weight_n * sc.length)
         smooth = _SMOOTHING * ca.sumsqr(u_var[:, 1:] - u_var[:, :-1])
+        objective: ca.SX
         if min_gradient:
             objective = b_var[0]
         elif key.kind == "rate":
@@ -524,13 +527,13 @@ class _Problem:
             objective = -gain_scaled
         w = ca.vertcat(ca.vec(s_var), ca.vec(u_var), t_var, b_var)
         g = ca.vertcat(*[e for _, e, _, _ in groups])
-        self.groups = []
+        self.groups: list[tuple[str, slice, float | None, float | None]] = []
         start = 0
-        for name, expr, lb, ub in groups:
-            self.groups.append((name, slice(start, start + expr.shape[0]), lb, ub))
+        for name, expr, lo, hi in groups:
+            self.groups.append((name, slice(start, start + expr.shape[0]), lo, hi))
             start += expr.shape[0]
         self.n_w, self.n_g = w.shape[0], g.shape[0]
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+        opts: dict[str, Any] = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                 "ipopt.max_iter": key.max_iter, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6,
                 "ipopt.constr_viol_tol": _CONSTRAINT_TOL, "ipopt.linear_solver": "mumps"}
         if key.warm:
@@ -565,11 +568,11 @@ class _Problem:
             lim = min(opts.imaging_phi_max, opts.phi_max)
             lb_u[1, self.imaging_idx], ub_u[1, self.imaging_idx] = -lim, lim
         t_lo, t_hi = 0.02 * opts.t_min / sc.t, opts.t_max / sc.t
-        lbw = [lb_s.T.ravel(), lb_u.T.ravel(), [t_lo, t_lo]]
-        ubw = [ub_s.T.ravel(), ub_u.T.ravel(), [t_hi, t_hi]]
+        lbw = [lb_s.T.ravel(), lb_u.T.ravel(), np.array([t_lo, t_lo])]
+        ubw = [ub_s.T.ravel(), ub_u.T.ravel(), np.array([t_hi, t_hi])]
         if self.key.kind == "min_gradient":
-            lbw.append([0.0])
-            ubw.append([1.0 / _BETA_SCALE])  # beta <= 1 1/s
+            lbw.append(np.array([0.0]))
+            ubw.append(np.array([1.0 / _BETA_SCALE]))  # beta <= 1 1/s
         lbg = np.zeros(self.n_g)
         ubg = np.zeros(self.n_g)
         for name, sl, lb, ub in self.groups:
@@ -816,7 +819,7 @@ def _plan_cold(model: PointMass, beta: float, opts: PlanOptions, kind: str) -> C
         candidates.append(cyc)
     ranked = sorted(candidates, key=_score, reverse=True)
     fine = _problem(_key(model, opts, kind))
-    best = None
+    best: Cycle | None = None
     for cand in ranked:
         if coarse_n == opts.nodes:
             cyc = cand
@@ -827,6 +830,7 @@ def _plan_cold(model: PointMass, beta: float, opts: PlanOptions, kind: str) -> C
             best = cyc
         if best.converged:
             break
+    assert best is not None  # _default_starts gives three
     return replace(best, solve_s=time.perf_counter() - t0, iterations=iterations, start="cold")
 
 

@@ -62,6 +62,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -82,6 +83,24 @@ __all__ = [
 
 STATE_NAMES = ("x_m", "y_m", "z_m", "va_m_s", "gamma_rad", "psi_rad")
 CONTROL_NAMES = ("cl", "phi_rad")
+
+
+class ModelConstants(Protocol):
+    """The constants the equations read: a :class:`PointMass` (floats) or the planner's NLP
+    parameters (CasADi symbols), so one set of equations serves both."""
+
+    @property
+    def mass_kg(self) -> Any: ...
+    @property
+    def wing_area_m2(self) -> Any: ...
+    @property
+    def cd0(self) -> Any: ...
+    @property
+    def k(self) -> Any: ...
+    @property
+    def rho_kg_m3(self) -> Any: ...
+    @property
+    def g_m_s2(self) -> Any: ...
 
 
 @dataclass(frozen=True)
@@ -152,7 +171,7 @@ class LinearShear:
         return self.beta_per_s * (h_m - self.h_ref_m) + self.w0_m_s
 
 
-def _equations(sin, cos, model: PointMass, beta, h_ref, w0, state, control):
+def _equations(sin, cos, model: ModelConstants, beta, h_ref, w0, state, control):
     """The six state rates as a tuple; ``sin``/``cos`` from numpy or CasADi."""
     _, _, z, va, gamma, psi = (state[i] for i in range(6))
     cl, phi = control[0], control[1]
@@ -211,7 +230,7 @@ def casadi_rhs(model: PointMass, h_ref_m: float = 1.0, w0_m_s: float = 0.0):
                        ["state", "control", "beta"], ["dstate"])
 
 
-def total_energy_j(model: PointMass, h_m, va_m_s):
+def total_energy_j(model: ModelConstants, h_m, va_m_s):
     """Air-relative total energy ``E = m g h + m Va^2 / 2`` [J]."""
     return model.mass_kg * (model.g_m_s2 * h_m + 0.5 * va_m_s * va_m_s)
 
