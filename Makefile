@@ -5,7 +5,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 PY := $(VENV)/bin/python
 
-.PHONY: demo test test-all bench clean venv
+.PHONY: demo test test-all typecheck bench clean venv
 
 venv: $(STAMP)
 
@@ -20,15 +20,19 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/sailplane run examples/sequences/deploy_checkout.yaml --report runs/demo-report
 
+# Static types of the four packages ([tool.mypy] in pyproject.toml); make test runs it first.
+typecheck: $(STAMP)
+	$(PY) -m mypy
+
 # The suite; tests marked slow (none at present: for runs of many minutes) run only in test-all.
-test: $(STAMP)
+test: typecheck
 	$(PY) -m pytest -n 2 -m "not slow" tests
 
-test-all: $(STAMP)
+test-all: typecheck
 	$(PY) -m pytest -n 2 tests
 
 bench: $(STAMP)
 	$(VENV)/bin/sailplane bench plant --json
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache .mypy_cache
