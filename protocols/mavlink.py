@@ -57,7 +57,7 @@ DIALECT_NAME = "sailplane"
 DIALECT_XML = Path(__file__).resolve().parent / "dialect" / f"{DIALECT_NAME}.xml"
 
 #: XML files our dialect includes (directly or not), copied from pymavlink's v20 dialects.
-_INCLUDED_XML = ("common.xml", "standard.xml", "minimal.xml")
+_INCLUDED_XML = ("development.xml", "common.xml", "standard.xml", "minimal.xml")
 #: Bump when the generation recipe changes in a way that alters the output.
 _RECIPE_VERSION = "1"
 

@@ -2,7 +2,10 @@
 <!--
   Mars sailplane MAVLink dialect.
 
-  Extends common.xml with the dynamic-soaring summary telemetry and commands.
+  Extends development.xml (which includes common.xml) with the dynamic-soaring summary
+  telemetry and commands. development.xml brings the standard-modes messages
+  AVAILABLE_MODES (435) and CURRENT_MODE (436), which pymavlink 2.4.50 does not have in
+  common.xml; a ground station learns our mode names from them.
   Ids were chosen in ranges no dialect shipped with pymavlink 2.4.50 uses:
   messages 42500-42502 (free between ardupilotmega's 42000-42001 and 50001+; the
   MAV_CMD values 42501-42505 of ardupilotmega are commands, another id space),
@@ -12,7 +15,7 @@
   The Python bindings are generated from this file by protocols.mavlink.
 -->
 <mavlink>
-  <include>common.xml</include>
+  <include>development.xml</include>
   <version>1</version>
   <enums>
     <enum name="SAILPLANE_MODE">
