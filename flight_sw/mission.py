@@ -33,7 +33,19 @@ Protocol choices
 - Download answers ``MISSION_REQUEST_INT`` with ``MISSION_ITEM_INT`` and the legacy
   ``MISSION_REQUEST`` with ``MISSION_ITEM``, since a tool that asks the legacy way
   (pymavlink's ``mavwp``-based tools) expects the legacy answer.
-- Seq 0 is a mission item like any other (PX4 convention), not a home position.
+- Global frames: ``MAV_FRAME_GLOBAL`` (0) and ``MAV_FRAME_GLOBAL_RELATIVE_ALT`` (3), the
+  frames the mission protocol specifies, and their deprecated ``_INT`` variants (5, 6) are
+  accepted in both MISSION_ITEM_INT and MISSION_ITEM and stored as the ``_INT`` variant (a
+  download returns frame 5 or 6). In MISSION_ITEM_INT ``x``/``y`` are degE7 whatever the
+  frame (MAVProxy's ``wp load`` and QGroundControl send frames 0 and 3 this way). The
+  terrain frames (10, 11) are refused with ``MAV_MISSION_UNSUPPORTED_FRAME``: there is no
+  terrain model onboard.
+- Altitudes: frame 0/5 is above the areoid (Mars' "MSL"); frame 3/6 is above home, and
+  home is the navigation origin, the estimator's first GPS fix (the release point, the
+  HOME_POSITION the radio sends). The glider cannot hold an altitude, so an item's
+  altitude is reported (HIGH_LATENCY2 ``target_altitude``, above the areoid), not flown.
+- Seq 0 is a mission item like any other (PX4 convention), not a home position: the home
+  item 0 of a QGC WPL file (MAVProxy) is flown as a waypoint at the release point.
 - Timeouts: the spec recommends 250 ms between item requests and 5 retries. The
   vehicle's timer runs on simulation time, and in lockstep simulation time runs up to
   ~30x faster than the wall clock of a ground partner, so the default item timeout
@@ -100,7 +112,8 @@ SUPPORTED_COMMANDS = frozenset({
 _GLOBAL_INT_FRAMES = frozenset({_d.MAV_FRAME_GLOBAL_INT, _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 #: Frames stored: global (absolute or relative to home altitude) and "no position".
 _SUPPORTED_FRAMES = _GLOBAL_INT_FRAMES | {_d.MAV_FRAME_MISSION}
-#: Legacy float global frames and their _INT equivalents.
+_TERRAIN_FRAMES = frozenset({_d.MAV_FRAME_GLOBAL_TERRAIN_ALT, _d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
+#: Global frames and their _INT equivalents (the form stored; x/y degE7 either way in MISSION_ITEM_INT).
 _FLOAT_TO_INT_FRAME = {
     _d.MAV_FRAME_GLOBAL: _d.MAV_FRAME_GLOBAL_INT,
     _d.MAV_FRAME_GLOBAL_RELATIVE_ALT: _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -146,6 +159,12 @@ class MissionItem:
         """True if ``alt_m`` is above home rather than above the areoid."""
         return self.frame == _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 
+    def alt_amsl_m(self, home_alt_m: float | None) -> float | None:
+        """Altitude above the areoid (m); None for a relative item while home is unknown."""
+        if not self.relative_alt:
+            return float(self.z)
+        return None if home_alt_m is None else home_alt_m + float(self.z)
+
     @property
     def lat_rad(self) -> float:
         return math.radians(self.x * 1e-7)
@@ -180,13 +199,14 @@ class MissionItem:
 def item_from_message(msg: Any) -> MissionItem:
     """A :class:`MissionItem` from a MISSION_ITEM_INT or a legacy MISSION_ITEM.
 
-    Legacy global frames become their ``_INT`` variants with degE7 coordinates; a
-    non-finite or out-of-int32 legacy coordinate is stored as ``INT32_MAX`` so that
-    :func:`validate_item` refuses it with the right parameter error.
+    Global frames become their ``_INT`` variants (x/y of MISSION_ITEM_INT are degE7 in
+    every frame; legacy float degrees are scaled); a non-finite or out-of-int32 legacy
+    coordinate is stored as ``INT32_MAX`` so that :func:`validate_item` refuses it with
+    the right parameter error.
     """
     mission_type = getattr(msg, "mission_type", _MISSION)
     if msg.get_type() == "MISSION_ITEM_INT":
-        frame, x, y = msg.frame, int(msg.x), int(msg.y)
+        frame, x, y = _FLOAT_TO_INT_FRAME.get(msg.frame, msg.frame), int(msg.x), int(msg.y)
     else:
         frame = msg.frame
         if frame in _FLOAT_TO_INT_FRAME:
@@ -212,6 +232,9 @@ def validate_item(item: MissionItem) -> tuple[int, str]:
     """(MAV_MISSION_RESULT, reason): ``MAV_MISSION_ACCEPTED`` and "" if the item can be stored."""
     if item.command not in SUPPORTED_COMMANDS:
         return _d.MAV_MISSION_UNSUPPORTED, f"mission item {item.seq}: command {item.command} not supported"
+    if item.frame in _TERRAIN_FRAMES:
+        return (_d.MAV_MISSION_UNSUPPORTED_FRAME,
+                f"mission item {item.seq}: frame {item.frame} (terrain altitude) not supported: no terrain model")
     if item.frame not in _SUPPORTED_FRAMES:
         return _d.MAV_MISSION_UNSUPPORTED_FRAME, f"mission item {item.seq}: frame {item.frame} not supported"
     for i, (value, code) in enumerate(((item.param1, _d.MAV_MISSION_INVALID_PARAM1),

@@ -812,7 +812,8 @@ class RadioLink:
             eph = _clamp(round(est.position_sigma_m * 10), 0, 255)
             epv = _clamp(round(est.position_sigma_m * 10), 0, 255)
             climb = _clamp(round(-vd * 10), -128, 127)
-        target_alt = _clamp(round(item.alt_m), -32768, 32767) if item is not None and item.is_global else 0
+        target = item.alt_amsl_m(tel.home_alt_m) if item is not None and item.is_global else None
+        target_alt = _clamp(round(target), -32768, 32767) if target is not None else 0
         return _d.MAVLink_high_latency2_message(
             (self._now_us // 1000) & 0xFFFFFFFF, _d.MAV_TYPE_FIXED_WING, _d.MAV_AUTOPILOT_GENERIC, int(tel.mode),
             lat, lon, alt, target_alt, heading, 0, 0, 0, airspeed, 0, groundspeed, windspeed, wind_heading,

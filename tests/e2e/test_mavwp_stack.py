@@ -1,7 +1,12 @@
-"""pymavlink's own mission tool (mavwp + mavutil, the MAVProxy 'wp load' loop) against the
-running flight software, uploading a QGC WPL 110 file unmodified."""
+"""Ground-station mission uploads against the running flight software (plant + flight software
+processes, the ground on the radio's UDP port): pymavlink's own mission tool (mavwp + mavutil,
+legacy MISSION_ITEM) uploading a QGC WPL 110 file unmodified, and MISSION_ITEM_INT the way
+MAVProxy's ``wp load`` and QGroundControl send it, in every global frame, then flown."""
 
+import math
 import time
+
+import pytest
 
 from pymavlink import mavutil, mavwp
 
@@ -51,3 +56,95 @@ def test_mavwp_uploads_a_mission_file_to_the_running_flight_software(stack, tmp_
         assert [i.command for i in got] == [16, 16, 16, 19, 20]
     finally:
         gcs.close()
+
+
+MARS_RADIUS_M = 3_389_500.0
+#: (frame, lat deg, lon deg, alt m): one item per global frame a ground station may send, north
+#: of the cruise scenario's release point (-5.4, 137.8; heading north at 45 m/s). Frames 0 and 3
+#: are what MAVProxy's "wp load" of a QGC WPL 110 file and QGroundControl send.
+FRAMED_WAYPOINTS = (
+    (0, -5.370, 137.800, 1700.0),   # MAV_FRAME_GLOBAL: above the areoid
+    (3, -5.350, 137.810, -150.0),   # MAV_FRAME_GLOBAL_RELATIVE_ALT: above home (the release point)
+    (5, -5.330, 137.800, 1600.0),   # MAV_FRAME_GLOBAL_INT
+    (6, -5.310, 137.810, -250.0),   # MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+)
+
+
+def _distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    dn = math.radians(lat2 - lat1) * MARS_RADIUS_M
+    de = math.radians(lon2 - lon1) * MARS_RADIUS_M * math.cos(math.radians(lat1))
+    return math.hypot(dn, de)
+
+
+def _mavproxy_item_int(seq: int, frame: int, lat: float, lon: float, alt: float):
+    """What MAVProxy's wp module sends with wp_use_mission_int (its default): the file's frame
+    unchanged, int(degrees * 1e7) (its ``wp_to_mission_item_int``)."""
+    return mavutil.mavlink.MAVLink_mission_item_int_message(
+        1, 1, seq, frame, mavutil.mavlink.MAV_CMD_NAV_WAYPOINT, int(seq == 0), 1, 0.0, 0.0, 0.0, 0.0,
+        int(lat * 1.0e7), int(lon * 1.0e7), alt, mavutil.mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+@pytest.mark.timeout(300)
+def test_mission_item_int_in_frames_0_3_5_6_is_accepted_and_flown(stack):
+    st = stack("cruise", 420.0, fsw_params=("DEP_CTRL_S=0",), radio_listen=True)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{st.radio_port}", source_system=255)
+    mav = mavutil.mavlink
+
+    def beat() -> None:
+        gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def recv(types: list[str]):
+        """Next message of these types; answers each vehicle HEARTBEAT (1 Hz of sim time) with ours."""
+        while time.monotonic() < deadline:
+            m = gcs.recv_match(type=types + ["HEARTBEAT"], blocking=True, timeout=1.0)
+            if m is None:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                beat()
+                if "HEARTBEAT" not in types:
+                    continue
+            return m
+        raise AssertionError(f"no {types} before the wall-clock guard")
+
+    deadline = time.monotonic() + 240  # wall-clock guard for the test only
+    try:
+        beat()
+        while (hb := recv(["HEARTBEAT"])).custom_mode != 1:  # SAILPLANE_MODE_GLIDE
+            pass
+        gcs.mav.mission_count_send(1, 1, len(FRAMED_WAYPOINTS), mav.MAV_MISSION_TYPE_MISSION)
+        while (m := recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"])).get_type() != "MISSION_ACK":
+            assert m.get_type() == "MISSION_REQUEST_INT"  # we advertise MISSION_INT: asked the _INT way
+            gcs.mav.send(_mavproxy_item_int(m.seq, *FRAMED_WAYPOINTS[m.seq]))
+        assert m.type == mav.MAV_MISSION_ACCEPTED, m
+        gcs.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3,
+                                  0, 0, 0, 0, 0)  # SAILPLANE_MODE_MISSION
+        while (ack := recv(["COMMAND_ACK"])).command != mav.MAV_CMD_DO_SET_MODE:
+            pass
+        assert ack.result == mav.MAV_RESULT_ACCEPTED, ack
+
+        position = None
+        reached: dict[int, tuple[float, float]] = {}  # seq -> (distance m of the estimate, sim s)
+        current: set[int] = set()
+        while len(reached) < len(FRAMED_WAYPOINTS):
+            m = recv(["GLOBAL_POSITION_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED"])
+            if m.get_type() == "GLOBAL_POSITION_INT":
+                position = (m.lat * 1e-7, m.lon * 1e-7, m.time_boot_ms * 1e-3)
+            elif m.get_type() == "MISSION_CURRENT":
+                current.add(m.seq)
+            elif position is not None:
+                _, lat, lon, _ = FRAMED_WAYPOINTS[m.seq]
+                reached[m.seq] = (_distance_m(position[0], position[1], lat, lon), position[2])
+    finally:
+        gcs.close()
+    assert current >= {0, 1, 2, 3}, current  # MISSION_CURRENT advanced through every item
+    # the estimate at MISSION_ITEM_REACHED: inside the 200 m acceptance radius plus one position report
+    assert all(dist_m < 260 for dist_m, _ in reached.values()), reached
+    # and the plant's truth at that sim time (north/east of the first truth sample, the release point)
+    assert st.origin is not None
+    lat0, lon0 = st.origin
+    for seq, (_, t_s) in reached.items():
+        truth = st.truth_at(t_s)
+        _, lat, lon, _ = FRAMED_WAYPOINTS[seq]
+        north = (math.radians(lat) - lat0) * MARS_RADIUS_M
+        east = (math.radians(lon) - lon0) * MARS_RADIUS_M * math.cos(lat0)
+        assert math.hypot(truth.north_m - north, truth.east_m - east) < 300, (seq, t_s, truth)

@@ -346,3 +346,61 @@ def test_mavwp_uploads_a_qgc_wpl_file_unmodified(rig, tmp_path):
     out = tmp_path / "back.txt"
     saver.save(str(out))
     assert out.read_text().splitlines()[0] == "QGC WPL 110" and len(out.read_text().splitlines()) == 7
+
+
+def mission_item_int(item, frame: int):
+    """The MISSION_ITEM_INT MAVProxy (``wp_use_mission_int``, its default) or QGroundControl sends:
+    the frame of the file unchanged, latitude/longitude as degE7 integers whatever the frame."""
+    return d.MAVLink_mission_item_int_message(1, 1, item.seq, frame, item.command, item.current, item.autocontinue,
+                                              item.param1, item.param2, item.param3, item.param4, item.x, item.y,
+                                              item.z, d.MAV_MISSION_TYPE_MISSION)
+
+
+@pytest.mark.parametrize("frame,stored", [
+    (d.MAV_FRAME_GLOBAL, d.MAV_FRAME_GLOBAL_INT),
+    (d.MAV_FRAME_GLOBAL_RELATIVE_ALT, d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT),
+    (d.MAV_FRAME_GLOBAL_INT, d.MAV_FRAME_GLOBAL_INT),
+    (d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT),
+])
+def test_mission_item_int_in_every_global_frame_is_accepted(rig, frame, stored):
+    items = waypoints(3)
+    rig.ground.mav.mission_count_send(1, 1, len(items), d.MAV_MISSION_TYPE_MISSION)
+    ack = None
+    for _ in range(2000):
+        for _t, m in rig.step():
+            if m.get_type() == "MISSION_REQUEST_INT":
+                rig.ground.send(mission_item_int(items[m.seq], frame))
+            elif m.get_type() == "MISSION_ACK":
+                ack = m
+        if ack is not None:
+            break
+    assert ack is not None and ack.type == d.MAV_MISSION_ACCEPTED
+    assert [(it.frame, it.x, it.y, it.z) for it in rig.store.items] == [(stored, i.x, i.y, i.z) for i in items]
+    assert rig.store.items[0].relative_alt == (stored == d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+
+@pytest.mark.parametrize("frame", [d.MAV_FRAME_GLOBAL_TERRAIN_ALT, d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT])
+def test_terrain_frames_are_refused_with_the_reason(rig, frame):
+    items = waypoints(2)
+    texts = []
+    rig.ground.mav.mission_count_send(1, 1, len(items), d.MAV_MISSION_TYPE_MISSION)
+    ack = None
+    for _ in range(2000):
+        for _t, m in rig.step():
+            if m.get_type() == "MISSION_REQUEST_INT":
+                rig.ground.send(mission_item_int(items[m.seq], frame))
+            elif m.get_type() == "MISSION_ACK":
+                ack = m
+            elif m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+        if ack is not None:
+            break
+    assert ack is not None and ack.type == d.MAV_MISSION_UNSUPPORTED_FRAME
+    assert any("no terrain model" in t for t in texts) and rig.store.items == ()
+
+
+def test_altitude_above_the_areoid_of_absolute_and_relative_items():
+    absolute = MissionItem(seq=0, frame=d.MAV_FRAME_GLOBAL_INT, command=d.MAV_CMD_NAV_WAYPOINT, z=1800.0)
+    relative = MissionItem(seq=1, frame=d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command=d.MAV_CMD_NAV_WAYPOINT, z=-300.0)
+    assert absolute.alt_amsl_m(2000.0) == absolute.alt_amsl_m(None) == 1800.0
+    assert relative.alt_amsl_m(2000.0) == 1700.0 and relative.alt_amsl_m(None) is None
