@@ -110,30 +110,31 @@ class ModeManager:
         return guidance.Circle((est.pos_ned_m[0] - radius * math.sin(course),
                                 est.pos_ned_m[1] + radius * math.cos(course)), radius)
 
-    def request(self, mode: int, time_us: int, *, circle: guidance.Circle | None = None,
+    def request(self, mode: float, time_us: int, *, circle: guidance.Circle | None = None,
                 source: str = "ground") -> tuple[int, str]:
-        """A mode change asked for by a command. Returns (MAV_RESULT, explanation)."""
-        try:
-            mode = Mode(int(mode))
-        except ValueError:
-            return MAV_RESULT.DENIED, f"no such mode {mode}"
+        """A mode change asked for by a command (``mode``: a SAILPLANE_MODE, as the float a
+        command parameter carries). Returns (MAV_RESULT, explanation); a non-finite or
+        fractional value is DENIED, never converted."""
+        if not (math.isfinite(mode) and mode == int(mode) and int(mode) in Mode._value2member_map_):
+            return MAV_RESULT.DENIED, f"no such mode {mode:g}"
+        target = Mode(int(mode))
         if self.boot_us is None or self._last_est is None:
             return MAV_RESULT.TEMPORARILY_REJECTED, "not initialised yet"
         since_boot_s = (time_us - self.boot_us) * 1e-6
         if self.mode is Mode.DEPLOY and since_boot_s < self.params["DEP_CTRL_S"]:
             return MAV_RESULT.TEMPORARILY_REJECTED, "deploying: controls not active yet"
-        if mode is Mode.DEPLOY:
+        if target is Mode.DEPLOY:
             return MAV_RESULT.DENIED, "DEPLOY happens once, at release"
-        if mode is Mode.MISSION and not self.mission.items:
+        if target is Mode.MISSION and not self.mission.items:
             return MAV_RESULT.DENIED, "no mission loaded"
-        if mode is Mode.SOAR and self.soaring.phase is not SoarPhase.TRACK:
+        if target is Mode.SOAR and self.soaring.phase is not SoarPhase.TRACK:
             return MAV_RESULT.DENIED, "SOAR is entered by the dynamic-soaring command once a cycle is planned"
-        if mode is not Mode.SOAR and self.soaring.phase is not SoarPhase.IDLE:
-            self.soaring.disarm(f"mode {mode.name} commanded")
-        self._circle = circle if mode in (Mode.LOITER, Mode.SAFE) else None
+        if target is not Mode.SOAR and self.soaring.phase is not SoarPhase.IDLE:
+            self.soaring.disarm(f"mode {target.name} commanded")
+        self._circle = circle if target in (Mode.LOITER, Mode.SAFE) else None
         self.last_contact_us = time_us
-        self._enter(mode, time_us, f"commanded by {source}")
-        return MAV_RESULT.ACCEPTED, f"mode {mode.name}"
+        self._enter(target, time_us, f"commanded by {source}")
+        return MAV_RESULT.ACCEPTED, f"mode {target.name}"
 
     def set_airspeed(self, airspeed_m_s: float | None) -> tuple[int, str]:
         if airspeed_m_s is None:

@@ -23,8 +23,24 @@ see an autopilot): HEARTBEAT (``MAV_TYPE_FIXED_WING``, ``MAV_AUTOPILOT_GENERIC``
 STABILIZE_ENABLED plus AUTO/GUIDED by mode: a sailplane is always flying), SYS_STATUS,
 ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, WIND_COV, HOME_POSITION, HIGH_LATENCY2,
 SOARING_STATUS, MISSION_CURRENT (also at once when the current item changes),
-MISSION_ITEM_REACHED, STATUSTEXT; on request AUTOPILOT_VERSION, MESSAGE_INTERVAL,
-PARAM_VALUE, PING replies, COMMAND_ACK, the mission protocol's messages.
+CURRENT_MODE (also at once on every mode change), MISSION_ITEM_REACHED, STATUSTEXT; on
+request AUTOPILOT_VERSION, AVAILABLE_MODES, MESSAGE_INTERVAL, PARAM_VALUE, PING replies,
+COMMAND_ACK, the mission protocol's messages.
+
+Modes (MAVLink standard modes, https://mavlink.io/en/services/standard_modes.html)
+--------------------------------------------------------------------------------
+``MODES`` lists every SAILPLANE_MODE with its name, custom mode and the MAV_STANDARD_MODE
+that fits (GLIDE = CRUISE, LOITER = ORBIT, MISSION = MISSION; none for DEPLOY, SOAR,
+SAFE). REQUEST_MESSAGE(AVAILABLE_MODES, 0) sends one AVAILABLE_MODES per mode (index from
+1; param2 = i sends only the i-th); DEPLOY and SOAR carry
+``MAV_MODE_PROPERTY_NOT_USER_SELECTABLE``. The set never changes, so
+AVAILABLE_MODES_MONITOR is never sent (the spec: "only emitted after the first change").
+CURRENT_MODE carries ``intended_custom_mode``: the mode the ground last commanded (0
+until it commands one; DEPLOY, custom mode 0, cannot be commanded).
+MAV_CMD_DO_SET_STANDARD_MODE becomes MAV_CMD_SAILPLANE_SET_MODE of the fitting mode;
+a standard mode with no fit is answered ``MAV_RESULT_FAILED`` (the spec's answer).
+HEARTBEAT carries ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED``; MAVLink has no capability bit
+for standard modes (pymavlink 2.4.50): a ground station finds them by asking.
 
 Deep-space commands
 -------------------
@@ -54,8 +70,12 @@ for every autopilot except ArduPilot, so this is what its param plugin expects.
 Commands
 --------
 Handled here: SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510), REQUEST_MESSAGE
-(512), REQUEST_AUTOPILOT_CAPABILITIES (520), DO_SET_MISSION_CURRENT (224). Everything
-else goes to :meth:`Vehicle.command`, whose ``(MAV_RESULT, text)`` is sent back as
+(512), REQUEST_AUTOPILOT_CAPABILITIES (520), DO_SET_MISSION_CURRENT (224), and
+DO_SET_STANDARD_MODE (262) translated as above. Before any of them, a parameter a handler
+reads as an integer (``_INTEGER_PARAMS``: the mode commands, MISSION_START, the local
+ones) that is not finite, not integral or out of range is ``MAV_RESULT_DENIED`` with a
+STATUSTEXT and counted (``stats.commands_bad_param``), on the COMMAND_LONG/INT and the
+SAILPLANE_COMMAND path alike. Everything else goes to :meth:`Vehicle.command`, whose ``(MAV_RESULT, text)`` is sent back as
 COMMAND_ACK (with a STATUSTEXT carrying ``text`` when the result is not ACCEPTED). A
 COMMAND_INT reaches the vehicle in the COMMAND_LONG form: ``params[4:6]`` are degrees
 for global frames (x, y / 1e7), metres for local frames (/ 1e4), as sent otherwise. A
@@ -94,7 +114,7 @@ from flight_sw.types import Mode, Telemetry
 from protocols.mavlink import dialect
 from protocols.signing import signature_ok
 
-__all__ = ["PARAMS", "STREAMS", "RadioLink", "RadioStats", "Stream", "Vehicle"]
+__all__ = ["MODES", "PARAMS", "STREAMS", "ModeInfo", "RadioLink", "RadioStats", "Stream", "Vehicle"]
 
 PARAMS = (
     Param("RAD_LOSS_S", 5.0, "s", 0.5, 86400.0,
@@ -109,6 +129,8 @@ PARAMS = (
     Param("RAD_HL2_HZ", 0.1, "Hz", 0.0, 10.0, "Default HIGH_LATENCY2 rate: the deep-space summary (0: off)."),
     Param("RAD_SOAR_HZ", 1.0, "Hz", 0.0, 50.0, "Default SOARING_STATUS rate (0: off)."),
     Param("RAD_MCUR_HZ", 1.0, "Hz", 0.0, 50.0, "Default MISSION_CURRENT rate (0: off; also sent on every change)."),
+    Param("RAD_CMODE_HZ", 0.5, "Hz", 0.0, 50.0,
+          "Default CURRENT_MODE rate (0: off; also sent on every mode change). The spec's nominal 0.5 Hz."),
 )
 
 _d = dialect()
@@ -162,7 +184,64 @@ STREAMS = (
     Stream(_d.MAVLINK_MSG_ID_HIGH_LATENCY2, "HIGH_LATENCY2", "RAD_HL2_HZ"),
     Stream(_d.MAVLINK_MSG_ID_SOARING_STATUS, "SOARING_STATUS", "RAD_SOAR_HZ"),
     Stream(_d.MAVLINK_MSG_ID_MISSION_CURRENT, "MISSION_CURRENT", "RAD_MCUR_HZ"),
+    Stream(_d.MAVLINK_MSG_ID_CURRENT_MODE, "CURRENT_MODE", "RAD_CMODE_HZ"),
 )
+
+
+@dataclass(frozen=True)
+class ModeInfo:
+    """One entry of AVAILABLE_MODES: a SAILPLANE_MODE as a ground station learns it."""
+
+    mode: Mode
+    name: str  # the dialect's SAILPLANE_MODE entry without its prefix
+    standard_mode: int  # MAV_STANDARD_MODE; 0 (NON_STANDARD) where none fits
+    selectable: bool  # False: the vehicle enters it itself (MAV_MODE_PROPERTY_NOT_USER_SELECTABLE)
+
+
+#: Standard modes that fit ours (common.xml MAV_STANDARD_MODE): GLIDE holds the track it had
+#: when entered (CRUISE: "level orientation and maintain current track"), LOITER circles a point
+#: (ORBIT), MISSION flies the mission (MISSION). None fits DEPLOY, SOAR or SAFE (SAFE_RECOVERY
+#: goes to a safe location; SAFE circles where it is). A glider holds no altitude in any mode.
+_STANDARD_MODE_OF = {
+    Mode.GLIDE: _d.MAV_STANDARD_MODE_CRUISE,
+    Mode.LOITER: _d.MAV_STANDARD_MODE_ORBIT,
+    Mode.MISSION: _d.MAV_STANDARD_MODE_MISSION,
+}
+#: DEPLOY happens once at release; SOAR is entered by MAV_CMD_SAILPLANE_DYNAMIC_SOARING.
+_NOT_SELECTABLE = frozenset({Mode.DEPLOY, Mode.SOAR})
+_SAILPLANE_MODE_ENUM = _d.enums["SAILPLANE_MODE"]
+
+#: Every SAILPLANE_MODE in enum order: AVAILABLE_MODES index i + 1 is ``MODES[i]``.
+MODES = tuple(
+    ModeInfo(Mode(value), _SAILPLANE_MODE_ENUM[value].name.removeprefix("SAILPLANE_MODE_"),
+             _STANDARD_MODE_OF.get(Mode(value), _d.MAV_STANDARD_MODE_NON_STANDARD), Mode(value) not in _NOT_SELECTABLE)
+    for value in sorted(_SAILPLANE_MODE_ENUM) if not _SAILPLANE_MODE_ENUM[value].name.endswith("_ENUM_END"))
+_MODE_OF_STANDARD = {info.standard_mode: info.mode for info in MODES if info.standard_mode}
+
+#: Commands whose parameters are integers: (index, lowest, highest) of each. A value that is
+#: not finite, not integral or out of range is DENIED (with a STATUSTEXT, counted in
+#: ``stats.commands_bad_param``) before any handler converts it, on every command path.
+_INTEGER_PARAMS: dict[int, tuple[tuple[int, int, int], ...]] = {
+    _d.MAV_CMD_DO_SET_MODE: ((0, 0, 0xFF), (1, 0, 0xFFFFFFFF)),  # base_mode (uint8), custom_mode (uint32)
+    _d.MAV_CMD_SAILPLANE_SET_MODE: ((0, 0, 0xFF),),
+    _d.MAV_CMD_DO_SET_STANDARD_MODE: ((0, 0, 0xFF),),
+    _d.MAV_CMD_MISSION_START: ((0, 0, 0xFFFF), (1, 0, 0xFFFF)),  # first, last item
+    _d.MAV_CMD_DO_SET_MISSION_CURRENT: ((0, -1, 0xFFFF),),
+    _d.MAV_CMD_SET_MESSAGE_INTERVAL: ((0, 0, 0xFFFFFF), (1, -1, 2**31 - 1)),
+    _d.MAV_CMD_GET_MESSAGE_INTERVAL: ((0, 0, 0xFFFFFF),),
+    _d.MAV_CMD_REQUEST_MESSAGE: ((0, 0, 0xFFFFFF),),
+    _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: ((0, 0, 1),),
+}
+#: Commands that select a mode when accepted: the mode they select (None: the one in the params).
+_MODE_COMMANDS: dict[int, Mode | None] = {
+    _d.MAV_CMD_DO_SET_MODE: None,
+    _d.MAV_CMD_SAILPLANE_SET_MODE: None,
+    _d.MAV_CMD_DO_SET_STANDARD_MODE: None,
+    _d.MAV_CMD_MISSION_START: Mode.MISSION,
+    _d.MAV_CMD_NAV_RETURN_TO_LAUNCH: Mode.LOITER,
+    _d.MAV_CMD_NAV_LOITER_UNLIM: Mode.LOITER,
+    _d.MAV_CMD_DO_REPOSITION: Mode.LOITER,
+}
 
 
 class Vehicle(Protocol):
@@ -195,6 +274,7 @@ class RadioStats:
     handler_errors: int = 0  # a handler raised: caught, counted, reported
     commands_by_result: dict[int, int] = field(default_factory=dict)
     commands_duplicate: int = 0
+    commands_bad_param: int = 0  # an integer parameter not finite, fractional or out of range: DENIED
     param_sets_ok: int = 0
     param_sets_refused: int = 0  # out of range or mistyped: old value echoed
     param_unknown: int = 0  # unknown id or index in a read or set
@@ -255,6 +335,8 @@ class RadioLink:
         self._param_echo_pending = False  # inside PARAM_SET: on_change must not echo twice
         self._statustext_id = 0
         self._last_mission = (-1, -1)  # (store version, current seq) last announced
+        self._last_mode: Mode | None = None  # mode last announced in CURRENT_MODE
+        self._intended_mode = 0  # custom mode last commanded by the ground (CURRENT_MODE; 0 unknown)
         self._commands: dict[tuple[int, int, int], _CommandRecord] = {}
         self._in_progress: dict[int, tuple[int, int]] = {}  # command -> requester
         self.cmdq = CommandQueue(params, self._execute_queued)
@@ -291,6 +373,7 @@ class RadioLink:
             _d.MAVLINK_MSG_ID_SOARING_STATUS: self._build_soaring_status,
             _d.MAVLINK_MSG_ID_MISSION_CURRENT: self._build_mission_current,
             _d.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._build_autopilot_version,
+            _d.MAVLINK_MSG_ID_CURRENT_MODE: self._build_current_mode,
         }
         self._streams = {s.msg_id: s for s in STREAMS}
         params.on_change(self._on_param_change)
@@ -313,6 +396,7 @@ class RadioLink:
         self._guard(self._poll_command_queue, now_us)
         self._send_queued_params()
         self._announce_mission_changes()
+        self._announce_mode_changes()
         self._send_due_streams()
         ok = self.link_ok(now_us)
         if self._was_ok and not ok:
@@ -472,16 +556,30 @@ class RadioLink:
 
     def _execute(self, command: int, params: tuple[float, ...]) -> tuple[int, str, bool]:
         """The one execution path of COMMAND_LONG/INT and SAILPLANE_COMMAND: (result, text, local)."""
+        bad = _bad_integer_param(command, params)
+        if bad:
+            self.stats.commands_bad_param += 1
+            return _d.MAV_RESULT_DENIED, bad, False
         local = self._local_commands().get(command)
         if local is not None:
             result, text = local(params)
             return int(result), text, True
+        vehicle_command, vehicle_params = command, params
+        if command == _d.MAV_CMD_DO_SET_STANDARD_MODE:
+            mode = _MODE_OF_STANDARD.get(int(params[0]))
+            if mode is None:  # the spec's answer to a standard mode the vehicle does not support
+                return _d.MAV_RESULT_FAILED, f"standard mode {int(params[0])} not supported (AVAILABLE_MODES)", False
+            vehicle_command, vehicle_params = _d.MAV_CMD_SAILPLANE_SET_MODE, (float(mode),) + (0.0,) * 6
         try:
-            result, text = self.vehicle.command(command, params, self._now_us)
-            return int(result), text, False
+            result, text = self.vehicle.command(vehicle_command, vehicle_params, self._now_us)
         except Exception as exc:
             self.stats.handler_errors += 1  # explained in the ACK's / status's STATUSTEXT
             return _d.MAV_RESULT_FAILED, f"command {command} failed: {type(exc).__name__}: {exc}", False
+        if int(result) == _d.MAV_RESULT_ACCEPTED and command in _MODE_COMMANDS:
+            selected = _MODE_COMMANDS[command]
+            self._intended_mode = int(vehicle_params[1] if command == _d.MAV_CMD_DO_SET_MODE else
+                                      vehicle_params[0]) if selected is None else int(selected)
+        return int(result), text, False
 
     # -- handlers: deep-space commands --------------------------------------------------
 
@@ -578,6 +676,11 @@ class RadioLink:
 
     def _cmd_request_message(self, p: tuple[float, ...]) -> tuple[int, str]:
         msg_id = _as_int(p[0])
+        if msg_id == _d.MAVLINK_MSG_ID_AVAILABLE_MODES:
+            index = _available_modes_index(p[1])
+            if index is None:
+                return _d.MAV_RESULT_DENIED, f"REQUEST_MESSAGE AVAILABLE_MODES: mode index {p[1]:g} (0 all, 1..{len(MODES)})"
+            return _d.MAV_RESULT_ACCEPTED, ""
         if msg_id is None or msg_id not in self._builders:
             return _d.MAV_RESULT_DENIED, f"REQUEST_MESSAGE: message {p[0]:g} not available"
         if self._build(msg_id) is None:
@@ -600,6 +703,10 @@ class RadioLink:
         if command == _d.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(p[0])
             self._send(_d.MAVLink_message_interval_message(msg_id, self.interval_us(msg_id)))
+        elif command == _d.MAV_CMD_REQUEST_MESSAGE and int(p[0]) == _d.MAVLINK_MSG_ID_AVAILABLE_MODES:
+            index = _available_modes_index(p[1])
+            for i in range(1, len(MODES) + 1) if not index else (index,):
+                self._send(_available_modes_message(i))
         elif command == _d.MAV_CMD_REQUEST_MESSAGE:
             msg = self._build(int(p[0]))
             if msg is not None:
@@ -704,6 +811,16 @@ class RadioLink:
                     self._send(msg)
             self._last_mission = state
 
+    def _announce_mode_changes(self) -> None:
+        tel = self._telemetry()
+        if tel is None or tel.mode == self._last_mode:
+            return
+        if self._last_mode is not None:  # spec: "emitted on any mode change"
+            msg = self._build(_d.MAVLINK_MSG_ID_CURRENT_MODE)
+            if msg is not None:
+                self._send(msg)
+        self._last_mode = tel.mode
+
     def _build(self, msg_id: int) -> Any:
         try:
             return self._builders[msg_id]()
@@ -754,7 +871,7 @@ class RadioLink:
     def _build_global_position_int(self) -> Any:
         tel = self._telemetry()
         est = tel.estimate if tel is not None else None
-        if est is None:
+        if tel is None or est is None:
             return None
         home_alt = tel.home_alt_m if tel.home_alt_m is not None else est.alt_m
         vn, ve, vd = est.vel_ned_m_s
@@ -854,6 +971,13 @@ class RadioLink:
         in_mission = 1 if tel is not None and tel.mode == Mode.MISSION else 2
         return _d.MAVLink_mission_current_message(self.mission.current_seq, n if n else 0xFFFF, state, in_mission)
 
+    def _build_current_mode(self) -> Any:
+        tel = self._telemetry()
+        if tel is None:
+            return None
+        return _d.MAVLink_current_mode_message(_STANDARD_MODE_OF.get(tel.mode, _d.MAV_STANDARD_MODE_NON_STANDARD),
+                                               int(tel.mode), self._intended_mode)
+
     def _build_autopilot_version(self) -> Any:
         major, minor, patch, kind = FLIGHT_SW_VERSION
         version = major << 24 | minor << 16 | patch << 8 | kind
@@ -892,6 +1016,31 @@ def _decode_param(decl: Param, value: float, param_type: int) -> float:
     if param_type == _d.MAV_PARAM_TYPE_REAL32 or param_type == 0:
         return decl.check(value)  # a REAL32 for an integer parameter must be integral (C-cast tools)
     raise ParamError(f"{decl.name}: unsupported PARAM_SET type {param_type}")
+
+
+def _bad_integer_param(command: int, params: tuple[float, ...]) -> str:
+    """Why an integer parameter of ``command`` cannot be used ("" if they all can)."""
+    for index, lo, hi in _INTEGER_PARAMS.get(command, ()):
+        value = params[index] if index < len(params) else 0.0
+        if not math.isfinite(value) or value != int(value) or not lo <= value <= hi:
+            return f"command {command}: param{index + 1} {value:g} must be an integer in {lo}..{hi}"
+    return ""
+
+
+def _available_modes_index(value: float) -> int | None:
+    """REQUEST_MESSAGE param2 for AVAILABLE_MODES: 0 (or NaN, unset) all, else 1..len(MODES)."""
+    if math.isnan(value):
+        return 0
+    index = _as_int(value)
+    return index if index is not None and 0 <= index <= len(MODES) else None
+
+
+def _available_modes_message(index: int) -> Any:
+    """AVAILABLE_MODES for ``MODES[index - 1]`` (the spec indexes modes from 1)."""
+    info = MODES[index - 1]
+    properties = 0 if info.selectable else _d.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE
+    return _d.MAVLink_available_modes_message(len(MODES), index, info.standard_mode, int(info.mode), properties,
+                                              info.name.encode("ascii"))
 
 
 def _int8(byte: int) -> int:

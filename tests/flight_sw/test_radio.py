@@ -479,3 +479,34 @@ def test_long_status_text_is_chunked():
     radio = RadioLink(_Link(), params, FakeVehicle(), MissionStore(params))
     radio.status_text(d.MAV_SEVERITY_INFO, "x" * 120)
     assert [(m.id, m.chunk_seq, len(m.text)) for m in link_msgs] == [(1, 0, 50), (1, 1, 50), (1, 2, 20)]
+
+
+# -- standard modes: CURRENT_MODE, MAV_CMD_DO_SET_STANDARD_MODE ------------------------
+
+
+def test_current_mode_is_sent_on_every_change_and_at_half_a_hertz(rig):
+    msgs = rig.run(4.0)
+    periodic = of_type(msgs, "CURRENT_MODE")
+    assert len(periodic) == 2  # RAD_CMODE_HZ 0.5 over 4 s of sim time
+    assert {(m.custom_mode, m.standard_mode) for m in periodic} == {(Mode.GLIDE, d.MAV_STANDARD_MODE_CRUISE)}
+    rig.run(1.0)  # t = 5 s: between two periodic ones
+    rig.vehicle.mode = Mode.SAFE  # an onboard change (link loss): announced at once, no standard mode fits
+    [m] = of_type(rig.step(1) + rig.drain(), "CURRENT_MODE")
+    assert (m.custom_mode, m.standard_mode, m.intended_custom_mode) == (Mode.SAFE, 0, 0)  # 0: nothing commanded
+
+
+def test_do_set_standard_mode_sets_the_mode_that_fits_and_fails_otherwise(rig):
+    ack = rig.command(d.MAV_CMD_DO_SET_STANDARD_MODE, d.MAV_STANDARD_MODE_ORBIT)
+    assert ack.result == d.MAV_RESULT_ACCEPTED
+    assert rig.vehicle.calls[-1][:2] == (d.MAV_CMD_SAILPLANE_SET_MODE, (float(Mode.LOITER),) + (0.0,) * 6)
+    m = rig.wait("CURRENT_MODE")  # the change, at once
+    assert (m.custom_mode, m.standard_mode, m.intended_custom_mode) == (Mode.LOITER, d.MAV_STANDARD_MODE_ORBIT,
+                                                                        Mode.LOITER)
+    calls = len(rig.vehicle.calls)
+    rig.ground.mav.command_long_send(1, 1, d.MAV_CMD_DO_SET_STANDARD_MODE, 0, d.MAV_STANDARD_MODE_POSITION_HOLD,
+                                     0, 0, 0, 0, 0, 0)
+    msgs = rig.run(0.1)
+    [ack] = of_type(msgs, "COMMAND_ACK")
+    assert ack.result == d.MAV_RESULT_FAILED  # the spec's answer to a standard mode not supported
+    assert len(rig.vehicle.calls) == calls  # never reached the vehicle
+    assert "standard mode 1 not supported" in " ".join(texts(msgs))
