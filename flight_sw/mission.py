@@ -34,12 +34,15 @@ Protocol choices
   ``MISSION_REQUEST`` with ``MISSION_ITEM``, since a tool that asks the legacy way
   (pymavlink's ``mavwp``-based tools) expects the legacy answer.
 - Global frames: ``MAV_FRAME_GLOBAL`` (0) and ``MAV_FRAME_GLOBAL_RELATIVE_ALT`` (3), the
-  frames the mission protocol specifies, and their deprecated ``_INT`` variants (5, 6) are
-  accepted in both MISSION_ITEM_INT and MISSION_ITEM and stored as the ``_INT`` variant (a
-  download returns frame 5 or 6). In MISSION_ITEM_INT ``x``/``y`` are degE7 whatever the
-  frame (MAVProxy's ``wp load`` and QGroundControl send frames 0 and 3 this way). The
-  terrain frames (10, 11) are refused with ``MAV_MISSION_UNSUPPORTED_FRAME``: there is no
-  terrain model onboard.
+  frames the mission protocol specifies, and their superseded synonyms
+  ``MAV_FRAME_GLOBAL_INT`` (5) and ``MAV_FRAME_GLOBAL_RELATIVE_ALT_INT`` (6) are accepted
+  in MISSION_ITEM_INT and MISSION_ITEM. An item is stored with the frame it was sent in and
+  a download returns it unchanged (MAVProxy and QGroundControl send 0 and 3, MAVSDK sends 6
+  and refuses anything else on download). In MISSION_ITEM_INT ``x``/``y`` are degE7 in
+  every frame; a legacy MISSION_ITEM's float degrees are stored as degE7, and a legacy
+  download of a 5/6 item says 0/3 (a float message has no business with an ``_INT`` frame).
+  The terrain frames (10, 11) are refused with ``MAV_MISSION_UNSUPPORTED_FRAME``: there is
+  no terrain model onboard.
 - Altitudes: frame 0/5 is above the areoid (Mars' "MSL"); frame 3/6 is above home, and
   home is the navigation origin, the estimator's first GPS fix (the release point, the
   HOME_POSITION the radio sends). The glider cannot hold an altitude, so an item's
@@ -109,17 +112,18 @@ SUPPORTED_COMMANDS = frozenset({
     _d.MAV_CMD_SAILPLANE_SET_MODE,
 })
 
-_GLOBAL_INT_FRAMES = frozenset({_d.MAV_FRAME_GLOBAL_INT, _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+#: Altitude above home (relative) rather than above the areoid.
+_RELATIVE_FRAMES = frozenset({_d.MAV_FRAME_GLOBAL_RELATIVE_ALT, _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+_GLOBAL_FRAMES = frozenset({_d.MAV_FRAME_GLOBAL, _d.MAV_FRAME_GLOBAL_INT}) | _RELATIVE_FRAMES
 #: Frames stored: global (absolute or relative to home altitude) and "no position".
-_SUPPORTED_FRAMES = _GLOBAL_INT_FRAMES | {_d.MAV_FRAME_MISSION}
+_SUPPORTED_FRAMES = _GLOBAL_FRAMES | {_d.MAV_FRAME_MISSION}
 _TERRAIN_FRAMES = frozenset({_d.MAV_FRAME_GLOBAL_TERRAIN_ALT, _d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
-#: Global frames and their _INT equivalents (the form stored; x/y degE7 either way in MISSION_ITEM_INT).
-_FLOAT_TO_INT_FRAME = {
-    _d.MAV_FRAME_GLOBAL: _d.MAV_FRAME_GLOBAL_INT,
-    _d.MAV_FRAME_GLOBAL_RELATIVE_ALT: _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    _d.MAV_FRAME_GLOBAL_TERRAIN_ALT: _d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+#: The superseded _INT synonyms, as a legacy MISSION_ITEM names them.
+_INT_TO_FLOAT_FRAME = {
+    _d.MAV_FRAME_GLOBAL_INT: _d.MAV_FRAME_GLOBAL,
+    _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: _d.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    _d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: _d.MAV_FRAME_GLOBAL_TERRAIN_ALT,
 }
-_INT_TO_FLOAT_FRAME = {v: k for k, v in _FLOAT_TO_INT_FRAME.items()}
 _LOCAL_FRAMES = frozenset({_d.MAV_FRAME_LOCAL_NED, _d.MAV_FRAME_LOCAL_OFFSET_NED, _d.MAV_FRAME_LOCAL_ENU,
                            _d.MAV_FRAME_LOCAL_FRD, _d.MAV_FRAME_LOCAL_FLU, _d.MAV_FRAME_BODY_NED,
                            _d.MAV_FRAME_BODY_OFFSET_NED, _d.MAV_FRAME_BODY_FRD})
@@ -132,7 +136,7 @@ class MissionItem:
     """One mission item as MISSION_ITEM_INT carries it.
 
     For global frames ``x``/``y`` are latitude/longitude in degE7 and ``z`` the altitude
-    in m (absolute, or relative to home for ``MAV_FRAME_GLOBAL_RELATIVE_ALT_INT``); for
+    in m (above the areoid, or above home for the relative frames 3 and 6); for
     ``MAV_FRAME_MISSION`` they are the command's param5..7 as sent.
     """
 
@@ -152,12 +156,12 @@ class MissionItem:
 
     @property
     def is_global(self) -> bool:
-        return self.frame in _GLOBAL_INT_FRAMES
+        return self.frame in _GLOBAL_FRAMES
 
     @property
     def relative_alt(self) -> bool:
         """True if ``alt_m`` is above home rather than above the areoid."""
-        return self.frame == _d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+        return self.frame in _RELATIVE_FRAMES
 
     def alt_amsl_m(self, home_alt_m: float | None) -> float | None:
         """Altitude above the areoid (m); None for a relative item while home is unknown."""
@@ -186,8 +190,8 @@ class MissionItem:
 
     def to_float_message(self, target_system: int, target_component: int, current: int | None = None) -> Any:
         """The deprecated MISSION_ITEM (float degrees for global frames)."""
-        if self.frame in _INT_TO_FLOAT_FRAME:
-            frame, x, y = _INT_TO_FLOAT_FRAME[self.frame], self.x * 1e-7, self.y * 1e-7
+        if self.frame in _GLOBAL_FRAMES or self.frame in _TERRAIN_FRAMES:
+            frame, x, y = _INT_TO_FLOAT_FRAME.get(self.frame, self.frame), self.x * 1e-7, self.y * 1e-7
         else:
             frame, x, y = self.frame, float(self.x), float(self.y)
         return _d.MAVLink_mission_item_message(
@@ -199,18 +203,17 @@ class MissionItem:
 def item_from_message(msg: Any) -> MissionItem:
     """A :class:`MissionItem` from a MISSION_ITEM_INT or a legacy MISSION_ITEM.
 
-    Global frames become their ``_INT`` variants (x/y of MISSION_ITEM_INT are degE7 in
-    every frame; legacy float degrees are scaled); a non-finite or out-of-int32 legacy
+    The frame is kept as sent; x/y of MISSION_ITEM_INT are degE7 in every global frame,
+    legacy float degrees are scaled to degE7. A non-finite or out-of-int32 legacy
     coordinate is stored as ``INT32_MAX`` so that :func:`validate_item` refuses it with
     the right parameter error.
     """
     mission_type = getattr(msg, "mission_type", _MISSION)
     if msg.get_type() == "MISSION_ITEM_INT":
-        frame, x, y = _FLOAT_TO_INT_FRAME.get(msg.frame, msg.frame), int(msg.x), int(msg.y)
+        frame, x, y = msg.frame, int(msg.x), int(msg.y)
     else:
         frame = msg.frame
-        if frame in _FLOAT_TO_INT_FRAME:
-            frame = _FLOAT_TO_INT_FRAME[frame]
+        if frame in _GLOBAL_FRAMES or frame in _TERRAIN_FRAMES:
             x, y = _to_int(msg.x, 1e7), _to_int(msg.y, 1e7)
         elif frame in _LOCAL_FRAMES:
             x, y = _to_int(msg.x, 1e4), _to_int(msg.y, 1e4)  # spec: local metres x 1E4 in int fields

@@ -70,7 +70,8 @@ for every autopilot except ArduPilot, so this is what its param plugin expects.
 Commands
 --------
 Handled here: SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510), REQUEST_MESSAGE
-(512), REQUEST_AUTOPILOT_CAPABILITIES (520), DO_SET_MISSION_CURRENT (224), and
+(512), REQUEST_AUTOPILOT_CAPABILITIES (520), DO_SET_MISSION_CURRENT (224),
+GET_HOME_POSITION (410, superseded by REQUEST_MESSAGE; MAVProxy sends it on connect), and
 DO_SET_STANDARD_MODE (262) translated as above. Before any of them, a parameter a handler
 reads as an integer (``_INTEGER_PARAMS``: the mode commands, MISSION_START, the local
 ones) that is not finite, not integral or out of range is ``MAV_RESULT_DENIED`` with a
@@ -653,6 +654,7 @@ class RadioLink:
             _d.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_autopilot_capabilities,
             _d.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_do_set_mission_current,
+            _d.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
         }
 
     def _cmd_set_message_interval(self, p: tuple[float, ...]) -> tuple[int, str]:
@@ -692,6 +694,10 @@ class RadioLink:
             return _d.MAV_RESULT_DENIED, "REQUEST_AUTOPILOT_CAPABILITIES: param1 must be 1"
         return _d.MAV_RESULT_ACCEPTED, ""
 
+    def _cmd_get_home_position(self, p: tuple[float, ...]) -> tuple[int, str]:
+        """The superseded form of REQUEST_MESSAGE(HOME_POSITION); MAVProxy sends it on connect."""
+        return self._cmd_request_message((float(_d.MAVLINK_MSG_ID_HOME_POSITION),) + tuple(p[1:]))
+
     def _cmd_do_set_mission_current(self, p: tuple[float, ...]) -> tuple[int, str]:
         seq = _as_int(p[0])
         if seq is None or not self.missions.set_current(seq):
@@ -713,6 +719,8 @@ class RadioLink:
                 self._send(msg)
         elif command == _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._send(self._build_autopilot_version())
+        elif command == _d.MAV_CMD_GET_HOME_POSITION:
+            self._after_local_command(_d.MAV_CMD_REQUEST_MESSAGE, (float(_d.MAVLINK_MSG_ID_HOME_POSITION),) + (0.0,) * 6)
 
     # -- handlers: parameters -------------------------------------------------------
 

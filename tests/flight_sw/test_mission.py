@@ -328,11 +328,11 @@ def test_mavwp_uploads_a_qgc_wpl_file_unmodified(rig, tmp_path):
         gcs.close()
     items = rig.store.items
     assert len(items) == 6
-    assert items[1].frame == d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # legacy frame 3 stored as its _INT variant
+    assert items[1].frame == d.MAV_FRAME_GLOBAL_RELATIVE_ALT and items[1].relative_alt  # stored as sent
     # MISSION_ITEM carries degrees as float32: ~1e-6 deg (6 cm on Mars) is all it can hold.
     assert items[1].x == pytest.approx(184_200_000, abs=50) and items[1].y == pytest.approx(775_100_000, abs=50)
     assert items[1].z == 1500.0
-    assert items[0].frame == d.MAV_FRAME_GLOBAL_INT and items[0].x == pytest.approx(184_000_000, abs=50)
+    assert items[0].frame == d.MAV_FRAME_GLOBAL and items[0].x == pytest.approx(184_000_000, abs=50)
     assert rig.store.acceptance_radius_m(items[1]) == 300.0
     assert items[3].command == d.MAV_CMD_NAV_LOITER_TIME and items[3].param3 == 500.0
 
@@ -356,13 +356,13 @@ def mission_item_int(item, frame: int):
                                               item.z, d.MAV_MISSION_TYPE_MISSION)
 
 
-@pytest.mark.parametrize("frame,stored", [
-    (d.MAV_FRAME_GLOBAL, d.MAV_FRAME_GLOBAL_INT),
-    (d.MAV_FRAME_GLOBAL_RELATIVE_ALT, d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT),
-    (d.MAV_FRAME_GLOBAL_INT, d.MAV_FRAME_GLOBAL_INT),
-    (d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT),
+@pytest.mark.parametrize("frame,relative", [
+    (d.MAV_FRAME_GLOBAL, False),
+    (d.MAV_FRAME_GLOBAL_RELATIVE_ALT, True),
+    (d.MAV_FRAME_GLOBAL_INT, False),
+    (d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, True),
 ])
-def test_mission_item_int_in_every_global_frame_is_accepted(rig, frame, stored):
+def test_mission_item_int_in_every_global_frame_is_accepted_and_downloaded_as_sent(rig, frame, relative):
     items = waypoints(3)
     rig.ground.mav.mission_count_send(1, 1, len(items), d.MAV_MISSION_TYPE_MISSION)
     ack = None
@@ -375,8 +375,10 @@ def test_mission_item_int_in_every_global_frame_is_accepted(rig, frame, stored):
         if ack is not None:
             break
     assert ack is not None and ack.type == d.MAV_MISSION_ACCEPTED
-    assert [(it.frame, it.x, it.y, it.z) for it in rig.store.items] == [(stored, i.x, i.y, i.z) for i in items]
-    assert rig.store.items[0].relative_alt == (stored == d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    assert [(it.frame, it.x, it.y, it.z) for it in rig.store.items] == [(frame, i.x, i.y, i.z) for i in items]
+    assert all(it.is_global and it.relative_alt == relative for it in rig.store.items)
+    got = download(rig)
+    assert [(m.frame, m.x, m.y, m.z) for m in got] == [(frame, i.x, i.y, i.z) for i in items]
 
 
 @pytest.mark.parametrize("frame", [d.MAV_FRAME_GLOBAL_TERRAIN_ALT, d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT])

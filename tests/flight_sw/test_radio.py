@@ -252,6 +252,11 @@ def test_request_message_sends_one_shots_after_the_ack(rig):
     rig.ground.mav.command_long_send(1, 1, d.MAV_CMD_REQUEST_MESSAGE, 0, d.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
     home = rig.wait("HOME_POSITION")
     assert home.latitude == round(18.4e7) and home.altitude == 1_750_000
+    # the superseded MAV_CMD_GET_HOME_POSITION (MAVProxy sends it on connect): the same answer
+    rig.ground.mav.command_long_send(1, 1, d.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0)
+    msgs = rig.run(0.02)
+    assert [m.result for m in of_type(msgs, "COMMAND_ACK")] == [d.MAV_RESULT_ACCEPTED]
+    assert of_type(msgs, "HOME_POSITION")[0].altitude == 1_750_000
 
     rig.ground.mav.command_long_send(1, 1, d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0, 1, 0, 0, 0, 0, 0, 0)
     msgs = rig.run(0.02)
