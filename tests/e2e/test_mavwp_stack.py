@@ -59,15 +59,16 @@ def test_mavwp_uploads_a_mission_file_to_the_running_flight_software(stack, tmp_
 
 
 MARS_RADIUS_M = 3_389_500.0
-#: (frame, lat deg, lon deg, alt m): one item per global frame a ground station may send, north
-#: of the cruise scenario's release point (-5.4, 137.8; heading north at 45 m/s). Frames 0 and 3
-#: are what MAVProxy's "wp load" of a QGC WPL 110 file and QGroundControl send.
-FRAMED_WAYPOINTS = (
-    (0, -5.370, 137.800, 1700.0),   # MAV_FRAME_GLOBAL: above the areoid
-    (3, -5.350, 137.810, -150.0),   # MAV_FRAME_GLOBAL_RELATIVE_ALT: above home (the release point)
-    (5, -5.330, 137.800, 1600.0),   # MAV_FRAME_GLOBAL_INT
-    (6, -5.310, 137.810, -250.0),   # MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-)
+#: One waypoint per global frame a ground station may send, north of the cruise scenario's
+#: release point (-5.4, 137.8; heading north at 45 m/s): MAV_FRAME_GLOBAL (above the areoid),
+#: GLOBAL_RELATIVE_ALT (above home, the release point), GLOBAL_INT, GLOBAL_RELATIVE_ALT_INT.
+#: Frames 0 and 3 are what MAVProxy's "wp load" of a QGC WPL 110 file and QGroundControl send.
+FRAMED_WPL = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t-5.370000\t137.800000\t1700.000000\t1
+1\t0\t3\t16\t0\t0\t0\t0\t-5.350000\t137.810000\t-150.000000\t1
+2\t0\t5\t16\t0\t0\t0\t0\t-5.330000\t137.800000\t1600.000000\t1
+3\t0\t6\t16\t0\t0\t0\t0\t-5.310000\t137.810000\t-250.000000\t1
+"""
 
 
 def _distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
@@ -76,16 +77,22 @@ def _distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
     return math.hypot(dn, de)
 
 
-def _mavproxy_item_int(seq: int, frame: int, lat: float, lon: float, alt: float):
-    """What MAVProxy's wp module sends with wp_use_mission_int (its default): the file's frame
-    unchanged, int(degrees * 1e7) (its ``wp_to_mission_item_int``)."""
+def _mavproxy_item_int(wp):
+    """MAVProxy 1.8's ``wp_to_mission_item_int`` (``wp load`` with wp_use_mission_int, its
+    default): the file's frame unchanged, ``int(degrees * 1e7)`` for an item with a location."""
     return mavutil.mavlink.MAVLink_mission_item_int_message(
-        1, 1, seq, frame, mavutil.mavlink.MAV_CMD_NAV_WAYPOINT, int(seq == 0), 1, 0.0, 0.0, 0.0, 0.0,
-        int(lat * 1.0e7), int(lon * 1.0e7), alt, mavutil.mavlink.MAV_MISSION_TYPE_MISSION)
+        wp.target_system, wp.target_component, wp.seq, wp.frame, wp.command, wp.current, wp.autocontinue,
+        wp.param1, wp.param2, wp.param3, wp.param4, int(wp.x * 1.0e7), int(wp.y * 1.0e7), wp.z, wp.mission_type)
 
 
 @pytest.mark.timeout(300)
-def test_mission_item_int_in_frames_0_3_5_6_is_accepted_and_flown(stack):
+def test_mission_item_int_in_frames_0_3_5_6_is_accepted_and_flown(stack, tmp_path):
+    path = tmp_path / "framed.txt"
+    path.write_text(FRAMED_WPL)
+    loader = mavwp.MAVWPLoader(target_system=1, target_component=1)
+    assert loader.load(str(path)) == 4
+    waypoints = [(loader.wp(i).x, loader.wp(i).y) for i in range(4)]
+    assert [loader.wp(i).frame for i in range(4)] == [0, 3, 5, 6]
     st = stack("cruise", 420.0, fsw_params=("DEP_CTRL_S=0",), radio_listen=True)
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{st.radio_port}", source_system=255)
     mav = mavutil.mavlink
@@ -111,10 +118,10 @@ def test_mission_item_int_in_frames_0_3_5_6_is_accepted_and_flown(stack):
         beat()
         while (hb := recv(["HEARTBEAT"])).custom_mode != 1:  # SAILPLANE_MODE_GLIDE
             pass
-        gcs.mav.mission_count_send(1, 1, len(FRAMED_WAYPOINTS), mav.MAV_MISSION_TYPE_MISSION)
+        gcs.mav.mission_count_send(1, 1, loader.count(), mav.MAV_MISSION_TYPE_MISSION)
         while (m := recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"])).get_type() != "MISSION_ACK":
             assert m.get_type() == "MISSION_REQUEST_INT"  # we advertise MISSION_INT: asked the _INT way
-            gcs.mav.send(_mavproxy_item_int(m.seq, *FRAMED_WAYPOINTS[m.seq]))
+            gcs.mav.send(_mavproxy_item_int(loader.wp(m.seq)))
         assert m.type == mav.MAV_MISSION_ACCEPTED, m
         gcs.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3,
                                   0, 0, 0, 0, 0)  # SAILPLANE_MODE_MISSION
@@ -125,14 +132,14 @@ def test_mission_item_int_in_frames_0_3_5_6_is_accepted_and_flown(stack):
         position = None
         reached: dict[int, tuple[float, float]] = {}  # seq -> (distance m of the estimate, sim s)
         current: set[int] = set()
-        while len(reached) < len(FRAMED_WAYPOINTS):
+        while len(reached) < len(waypoints):
             m = recv(["GLOBAL_POSITION_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED"])
             if m.get_type() == "GLOBAL_POSITION_INT":
                 position = (m.lat * 1e-7, m.lon * 1e-7, m.time_boot_ms * 1e-3)
             elif m.get_type() == "MISSION_CURRENT":
                 current.add(m.seq)
             elif position is not None:
-                _, lat, lon, _ = FRAMED_WAYPOINTS[m.seq]
+                lat, lon = waypoints[m.seq]
                 reached[m.seq] = (_distance_m(position[0], position[1], lat, lon), position[2])
     finally:
         gcs.close()
@@ -144,7 +151,7 @@ def test_mission_item_int_in_frames_0_3_5_6_is_accepted_and_flown(stack):
     lat0, lon0 = st.origin
     for seq, (_, t_s) in reached.items():
         truth = st.truth_at(t_s)
-        _, lat, lon, _ = FRAMED_WAYPOINTS[seq]
+        lat, lon = waypoints[seq]
         north = (math.radians(lat) - lat0) * MARS_RADIUS_M
         east = (math.radians(lon) - lon0) * MARS_RADIUS_M * math.cos(lat0)
         assert math.hypot(truth.north_m - north, truth.east_m - east) < 300, (seq, t_s, truth)
