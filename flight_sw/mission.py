@@ -7,7 +7,8 @@ Public surface
     ``MIS_RETRIES`` (vehicle-side re-request of mission items during an upload).
 :class:`MissionItem`
     One stored item, exactly what ``MISSION_ITEM_INT`` carries (integer lat/lon in
-    degE7 for global frames), with ``lat_rad``/``lon_rad``/``alt_m`` helpers.
+    degE7 for global frames), with ``lat_rad``/``lon_rad``/``alt_m`` helpers and
+    ``alt_amsl_m(home_alt_m)`` (above the areoid, whatever the frame).
 :class:`MissionStore`
     The accepted mission: ``items``, ``current_seq``, ``version``; ``set_items``,
     ``clear``, ``set_current``, ``acceptance_radius_m``. Guidance reads it and moves
