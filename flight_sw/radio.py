@@ -76,7 +76,9 @@ DO_SET_STANDARD_MODE (262) translated as above. Before any of them, a parameter 
 reads as an integer (``_INTEGER_PARAMS``: the mode commands, MISSION_START, the local
 ones) that is not finite, not integral or out of range is ``MAV_RESULT_DENIED`` with a
 STATUSTEXT and counted (``stats.commands_bad_param``), on the COMMAND_LONG/INT and the
-SAILPLANE_COMMAND path alike. Everything else goes to :meth:`Vehicle.command`, whose ``(MAV_RESULT, text)`` is sent back as
+SAILPLANE_COMMAND path alike; so is a DO_SET_MODE with a custom sub mode (param3 other
+than 0 or NaN: PX4 numbering, which would otherwise pick whichever SAILPLANE_MODE has the
+main mode's number). Everything else goes to :meth:`Vehicle.command`, whose ``(MAV_RESULT, text)`` is sent back as
 COMMAND_ACK (with a STATUSTEXT carrying ``text`` when the result is not ACCEPTED). A
 COMMAND_INT reaches the vehicle in the COMMAND_LONG form: ``params[4:6]`` are degrees
 for global frames (x, y / 1e7), metres for local frames (/ 1e4), as sent otherwise. A
@@ -1032,6 +1034,11 @@ def _bad_integer_param(command: int, params: tuple[float, ...]) -> str:
         value = params[index] if index < len(params) else 0.0
         if not math.isfinite(value) or value != int(value) or not lo <= value <= hi:
             return f"command {command}: param{index + 1} {value:g} must be an integer in {lo}..{hi}"
+    if command == _d.MAV_CMD_DO_SET_MODE and len(params) > 2 and math.isfinite(params[2]) and params[2] != 0:
+        # PX4 numbering (MAVSDK's Action.hold(): main mode 4 in param2, sub mode 3 in param3)
+        # would otherwise select the SAILPLANE_MODE that happens to have that number.
+        return (f"DO_SET_MODE: custom sub mode {params[2]:g}: sailplane modes have none; "
+                f"param2 is the SAILPLANE_MODE (AVAILABLE_MODES)")
     return ""
 
 

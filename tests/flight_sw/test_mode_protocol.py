@@ -180,6 +180,17 @@ def test_a_non_finite_mode_is_refused_on_the_deep_space_path(rig, command, value
     assert rig.radio.stats.handler_errors == rig.errors_before
 
 
+def test_do_set_mode_with_a_custom_sub_mode_is_denied(rig):
+    """PX4 numbering, as MAVSDK's Action.hold() sends it to a generic autopilot: main mode 4
+    (AUTO) and sub mode 3 (LOITER); without the check it would select SAILPLANE_MODE 4 (SOAR)."""
+    rig.ground.mav.command_long_send(1, 1, d.MAV_CMD_DO_SET_MODE, 0, d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3,
+                                     0, 0, 0, 0)
+    msgs = rig.until(acked(d.MAV_CMD_DO_SET_MODE))
+    [ack] = of_type(msgs, "COMMAND_ACK")
+    assert ack.result == d.MAV_RESULT_DENIED and "custom sub mode 3" in texts(msgs)
+    assert rig.radio.stats.commands_bad_param == rig.bad_params_before + 1
+
+
 def test_the_mode_manager_refuses_a_non_finite_or_fractional_mode(shared):
     for value in (math.nan, math.inf, 2.5):
         result, text = shared.fsw.modes.request(value, 0)
