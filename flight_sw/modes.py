@@ -223,7 +223,7 @@ class ModeManager:
         return self._handlers[self.mode](est, time_us)
 
     def _step_deploy(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
-        t_s = (time_us - self.boot_us) * 1e-6
+        t_s = (time_us - (time_us if self.boot_us is None else self.boot_us)) * 1e-6  # step() set boot_us
         glide = self._cruise_speed(est)
         if t_s < self.params["DEP_CTRL_S"] or not est.aligned:
             self._speed_ref = est.airspeed_m_s
