@@ -328,11 +328,11 @@ def test_mavwp_uploads_a_qgc_wpl_file_unmodified(rig, tmp_path):
         gcs.close()
     items = rig.store.items
     assert len(items) == 6
-    assert items[1].frame == d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # legacy frame 3 stored as its _INT variant
+    assert items[1].frame == d.MAV_FRAME_GLOBAL_RELATIVE_ALT and items[1].relative_alt  # stored as sent
     # MISSION_ITEM carries degrees as float32: ~1e-6 deg (6 cm on Mars) is all it can hold.
     assert items[1].x == pytest.approx(184_200_000, abs=50) and items[1].y == pytest.approx(775_100_000, abs=50)
     assert items[1].z == 1500.0
-    assert items[0].frame == d.MAV_FRAME_GLOBAL_INT and items[0].x == pytest.approx(184_000_000, abs=50)
+    assert items[0].frame == d.MAV_FRAME_GLOBAL and items[0].x == pytest.approx(184_000_000, abs=50)
     assert rig.store.acceptance_radius_m(items[1]) == 300.0
     assert items[3].command == d.MAV_CMD_NAV_LOITER_TIME and items[3].param3 == 500.0
 
@@ -346,3 +346,63 @@ def test_mavwp_uploads_a_qgc_wpl_file_unmodified(rig, tmp_path):
     out = tmp_path / "back.txt"
     saver.save(str(out))
     assert out.read_text().splitlines()[0] == "QGC WPL 110" and len(out.read_text().splitlines()) == 7
+
+
+def mission_item_int(item, frame: int):
+    """The MISSION_ITEM_INT MAVProxy (``wp_use_mission_int``, its default) or QGroundControl sends:
+    the frame of the file unchanged, latitude/longitude as degE7 integers whatever the frame."""
+    return d.MAVLink_mission_item_int_message(1, 1, item.seq, frame, item.command, item.current, item.autocontinue,
+                                              item.param1, item.param2, item.param3, item.param4, item.x, item.y,
+                                              item.z, d.MAV_MISSION_TYPE_MISSION)
+
+
+@pytest.mark.parametrize("frame,relative", [
+    (d.MAV_FRAME_GLOBAL, False),
+    (d.MAV_FRAME_GLOBAL_RELATIVE_ALT, True),
+    (d.MAV_FRAME_GLOBAL_INT, False),
+    (d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, True),
+])
+def test_mission_item_int_in_every_global_frame_is_accepted_and_downloaded_as_sent(rig, frame, relative):
+    items = waypoints(3)
+    rig.ground.mav.mission_count_send(1, 1, len(items), d.MAV_MISSION_TYPE_MISSION)
+    ack = None
+    for _ in range(2000):
+        for _t, m in rig.step():
+            if m.get_type() == "MISSION_REQUEST_INT":
+                rig.ground.send(mission_item_int(items[m.seq], frame))
+            elif m.get_type() == "MISSION_ACK":
+                ack = m
+        if ack is not None:
+            break
+    assert ack is not None and ack.type == d.MAV_MISSION_ACCEPTED
+    assert [(it.frame, it.x, it.y, it.z) for it in rig.store.items] == [(frame, i.x, i.y, i.z) for i in items]
+    assert all(it.is_global and it.relative_alt == relative for it in rig.store.items)
+    got = download(rig)
+    assert [(m.frame, m.x, m.y, m.z) for m in got] == [(frame, i.x, i.y, i.z) for i in items]
+
+
+@pytest.mark.parametrize("frame", [d.MAV_FRAME_GLOBAL_TERRAIN_ALT, d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT])
+def test_terrain_frames_are_refused_with_the_reason(rig, frame):
+    items = waypoints(2)
+    texts = []
+    rig.ground.mav.mission_count_send(1, 1, len(items), d.MAV_MISSION_TYPE_MISSION)
+    ack = None
+    for _ in range(2000):
+        for _t, m in rig.step():
+            if m.get_type() == "MISSION_REQUEST_INT":
+                rig.ground.send(mission_item_int(items[m.seq], frame))
+            elif m.get_type() == "MISSION_ACK":
+                ack = m
+            elif m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+        if ack is not None:
+            break
+    assert ack is not None and ack.type == d.MAV_MISSION_UNSUPPORTED_FRAME
+    assert any("no terrain model" in t for t in texts) and rig.store.items == ()
+
+
+def test_altitude_above_the_areoid_of_absolute_and_relative_items():
+    absolute = MissionItem(seq=0, frame=d.MAV_FRAME_GLOBAL_INT, command=d.MAV_CMD_NAV_WAYPOINT, z=1800.0)
+    relative = MissionItem(seq=1, frame=d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command=d.MAV_CMD_NAV_WAYPOINT, z=-300.0)
+    assert absolute.alt_amsl_m(2000.0) == absolute.alt_amsl_m(None) == 1800.0
+    assert relative.alt_amsl_m(2000.0) == 1700.0 and relative.alt_amsl_m(None) is None
