@@ -108,9 +108,11 @@ def main(argv: list[str] | None = None) -> int:
         with lock:
             n_max = max((-t.zacc * _MG / g for t in truth), default=float("nan"))
         print()
+        rtf, alt = finished["real_time_factor"], finished["final_altitude_m"]  # null: undefined
         print(f"flight: {finished['sim_time_s']:.0f} s simulated in {finished['wall_time_s']:.1f} s "
-              f"({finished['real_time_factor']:.1f}x real time), "
-              + (finished["ended"] or "still flying") + f", final altitude {finished['final_altitude_m']:.0f} m")
+              f"({'-' if rtf is None else f'{rtf:.1f}'}x real time), "
+              + (finished["ended"] or "still flying")
+              + f", final altitude {'-' if alt is None else f'{alt:.0f}'} m")
         print(f"pull-out: GLIDE at {glide_at:.0f} s" if glide_at is not None else "pull-out: GLIDE not reached")
         print(f"max load factor {n_max:.2f} (limit 2); final mode {mode}")
         return 0

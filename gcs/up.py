@@ -94,27 +94,23 @@ class Child:
         return self.proc.returncode
 
 
-_SCENARIO_DIR = Path(__file__).resolve().parent.parent / "examples" / "scenarios"
-
-
 def scenario_fsw_params(scenario: str) -> list[str]:
     """``NAME=value`` boot parameters from the scenario's ``[flight_software.params]``.
 
-    Scenario names resolve as the plant resolves them (a bare name is
-    ``examples/scenarios/NAME.toml``); the plant validates the file, this only reads it.
+    Scenario names resolve as the plant resolves them (:func:`protocols.data.resolve_scenario`:
+    a bare name is a shipped example); the plant validates the file, this only reads it.
     """
     import tomllib
 
-    path = Path(scenario)
-    if not path.suffix and path.parent == Path("."):
-        path = _SCENARIO_DIR / f"{scenario}.toml"
+    from protocols.data import UnknownExample, UnreadableFile, read_text, resolve_scenario
+
     try:
-        with path.open("rb") as fh:
-            table = tomllib.load(fh)
-    except (OSError, tomllib.TOMLDecodeError):
+        table = tomllib.loads(read_text(resolve_scenario(scenario)))
+    except (UnknownExample, UnreadableFile, ValueError, RecursionError):
         return []  # the plant reports the problem with the file, naming it
-    params = table.get("flight_software", {}).get("params", {})
-    return [f"{name}={value}" for name, value in params.items()]
+    params = table.get("flight_software", {})
+    params = params.get("params", {}) if isinstance(params, dict) else {}
+    return [f"{name}={value}" for name, value in params.items()] if isinstance(params, dict) else []
 
 
 def _signing_key(path: str | None) -> bytes | None:

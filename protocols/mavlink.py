@@ -40,6 +40,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+from protocols.data import dialect_xml
+
 os.environ.setdefault("MAVLINK20", "1")
 
 __all__ = [
@@ -54,7 +56,8 @@ __all__ = [
 ]
 
 DIALECT_NAME = "sailplane"
-DIALECT_XML = Path(__file__).resolve().parent / "dialect" / f"{DIALECT_NAME}.xml"
+#: package data of protocols.dialect, found through importlib.resources (protocols.data)
+DIALECT_XML = dialect_xml()
 
 #: XML files our dialect includes (directly or not), copied from pymavlink's v20 dialects.
 _INCLUDED_XML = ("common.xml", "standard.xml", "minimal.xml")

@@ -7,16 +7,23 @@ line so launchers and tests can read the bound ports; logs go to stderr.
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 
+from protocols import strict_json
 from sitl.config import ConfigError
+
+
+def _scenario_names() -> str:
+    from protocols.data import example_names
+
+    return ", ".join(example_names("scenarios"))
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the plant as a lockstep HIL server (default)")
-    p.add_argument("--scenario", default="deploy", help="scenario name or path (default: deploy)")
+    p.add_argument("--scenario", default="deploy",
+                   help=f"a .toml path or a shipped scenario: {_scenario_names()} (default: deploy)")
     p.add_argument("--hil", default=None,
                    help="HIL address the plant listens on: tcp:HOST:PORT, udp:HOST:PORT or "
                         "serial:/dev/X:BAUD (default tcp:127.0.0.1:4560; port 0 = any free)")
@@ -42,11 +49,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     from protocols.zenoh_net import DEFAULT_HIL_ADDRESS, DEFAULT_ZENOH_ENDPOINT, session_config
     from sitl.hil import HIL_COMPONENT_ID, HIL_SYSTEM_ID, HilServer
     from sitl.plant import Plant
-    from sitl.scenario import load_scenario
+    from sitl.scenario import MAX_DURATION_S, load_scenario
 
     scenario = load_scenario(args.scenario)
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError("--duration", "", f"must be > 0, got {args.duration}")
+    if args.duration is not None and not 0.0 < args.duration <= MAX_DURATION_S:
+        raise ConfigError("--duration", "", f"must be in (0, {MAX_DURATION_S:g}] s, got {args.duration}")
+    if not 0.0 <= args.spin_us <= 1e6:
+        raise ConfigError("--spin-us", "", f"must be in [0, 1e6] us, got {args.spin_us}")
     plant = Plant(scenario)
     session = None
     zenoh_listen: list[str] = []
@@ -72,7 +81,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if radio is not None:
         event["radio"] = _bound(radio_link)
         event["link_profile"] = radio.params.profile
-    print(json.dumps(event), flush=True)
+    print(strict_json.dumps(event), flush=True)
     stopped = None
     try:
         summary = server.run(args.duration, args.steps)
@@ -87,7 +96,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             radio_link.close()
         if session is not None:
             session.close()
-    print(json.dumps(summary), flush=True)
+    print(strict_json.dumps(summary), flush=True)
     if stopped is not None:
         raise stopped
     return 0
@@ -109,9 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("bench", help="plant steps per second, alone and in lockstep")
     b.add_argument("--json", action="store_true")
     b.add_argument("--steps", type=int, default=20_000)
-    b.add_argument("--scenario", default="deploy")
+    b.add_argument("--scenario", default="deploy", help="scenario name or path (default: deploy)")
     d = sub.add_parser("demo", help="open-loop scripted flight of a scenario, with a summary")
-    d.add_argument("--scenario", default="deploy")
+    d.add_argument("--scenario", default="deploy", help="scenario name or path (default: deploy)")
     d.add_argument("--duration", type=float, default=300.0)
     if not argv or argv[0] not in {"run", "bench", "demo", "-h", "--help"}:
         argv.insert(0, "run")

@@ -56,6 +56,8 @@ _P0_KPA, _P_DECAY_PER_M = 0.699, 0.00009       # kPa, 1/m
 _GLENN_R_KJ_KG_K = 0.1921
 _C_TO_K = 273.1                                 # Glenn fit's offset (not 273.15)
 
+_MIN_CONSTANT_DENSITY_KG_M3 = 1.0e-3          # see AtmosphereParams.from_section
+
 # Sutherland's law for CO2 (mars-facts.md).
 _MU0_PA_S = 1.48e-5
 _MU_T0_K = 293.15
@@ -101,12 +103,14 @@ class AtmosphereParams:
         """Read an ``[atmosphere]`` table; an empty one gives the defaults.
 
         Fields: ``model`` (``"mars_glenn"`` | ``"constant"``), ``density_kg_m3`` (0.0137,
-        range (0, 1]).
+        range [0.001, 1]).
         """
         params = cls(
             model=sec.string("model", "mars_glenn", choices=MODELS),
-            density_kg_m3=sec.number("density_kg_m3", 0.0137, min=0.0, max=1.0,
-                                     min_exclusive=True),
+            # Mars: ~0.015-0.02 at the datum, 1e-3 near 30 km. The constant model's
+            # temperature is p / (rho R): 1e-300 made it overflow HIL_SENSOR's float32.
+            density_kg_m3=sec.number("density_kg_m3", 0.0137, min=_MIN_CONSTANT_DENSITY_KG_M3,
+                                     max=1.0),
         )
         sec.finish()
         return params

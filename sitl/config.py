@@ -17,6 +17,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from protocols.data import UnreadableFile, read_text
+
 __all__ = ["ConfigError", "Section", "load_toml"]
 
 _REQUIRED = object()
@@ -26,6 +28,7 @@ class ConfigError(ValueError):
     """A data file is wrong: carries the file, the dotted field and the problem."""
 
     def __init__(self, source: str, field: str, problem: str) -> None:
+        problem = " ".join(problem.splitlines())  # one line, whatever a library said
         self.source = source
         self.field = field
         self.problem = problem
@@ -34,16 +37,38 @@ class ConfigError(ValueError):
 
 
 def load_toml(path: str | Path) -> Section:
-    """Parse a TOML file into a root :class:`Section`; syntax errors become ConfigError."""
-    path = Path(path)
+    """Parse a TOML file into a root :class:`Section`.
+
+    Anything that keeps the file from being read as TOML (missing, a directory,
+    unreadable, not UTF-8, not TOML) becomes a one-line ConfigError naming the file.
+    """
+    source = str(path)
     try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(str(path), "", "file not found") from None
+        data = tomllib.loads(read_text(path))
+    except UnreadableFile as exc:
+        raise ConfigError(source, "", exc.problem) from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), "", f"not valid TOML: {exc}") from None
-    return Section(data, source=str(path))
+        raise ConfigError(source, "", f"not valid TOML: {exc}") from None
+    except ValueError as exc:  # an integer of more digits than int() converts (4300)
+        raise ConfigError(source, "", f"not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses once per nesting level of arrays/tables
+        raise ConfigError(source, "", "not valid TOML: nested too deeply") from None
+    return Section(data, source=source)
+
+
+def _show(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, so an error stays one short line."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _finite(value: int | float) -> float | None:
+    """``float(value)``, or None when it is not finite (TOML integers may exceed a float)."""
+    try:
+        f = float(value)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) else None
 
 
 class Section:
@@ -90,10 +115,10 @@ class Section:
         """A finite real number within [min, max] (or (min, max] with min_exclusive)."""
         value = self._get(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(key, f"must be a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.error(key, f"must be finite, got {value!r}")
+            raise self.error(key, f"must be a number, got {_show(value)}")
+        value = _finite(value)
+        if value is None:
+            raise self.error(key, f"must be a finite number, got {_show(self._data[key])}")
         if min is not None:
             if min_exclusive and value <= min:
                 raise self.error(key, f"must be > {min:g}, got {value:g}")
@@ -107,7 +132,7 @@ class Section:
                 max: int | None = None) -> int:
         value = self._get(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(key, f"must be an integer, got {value!r}")
+            raise self.error(key, f"must be an integer, got {_show(value)}")
         if min is not None and value < min:
             raise self.error(key, f"must be >= {min}, got {value}")
         if max is not None and value > max:
@@ -117,26 +142,27 @@ class Section:
     def boolean(self, key: str, default: Any = _REQUIRED) -> bool:
         value = self._get(key, default)
         if not isinstance(value, bool):
-            raise self.error(key, f"must be true or false, got {value!r}")
+            raise self.error(key, f"must be true or false, got {_show(value)}")
         return value
 
     def string(self, key: str, default: Any = _REQUIRED, *,
                choices: Sequence[str] | None = None) -> str:
         value = self._get(key, default)
         if not isinstance(value, str):
-            raise self.error(key, f"must be a string, got {value!r}")
+            raise self.error(key, f"must be a string, got {_show(value)}")
         if choices is not None and value not in choices:
-            raise self.error(key, f"must be one of {', '.join(choices)}; got {value!r}")
+            raise self.error(key, f"must be one of {', '.join(choices)}; got {_show(value)}")
         return value
 
     def vector(self, key: str, length: int, default: Any = _REQUIRED) -> tuple[float, ...]:
         value = self._get(key, default)
         if (not isinstance(value, (list, tuple)) or len(value) != length
                 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)):
-            raise self.error(key, f"must be a list of {length} numbers, got {value!r}")
-        if not all(math.isfinite(float(v)) for v in value):
-            raise self.error(key, f"must be finite, got {value!r}")
-        return tuple(float(v) for v in value)
+            raise self.error(key, f"must be a list of {length} numbers, got {_show(value)}")
+        floats = [f for f in map(_finite, value) if f is not None]
+        if len(floats) != length:
+            raise self.error(key, f"must be finite numbers, got {_show(value)}")
+        return tuple(floats)
 
     def section(self, key: str, *, optional: bool = False) -> Section:
         """A sub-table; an absent optional one reads as empty (so defaults apply)."""

@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass, field
 
 from protocols.link import Link
 from protocols.mavlink import dialect, new_mav
+from protocols.strict_json import finite_or_none
 from protocols.zenoh_net import Keys, encode_clock
 from sitl.plant import ControlInput, Plant, SensorFrame, Truth
 
@@ -310,10 +311,11 @@ class HilServer:
             "event": "finished",
             "sim_time_s": plant.time_us * 1e-6,
             "wall_time_s": now - wall0,
-            "real_time_factor": timed_sim / timed_wall if timed_wall > 0 else math.inf,
+            # null, not Infinity, when no step was timed: the event is strict JSON
+            "real_time_factor": finite_or_none(timed_sim / timed_wall) if timed_wall > 0 else None,
             "ended": plant.ended,
-            "max_load_factor": plant.max_load_factor,
-            "final_altitude_m": -plant.state[2],
+            "max_load_factor": finite_or_none(plant.max_load_factor),
+            "final_altitude_m": finite_or_none(-plant.state[2]),
             "stats": {k: v for k, v in asdict(self.stats).items() if k != "extra"},
         }
         if self.radio is not None:

@@ -67,6 +67,17 @@ class Truth:
         return -self.pos_ned_m[2]
 
 
+# The flight ends ("left the model envelope") when the state leaves the range where the
+# models and the HIL encoders hold, before a diverging integration reaches float32's 3.4e38
+# (HIL_SENSOR) or an integer field's range (HIL_GPS, HIL_STATE_QUATERNION).
+#: Mars' escape speed is 5.0 km/s: no glide comes near it.
+ENVELOPE_SPEED_M_S = 5_000.0
+#: 160 revolutions per second: only a diverging integration spins so fast.
+ENVELOPE_RATE_RAD_S = 1_000.0
+#: Glenn's temperature fit reaches 0 K at 112.5 km, where its density diverges.
+ENVELOPE_ALTITUDE_M = 100_000.0
+
+
 def _clip_unit(u: float) -> float:
     """A normalised command clipped to [-1, 1]; non-finite is 0."""
     return max(-1.0, min(1.0, u)) if math.isfinite(u) else 0.0
@@ -177,13 +188,21 @@ class Plant:
         self.state = self.dynamics.rk4_step(x, self.dt_s, self.surfaces, self._wing(), self._wind_at)
         self.time_us += self.dt_us
         self._t_s = self.time_us * 1e-6
-        if -self.state[2] <= 0.0:
-            vn, ve, vd = self.state[3:6]
+        x = self.state
+        if not all(map(math.isfinite, x)):
+            self.ended = f"numerical failure at t={self._t_s:.3f} s"
+        elif -x[2] <= 0.0:
+            vn, ve, vd = x[3:6]
             self.ended = (f"ground contact at t={self._t_s:.3f} s, "
                           f"speed {math.sqrt(vn * vn + ve * ve + vd * vd):.1f} m/s, "
                           f"sink {vd:.1f} m/s")
-        elif not all(map(math.isfinite, self.state)):
-            self.ended = f"numerical failure at t={self._t_s:.3f} s"
+        elif (-x[2] > ENVELOPE_ALTITUDE_M
+              or max(abs(x[3]), abs(x[4]), abs(x[5])) > ENVELOPE_SPEED_M_S
+              or max(abs(x[10]), abs(x[11]), abs(x[12])) > ENVELOPE_RATE_RAD_S):
+            self.ended = (f"left the model envelope at t={self._t_s:.3f} s (altitude "
+                          f"{-x[2]:.6g} m, velocity {max(map(abs, x[3:6])):.6g} m/s, body rate "
+                          f"{max(map(abs, x[10:13])):.6g} rad/s; limits {ENVELOPE_ALTITUDE_M:g}, "
+                          f"{ENVELOPE_SPEED_M_S:g}, {ENVELOPE_RATE_RAD_S:g})")
 
     # -- observation ----------------------------------------------------------------------
     def current_outputs(self) -> Outputs:
@@ -216,8 +235,17 @@ class Plant:
         )
 
     def lat_lon_rad(self, north_m: float, east_m: float) -> tuple[float, float]:
-        """Mars-local latitude/longitude of a local NED point (spherical Mars)."""
+        """Mars-local latitude/longitude of a local NED point (spherical Mars).
+
+        Latitude is held within [-pi/2, pi/2] and longitude wrapped into [-pi, pi), as a
+        navigation fix reports them (and as HIL_GPS's int32 degE7 fields can carry them).
+        """
         pl = self.scenario.planet
         lat = pl.origin_lat_rad + north_m / pl.radius_m
         lon = pl.origin_lon_rad + east_m / (pl.radius_m * math.cos(pl.origin_lat_rad))
+        half_pi = 0.5 * math.pi
+        lat = lat if lat < half_pi else half_pi
+        lat = lat if lat > -half_pi else -half_pi
+        if not -math.pi <= lon < math.pi:
+            lon = (lon + math.pi) % (2.0 * math.pi) - math.pi
         return lat, lon

@@ -1,8 +1,11 @@
 """Scenario files: initial state, planet, atmosphere, wind, sensors, seed, duration, HIL, link.
 
-A scenario is a TOML file under ``examples/scenarios/``. It may be named by path or by its
-stem (``deploy`` means ``examples/scenarios/deploy.toml``). The airframe file it names is
-resolved relative to the scenario file. Every error names the file and the field.
+A scenario is a TOML file. It may be named by path or by the stem of a shipped example
+(``deploy`` means ``examples/scenarios/deploy.toml``, found by
+:func:`protocols.data.resolve_scenario` wherever the package is installed). The airframe
+file it names is resolved relative to the scenario file. Every error names the file and the
+field, on one line; a file that loads gives a plant whose formulas and HIL encoders stay
+finite (the bounds below say why each is where it is).
 """
 
 from __future__ import annotations
@@ -11,7 +14,8 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from sitl.airframe import Airframe, load_airframe
+from protocols.data import UnknownExample, example_dir, resolve_scenario
+from sitl.airframe import Airframe, check_scaled, load_airframe
 from sitl.atmosphere import AtmosphereParams
 from sitl.config import ConfigError, Section, load_toml
 from sitl.link_emulator import LinkParams, parse_link
@@ -28,7 +32,31 @@ __all__ = [
     "resolve_scenario_path",
 ]
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "examples" / "scenarios"
+SCENARIO_DIR = example_dir("scenarios")
+
+# Bounds that keep the plant's formulas and the HIL encoders finite, each with its reason.
+#: 116 sols; a run's end in us, round(duration * 1e6), must be finite (1e308 s is not), and
+#: time_us * 1e-6 stays exact to the microsecond in a double below 2^53 us (285 years).
+MAX_DURATION_S = 1.0e7
+#: Glenn's temperature fit reaches 0 K at 112.5 km, where its density diverges; 50 km is
+#: far above any Mars sailplane flight (HIL_GPS carries altitude in int32 mm: 2,147 km).
+MAX_ALTITUDE_M = 50_000.0
+#: The local plane is mapped onto the sphere linearly (Plant.lat_lon_rad): beyond ~1000 km
+#: (17 degrees of Mars arc) that mapping means nothing.
+MAX_POSITION_M = 1.0e6
+#: Full scale of a MEMS gyro; HIL_SENSOR carries rates as float32.
+MAX_RATE_DEG_S = 2000.0
+#: Surface gravity [m/s^2]: a 100 km moon's ~0.1 to above Jupiter's 24.8. F/m and the
+#: load factor -fz/(m g) divide by it.
+G_RANGE_M_S2 = (0.1, 30.0)
+#: Planet radius [m]: a 100 km moon to Jupiter's 7e7. north/R and east/(R cos lat) turn a
+#: flight into latitude and longitude (1e-300 m made them infinite).
+RADIUS_RANGE_M = (1.0e5, 1.0e8)
+#: |origin latitude| [deg]: east/(R cos lat) divides by cos(lat), 0 at a pole.
+MAX_ORIGIN_LAT_DEG = 89.0
+#: Longitudes are [-180, 180] deg; HIL_GPS and HIL_STATE_QUATERNION carry degE7 in int32
+#: (+-214.7 deg), which 300 deg overflowed.
+MAX_ORIGIN_LON_DEG = 180.0
 
 
 @dataclass(frozen=True)
@@ -43,10 +71,13 @@ class Planet:
     @classmethod
     def from_section(cls, sec: Section) -> Planet:
         p = cls(
-            g_m_s2=sec.number("g_m_s2", 3.72, min=0.0, min_exclusive=True),
-            radius_m=sec.number("radius_m", 3_389_500.0, min=0.0, min_exclusive=True),
-            origin_lat_rad=math.radians(sec.number("origin_lat_deg", 0.0, min=-89.0, max=89.0)),
-            origin_lon_rad=math.radians(sec.number("origin_lon_deg", 0.0, min=-180.0, max=360.0)),
+            g_m_s2=sec.number("g_m_s2", 3.72, min=G_RANGE_M_S2[0], max=G_RANGE_M_S2[1]),
+            radius_m=sec.number("radius_m", 3_389_500.0, min=RADIUS_RANGE_M[0],
+                                max=RADIUS_RANGE_M[1]),
+            origin_lat_rad=math.radians(sec.number("origin_lat_deg", 0.0, min=-MAX_ORIGIN_LAT_DEG,
+                                                   max=MAX_ORIGIN_LAT_DEG)),
+            origin_lon_rad=math.radians(sec.number("origin_lon_deg", 0.0, min=-MAX_ORIGIN_LON_DEG,
+                                                   max=MAX_ORIGIN_LON_DEG)),
         )
         sec.finish()
         return p
@@ -69,15 +100,22 @@ class InitialState:
     @classmethod
     def from_section(cls, sec: Section) -> InitialState:
         rates = sec.vector("rates_deg_s", 3, (0.0, 0.0, 0.0))
+        if max(map(abs, rates)) > MAX_RATE_DEG_S:
+            raise sec.error("rates_deg_s", f"each must be within +-{MAX_RATE_DEG_S:g} deg/s, "
+                                           f"got {list(rates)}")
+        position = sec.vector("position_ne_m", 2, (0.0, 0.0))
+        if max(map(abs, position)) > MAX_POSITION_M:
+            raise sec.error("position_ne_m", f"each must be within +-{MAX_POSITION_M:g} m, "
+                                             f"got {list(position)}")
         s = cls(
-            altitude_m=sec.number("altitude_m", min=0.0, min_exclusive=True),
+            altitude_m=sec.number("altitude_m", min=0.0, max=MAX_ALTITUDE_M, min_exclusive=True),
             airspeed_m_s=sec.number("airspeed_m_s", min=1.0, max=300.0),
             heading_rad=math.radians(sec.number("heading_deg", 0.0, min=-360.0, max=360.0)),
             flight_path_rad=math.radians(sec.number("flight_path_deg", 0.0, min=-90.0, max=90.0)),
             roll_rad=math.radians(sec.number("roll_deg", 0.0, min=-180.0, max=180.0)),
             alpha_rad=math.radians(sec.number("alpha_deg", 0.0, min=-30.0, max=30.0)),
             rates_rad_s=tuple(math.radians(r) for r in rates),
-            position_ne_m=sec.vector("position_ne_m", 2, (0.0, 0.0)),
+            position_ne_m=position,
             deployed=sec.boolean("deployed", True),
         )
         sec.finish()
@@ -134,11 +172,14 @@ class Scenario:
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    """A path as given, or a bare name looked up in ``examples/scenarios``."""
-    p = Path(name_or_path)
-    if p.suffix or p.parent != Path("."):
-        return p
-    return SCENARIO_DIR / f"{p}.toml"
+    """A path as given, or a bare name looked up among the shipped scenarios.
+
+    :func:`protocols.data.resolve_scenario` with its UnknownExample as a ConfigError.
+    """
+    try:
+        return resolve_scenario(name_or_path)
+    except UnknownExample as exc:
+        raise ConfigError(exc.source, "", exc.problem) from None
 
 
 def _perturbed(airframe: Airframe, sec: Section) -> Airframe:
@@ -157,7 +198,12 @@ def _perturbed(airframe: Airframe, sec: Section) -> Airframe:
         value = getattr(airframe, key)
         changes[key] = tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor
     sec.finish()
-    return replace(airframe, **changes)
+    scaled = replace(airframe, **changes)
+    problem = check_scaled(scaled)
+    if problem is not None:
+        field, text = problem
+        raise sec.error(field if field in changes else sorted(changes)[0], f"scaled airframe: {text}")
+    return scaled
 
 
 def _flight_software_section(sec: Section) -> None:
@@ -176,13 +222,17 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     path = resolve_scenario_path(name_or_path)
     root = load_toml(path)
     airframe_rel = root.string("airframe")
-    airframe_path = (path.parent / airframe_rel).resolve()
-    if not airframe_path.is_file():
+    try:
+        airframe_path = (path.parent / airframe_rel).resolve()
+        found = airframe_path.is_file()
+    except (OSError, ValueError, RuntimeError) as exc:  # NUL byte, name too long, symlink loop
+        raise root.error("airframe", f"not a usable path: {exc}") from None
+    if not found:
         raise root.error("airframe", f"no such airframe file: {airframe_path}")
     scenario = Scenario(
         name=root.string("name", path.stem),
         source=str(path),
-        duration_s=root.number("duration_s", min=0.0, min_exclusive=True),
+        duration_s=root.number("duration_s", min=0.0, max=MAX_DURATION_S, min_exclusive=True),
         seed=root.integer("seed", 0, min=0, max=2**63 - 1),
         airframe=_perturbed(load_airframe(airframe_path), root.section("airframe_scale", optional=True)),
         planet=Planet.from_section(root.section("planet", optional=True)),
