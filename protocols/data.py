@@ -11,12 +11,13 @@ an editable install and a wheel installed anywhere resolve the same names:
 
 A scenario (or airframe, or sequence) is named either by a path, used as given, or by a
 bare name, the stem of a shipped example: ``deploy`` is ``<examples>/scenarios/deploy.toml``.
-A name is bare when it has neither a directory part nor a suffix. :func:`resolve_scenario`
+A name is bare when it has neither a slash nor a suffix (``./deploy`` is a path). :func:`resolve_scenario`
 is the one lookup of a scenario; the plant, the launcher and the sequence runner call it.
 """
 
 from __future__ import annotations
 
+import os
 from importlib import resources
 from pathlib import Path
 
@@ -127,8 +128,8 @@ def resolve_example(kind: str, name_or_path: str | Path) -> Path:
     ----------
     kind : {"scenarios", "airframes", "sequences"}
     name_or_path : str or Path
-        A path (it has a directory part or a suffix: ``./s.toml``, ``runs/x/s.toml``,
-        ``s.toml``) is returned unchanged and unchecked: the loader reports a missing or
+        A path (it has a slash or a suffix: ``./s``, ``runs/x/s.toml``, ``s.toml``) is
+        returned unchanged and unchecked: the loader reports a missing or
         unreadable file. Otherwise it is the stem of a shipped example.
 
     Raises
@@ -136,8 +137,8 @@ def resolve_example(kind: str, name_or_path: str | Path) -> Path:
     UnknownExample
         A bare name that is not a shipped example; the message lists those that are.
     """
-    path = Path(name_or_path)
-    if path.suffix or path.parent != Path(".") or not str(name_or_path):
+    path, text = Path(name_or_path), str(name_or_path)
+    if path.suffix or "/" in text or os.sep in text or not text:
         return path
     found = example_dir(kind) / f"{path.name}{EXAMPLE_KINDS[kind]}"
     if not found.is_file():

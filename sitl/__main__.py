@@ -93,6 +93,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         link.close()
         if radio is not None:
             radio.close()
+        if radio_link is not None:
             radio_link.close()
         if session is not None:
             session.close()

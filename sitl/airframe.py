@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from sitl.config import ConfigError, Section, load_toml
 
@@ -268,7 +269,7 @@ def scaled_airframe(airframe: Airframe, factor: float, fields: tuple[str, ...]) 
     """A copy with the named scalar fields multiplied by ``factor`` (robustness studies)."""
     if factor <= 0.0:
         raise ConfigError(airframe.source, "scale", f"factor must be > 0, got {factor}")
-    changes = {}
+    changes: dict[str, Any] = {}
     for name in fields:
         value = getattr(airframe, name)
         if isinstance(value, tuple):

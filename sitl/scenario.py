@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from protocols.data import UnknownExample, example_dir, resolve_scenario
 from sitl.airframe import Airframe, check_scaled, load_airframe
@@ -114,8 +115,8 @@ class InitialState:
             flight_path_rad=math.radians(sec.number("flight_path_deg", 0.0, min=-90.0, max=90.0)),
             roll_rad=math.radians(sec.number("roll_deg", 0.0, min=-180.0, max=180.0)),
             alpha_rad=math.radians(sec.number("alpha_deg", 0.0, min=-30.0, max=30.0)),
-            rates_rad_s=tuple(math.radians(r) for r in rates),
-            position_ne_m=position,
+            rates_rad_s=(math.radians(rates[0]), math.radians(rates[1]), math.radians(rates[2])),
+            position_ne_m=(position[0], position[1]),
             deployed=sec.boolean("deployed", True),
         )
         sec.finish()
@@ -188,7 +189,7 @@ def _perturbed(airframe: Airframe, sec: Section) -> Airframe:
     Any numeric airframe field (or ``inertia_kg_m2``, scaled as a whole) may be scaled by a
     factor in [0.5, 2]; actuator and geometry records are not scalable here.
     """
-    changes = {}
+    changes: dict[str, Any] = {}
     numeric = {name for name, value in vars(airframe).items()
                if isinstance(value, float) or name == "inertia_kg_m2"}
     for key in sec.keys():
