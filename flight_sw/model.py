@@ -67,7 +67,9 @@ PARAMS: tuple[Param, ...] = (
     Param("AF_CHORD", 0.36, "m", 0.05, 3.0, "Mean chord (longitudinal reference length)"),
     Param("AF_AR", 16.0, "", 2.0, 40.0, "Aspect ratio used in k = 1/(pi e AR)"),
     Param("AF_OSWALD", 1.0, "", 0.3, 1.2, "Oswald span efficiency e"),
-    Param("AF_CD0", 0.015, "", 0.001, 0.2, "Minimum (zero-lift) drag coefficient CDmin"),
+    # max 0.1: sailplanes fly 0.01-0.03; from ~0.155 (other AF_* at default) the lateral
+    # LQR has no stabilising solution and the flight software could not boot
+    Param("AF_CD0", 0.015, "", 0.001, 0.1, "Minimum (zero-lift) drag coefficient CDmin"),
     Param("AF_CLMAX", 1.2, "", 0.3, 3.0, "Maximum lift coefficient (stall)"),
     Param("AF_CLMIN", -1.2, "", -3.0, 0.0, "Minimum lift coefficient (negative stall)"),
     Param("AF_NLIM", 2.0, "g", 1.0, 10.0, "Structural load-factor limit n"),

@@ -91,7 +91,11 @@ def read_text(path: str | Path) -> str:
 
 def _directory(package: str) -> Path:
     """The on-disk folder of a package (pip always unpacks wheels, so there is one)."""
-    root = resources.files(package)
+    try:
+        root = resources.files(package)
+    except ModuleNotFoundError:  # an editable install made before pyproject mapped examples/
+        raise RuntimeError(f"package {package} is not installed: reinstall sailplane "
+                           "(make venv, or pip install -e .)") from None
     if not isinstance(root, Path):  # a zip import or a namespace package
         raise RuntimeError(f"package {package} is not a folder on disk ({root!r}); "
                            "install the sailplane wheel with pip")

@@ -11,6 +11,7 @@ then call :meth:`Section.finish` so that unknown (misspelt) keys are refused too
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -83,7 +84,9 @@ class Section:
         self._seen: set[str] = set()
 
     def path(self, key: str) -> str:
-        return f"{self.prefix}.{key}" if self.prefix else key
+        # a key with a dot, a space or a control character is quoted, as TOML would write it
+        shown = key if key and all(c.isalnum() or c in "_-" for c in key) else json.dumps(key)
+        return f"{self.prefix}.{shown}" if self.prefix else shown
 
     def error(self, key: str, problem: str) -> ConfigError:
         return ConfigError(self.source, self.path(key), problem)

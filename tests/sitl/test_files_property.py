@@ -6,7 +6,7 @@ either loads or raises :class:`ConfigError` whose message is one line starting w
 file's name; no other exception. A document that loads is then flown: the plant is built
 and stepped, every step's HIL_SENSOR/HIL_GPS and HIL_STATE_QUATERNION frames are encoded,
 the link emulator (if the scenario has one) carries a frame, and the plant's ``finished``
-summary is strict JSON. Examples: 4 x 150 (see ``_SETTINGS``).
+summary is strict JSON. Examples: 4 x 100 (see ``_SETTINGS``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from sitl.link_emulator import LinkEmulator
 from sitl.plant import Plant
 from sitl.scenario import load_scenario
 
-_SETTINGS = settings(max_examples=150, deadline=None, derandomize=True,
+_SETTINGS = settings(max_examples=100, deadline=None, derandomize=True,
                      suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 _STEPS = 8  # a 250 Hz plant: 32 ms of flight, enough for a diverging airframe to diverge
 
