@@ -95,13 +95,26 @@ class ParamStore:
         return list(self._decl)
 
     def set(self, name: str, value: float) -> float:
-        """Validate and store; returns the stored value. Raises ParamError, value unchanged."""
+        """Validate and store; returns the stored value. Raises ParamError, value unchanged.
+
+        A value inside its range that a component cannot use (a listener raises ValueError
+        or ArithmeticError, e.g. no control design exists for the new airframe) is refused
+        too: the old value is restored and the listeners are told so.
+        """
         value = self.declaration(name).check(value)
-        if self._values[name] != value:
+        old = self._values[name]
+        if old != value:
             self._values[name] = value
             self.version += 1
-            for cb in self._listeners:
-                cb(name, value)
+            try:
+                for cb in self._listeners:
+                    cb(name, value)
+            except (ValueError, ArithmeticError) as exc:
+                self._values[name] = old
+                self.version += 1
+                for cb in self._listeners:
+                    cb(name, old)
+                raise ParamError(f"{name}: {value:g} refused: {type(exc).__name__}: {exc}") from None
         return value
 
     def on_change(self, callback: Callable[[str, float], None]) -> None:

@@ -36,7 +36,7 @@ __all__ = [
 SCENARIO_DIR = example_dir("scenarios")
 
 # Bounds that keep the plant's formulas and the HIL encoders finite, each with its reason.
-#: 116 sols; a run's end in us, round(duration * 1e6), must be finite (1e308 s is not), and
+#: ~113 sols; a run's end in us, round(duration * 1e6), must be finite (1e308 s is not), and
 #: time_us * 1e-6 stays exact to the microsecond in a double below 2^53 us (285 years).
 MAX_DURATION_S = 1.0e7
 #: Glenn's temperature fit reaches 0 K at 112.5 km, where its density diverges; 50 km is
