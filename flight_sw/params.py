@@ -59,7 +59,7 @@ class ParamStore:
 
     def __init__(self, declarations: Iterable[Param], overrides: dict[str, float] | None = None) -> None:
         self._decl = list(declarations)
-        self._index = {}
+        self._index: dict[str, int] = {}
         for i, p in enumerate(self._decl):
             if p.name in self._index:
                 raise ValueError(f"parameter {p.name} declared twice")
