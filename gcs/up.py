@@ -219,37 +219,29 @@ class Child:
             pass
 
 
-_SCENARIO_DIR = Path(__file__).resolve().parent.parent / "examples" / "scenarios"
-
-
 def shipped_scenarios() -> list[str]:
-    """The names ``--scenario`` accepts without a path (``examples/scenarios/NAME.toml``)."""
-    return sorted(p.stem for p in _SCENARIO_DIR.glob("*.toml"))
+    """The names ``--scenario`` accepts without a path (the shipped ``scenarios/NAME.toml``)."""
+    from protocols.data import example_names
 
-
-def _is_path(scenario: str) -> bool:
-    """A scenario argument is a path when it has a suffix or a folder, else a shipped name
-    (the rule the plant applies)."""
-    p = Path(scenario)
-    return bool(p.suffix) or p.parent != Path(".")
+    return example_names("scenarios")
 
 
 def scenario_fsw_params(scenario: str) -> list[str]:
     """``NAME=value`` boot parameters from the scenario's ``[flight_software.params]``.
 
-    Scenario names resolve as the plant resolves them (a bare name is
-    ``examples/scenarios/NAME.toml``); the plant validates the file, this only reads it.
+    Scenario names resolve as the plant resolves them (:func:`protocols.data.resolve_scenario`:
+    a bare name is a shipped example); the plant validates the file, this only reads it.
     """
     import tomllib
 
-    path = Path(scenario) if _is_path(scenario) else _SCENARIO_DIR / f"{scenario}.toml"
+    from protocols.data import UnknownExample, UnreadableFile, read_text, resolve_scenario
+
     try:
-        with path.open("rb") as fh:
-            table = tomllib.load(fh)
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        table = tomllib.loads(read_text(resolve_scenario(scenario)))
+    except (UnknownExample, UnreadableFile, ValueError, RecursionError):
         return []  # the plant reports the problem with the file, naming it
-    fsw = table.get("flight_software", {})
-    params = fsw.get("params", {}) if isinstance(fsw, dict) else {}
+    params = table.get("flight_software", {})
+    params = params.get("params", {}) if isinstance(params, dict) else {}
     return [f"{name}={value}" for name, value in params.items()] if isinstance(params, dict) else []
 
 
@@ -538,10 +530,14 @@ def _console(station, stop: threading.Event, interval_s: float, headless: bool) 
 
 def _scenario_arg(value: str) -> str:
     """A path to a scenario file, or one of the shipped names (an unknown name lists them)."""
-    if _is_path(value) or value in shipped_scenarios():
-        return value
-    raise argparse.ArgumentTypeError(f"unknown scenario {value!r}: shipped are {', '.join(shipped_scenarios())} "
-                                     "(or give a path to a .toml file)")
+    from protocols.data import UnknownExample, resolve_scenario
+
+    try:
+        resolve_scenario(value)
+    except UnknownExample:
+        raise argparse.ArgumentTypeError(f"unknown scenario {value!r}: shipped are {', '.join(shipped_scenarios())} "
+                                         "(or give a path to a .toml file)") from None
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
