@@ -54,7 +54,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.radio or args.radio_listen:
         radio = open_link(args.radio or args.radio_listen, listen=bool(args.radio_listen),
                           source_system=1, source_component=1)
-    fsw = FlightSoftware(params, radio, signing_key=key)  # designs the controller: before the plant waits
+    try:
+        fsw = FlightSoftware(params, radio, signing_key=key)  # designs the controller: before the plant waits
+    except (ValueError, ArithmeticError) as exc:  # in range, but no control design exists for them
+        print(f"flight_sw: error: boot parameters: {type(exc).__name__}: {exc}", file=sys.stderr)
+        if radio is not None:
+            radio.close()
+        return 2
     hil = open_link(args.hil, listen=False, source_system=1, source_component=1,
                     connect_timeout_s=args.connect_timeout)
     hil.spin_s = max(0.0, args.spin_us) * 1e-6

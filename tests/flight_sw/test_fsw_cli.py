@@ -40,3 +40,14 @@ def test_out_of_range_boot_parameter_is_refused_with_a_clear_error():
     run = subprocess.run([SAILPLANE, "fsw", "--param", "AF_MASS=-3"], capture_output=True, text=True, timeout=60)
     assert run.returncode == 2
     assert "AF_MASS" in run.stderr and "outside" in run.stderr
+
+
+def test_boot_parameters_in_range_without_a_control_design_are_refused_in_one_line():
+    # each value is inside its declared range; together they leave the LQR no finite solution
+    params = ["AF_ACT_TAU=1.0", "AF_AR=2.0", "AF_CMDE=0.0", "AF_CMQ=0.0"]
+    argv = [SAILPLANE, "fsw", *[a for p in params for a in ("--param", p)], "--hil", "tcp:127.0.0.1:9"]
+    run = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2, run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("flight_sw: error: boot parameters: "), run.stderr
+    assert "Traceback" not in run.stderr
