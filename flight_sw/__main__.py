@@ -82,6 +82,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             "event": "finished", "steps": fsw.stats.steps, "mode": fsw.modes.mode.name,
             "mode_reason": fsw.modes.reason, "repeated_stamps": fsw.stats.repeated_stamps,
             "nav_fixes": fsw.stats.nav_fixes, "hil_bad_frames": hil.stats.rx_bad,
+            "hil_seq_gaps": hil.stats.rx_seq_gaps, "hil_seq_lost": hil.stats.rx_seq_lost,
             "altitude_m": est.alt_m if est else None, "airspeed_m_s": est.airspeed_m_s if est else None,
         }), flush=True)
     return 0

@@ -26,6 +26,7 @@ from flight_sw.modes import MAV_RESULT, ModeManager
 from flight_sw.params import ParamStore, all_params
 from flight_sw.radio import RadioLink
 from flight_sw.types import AirData, Estimate, ImuSample, Mode, NavFix, SensorSample, SurfaceCommand, Telemetry
+from protocols.framing import Framer, pack
 from protocols.link import Link
 from protocols.mavlink import dialect
 
@@ -55,44 +56,36 @@ class ActuatorEncoder:
     """HIL_ACTUATOR_CONTROLS frames of the answers of :meth:`FlightSoftware.on_hil_messages`.
 
     ``controls[0..2]`` = roll, pitch, yaw, the rest 0; ``mode`` = armed; ``flags`` = 1. The
-    bytes are exactly pymavlink's ``hil_actuator_controls_encode(...).pack(mav)`` (payload
-    packing, header with ``mav.seq`` and the source ids, CRC-16/MCRF4XX with CRC_EXTRA;
-    ``test_actuator_frames_match_pymavlink``), framed with ``struct`` at a fraction of
-    the cost. A ``mav`` that signs goes through pymavlink.
+    bytes are exactly pymavlink's ``hil_actuator_controls_encode(...).pack(mav)``
+    (``test_actuator_frames_match_pymavlink``), framed by :class:`protocols.framing.Framer`
+    at a fraction of the cost; each frame advances ``mav.seq``. A ``mav`` that signs goes
+    through pymavlink.
     """
 
     def __init__(self, mav) -> None:
         d = dialect()
         self._mav = mav
         self._mode = d.MAV_MODE_FLAG_SAFETY_ARMED
-        self._id = d.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-        self._extra = bytes((d.MAVLink_hil_actuator_controls_message.crc_extra,))
+        self._framer = Framer(d.MAVLink_hil_actuator_controls_message)
         # time_usec, flags, controls[16], mode: controls 3..15 are 0.0, i.e. zero bytes
         self._payload = struct.Struct("<QQfff52xB")
-        self._header = struct.Struct("<BBBBBBBHB")
-        self._crc = struct.Struct("<H")
-        self._mcrf4xx = d.mcrf4xx
         self._controls = [0.0] * 16
 
     def encode(self, answers: list[tuple[int, SurfaceCommand]]) -> bytes:
         mav = self._mav
-        if mav.signing.sign_outgoing or self._mcrf4xx is None:
+        if not self._framer.usable(mav):
             return self._encode_pymavlink(answers)
+        frame, payload, mode = self._framer.frame, self._payload.pack, self._mode
         out = b""
-        for stamp, cmd in answers:
-            payload = self._payload.pack(stamp, 1, cmd.roll, cmd.pitch, cmd.yaw, self._mode)
-            # MAVLink 2 trims trailing zero bytes (mode, the last byte, is never 0 here)
-            header = self._header.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                                       self._id & 0xFFFF, self._id >> 16)
-            crc = self._mcrf4xx(self._extra, self._mcrf4xx(header[1:] + payload, 0xFFFF))
-            out += header + payload + self._crc.pack(crc)
+        for stamp, cmd in answers:  # one answer per step in lockstep
+            out += frame(mav, payload(stamp, 1, cmd.roll, cmd.pitch, cmd.yaw, mode))
         return out
 
     def _encode_pymavlink(self, answers: list[tuple[int, SurfaceCommand]]) -> bytes:
         mav, controls, out = self._mav, self._controls, b""
         for stamp, cmd in answers:
             controls[0], controls[1], controls[2] = cmd.roll, cmd.pitch, cmd.yaw
-            out += mav.hil_actuator_controls_encode(stamp, controls, self._mode, 1).pack(mav)
+            out += pack(mav, mav.hil_actuator_controls_encode(stamp, controls, self._mode, 1))
         return out
 
 

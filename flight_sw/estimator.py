@@ -80,6 +80,7 @@ import numpy as np
 from flight_sw.est_gradient import WindGradientEstimator
 from flight_sw.params import Param, ParamStore
 from flight_sw.types import Estimate, SensorSample
+from protocols.attitude import euler_from_quat, quat_from_euler
 
 __all__ = ["PARAMS", "Estimator", "R_CO2_J_KG_K", "N_STATES"]
 
@@ -158,27 +159,12 @@ def _quat_normalise(q):
     return (q[0] * n, q[1] * n, q[2] * n, q[3] * n)
 
 
-def _quat_from_euler(roll, pitch, yaw):
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
 def _rot(q):
     """Body->NED rotation matrix of q as a row-major 9-tuple."""
     q0, q1, q2, q3 = q
     return (1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2),
             2 * (q1 * q2 + q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 - q0 * q1),
             2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2))
-
-
-def _euler(q):
-    q0, q1, q2, q3 = q
-    return (math.atan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2)),
-            math.asin(max(-1.0, min(1.0, 2 * (q0 * q2 - q3 * q1)))),
-            math.atan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3)))
 
 
 class Estimator:
@@ -403,7 +389,7 @@ class Estimator:
         else:
             roll = 0.0
             pitch = math.atan2(-vd, vh) if vh + abs(vd) > 1.0 else 0.0
-        self._q = _quat_from_euler(roll, pitch, yaw)
+        self._q = quat_from_euler(roll, pitch, yaw)
         self._R = _rot(self._q)
         self._p = [n, e, d]
         self._v = [vn, ve, vd]
@@ -663,7 +649,7 @@ class Estimator:
                 velocity_sigma_m_s=1e3, wind_sigma_m_s=100.0, total_energy_j=energy,
                 energy_rate_w=self._e_rate, aligned=False, nav_valid=False)
         q = self._q
-        eul = _euler(q)
+        eul = euler_from_quat(*q)
         if self._sig is None:
             self._sig = self._sigmas(eul[2])
         s_roll, s_pitch, s_yaw, s_pos, s_vel, s_wind = self._sig

@@ -75,6 +75,7 @@ from typing import Any, Sequence
 
 import zenoh
 
+from protocols.framing import STX_V2, frame_length, split_frames
 from protocols.link import parse_address
 from protocols.mavlink import FrameParser, new_mav
 from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Keys, close_quietly, decode_clock,
@@ -150,32 +151,6 @@ class BridgeStats:
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (JSON-ready)."""
         return asdict(self)
-
-
-def split_frames(data: bytes) -> list[bytes] | None:
-    """Split back-to-back MAVLink frames by their header lengths (no CRC check).
-
-    Returns
-    -------
-    list of bytes or None
-        The frames, or None if ``data`` is empty or does not split exactly into
-        MAVLink 1/2 frames.
-    """
-    out = []
-    i, n = 0, len(data)
-    while i < n:
-        stx = data[i]
-        if stx == 0xFD and n - i >= 12:
-            length = data[i + 1] + (25 if data[i + 2] & 1 else 12)
-        elif stx == 0xFE and n - i >= 8:
-            length = data[i + 1] + 8
-        else:
-            return None
-        if i + length > n:
-            return None
-        out.append(data[i : i + length])
-        i += length
-    return out or None
 
 
 class _Endpoint:
@@ -380,7 +355,7 @@ class GroundBridge:
                     data = sample.payload.to_bytes()
                     n = len(data)
                     # Fast path: exactly one MAVLink 2 frame.
-                    if n >= 12 and data[0] == 0xFD and n == data[1] + (25 if data[2] & 1 else 12):
+                    if n >= 12 and data[0] == STX_V2 and n == frame_length(data):
                         frames = None
                         count = 1
                     else:

@@ -22,12 +22,6 @@ __all__ = ["main"]
 _MG = 9.80665e-3
 
 
-def _euler(q0: float, q1: float, q2: float, q3: float) -> tuple[float, float]:
-    roll = math.atan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (q0 * q2 - q3 * q1))))
-    return roll, pitch
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sailplane demo", description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="deploy")
@@ -42,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import zenoh
 
+    from protocols.attitude import euler_from_quat
     from protocols.link import open_link
     from protocols.mavlink import dialect
     from protocols.zenoh_net import Keys, decode_truth, free_tcp_endpoint, session_config
@@ -93,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             with lock:
                 latest = truth[-1] if truth else None
             if latest is not None and latest.time_usec * 1e-6 >= next_row:
-                roll, pitch = _euler(*latest.attitude_quaternion)
+                roll, pitch, _ = euler_from_quat(*latest.attitude_quaternion)
                 n = -latest.zacc * _MG / g
                 print(f"{latest.time_usec * 1e-6:6.0f} {mode:8} {latest.alt * 1e-3:7.0f} "
                       f"{latest.true_airspeed * 0.01:7.1f} {n:5.2f} {math.degrees(roll):8.1f} {math.degrees(pitch):9.1f}")

@@ -199,10 +199,9 @@ def truth_values(msg: Any) -> dict:
     """Predicate values from a ``HIL_STATE_QUATERNION`` (ground truth); {} without one."""
     if msg is None:
         return {}
-    w, x, y, z = msg.attitude_quaternion
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    from protocols.attitude import euler_from_quat
+
+    roll, pitch, yaw = euler_from_quat(*msg.attitude_quaternion)
     return {
         "altitude_m": msg.alt * 1e-3,
         "airspeed_m_s": msg.true_airspeed * 1e-2,

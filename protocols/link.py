@@ -9,10 +9,15 @@ HIL loop (thousands of frames per second): raw sockets or a raw serial fd, one
 Addresses
 ---------
 ``tcp:HOST:PORT``
-    ``listen=True``: bind and listen on HOST:PORT, serve one client at a time;
-    when it disconnects (counted in ``stats.disconnects``) the next one is
-    accepted. ``listen=False``: connect, retrying until ``connect_timeout_s``;
-    no reconnection after the server goes away (open a new link).
+    ``listen=True``: bind and listen on HOST:PORT and serve one client: **the
+    newest connection wins**. A client that connects while another is connected
+    takes over at once (the old connection is closed, counted in
+    ``stats.takeovers`` and ``stats.disconnects``), as plugging in a new serial
+    cable replaces the old one; so a client that connects and never sends, or
+    one that hung, cannot lock the next one out. When the client disconnects
+    the next one to connect is served. ``listen=False``: connect, retrying until
+    ``connect_timeout_s``; no reconnection after the server goes away (open a
+    new link).
 ``udp:HOST:PORT``
     ``listen=True``: bind there and send to the last peer heard from.
     ``listen=False``: send to HOST:PORT from an ephemeral port, receive replies.
@@ -23,6 +28,12 @@ Addresses
 HOST is used exactly as given (``127.0.0.1`` binds loopback only; never widened
 to all interfaces); IPv6 literals go in brackets (``tcp:[::1]:4560``). PORT 0
 lets the OS choose when listening; :attr:`Link.local_port` reports it.
+
+Sequence numbers: every received frame's seq is checked against the previous
+one from the same source (system, component) (:class:`protocols.framing.SequenceTracker`):
+frames missing in between are counted in ``stats.rx_seq_gaps`` (events) and
+``stats.rx_seq_lost`` (frames), a repeated seq in ``stats.rx_seq_duplicates``.
+The reference restarts with each new connection or UDP peer.
 
 Bad input never raises: garbage bytes and frames failing their CRC are counted
 in ``stats.rx_bad`` (one count per run of rejected bytes) and the good frames
@@ -46,6 +57,7 @@ import tty
 from dataclasses import dataclass
 from typing import Any
 
+from protocols.framing import SequenceTracker
 from protocols.mavlink import FrameParser, new_mav
 
 __all__ = ["Link", "LinkStats", "open_link", "parse_address"]
@@ -57,6 +69,8 @@ SEND_TIMEOUT_S = 5.0
 STALL_S = 0.2
 _UDP_RCVBUF_BYTES = 4 * 1024 * 1024
 _CONNECT_RETRY_S = 0.05
+#: Pending TCP connections the kernel queues; the newest is served (see the module docstring).
+_LISTEN_BACKLOG = 8
 
 _ADDR_RE = re.compile(r"^(?P<scheme>tcp|udp):(?:\[(?P<host6>[^\]]+)\]|(?P<host>[^:\[\]]+)):(?P<port>\d{1,5})$")
 _SERIAL_RE = re.compile(r"^serial:(?P<path>/[^:]+):(?P<baud>\d+)$")
@@ -77,6 +91,12 @@ class LinkStats:
     tx_dropped: int = 0
     connects: int = 0
     disconnects: int = 0
+    #: TCP server: connections closed because a newer client connected.
+    takeovers: int = 0
+    #: Received frames missing from a peer's sequence (gap events, frames), repeated seqs.
+    rx_seq_gaps: int = 0
+    rx_seq_lost: int = 0
+    rx_seq_duplicates: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +173,7 @@ class Link:
         self._addr = addr
         self._listen = listen
         self._parser = FrameParser(self.mav)
+        self._seq = SequenceTracker()
         self._epoll = select.epoll()
         self._listener: socket.socket | None = None  # TCP server
         self._sock: socket.socket | None = None  # TCP connection or UDP socket
@@ -276,7 +297,7 @@ class Link:
             s = socket.socket(a.family, socket.SOCK_STREAM)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             s.bind((a.host, a.port))
-            s.listen(1)
+            s.listen(_LISTEN_BACKLOG)
             s.setblocking(False)
             self._listener = s
             self._local_port = s.getsockname()[1]
@@ -334,10 +355,8 @@ class Link:
         self._sock = s
         self._local_port = s.getsockname()[1]
         self._parser.reset()
+        self._seq.reset()
         self.stats.connects += 1
-        if self._listener is not None:
-            # Further clients wait in the backlog; stop polling the listener meanwhile.
-            self._epoll.unregister(self._listener.fileno())
         self._epoll.register(s.fileno(), select.EPOLLIN)
 
     # -- I/O ----------------------------------------------------------------------
@@ -364,13 +383,12 @@ class Link:
         self._sock = None
         self._parser.reset()
         self.stats.disconnects += 1
-        if self._listener is not None:
-            self._epoll.register(self._listener.fileno(), select.EPOLLIN)
 
     def _sync_parser_stats(self) -> None:
-        p = self._parser
-        self.stats.rx_bad = p.bad
-        self.stats.rx_bad_bytes = p.bad_bytes
+        p, st, seq = self._parser, self.stats, self._seq
+        st.rx_bad = p.bad
+        st.rx_bad_bytes = p.bad_bytes
+        st.rx_seq_gaps, st.rx_seq_lost, st.rx_seq_duplicates = seq.gaps, seq.lost, seq.duplicates
 
     def _read_available(self) -> list[Any]:
         """Read whatever is ready now (no waiting) and parse it."""
@@ -398,6 +416,8 @@ class Link:
                 out += self._parser.feed(data)
                 if len(data) < _READ_CHUNK:
                     break
+            if not out and self._listen and self._sock is not None:
+                self._accept()  # a newer client takes over (checked only while the current is quiet)
         elif scheme == "udp":
             s = self._sock
             assert s is not None
@@ -410,6 +430,7 @@ class Link:
                     break
                 if self._listen and peer != self._peer:
                     self._peer = peer
+                    self._seq.reset()
                     self.stats.connects += 1
                 self._got(len(data))
                 out += self._parser.feed_datagram(data)
@@ -427,6 +448,8 @@ class Link:
                     break
                 self._got(len(data))
                 out += self._parser.feed(data)
+        if out:
+            self._seq.observe_messages(out)
         self.stats.rx_frames = self._parser.frames
         self._sync_parser_stats()
         return out
@@ -436,12 +459,28 @@ class Link:
         self._last_rx = time.monotonic()
 
     def _accept(self) -> None:
+        """Serve the newest pending connection, closing the current one (and older pending ones)."""
         assert self._listener is not None
-        try:
-            conn, _ = self._listener.accept()
-        except (BlockingIOError, InterruptedError):
+        newest = None
+        while True:
+            try:
+                conn, _ = self._listener.accept()
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionAbortedError:  # the client gave up before we accepted it
+                continue
+            except OSError:  # out of fds and the like: try again on the next poll
+                break
+            if newest is not None:  # an older pending connection: superseded before it was served
+                newest.close()
+                self.stats.takeovers += 1
+            newest = conn
+        if newest is None:
             return
-        self._set_conn(conn)
+        if self._sock is not None:
+            self._drop_conn()
+            self.stats.takeovers += 1
+        self._set_conn(newest)
 
     def _write(self, data: bytes, frames: int) -> None:
         if self._closed:

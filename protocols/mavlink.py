@@ -40,6 +40,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+from protocols import framing
+
 os.environ.setdefault("MAVLINK20", "1")
 
 __all__ = [
@@ -231,12 +233,12 @@ def _max_payload_lengths(d: ModuleType) -> dict[int, int]:
     return cached
 
 
-_STX_V1 = 0xFE
-_STX_V2 = 0xFD
-_V1_OVERHEAD = 8  # 6 header + 2 CRC
-_V2_OVERHEAD = 12  # 10 header + 2 CRC
-_SIGNATURE_LEN = 13
-_IFLAG_SIGNED = 0x01
+_STX_V1 = framing.STX_V1
+_STX_V2 = framing.STX_V2
+_V1_OVERHEAD = framing.V1_OVERHEAD
+_V2_OVERHEAD = framing.V2_OVERHEAD
+_SIGNATURE_LEN = framing.SIGNATURE_LEN
+_IFLAG_SIGNED = framing.IFLAG_SIGNED
 
 
 class FrameParser:

@@ -30,11 +30,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from protocols.framing import frame_length, is_signed
+
 __all__ = ["KEY_BYTES", "SigningError", "load_key", "new_key_file", "sign_outgoing", "signature_ok"]
 
 KEY_BYTES = 32
-_SIGNED_FLAG = 0x01
-_SIGNATURE_LEN = 13
 _EPOCH_2015 = 1420070400  # MAVLink signing timestamps count 10 us from 2015-01-01
 
 
@@ -91,9 +91,8 @@ def signature_ok(frame: bytes | bytearray | memoryview, key: bytes) -> bool:
     Unsigned frames, MAVLink 1 frames and truncated frames are False.
     """
     buf = bytes(frame)
-    if len(buf) < 12 + _SIGNATURE_LEN or buf[0] != 0xFD or not buf[2] & _SIGNED_FLAG:
+    if not is_signed(buf) or len(buf) != frame_length(buf):
         return False
-    if len(buf) != 12 + buf[1] + _SIGNATURE_LEN:
-        return False
+    # the 13-byte signature: link_id (1 byte), timestamp (6), then the 6 digest bytes checked here
     digest = hashlib.sha256(key + buf[:-6]).digest()[:6]
     return hmac.compare_digest(digest, buf[-6:])

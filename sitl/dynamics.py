@@ -30,6 +30,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from protocols.attitude import euler_from_quat, quat_from_euler
 from sitl.airframe import Airframe
 
 __all__ = [
@@ -85,25 +86,6 @@ class Outputs:
     wind_ned_m_s: tuple[float, float, float]
     air_energy_j: float  # m g h + m Va^2 / 2
     stalled: bool
-
-
-def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
-    """Body->NED quaternion (scalar first) from 3-2-1 Euler angles."""
-    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
-    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
-    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
-    return (cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)
-
-
-def euler_from_quat(q0: float, q1: float, q2: float, q3: float) -> tuple[float, float, float]:
-    """3-2-1 Euler angles (roll, pitch, yaw) of a body->NED quaternion."""
-    roll = math.atan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (q0 * q2 - q3 * q1))))
-    yaw = math.atan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3))
-    return roll, pitch, yaw
 
 
 def _lift_curve(af: Airframe, alpha: float) -> tuple[float, float, bool]:

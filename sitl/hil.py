@@ -26,10 +26,10 @@ without waiting (non-lockstep HIL, for real hardware).
 from __future__ import annotations
 
 import math
-import struct
 import time
 from dataclasses import asdict, dataclass, field
 
+from protocols.framing import Framer, pack
 from protocols.link import Link
 from protocols.mavlink import dialect, new_mav
 from protocols.zenoh_net import Keys, encode_clock
@@ -59,6 +59,11 @@ class HilStats:
     bad_frames: int = 0
     resends: int = 0
     client_connects: int = 0
+    #: TCP: clients replaced by a newer connection (the newest client wins; protocols.link).
+    client_takeovers: int = 0
+    #: Gaps in the client's MAVLink sequence numbers (events, frames missing): loss on the line.
+    seq_gaps: int = 0
+    seq_lost: int = 0
     nav_fixes_sent: int = 0
     first_controls_step: int = -1  # the step at which the first valid answer arrived
     truth_published: int = 0
@@ -67,41 +72,19 @@ class HilStats:
 
 
 class _Frames:
-    """MAVLink 2 framing of the two messages the plant sends every step, with ``struct``.
+    """MAVLink 2 framing of the two messages the plant sends every step (:class:`Framer`).
 
-    The bytes are exactly those of pymavlink's ``mav.xxx_encode(...).pack(mav)`` (same
-    payload packing, trailing zeros trimmed, header with ``mav.seq`` and the source ids,
-    CRC-16/MCRF4XX with the message's CRC_EXTRA; ``test_frames_match_pymavlink``), at a
-    fraction of the cost: no message object, no header object. A ``mav`` that signs
-    falls back to pymavlink.
+    The bytes are exactly those of pymavlink's ``mav.xxx_encode(...).pack(mav)``
+    (``test_frames_match_pymavlink``) at a fraction of the cost, and each frame advances
+    ``mav.seq``. A ``mav`` that signs falls back to pymavlink (:func:`framing.pack`).
     """
 
     def __init__(self) -> None:
         d = dialect()
         self.sensor_payload = d.MAVLink_hil_sensor_message.unpacker
         self.gps_payload = d.MAVLink_hil_gps_message.unpacker
-        self.sensor_id = d.MAVLINK_MSG_ID_HIL_SENSOR
-        self.gps_id = d.MAVLINK_MSG_ID_HIL_GPS
-        self.extra = {self.sensor_id: bytes((d.MAVLink_hil_sensor_message.crc_extra,)),
-                      self.gps_id: bytes((d.MAVLink_hil_gps_message.crc_extra,))}
-        self._header = struct.Struct("<BBBBBBBHB")
-        self._crc = struct.Struct("<H")
-        self._mcrf4xx = d.mcrf4xx
-        self._x25crc = d.x25crc
-
-    def frame(self, mav, msg_id: int, payload: bytes) -> bytes:
-        """One unsigned MAVLink 2 frame of ``payload`` stamped by ``mav``."""
-        body = payload.rstrip(b"\0") or payload[:1]
-        header = self._header.pack(253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                                   msg_id & 0xFFFF, msg_id >> 16)
-        crc_input = header[1:] + body
-        if self._mcrf4xx is not None:
-            crc = self._mcrf4xx(self.extra[msg_id], self._mcrf4xx(crc_input, 0xFFFF))
-        else:  # pragma: no cover - pymavlink without fastcrc
-            acc = self._x25crc(crc_input)
-            acc.accumulate(self.extra[msg_id])
-            crc = acc.crc
-        return header + body + self._crc.pack(crc)
+        self.sensor = Framer(d.MAVLink_hil_sensor_message)
+        self.gps = Framer(d.MAVLink_hil_gps_message)
 
 
 _frames: _Frames | None = None
@@ -114,15 +97,15 @@ def encode_sensor_frame(mav, plant: Plant, f: SensorFrame) -> bytes:
     everything stamped with that time.
     """
     global _frames
-    if mav.signing.sign_outgoing:
-        return _encode_sensor_frame_pymavlink(mav, plant, f)
     frames = _frames or (_frames := _Frames())
+    if not frames.sensor.usable(mav):
+        return _encode_sensor_frame_pymavlink(mav, plant, f)
     ax, ay, az = f.accel_body_m_s2
     gx, gy, gz = f.gyro_body_rad_s
     data = b""
     if f.nav is not None:
-        data = frames.frame(mav, frames.gps_id, frames.gps_payload.pack(*_gps_fields(plant, f)))
-    return data + frames.frame(mav, frames.sensor_id, frames.sensor_payload.pack(
+        data = frames.gps.frame(mav, frames.gps_payload.pack(*_gps_fields(plant, f)))
+    return data + frames.sensor.frame(mav, frames.sensor_payload.pack(
         f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
         f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,
         f.temperature_k - 273.15, FIELDS_UPDATED, 0))
@@ -148,14 +131,14 @@ def _encode_sensor_frame_pymavlink(mav, plant: Plant, f: SensorFrame) -> bytes:
     if f.nav is not None:
         (t, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix, sats, gps_id,
          yaw) = _gps_fields(plant, f)
-        data = mav.hil_gps_encode(t, fix, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, sats,
-                                  gps_id, yaw).pack(mav)
+        data = pack(mav, mav.hil_gps_encode(t, fix, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog,
+                                            sats, gps_id, yaw))
     ax, ay, az = f.accel_body_m_s2
     gx, gy, gz = f.gyro_body_rad_s
-    return data + mav.hil_sensor_encode(
+    return data + pack(mav, mav.hil_sensor_encode(
         f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
         f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,
-        f.temperature_k - 273.15, FIELDS_UPDATED, 0).pack(mav)
+        f.temperature_k - 273.15, FIELDS_UPDATED, 0))
 
 
 def encode_truth_frame(mav, plant: Plant, truth: Truth) -> bytes:
@@ -167,11 +150,11 @@ def encode_truth_frame(mav, plant: Plant, truth: Truth) -> bytes:
     vn, ve, vd = truth.vel_ned_m_s
     eas = out.airspeed_m_s * math.sqrt(out.density_kg_m3 / _RHO_SEA_LEVEL_EARTH)
     ax, ay, az = (max(-32767, min(32767, round(a / _MG_M_S2))) for a in out.specific_force_body_m_s2)
-    return mav.hil_state_quaternion_encode(
+    return pack(mav, mav.hil_state_quaternion_encode(
         truth.time_us, list(truth.quat), p, q, r,
         round(math.degrees(lat) * 1e7), round(math.degrees(lon) * 1e7), round(-d * 1000.0),
         _cm_s(vn), _cm_s(ve), _cm_s(vd), min(65535, round(eas * 100.0)),
-        min(65535, round(out.airspeed_m_s * 100.0)), ax, ay, az).pack(mav)
+        min(65535, round(out.airspeed_m_s * 100.0)), ax, ay, az))
 
 
 class HilServer:
@@ -300,6 +283,9 @@ class HilServer:
         plant = self.plant
         self.stats.bad_frames = self.link.stats.rx_bad
         self.stats.client_connects = self.link.stats.connects
+        self.stats.client_takeovers = self.link.stats.takeovers
+        self.stats.seq_gaps = self.link.stats.rx_seq_gaps
+        self.stats.seq_lost = self.link.stats.rx_seq_lost
         now = time.monotonic()
         wall0 = getattr(self, "_wall0", now)
         wall_first = getattr(self, "_wall_first", now)

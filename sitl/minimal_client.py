@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from protocols.framing import pack
 from protocols.link import Link, open_link
 from protocols.mavlink import dialect
 
@@ -84,7 +85,7 @@ def run_minimal_client(address: str, steps: int, *, script: Script | None = None
                     frames.append(msg.get_msgbuf())
                 if script is not None:
                     controls[0], controls[1], controls[2] = script(stamp)
-                out += mav.hil_actuator_controls_encode(stamp, controls, 128, 1).pack(mav)
+                out += pack(mav, mav.hil_actuator_controls_encode(stamp, controls, 128, 1))
                 answered += 1
                 if answered >= steps:
                     break

@@ -303,3 +303,59 @@ def test_ids_outside_the_dialect_are_rejected():
     parser = FrameParser(new_mav(*FSW))
     assert modes(parser.feed(frame(1) + foreign + frame(2))) == [1, 2]
     assert parser.bad == 1 and parser.bad_bytes == len(foreign)
+
+
+@pytest.mark.parametrize("pair", ["tcp_pair", "udp_pair"])
+def test_a_frame_lost_on_the_line_is_counted_as_a_gap(pair, request):
+    """The receiver counts gaps in the sender's seq: 10 frames packed, the 4th never sent."""
+    from protocols.framing import pack
+
+    server, client = request.getfixturevalue(pair)
+    frames = [pack(client.mav, heartbeat(k)) for k in range(10)]
+    assert [f[4] for f in frames] == list(range(10))
+    for k, f in enumerate(frames):
+        if k != 3:
+            client.send_bytes(f)
+    client.send_bytes(frames[9])  # a duplicate (a transport retry), not a gap
+    got = recv_n(server, 10)
+    assert modes(got) == [0, 1, 2, 4, 5, 6, 7, 8, 9, 9]
+    st = server.stats
+    assert (st.rx_seq_gaps, st.rx_seq_lost, st.rx_seq_duplicates) == (1, 1, 1)
+
+
+def test_link_send_advances_seq_mod_256(tcp_pair):
+    server, client = tcp_pair
+    client.mav.seq = 250
+    for k in range(10):
+        client.send(heartbeat(k))
+    got = recv_n(server, 10)
+    assert [m.get_seq() for m in got] == [250, 251, 252, 253, 254, 255, 0, 1, 2, 3]
+    assert server.stats.rx_seq_gaps == 0
+
+
+def test_a_new_tcp_client_takes_over_from_an_idle_one():
+    """The newest connection wins: a client that connects and never sends cannot block the next."""
+    import socket
+
+    server = open_link("tcp:127.0.0.1:0", listen=True, source_system=SIM[0], source_component=SIM[1])
+    idle = socket.create_connection(("127.0.0.1", server.local_port))
+    try:
+        deadline = time.monotonic() + 5
+        while server.stats.connects < 1 and time.monotonic() < deadline:
+            server.recv(0.05)
+        assert server.stats.connects == 1 and server.connected()
+        client = open_link(f"tcp:127.0.0.1:{server.local_port}", listen=False,
+                           source_system=FSW[0], source_component=FSW[1])
+        try:
+            client.send(heartbeat(7))
+            assert modes(recv_n(server, 1)) == [7]
+            server.send(heartbeat(8))
+            assert modes(recv_n(client, 1)) == [8]
+            assert (server.stats.connects, server.stats.takeovers, server.stats.disconnects) == (2, 1, 1)
+            idle.settimeout(5.0)
+            assert idle.recv(100) == b""  # the idle client's connection was closed
+        finally:
+            client.close()
+    finally:
+        idle.close()
+        server.close()

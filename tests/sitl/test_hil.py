@@ -177,3 +177,92 @@ def test_clock_and_truth_are_published_on_zenoh(plant_factory):
     assert clocks == sorted(clocks) and clocks[-1] == 2495 * 4000
     assert truths and truths[-1].time_usec == clocks[-1]
     assert 1000_000 < truths[-1].alt < 1_900_000  # mm: the vehicle is still flying
+
+
+def _flight_software(hil_address: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "flight_sw", "run", "--hil", hil_address],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_an_idle_client_cannot_block_the_flight_software(plant_factory):
+    """A client that connects first and never sends is replaced by the next connection."""
+    import socket
+
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "1000")
+    host, port = plant.listening["hil"].removeprefix("tcp:").rsplit(":", 1)
+    idle = socket.create_connection((host, int(port)))
+    idle.settimeout(120.0)
+    assert idle.recv(1)  # the plant serves it (sends it step 0) before the real client comes
+    fsw = _flight_software(plant.listening["hil"])
+    try:
+        summary = plant.finished()
+        fsw_out, fsw_err = fsw.communicate(timeout=60)
+    finally:
+        if fsw.poll() is None:
+            fsw.kill()
+            fsw.communicate()
+        idle.close()
+    stats = summary["stats"]
+    assert stats["steps"] == 1000 and stats["controls_accepted"] == 1000
+    assert stats["client_connects"] == 2 and stats["client_takeovers"] == 1
+    finished = json.loads(fsw_out.strip().splitlines()[-1])
+    assert finished["steps"] == 1000, fsw_err
+
+
+def test_the_plant_counts_a_gap_in_the_clients_sequence(plant_factory):
+    """Answers carry advancing seqs; one answer's seq skipped (a frame lost on the line) is one gap."""
+    from protocols.framing import pack
+
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "300")
+    link = open_link(plant.listening["hil"], listen=False, source_system=1, source_component=1)
+    mav, answered = link.mav, 0
+    while answered < 300:
+        msgs = link.recv(10.0)
+        assert msgs, "plant stalled"
+        for msg in msgs:
+            if msg.get_type() != "HIL_SENSOR":
+                continue
+            if answered == 100:
+                pack(mav, mav.hil_actuator_controls_encode(msg.time_usec, [0.0] * 16, 128, 1))  # lost
+            link.send_bytes(pack(mav, mav.hil_actuator_controls_encode(msg.time_usec, [0.0] * 16, 128, 1)))
+            answered += 1
+    summary = plant.finished()
+    link.close()
+    assert summary["stats"]["controls_accepted"] == 300
+    assert (summary["stats"]["seq_gaps"], summary["stats"]["seq_lost"]) == (1, 1)
+
+
+def test_the_flight_software_counts_a_gap_in_the_plants_sequence():
+    """A stand-in plant (a real TCP server) sends HIL_SENSOR with one seq skipped."""
+    from protocols.framing import pack
+
+    server = open_link("tcp:127.0.0.1:0", listen=True, source_system=1, source_component=51)
+    fsw = _flight_software(f"tcp:127.0.0.1:{server.local_port}")
+    try:
+        while not server.connected():  # the flight software designs its controller, then connects
+            server.recv(0.1)
+            assert fsw.poll() is None, fsw.communicate()[1]
+        mav = server.mav
+        answers = 0
+        for k in range(50):
+            frame = pack(mav, mav.hil_sensor_encode(4000 * k, 0.0, 0.0, -3.7, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                    6.0, 0.5, 2000.0, -60.0, 0x1E3F, 0))
+            if k == 20:
+                continue  # lost on the line (the next step's frame comes anyway)
+            server.send_bytes(frame)
+            while True:  # lockstep: wait for the answer to this stamp
+                msgs = server.recv(60.0)
+                assert msgs, "flight software did not answer"
+                if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == 4000 * k for m in msgs):
+                    answers += 1
+                    break
+        server.close()
+        out, err = fsw.communicate(timeout=60)
+    finally:
+        server.close()
+        if fsw.poll() is None:
+            fsw.kill()
+            fsw.communicate()
+    assert answers == 49
+    finished = json.loads(out.strip().splitlines()[-1])
+    assert (finished["hil_seq_gaps"], finished["hil_seq_lost"]) == (1, 1), err
