@@ -29,16 +29,21 @@ log stays one timestamp per frame; a sample whose bytes do not split into whole 
 still forwarded but not logged (counted in ``down_malformed``), because it would desynchronise
 every later timestamp of the log.
 
-Timestamps are **simulation time**: the bridge subscribes to ``sailplane/<id>/sim/clock``
-and stamps each frame with the latest simulation time it has received (the plant owns
-time; a fault campaign runs a sol in minutes, and a wall-clock log of it would be useless
-for correlating with the plant's truth and the flight software's own sim-time stamps).
-The stamp is "the latest clock sample seen when the bridge handled the frame": its
-resolution is the plant's clock publication period, and it is not the time the radio
-emulator released the frame. **Until the first clock sample arrives, frames are stamped
-with wall time** (Unix epoch µs) and counted in ``tlog_wall_stamped``; in normal operation
-the plant publishes its clock from the first step, so this only concerns frames before
-that (a log mixing both is recognisable by the jump from ~1.7e15 µs to small values).
+Timestamps are **simulation time, monotonic from the first frame**: the bridge subscribes
+to ``sailplane/<id>/sim/clock`` and stamps each frame with the latest simulation time it
+has received (the plant owns time; a fault campaign runs a sol in minutes, and a
+wall-clock log of it would be useless for correlating with the plant's truth and the
+flight software's own sim-time stamps). The stamp is "the latest clock sample seen when
+the bridge handled the frame": its resolution is the plant's clock publication period,
+and it is not the time the radio emulator released the frame. Frames that arrive before
+the first clock sample (the bridge's clock subscription is matched a moment after its
+downlink one) are forwarded at once but **held** for the log, up to
+:data:`TLOG_HOLD_MAX_FRAMES` (counted in ``tlog_held``; beyond it, in
+``tlog_hold_dropped``), and written stamped with the first simulation time when it
+arrives. A bridge stopped before any clock sample writes them stamped 0. Stamps never go
+backwards: a clock that does (a restarted plant) is counted in ``clock_backwards`` and the
+stamps stay at the latest time until it passes it. No stamp is ever wall time, so
+``mavsummarize.py`` and ``mavflightmodes.py`` measure sim time from the first frame.
 Following pymavlink's convention (its own writer clears them, its reader returns them as
 the link number), the two low bits of the timestamp carry the direction: ``0`` downlink
 (vehicle → ground), ``1`` uplink (ground → vehicle); timestamps therefore have a 4 µs
@@ -83,6 +88,7 @@ from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Key
 
 __all__ = [
     "DEFAULT_ENDPOINT",
+    "TLOG_HOLD_MAX_FRAMES",
     "BridgeStats",
     "EndpointStats",
     "GroundBridge",
@@ -99,6 +105,8 @@ _STAMP = struct.Struct(">Q")
 _MAX_DATAGRAM = 65535
 _FLUSH_S = 0.5  # tlog flush period when the uplink thread is idle
 _SOCKBUF = 4 * 1024 * 1024
+#: Frames held for the tlog until the first sim/clock sample gives them a stamp.
+TLOG_HOLD_MAX_FRAMES = 10_000
 
 
 @dataclass(slots=True)
@@ -140,10 +148,14 @@ class BridgeStats:
     #: sim/clock samples received, bad ones, latest simulation time (µs; None before the first).
     clock_samples: int = 0
     clock_bad: int = 0
+    #: sim/clock samples older than the one before (a restarted plant); stamps do not follow them back.
+    clock_backwards: int = 0
     sim_time_usec: int | None = None
-    #: Frames written to the tlog; of which stamped with wall time (no clock yet).
+    #: Frames written to the tlog; of which held until the first clock sample; held ones not
+    #: logged because the hold was full.
     tlog_frames: int = 0
-    tlog_wall_stamped: int = 0
+    tlog_held: int = 0
+    tlog_hold_dropped: int = 0
     #: Exceptions caught in the downlink callback (should stay 0).
     callback_errors: int = 0
     endpoints: list[EndpointStats] = field(default_factory=list)
@@ -245,7 +257,11 @@ class GroundBridge:
         self.stats = BridgeStats(endpoints=[ep.stats for ep in self._eps])
         self.tlog_path = os.fspath(tlog) if tlog is not None else None
         self._tlog: Any = None
-        self._down_lock = threading.Lock()  # the downlink callback against close()
+        #: Serialises every tlog write (downlink callback, uplink thread, first clock) and
+        #: the downlink callback against close().
+        self._down_lock = threading.Lock()
+        self._tlog_last_us = 0  # the latest stamp written: stamps never go back
+        self._held: list[bytes] = []  # (stamp-less) frames with their link in the low bits, see _log
         self._session: Any = None
         self._subs: list[Any] = []
         self._pub: Any = None
@@ -308,6 +324,7 @@ class GroundBridge:
                 ep.sock.close()
             if self._tlog is not None:
                 try:
+                    self._release_held(0)  # no clock ever came: sim time unknown, the start
                     self._tlog.close()
                 except Exception:
                     pass
@@ -325,26 +342,62 @@ class GroundBridge:
     def _on_clock(self, sample: Any) -> None:
         st = self.stats
         try:
-            st.sim_time_usec = decode_clock(sample.payload)
-            st.clock_samples += 1
+            t = decode_clock(sample.payload)
         except ValueError:
             st.clock_bad += 1
+            return
+        st.clock_samples += 1
+        if st.sim_time_usec is not None:
+            if t < st.sim_time_usec:
+                st.clock_backwards += 1
+            st.sim_time_usec = t
+            return
+        with self._down_lock:  # the first clock: the held frames get it as their stamp
+            st.sim_time_usec = t
+            if self._tlog is not None:
+                try:
+                    self._release_held(t)
+                except ValueError:  # the tlog was closed: the bridge is stopping
+                    pass
 
-    def _stamp(self, link: int) -> bytes:
-        t = self.stats.sim_time_usec
+    def _release_held(self, t_us: int) -> None:
+        """Write the frames held for want of a clock, stamped ``t_us`` (caller holds the lock)."""
+        if self._held:
+            t = max(t_us & ~3, self._tlog_last_us)
+            self._tlog_last_us = t
+            pack = _STAMP.pack
+            self._tlog.write(b"".join(pack(t | f[0]) + f[1:] for f in self._held))
+            self.stats.tlog_frames += len(self._held)
+            self._held.clear()
+
+    def _log(self, frames: Sequence[bytes], link: int) -> None:
+        """Append frames to the tlog stamped with the sim time (caller holds ``_down_lock``).
+
+        Before the first clock sample they are held (the link number prefixed as one byte)
+        and written by :meth:`_release_held`.
+        """
+        st = self.stats
+        t = st.sim_time_usec
         if t is None:
-            t = time.time_ns() // 1000
-            self.stats.tlog_wall_stamped += 1
-        return _STAMP.pack((t & ~3) | link)
+            room = TLOG_HOLD_MAX_FRAMES - len(self._held)
+            kept = frames[:max(0, room)]
+            self._held.extend(bytes((link,)) + f for f in kept)
+            st.tlog_held += len(kept)
+            st.tlog_hold_dropped += len(frames) - len(kept)
+            return
+        t &= ~3
+        if t < self._tlog_last_us:
+            t = self._tlog_last_us
+        self._tlog_last_us = t
+        stamp = _STAMP.pack(t | link)
+        self._tlog.write(stamp + frames[0] if len(frames) == 1 else b"".join(stamp + f for f in frames))
+        st.tlog_frames += len(frames)
 
     def _make_downlink(self) -> Any:
         """The radio/down callback, with everything it touches bound to locals."""
         st = self.stats
         targets = [(ep.sock.sendto, ep.dest, ep.stats) for ep in self._eps]
-        tlog_write = self._tlog.write if self._tlog is not None else None
-        pack = _STAMP.pack
-        wall = time.time_ns
-
+        log = self._log if self._tlog is not None else None
         lock = self._down_lock
 
         def on_down(sample: Any) -> None:
@@ -356,7 +409,7 @@ class GroundBridge:
                     n = len(data)
                     # Fast path: exactly one MAVLink 2 frame.
                     if n >= 12 and data[0] == STX_V2 and n == frame_length(data):
-                        frames = None
+                        frames: list[bytes] | None = [data]
                         count = 1
                     else:
                         frames = split_frames(data)
@@ -367,17 +420,8 @@ class GroundBridge:
                     if count == 0:
                         st.down_malformed += 1
                         st.down_malformed_bytes += n
-                    elif tlog_write is not None:
-                        t = st.sim_time_usec
-                        if t is None:
-                            t = wall() // 1000
-                            st.tlog_wall_stamped += count
-                        stamp = pack(t & ~3)  # LINK_DOWN = 0
-                        if frames is None:
-                            tlog_write(stamp + data)
-                        else:
-                            tlog_write(b"".join(stamp + f for f in frames))
-                        st.tlog_frames += count
+                    elif log is not None and frames:
+                        log(frames, LINK_DOWN)
                     for sendto, dest, es in targets:
                         try:
                             sendto(data, dest)
@@ -452,11 +496,11 @@ class GroundBridge:
                 st.up_frames += 1
                 st.up_bytes += len(frame)
                 if self._tlog is not None:
-                    try:
-                        self._tlog.write(self._stamp(LINK_UP) + frame)
-                        st.tlog_frames += 1
-                    except ValueError:
-                        pass
+                    with self._down_lock:
+                        try:
+                            self._log([frame], LINK_UP)
+                        except ValueError:  # the tlog was closed: the bridge is stopping
+                            pass
 
 
 # -- program ------------------------------------------------------------------------

@@ -162,40 +162,47 @@ def test_uplink_frames_go_up_one_per_sample_and_garbage_is_counted(plant, statio
     assert stats["up_bytes"] == len(f1) + 2 * len(f2)
 
 
-def test_tlog_is_readable_by_pymavlink_with_sim_clock_stamps(plant, stations, tmp_path):
+def _read_tlog(path: Path) -> list:
     from pymavlink import mavutil
 
+    log = mavutil.mavlink_connection(str(path))
+    read = []
+    while (m := log.recv_msg()) is not None:
+        read.append(m)
+    log.close()
+    return read
+
+
+def test_tlog_is_readable_by_pymavlink_with_sim_clock_stamps(plant, stations, tmp_path):
+    """Each frame is stamped with the latest clock; the test waits for the bridge to have it."""
     tlog = tmp_path / "bridge.tlog"
-    proc, _ = start_bridge(plant, stations, tlog)
     t1, t2 = 1_000_000, 7_504_000  # sim µs (lockstep steps are multiples of 4 µs)
     first, second = frames(5), frames(4, start=5)
-    try:
+    gs = stations[1]
+    up = bytes(gs.mav.ping_encode(5, 0, 0, 0).pack(gs.mav))
+    with GroundBridge(zenoh_connect=[plant.endpoint], vehicle_id=VID, tlog=tlog,
+                      endpoints=[f"udp:127.0.0.1:{s.local_port}" for s in stations]) as bridge:
+        plant.wait_bridge()
         plant.clock.put(encode_clock(t1))
-        time.sleep(0.2)
+        _wait(lambda: bridge.stats.sim_time_usec == t1, what="the first clock sample")
         for f in first:
             plant.down.put(f)
         for st in stations:
             assert len(recv_n(st, 5)) == 5
         plant.clock.put(encode_clock(t2))
-        time.sleep(0.2)
+        _wait(lambda: bridge.stats.sim_time_usec == t2, what="the second clock sample")
         for f in second:
             plant.down.put(f)
         for st in stations:
             assert len(recv_n(st, 4)) == 4
-        gs = stations[1]
-        up = bytes(gs.mav.ping_encode(5, 0, 0, 0).pack(gs.mav))
         gs.send_bytes(up)
         _wait(lambda: plant.up == [up], what="the uplink frame")
-    finally:
-        stats = stop_bridge(proc)
-    assert stats["tlog_frames"] == 10 and stats["tlog_wall_stamped"] == 0
-    assert stats["sim_time_usec"] == t2 and stats["clock_samples"] == 2
+        _wait(lambda: bridge.stats.tlog_frames == 10, what="the uplink frame in the tlog")
+    stats = bridge.stats
+    assert stats.tlog_frames == 10
+    assert stats.sim_time_usec == t2 and stats.clock_samples == 2
 
-    log = mavutil.mavlink_connection(str(tlog))
-    read = []
-    while (m := log.recv_msg()) is not None:
-        read.append(m)
-    log.close()
+    read = _read_tlog(tlog)
     assert [bytes(m.get_msgbuf()) for m in read] == first + second + [up]
     assert [m.get_type() for m in read[:3]] == ["HEARTBEAT", "ATTITUDE", "ATTITUDE"]
     stamps = [m._timestamp for m in read]
@@ -203,22 +210,53 @@ def test_tlog_is_readable_by_pymavlink_with_sim_clock_stamps(plant, stations, tm
     assert stamps == [t1 * 1e-6] * 5 + [t2 * 1e-6] * 4 + [(t2 | 1) * 1e-6]
 
 
-def test_tlog_falls_back_to_wall_time_before_the_first_clock(plant, stations, tmp_path):
-    from pymavlink import mavutil
-
-    tlog = tmp_path / "wall.tlog"
+def test_frames_before_the_first_clock_are_stamped_with_the_first_sim_time(plant, stations, tmp_path):
+    """Never wall time, never backwards (the first frames of every tlog were wall-stamped)."""
+    tlog = tmp_path / "early.tlog"
+    t1 = 2_000_000
+    early, late = frames(3), frames(2, start=3)
     proc, _ = start_bridge(plant, stations, tlog)
-    t0 = time.time()
     try:
-        plant.down.put(frames(1)[0])
-        assert recv_n(stations[0], 1)
+        for f in early:  # no clock yet: forwarded at once, held for the log
+            plant.down.put(f)
+        assert len(recv_n(stations[0], 3)) == 3
+        plant.clock.put(encode_clock(t1))
+        for f in late:  # before or after the bridge sees the clock: stamped t1 either way
+            plant.down.put(f)
+        assert len(recv_n(stations[0], 2)) == 2
     finally:
         stats = stop_bridge(proc)
-    assert stats["tlog_wall_stamped"] == 1
-    log = mavutil.mavlink_connection(str(tlog))
-    m = log.recv_msg()
-    log.close()
-    assert abs(m._timestamp - t0) < 30
+    read = _read_tlog(tlog)
+    assert [bytes(m.get_msgbuf()) for m in read] == early + late
+    assert [m._timestamp for m in read] == [t1 * 1e-6] * 5
+    assert stats["tlog_held"] == 3 and stats["tlog_frames"] == 5 and stats["tlog_hold_dropped"] == 0
+
+
+def test_tlog_stamps_never_go_back_and_an_unclocked_log_starts_at_zero(plant, stations, tmp_path):
+    tlog = tmp_path / "back.tlog"
+    with GroundBridge(zenoh_connect=[plant.endpoint], vehicle_id=VID, tlog=tlog,
+                      endpoints=[f"udp:127.0.0.1:{stations[0].local_port}"]) as bridge:
+        plant.wait_bridge()
+        plant.clock.put(encode_clock(8_000_000))
+        _wait(lambda: bridge.stats.sim_time_usec == 8_000_000, what="the clock")
+        plant.down.put(frames(1)[0])
+        plant.clock.put(encode_clock(4_000_000))  # a restarted plant
+        _wait(lambda: bridge.stats.sim_time_usec == 4_000_000, what="the clock going back")
+        plant.down.put(frames(1, start=1)[0])
+        assert len(recv_n(stations[0], 2)) == 2
+        _wait(lambda: bridge.stats.tlog_frames == 2, what="two frames in the tlog")
+    assert [m._timestamp for m in _read_tlog(tlog)] == [8.0, 8.0]
+    assert bridge.stats.clock_backwards == 1
+
+    _wait(lambda: not plant.down.matching_status.matching, what="the first bridge to leave")
+    unclocked = tmp_path / "unclocked.tlog"
+    with GroundBridge(zenoh_connect=[plant.endpoint], vehicle_id=VID, tlog=unclocked,
+                      endpoints=[f"udp:127.0.0.1:{stations[1].local_port}"]) as bridge:
+        _wait(lambda: plant.down.matching_status.matching, what="the bridge's downlink subscriber")
+        plant.down.put(frames(1)[0])
+        assert len(recv_n(stations[1], 1)) == 1
+    assert [m._timestamp for m in _read_tlog(unclocked)] == [0.0]
+    assert bridge.stats.tlog_held == 1
 
 
 def test_sigterm_leaves_no_process_and_frees_the_ports(plant, stations):
