@@ -240,6 +240,7 @@ def test_tlog_stamps_never_go_back_and_an_unclocked_log_starts_at_zero(plant, st
         plant.clock.put(encode_clock(8_000_000))
         _wait(lambda: bridge.stats.sim_time_usec == 8_000_000, what="the clock")
         plant.down.put(frames(1)[0])
+        _wait(lambda: bridge.stats.tlog_frames == 1, what="the first frame in the tlog")
         plant.clock.put(encode_clock(4_000_000))  # a restarted plant
         _wait(lambda: bridge.stats.sim_time_usec == 4_000_000, what="the clock going back")
         plant.down.put(frames(1, start=1)[0])
