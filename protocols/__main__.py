@@ -1,5 +1,6 @@
 """``python -m protocols``: show the sailplane MAVLink dialect and its generated bindings;
-``--new-key FILE`` writes a signing key (:mod:`protocols.signing`)."""
+``--install-dialect`` makes it visible to pymavlink's tools (``mavlogdump.py --dialect
+sailplane``); ``--new-key FILE`` writes a signing key (:mod:`protocols.signing`)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ def _summary() -> dict:
         "sha256": mavlink.dialect_hash(),
         "bindings": str(mavlink.bindings_path()),
         "message_count": len(d.mavlink_map),
+        "pymavlink_tools": mavlink.installed_dialect_status(),
         "messages": messages,
         "commands": commands,
         "enums": enums,
@@ -46,7 +48,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     parser.add_argument("--new-key", metavar="FILE", default=None,
                         help="write a new random 32-byte signing key to FILE (hex, mode 0600) and exit")
+    parser.add_argument("--install-dialect", action="store_true",
+                        help="write the bindings and the XML into the installed pymavlink (dialects/v20, v10) "
+                             "so that its tools take --dialect sailplane, and exit")
+    parser.add_argument("--pymavlink-dir", metavar="DIR", default=None,
+                        help="with --install-dialect: the pymavlink package folder to write into "
+                             "(default: the one this interpreter imports)")
     args = parser.parse_args(argv)
+    if args.install_dialect:
+        try:
+            written = mavlink.install_dialect(args.pymavlink_dir)
+        except (OSError, RuntimeError) as exc:
+            print(f"error: cannot install the dialect: {exc}", file=sys.stderr)
+            return 1
+        for path in written:
+            print(f"wrote {path}")
+        print("pymavlink tools now take --dialect sailplane (e.g. mavlogdump.py --dialect sailplane FILE.tlog)")
+        return 0
+    if args.pymavlink_dir:
+        parser.error("--pymavlink-dir goes with --install-dialect")
     if args.new_key:
         from protocols.signing import new_key_file
 
@@ -68,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"dialect XML : {info['dialect_xml']}")
     print(f"sha256      : {info['sha256']}")
     print(f"bindings    : {info['bindings']}")
+    print(f"pymavlink   : {info['pymavlink_tools']} as --dialect sailplane"
+          + ("" if info["pymavlink_tools"] == "installed" else " (python -m protocols --install-dialect)"))
     print(f"messages    : {info['message_count']} in dialect; sailplane's own:")
     for name, msg_id in info["messages"].items():
         print(f"  {msg_id:>6}  {name}")

@@ -13,6 +13,10 @@ Several processes (pytest-xdist workers, a launcher's children) may generate at
 once: each builds in its own temporary folder inside the cache folder and
 atomically renames the result into place, so a reader never sees a partial file.
 
+:func:`install_dialect` (``python -m protocols --install-dialect``) copies the bindings and
+the XML into an installed pymavlink, so that its tools (``mavlogdump.py --dialect
+sailplane``, ``mavutil.mavlink_connection(..., dialect="sailplane")``) decode our messages.
+
 Importing this module sets ``MAVLINK20=1`` (if unset) so that any later
 ``pymavlink.mavutil`` import also speaks MAVLink 2.
 
@@ -52,6 +56,8 @@ __all__ = [
     "cache_dir",
     "dialect",
     "dialect_hash",
+    "install_dialect",
+    "installed_dialect_status",
     "new_mav",
 ]
 
@@ -198,6 +204,84 @@ def dialect() -> ModuleType:
                 _generate(DIALECT_XML, path)
             _module = _load(path, digest)
     return _module
+
+
+#: First line of the bindings written into pymavlink: names the XML's hash (staleness check).
+_INSTALLED_MARK = "# sailplane dialect installed by `python -m protocols --install-dialect`, sha256 "
+#: The MAVLink 1 slot: MAVLink 1 cannot carry message ids above 255 (mavgen drops ours), and
+#: mavutil imports ``dialects.v10.<name>`` first, so that slot aliases the MAVLink 2 bindings.
+_V10_ALIAS = (_INSTALLED_MARK + "{digest}\n"
+              '"""The sailplane dialect: an alias of the MAVLink 2 bindings (our ids do not fit MAVLink 1)."""\n'
+              "from pymavlink.dialects.v20.sailplane import *  # noqa: F401,F403\n")
+
+
+def _pymavlink_dir() -> Path:
+    import pymavlink
+
+    return Path(pymavlink.__file__).resolve().parent
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)  # concurrent installers: each file is whole, old or new
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def install_dialect(pymavlink_dir: str | os.PathLike | None = None) -> list[Path]:
+    """Make the sailplane dialect visible to pymavlink's tools as ``--dialect sailplane``.
+
+    Writes, into ``pymavlink_dir`` (default: the ``pymavlink`` package this interpreter
+    imports), ``dialects/v20/sailplane.py`` (the generated bindings, exactly those
+    :func:`dialect` uses, with a first comment line naming the XML's hash),
+    ``dialects/v20/sailplane.xml`` (beside the ``common.xml`` it includes), the same XML
+    in ``message_definitions/v1.0/`` if that folder exists, and ``dialects/v10/sailplane.py``,
+    an alias of the MAVLink 2 bindings (mavutil imports the v1.0 module first; MAVLink 1
+    cannot carry our message ids). Rerun it after editing the XML or upgrading pymavlink.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+
+    Raises
+    ------
+    OSError
+        If the folder is not writable (install pymavlink in a virtualenv you own).
+    FileNotFoundError
+        If ``pymavlink_dir`` has no ``dialects/v20`` folder (not a pymavlink package).
+    """
+    root = Path(pymavlink_dir) if pymavlink_dir is not None else _pymavlink_dir()
+    v20 = root / "dialects" / "v20"
+    if not v20.is_dir():
+        raise FileNotFoundError(f"{root}: no dialects/v20 folder: not a pymavlink package")
+    dialect()  # generate (and check) the bindings
+    digest = dialect_hash()
+    xml = DIALECT_XML.read_bytes()
+    bindings = (_INSTALLED_MARK + digest + "\n").encode() + bindings_path().read_bytes()
+    targets = [(v20 / f"{DIALECT_NAME}.py", bindings), (v20 / f"{DIALECT_NAME}.xml", xml)]
+    v10 = root / "dialects" / "v10"
+    if v10.is_dir():
+        targets.append((v10 / f"{DIALECT_NAME}.py", _V10_ALIAS.format(digest=digest).encode()))
+    defs = root / "message_definitions" / "v1.0"
+    if defs.is_dir():
+        targets.append((defs / f"{DIALECT_NAME}.xml", xml))
+    for path, data in targets:
+        _write_atomic(path, data)
+    return [path for path, _ in targets]
+
+
+def installed_dialect_status(pymavlink_dir: str | os.PathLike | None = None) -> str:
+    """``"installed"``, ``"stale"`` (another XML or pymavlink version) or ``"missing"``."""
+    root = Path(pymavlink_dir) if pymavlink_dir is not None else _pymavlink_dir()
+    try:
+        with open(root / "dialects" / "v20" / f"{DIALECT_NAME}.py", encoding="utf-8") as f:
+            first = f.readline().strip()
+    except OSError:
+        return "missing"
+    return "installed" if first == (_INSTALLED_MARK + dialect_hash()).strip() else "stale"
 
 
 def new_mav(source_system: int, source_component: int) -> Any:

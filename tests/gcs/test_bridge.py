@@ -324,3 +324,67 @@ def test_bench_helper_reports_rate_and_latency():
     assert report["frames_received"] == report["frames_sent"] == 2000
     assert report["frames_per_s"] > 0
     assert report["latency_us"]["p50"] <= report["latency_us"]["p99"]
+
+
+def _pymavlink_overlay(root: Path) -> Path:
+    """A private view of the installed pymavlink under ``root`` (symlinks, its dialect folders
+    real), so that installing a dialect into it leaves the environment's copy untouched."""
+    import pymavlink
+
+    real = Path(pymavlink.__file__).resolve().parent
+    pkg = root / "pymavlink"
+    pkg.mkdir(parents=True)
+    for entry in real.iterdir():
+        if entry.name != "dialects":
+            (pkg / entry.name).symlink_to(entry)
+    (pkg / "dialects").mkdir()
+    for entry in (real / "dialects").iterdir():
+        if entry.name in ("v10", "v20"):
+            (pkg / "dialects" / entry.name).mkdir()
+            for f in entry.iterdir():
+                if f.name != "__pycache__":
+                    (pkg / "dialects" / entry.name / f.name).symlink_to(f)
+        else:
+            (pkg / "dialects" / entry.name).symlink_to(entry)
+    return pkg
+
+
+def test_mavlogdump_decodes_our_messages_after_install_dialect(plant, stations, tmp_path):
+    """``python -m protocols --install-dialect``, then pymavlink's own ``mavlogdump.py
+    --dialect sailplane`` names SOARING_STATUS in a tlog the bridge wrote."""
+    import os
+
+    d = new_mav(1, 1)
+    status = bytes(d.soaring_status_encode(4_000_000, 3, 1.5e6, -2.0, 0.04, 0.01, 7, 0.25, 900.0, 850.0).pack(d))
+    tlog = tmp_path / "flight.tlog"
+    with GroundBridge(zenoh_connect=[plant.endpoint], vehicle_id=VID, tlog=tlog,
+                      endpoints=[f"udp:127.0.0.1:{stations[0].local_port}"]) as bridge:
+        plant.wait_bridge()
+        plant.clock.put(encode_clock(4_000_000))
+        for f in frames(1) + [status]:
+            plant.down.put(f)
+        assert len(recv_n(stations[0], 2)) == 2
+        _wait(lambda: bridge.stats.tlog_frames == 2, what="two frames in the tlog")
+
+    site = tmp_path / "site"
+    pkg = _pymavlink_overlay(site)
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    env.pop("MAVLINK20", None)  # as a user's shell has it: mavutil starts with the v1.0 dialect
+    mavlogdump = [sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"), "--dialect", "sailplane",
+                  str(tlog)]
+    before = subprocess.run(mavlogdump, capture_output=True, text=True, timeout=120, env=env)
+    assert "SOARING_STATUS" not in before.stdout
+
+    install = subprocess.run([sys.executable, "-m", "protocols", "--install-dialect", "--pymavlink-dir", str(pkg)],
+                             capture_output=True, text=True, timeout=120)
+    assert install.returncode == 0, install.stderr
+    assert (pkg / "dialects" / "v20" / "sailplane.py").is_file()
+    after = subprocess.run(mavlogdump, capture_output=True, text=True, timeout=120, env=env)
+    assert after.returncode == 0, after.stderr
+    lines = after.stdout.splitlines()
+    assert len(lines) == 2 and "HEARTBEAT" in lines[0], after.stdout
+    assert "SOARING_STATUS" in lines[1] and "cycle_index : 7" in lines[1], after.stdout
+    status_check = subprocess.run([sys.executable, "-c", "from protocols.mavlink import installed_dialect_status; "
+                                   f"print(installed_dialect_status({str(pkg)!r}))"],
+                                  capture_output=True, text=True, timeout=60)
+    assert status_check.stdout.strip() == "installed"
