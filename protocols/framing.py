@@ -143,7 +143,7 @@ class Framer:
         mav.seq = (seq + 1) & 0xFF
         header = self._header(0xFD, len(body), 0, 0, seq, mav.srcSystem, mav.srcComponent,
                               self._id_lo, self._id_hi)
-        mcrf = self._mcrf4xx
+        mcrf: Any = self._mcrf4xx  # not None: the caller checked usable()
         return header + body + self._crc(mcrf(self._extra, mcrf(header[1:] + body, 0xFFFF)))
 
 
