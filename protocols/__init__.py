@@ -2,12 +2,17 @@
 
 - :mod:`protocols.mavlink`: the sailplane MAVLink dialect (``dialect/sailplane.xml``,
   including ``common.xml``) and its generated, cached pymavlink bindings.
+- :mod:`protocols.framing`: the MAVLink frame layout, written once (packing with the
+  sequence number advanced, frame length, splitting, signature detection, sequence gaps).
 - :mod:`protocols.link`: :func:`open_link`, the one MAVLink connection helper
   (TCP, UDP, serial).
+- :mod:`protocols.attitude`: quaternion <-> 3-2-1 Euler angles, for all three packages.
 - :mod:`protocols.zenoh_net`: Zenoh session configuration (loopback peers), key
   expressions and payload formats, default endpoints.
 
-``python -m protocols`` prints the dialect, its hash, the cached bindings and the ids.
+``python -m protocols`` prints the dialect, its hash, the cached bindings and the ids;
+``python -m protocols --install-dialect`` makes pymavlink's tools decode it
+(``mavlogdump.py --dialect sailplane``).
 The Zenoh module is imported lazily (``protocols.zenoh_net``) so that a flight-software
 process does not load Zenoh.
 """
