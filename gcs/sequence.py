@@ -5,67 +5,93 @@ wait for an altitude band, hold a check over a window, send a time-tagged comman
 wait for its outcome. Every wait and window is in **simulation time** (the plant's
 ``sim/clock`` as the :class:`gcs.station.Station` sees it), so a sequence over a 12.5 min
 light time finishes in minutes of wall time. ``sailplane run SEQUENCE.yaml`` is
-``python -m gcs.sequence SEQUENCE.yaml``.
+``python -m gcs.sequence SEQUENCE.yaml``; ``sailplane run --check SEQUENCE.yaml`` only
+validates it (exit 0 valid, 2 invalid), ``sailplane run --schema`` prints the JSON Schema
+of the file format (for editors: e.g. a ``# yaml-language-server: $schema=...`` line).
 
 Sequence file (YAML)
 --------------------
-::
+The format is declared once, as pydantic models (one per step kind, unknown fields
+refused): :class:`SequenceFile` and the ``*Step`` classes. ::
 
     name: glide_checkout            # optional, default: the file's stem
+    description: ...                # optional, free text
     scenario: interactive           # optional: the scenario `sailplane run` launches by default
     duration_s: 900                 # optional: sim seconds the launched plant may run
     on_fail: stop                   # optional: stop (default; later steps "skipped") or continue
     wall_guard_s: 600               # optional: wall-clock guard per wait (an I/O guard, not a model timer)
     steps:
       - wait_until: {mode: GLIDE}
-        timeout_s: 200              # sim seconds
+        timeout_s: 200              # sim seconds (required)
       - check_always: {airspeed_m_s: {between: [38, 50]}, truth.roll_deg: {abs_le: 5}}
-        window_s: 30
+        window_s: 30                # sim seconds (required)
       - set_param: {name: GD_LOIT_RAD, value: 1200}
+        timeout_s: 30               # optional (30): sim seconds to wait for the echo
       - command: MAV_CMD_SAILPLANE_SET_MODE
-        params: [LOITER]            # strings: SAILPLANE_MODE names (LOITER) or any dialect enum entry
+        params: [LOITER]            # up to 7: numbers, .nan, or enum names (LOITER, any dialect entry)
         at: 1100                    # absolute sim time (s), or after: 30 (s after receipt onboard)
         id: loiter                  # optional: command.loiter in later predicates
-        expect: executed            # executed | refused | received | radiated | expired
-        timeout_s: 60               # sim seconds to wait for that state (wait: false sends and moves on)
+        expect: executed            # received | radiated | executed | refused | expired
+        timeout_s: 60               # optional (120): sim seconds to wait for that state
+        wait: true                  # optional (true with expect): false sends and moves on
       - wait: 10                    # sim seconds
       - check: {mode: LOITER}
       - check_never: {in_contact: false}
         window_s: 60
-      - link: {bit_error_rate: 1.0e-5}     # [link] field changes, applied at the plant's sim time
+      - link: {down: {bit_error_rate: 1.0e-5}}   # [link] field changes, applied at the plant's sim time
+        timeout_s: 10               # optional (10): sim seconds to wait for the plant's acknowledgement
       - upload_mission: [{lat: -5.4, lon: 137.8, alt: 1500}, ...]   # or a QGC WPL file path
         timeout_s: 60
 
-Every step may have ``name`` (default: its kind) and ``on_fail``. Errors name the file,
-the step (1-based index and name) and the field, e.g.
-``sequence.yaml: step 3 (wait_until): field 'timeout_s': must be > 0``.
+Every step may have ``name`` (default: its kind) and ``on_fail``. Errors are one line and
+name the file, the step (1-based index and name) and the field, e.g.
+``sequence.yaml: step 3 (wait_until): field 'timeout_s': must be > 0, got 0``; an
+unreadable, non-UTF-8 or non-YAML file is a one-line error too. A ``link`` step passes
+only when the plant acknowledges the change on ``link/ack``; a rejection fails the step
+with the plant's reason.
 
 Predicates
 ----------
-A predicate is a mapping ``{key: condition, ...}``; all entries must hold. Keys are
-:meth:`Station.state` keys (``mode``, ``altitude_m``, ``airspeed_m_s``, ``total_energy_j``,
-``bank_rad``, ``in_contact``, ``one_way_latency_s``, ``queue_frames``, ``mission_seq`` (the
-vehicle's current mission item, from MISSION_CURRENT), ``mission_total``, from SOARING_STATUS
-``wind_gradient_per_s``, ``planned_gain_j``, ``measured_gain_j``, ``cycle_index``,
-``cycle_phase``, ...), plus the
-derived ``bank_deg``, ``link.<field>`` (the latest ``link/stats``) and ground truth from
-the latest ``HIL_STATE_QUATERNION`` (for oracles; never what the vehicle sees):
-``truth.altitude_m``, ``truth.airspeed_m_s``, ``truth.load_factor`` (lift over Mars weight,
-from the body z specific force), ``truth.roll_deg``, ``truth.pitch_deg``,
-``truth.heading_deg``, ``truth.climb_m_s``; and ``command.<id>``: the state (``queued``,
-``radiated``, ``received``, ``executed``, ``refused``, ``expired``) of the command step
-with that ``id`` (so that several time-tagged commands can be sent with ``wait: false``
-and awaited together). A condition is a plain value (equality;
-strings case-insensitive, so ``mode: glide`` works) or a mapping of operators, all of
-which must hold: ``eq``, ``ne``, ``lt``, ``le``, ``gt``, ``ge``, ``between: [lo, hi]``
-(inclusive), ``outside: [lo, hi]``, ``abs_lt``, ``abs_le``, ``abs_gt``, ``abs_ge``,
-``in: [values]``. The
-combinators ``any: [predicate, ...]``, ``all: [...]`` and ``not: predicate`` nest. A key
-without a value yet (no telemetry, no truth) makes the predicate false.
+A predicate is a mapping ``{key: condition, ...}``; all entries must hold. The keys are
+declared by :class:`gcs.ground.GroundState` (the station's typed state), checked when the
+file is loaded (a misspelt key is a load error naming file, step and field):
 
-``check_always`` holds its predicate over ``window_s`` of sim time, sampled on every
-station update; the first violation ends the step as failed with the time and value.
-``check_never`` is the same with the predicate negated.
+- the vehicle's telemetry as the ground received it: ``mode``, ``altitude_m``,
+  ``airspeed_m_s``, ``total_energy_j``, ``bank_rad``, ``bank_deg``, ``commands_pending``,
+  ``last_executed_seq``, ``mission_seq`` (current mission item), ``mission_total``, and
+  from SOARING_STATUS ``wind_gradient_per_s``, ``planned_gain_j``, ``measured_gain_j``,
+  ``cycle_index``, ``cycle_phase``; the link as the ground sees it: ``in_contact``,
+  ``one_way_latency_s``, ``interactive``, ``down_queue_frames``, ``up_queue_frames``;
+  ``sim_time_s``;
+- ``link.<field>``: the latest ``link/stats`` (:class:`gcs.ground.LinkState`: ``profile``,
+  ``in_contact``, ``light_time_s``, ``down_dropped_frames``, ``changes_rejected``, ...);
+- ``truth.<field>``: ground truth from the plant's ``HIL_STATE_QUATERNION`` (oracles only,
+  never what the vehicle sees; :class:`gcs.ground.TruthState`): ``altitude_m``,
+  ``airspeed_m_s``, ``load_factor`` (lift over Mars weight), ``roll_deg``, ``pitch_deg``,
+  ``heading_deg``, ``climb_m_s``;
+- ``command.<id>``: the state (``queued``, ``radiated``, ``received``, ``executed``,
+  ``refused``, ``expired``, ``rejected_stale``) of this run's command step with that
+  ``id``, which must be an earlier step of the sequence (so that several time-tagged
+  commands can be sent with ``wait: false`` and awaited together).
+
+A condition is a plain value (equality; strings case-insensitive, so ``mode: glide``
+works) or a mapping of operators, all of which must hold: ``eq``, ``ne``, ``lt``, ``le``,
+``gt``, ``ge``, ``between: [lo, hi]`` (inclusive), ``outside: [lo, hi]``, ``abs_lt``,
+``abs_le``, ``abs_gt``, ``abs_ge``, ``in: [values]``. The combinators ``any: [predicate,
+...]``, ``all: [...]`` and ``not: predicate`` nest.
+
+**A value that has not arrived is unknown, never false.** A predicate is true, false or
+unknown (three-valued logic: ``not`` of unknown is unknown; ``any`` is true if one branch
+is true, else unknown if one is unknown; ``all`` and a mapping's entries are false if one
+is false, else unknown if one is unknown). ``check`` fails on unknown, naming the keys
+without a value; ``wait_until`` waits through unknown and, at its timeout, says which
+values never arrived; ``check_always`` and ``check_never`` fail at the first unknown
+sample. ``check_always`` holds its predicate over ``window_s`` of sim time, evaluated on
+every station update; ``check_never`` is the same with the predicate negated; the first
+violation ends the step as failed with the time and the values. A sample counts when at
+least one value it read arrived within the window (command states are always current); a
+window without a single sample (e.g. telemetry frozen by a blackout) fails: nothing was
+checked.
 
 Python API (pytest)
 -------------------
@@ -73,7 +99,9 @@ Python API (pytest)
 validated), ``run_sequence(seq, station) -> Report`` (``report.passed``,
 ``report.steps``, ``report.write(dir)``: ``report.json`` and PNG plots), and step helpers
 that return a :class:`StepResult`: :func:`wait_until`, :func:`check`,
-:func:`check_always`, :func:`check_never`, :func:`command`.
+:func:`check_always`, :func:`check_never`, :func:`command`. ``station`` is anything
+implementing :class:`gcs.ground.GroundStation`. Command ids belong to one run: pass the
+same ``commands`` dict to :func:`command` and to the checks that read ``command.<id>``.
 
 Attaching to a running stack (``--connect``)
 --------------------------------------------
@@ -99,130 +127,140 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, ValidationInfo,
+                      WithJsonSchema, model_validator)
+
+from gcs.ground import PREDICATE_KEYS, GroundState, GroundStation, Reading, TruthState
 
 __all__ = [
+    "Env",
     "Report",
     "Sequence",
     "SequenceError",
+    "SequenceFile",
     "StepResult",
     "Predicate",
     "check",
     "check_always",
     "check_never",
     "command",
+    "environment",
+    "json_schema",
     "main",
     "run_sequence",
     "wait_until",
 ]
 
-G_MARS_M_S2 = 3.72        # Mars surface gravity, for the truth load factor
-MILLI_G_M_S2 = 9.80665e-3  # HIL_STATE_QUATERNION acceleration unit (Earth milli-g)
 DEFAULT_COMMAND_TIMEOUT_S = 120.0
+DEFAULT_PARAM_TIMEOUT_S = 30.0
+DEFAULT_MISSION_TIMEOUT_S = 60.0
+DEFAULT_LINK_TIMEOUT_S = 10.0  # sim seconds for the plant's link/ack (it answers within one step)
 
 STEP_KINDS = ("command", "wait", "wait_until", "check", "check_always", "check_never",
               "set_param", "upload_mission", "link")
 COMMAND_STATES = ("queued", "radiated", "received", "executed", "refused", "expired")
 FINAL_STATES = ("executed", "refused", "expired", "rejected_stale")
-TRUTH_KEYS = ("altitude_m", "airspeed_m_s", "load_factor", "roll_deg", "pitch_deg", "heading_deg",
-              "climb_m_s")
 _OPS = ("eq", "ne", "lt", "le", "gt", "ge", "between", "outside", "abs_lt", "abs_le", "abs_gt", "abs_ge", "in")
-_KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)?$")
-_COMMON = ("name", "on_fail")
-
-
-#: id(station) -> {command step id: CommandRecord}, for ``command.<id>`` predicates
-_COMMAND_IDS: dict[int, dict] = {}
+_NUMBER_OPS = ("lt", "le", "gt", "ge", "abs_lt", "abs_le", "abs_gt", "abs_ge")
+_IDENT_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_COMBINATORS = ("any", "all", "not")
 
 
 class SequenceError(ValueError):
-    """A sequence file or step that does not validate; the message names step and field."""
+    """A sequence file or step that does not validate; the one-line message names file, step and field."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message.replace("\r", " ").replace("\n", " "))
+
+
+def _r(value: Any, limit: int = 60) -> str:
+    """A short repr for error messages."""
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001 (a value whose repr fails is still an error to report)
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 # ---------------------------------------------------------------------------------------------
 # predicates
 # ---------------------------------------------------------------------------------------------
-class _PredicateError(ValueError):
-    def __init__(self, path: str, problem: str) -> None:
+class _Problem(ValueError):
+    """A validation problem at ``sub`` (a dotted path below the field being validated)."""
+
+    def __init__(self, problem: str, sub: str = "") -> None:
         super().__init__(problem)
-        self.path, self.problem = path, problem
+        self.problem, self.sub = problem, sub
 
 
 def _is_number(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
+def _is_scalar(x: Any) -> bool:
+    return x is None or isinstance(x, (str, bool)) or _is_number(x)
+
+
 def _validate_condition(cond: Any, path: str) -> None:
     if isinstance(cond, Mapping):
         if not cond:
-            raise _PredicateError(path, "empty condition")
+            raise _Problem("empty condition", path)
         for op, arg in cond.items():
             if op not in _OPS:
-                raise _PredicateError(path, f"unknown operator {op!r} (use one of {', '.join(_OPS)})")
-            if op in ("lt", "le", "gt", "ge", "abs_lt", "abs_le", "abs_gt", "abs_ge") and not _is_number(arg):
-                raise _PredicateError(f"{path}.{op}", f"must be a number, got {arg!r}")
+                raise _Problem(f"unknown operator {_r(op)} (use one of {', '.join(_OPS)})", path)
+            if op in _NUMBER_OPS and not _is_number(arg):
+                raise _Problem(f"must be a number, got {_r(arg)}", f"{path}.{op}")
             if op in ("between", "outside"):
                 if not (isinstance(arg, list) and len(arg) == 2 and all(map(_is_number, arg))):
-                    raise _PredicateError(f"{path}.{op}", f"must be [low, high] numbers, got {arg!r}")
+                    raise _Problem(f"must be [low, high] numbers, got {_r(arg)}", f"{path}.{op}")
                 if arg[0] > arg[1]:
-                    raise _PredicateError(f"{path}.{op}", f"low {arg[0]} > high {arg[1]}")
-            if op == "in" and not isinstance(arg, list):
-                raise _PredicateError(f"{path}.{op}", f"must be a list, got {arg!r}")
+                    raise _Problem(f"low {arg[0]} > high {arg[1]}", f"{path}.{op}")
+            if op == "in" and not (isinstance(arg, list) and arg and all(map(_is_scalar, arg))):
+                raise _Problem(f"must be a non-empty list of values, got {_r(arg)}", f"{path}.{op}")
+            if op in ("eq", "ne") and not _is_scalar(arg):
+                raise _Problem(f"must be a value (string, number, true/false), got {_r(arg)}", f"{path}.{op}")
     elif isinstance(cond, list):
-        raise _PredicateError(path, "a list is not a condition (use between: [lo, hi] or in: [...])")
+        raise _Problem("a list is not a condition (use between: [lo, hi] or in: [...])", path)
+    elif not _is_scalar(cond):
+        raise _Problem(f"must be a value or a mapping of operators, got {_r(cond)}", path)
+
+
+def _validate_key(key: Any, path: str) -> None:
+    if not isinstance(key, str):
+        raise _Problem(f"bad key {_r(key)}: keys are names such as altitude_m", path)
+    if key in PREDICATE_KEYS:
+        return
+    head, dot, rest = key.partition(".")
+    if head == "command" and dot:
+        if not _IDENT_RE.match(rest):
+            raise _Problem(f"command.<id> needs an id (letters, digits, _), got {_r(rest)}", path)
+        return
+    if head in ("truth", "link") and dot:
+        known = [k.partition(".")[2] for k in PREDICATE_KEYS if k.startswith(head + ".")]
+        raise _Problem(f"unknown {head} key (use one of {', '.join(head + '.' + k for k in known)})", path)
+    plain = [k for k in PREDICATE_KEYS if "." not in k]
+    raise _Problem(f"unknown key (ground state fields: {', '.join(plain)}; or link.<field>, truth.<field>, "
+                   f"command.<id>)", path)
 
 
 def _validate_predicate(pred: Any, path: str = "") -> None:
     if not isinstance(pred, Mapping) or not pred:
-        raise _PredicateError(path or "predicate", f"must be a non-empty mapping of key: condition, got {pred!r}")
+        raise _Problem(f"must be a non-empty mapping of key: condition, got {_r(pred)}", path)
     for key, cond in pred.items():
         sub = f"{path}.{key}" if path else str(key)
         if key in ("any", "all"):
             if not isinstance(cond, list) or not cond:
-                raise _PredicateError(sub, "must be a non-empty list of predicates")
+                raise _Problem("must be a non-empty list of predicates", sub)
             for i, p in enumerate(cond):
                 _validate_predicate(p, f"{sub}[{i}]")
             continue
         if key == "not":
             _validate_predicate(cond, sub)
             continue
-        if not isinstance(key, str) or not _KEY_RE.match(key):
-            raise _PredicateError(sub, f"bad key {key!r}")
-        if key.startswith("truth.") and key[6:] not in TRUTH_KEYS:
-            raise _PredicateError(sub, f"unknown truth key (use one of {', '.join('truth.' + k for k in TRUTH_KEYS)})")
-        if "." in key and key.split(".", 1)[0] not in ("truth", "link", "command"):
-            raise _PredicateError(sub, "dotted keys are truth.<key>, link.<field> or command.<id>")
+        _validate_key(key, sub)
         _validate_condition(cond, sub)
-
-
-def truth_values(msg: Any) -> dict:
-    """Predicate values from a ``HIL_STATE_QUATERNION`` (ground truth); {} without one."""
-    if msg is None:
-        return {}
-    w, x, y, z = msg.attitude_quaternion
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return {
-        "altitude_m": msg.alt * 1e-3,
-        "airspeed_m_s": msg.true_airspeed * 1e-2,
-        "load_factor": -msg.zacc * MILLI_G_M_S2 / G_MARS_M_S2,
-        "roll_deg": math.degrees(roll),
-        "pitch_deg": math.degrees(pitch),
-        "heading_deg": math.degrees(yaw) % 360.0,
-        "climb_m_s": -msg.vz * 1e-2,
-    }
-
-
-def _lookup(key: str, env: Mapping[str, Any]) -> Any:
-    if key.startswith("truth."):
-        return env["truth"].get(key[6:])
-    if key.startswith("link."):
-        return (env["link"] or {}).get(key[5:])
-    if key.startswith("command."):
-        rec = (env.get("commands") or {}).get(key[8:])
-        return None if rec is None else _state_name(rec.state)
-    return env["state"].get(key)
 
 
 def _norm(v: Any) -> Any:
@@ -230,10 +268,10 @@ def _norm(v: Any) -> Any:
 
 
 def _cond_holds(value: Any, cond: Any) -> bool:
-    if value is None:
+    if isinstance(value, float) and math.isnan(value):
         return False
     if not isinstance(cond, Mapping):
-        return _norm(value) == _norm(cond)
+        return bool(_norm(value) == _norm(cond))
     for op, arg in cond.items():
         try:
             if op == "eq":
@@ -266,13 +304,31 @@ def _cond_holds(value: Any, cond: Any) -> bool:
                 ok = False
         except TypeError:  # e.g. a string compared with a number
             ok = False
-        if not ok or (isinstance(value, float) and math.isnan(value)):
+        if not ok:
             return False
     return True
 
 
+@dataclass(frozen=True)
+class Env:
+    """What a predicate reads: the station's typed state and this run's command records by id."""
+
+    state: GroundState
+    commands: Mapping[str, Any] = field(default_factory=dict)
+
+    def reading(self, key: str) -> Reading[Any] | None:
+        if key.startswith("command."):
+            rec = self.commands.get(key[8:])
+            return None if rec is None else Reading(_state_name(rec.state), self.state.sim_time_s, "command record")
+        return self.state.reading(key)
+
+
+def _kleene_all(values: list[bool | None]) -> bool | None:
+    return False if any(v is False for v in values) else None if any(v is None for v in values) else True
+
+
 class Predicate:
-    """A validated telemetry predicate; ``evaluate(env) -> (holds, values)``."""
+    """A validated predicate; ``evaluate(env)`` is True, False or None (a value it reads is unknown)."""
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         _validate_predicate(spec)
@@ -296,47 +352,379 @@ class Predicate:
         walk(self.spec)
         return out
 
-    def holds(self, env: Mapping[str, Any]) -> bool:
+    def evaluate(self, env: Env) -> bool | None:
         return self._eval(self.spec, env)
 
-    def _eval(self, spec: Mapping, env: Mapping[str, Any]) -> bool:
+    def holds(self, env: Env) -> bool:
+        """True only if the predicate is known to hold."""
+        return self.evaluate(env) is True
+
+    def _eval(self, spec: Mapping, env: Env) -> bool | None:
+        results: list[bool | None] = []
         for key, cond in spec.items():
             if key == "any":
-                ok = any(self._eval(p, env) for p in cond)
+                vals = [self._eval(p, env) for p in cond]
+                results.append(True if any(v is True for v in vals) else None if any(v is None for v in vals)
+                               else False)
             elif key == "all":
-                ok = all(self._eval(p, env) for p in cond)
+                results.append(_kleene_all([self._eval(p, env) for p in cond]))
             elif key == "not":
-                ok = not self._eval(cond, env)
+                v = self._eval(cond, env)
+                results.append(None if v is None else not v)
             else:
-                ok = _cond_holds(_lookup(key, env), cond)
-            if not ok:
-                return False
-        return True
+                r = env.reading(key)
+                results.append(None if r is None else _cond_holds(r.value, cond))
+        return _kleene_all(results)
 
-    def values(self, env: Mapping[str, Any]) -> dict:
+    def missing(self, env: Env) -> list[str]:
+        """The keys this predicate reads that have no value."""
+        return [k for k in self.keys() if env.reading(k) is None]
+
+    def values(self, env: Env) -> dict:
         """The current values of the keys this predicate reads (for details)."""
         out = {}
         for k in self.keys():
-            v = _lookup(k, env)
+            r = env.reading(k)
+            v = None if r is None else r.value
             out[k] = round(v, 3) if isinstance(v, float) else v
         return out
 
+    def newest_s(self, env: Env) -> float | None:
+        """Station sim time at which the newest value this predicate reads arrived."""
+        times = [r.received_s for r in (env.reading(k) for k in self.keys()) if r is not None]
+        return max(times) if times else None
 
-def environment(station: Any, commands: Mapping[str, Any] | None = None) -> dict:
-    """What predicates read: station state (+ bank_deg), latest link stats, truth."""
-    try:
-        state = dict(station.state() or {})
-    except Exception:  # a station without telemetry yet
-        state = {}
-    bank = state.get("bank_rad")
-    if isinstance(bank, (int, float)) and "bank_deg" not in state:
-        state["bank_deg"] = math.degrees(bank)
-    try:
-        truth = truth_values(getattr(station, "truth", None))
-    except Exception:
-        truth = {}
-    return {"state": state, "link": getattr(station, "link_stats", None) or {}, "truth": truth,
-            "commands": _COMMAND_IDS.get(id(station), {}) if commands is None else commands}
+
+def environment(station: GroundStation, commands: Mapping[str, Any] | None = None) -> Env:
+    """What predicates read now: the station's state and the run's command records (``commands``)."""
+    return Env(station.state(), {} if commands is None else commands)
+
+
+# ---------------------------------------------------------------------------------------------
+# the file format: one pydantic model per step kind, unknown fields refused
+# ---------------------------------------------------------------------------------------------
+def _positive(v: Any) -> Any:
+    if v is None:
+        return v
+    if not _is_number(v) or not v > 0:
+        raise _Problem(f"must be > 0, got {_r(v)}")
+    return float(v)
+
+
+def _sim_time(v: Any) -> Any:
+    if v is None:
+        return v
+    if not (_is_number(v) and v >= 0):
+        raise _Problem(f"must be a sim time >= 0 s, got {_r(v)}")
+    return float(v)
+
+
+def _finite(v: Any) -> Any:
+    if not _is_number(v):
+        raise _Problem(f"must be a finite number, got {_r(v)}")
+    return float(v)
+
+
+def _non_empty_str(v: Any) -> Any:
+    if v is None:
+        return v
+    if not (isinstance(v, str) and v.strip()):
+        raise _Problem(f"must be a non-empty string, got {_r(v)}")
+    return v
+
+
+def _one_of(*choices: str) -> Callable[[Any], Any]:
+    def check(v: Any) -> Any:
+        if v is not None and v not in choices:
+            raise _Problem(f"must be one of {', '.join(choices)}, got {_r(v)}")
+        return v
+    return check
+
+
+def _boolean(v: Any) -> Any:
+    if v is not None and not isinstance(v, bool):
+        raise _Problem(f"must be true or false, got {_r(v)}")
+    return v
+
+
+def _identifier(v: Any) -> Any:
+    if v is not None and not (isinstance(v, str) and _IDENT_RE.match(v)):
+        raise _Problem(f"must be an identifier (letters, digits, _), got {_r(v)}")
+    return v
+
+
+def _command_name(v: Any) -> Any:
+    if isinstance(v, bool) or not (isinstance(v, str) and v.strip() or isinstance(v, int) and 0 <= v <= 0xFFFF):
+        raise _Problem(f"must be a MAV_CMD name or number (0..65535), got {_r(v)}")
+    return v
+
+
+def _command_params(v: Any) -> Any:
+    if not isinstance(v, list) or len(v) > 7:
+        raise _Problem(f"must be a list of at most 7 values, got {_r(v)}")
+    for i, p in enumerate(v):
+        # NaN is a value (MAVLink: "no value / use the default"), infinities are not
+        nan = isinstance(p, float) and math.isnan(p)
+        if isinstance(p, bool) or not (_is_number(p) or nan or (isinstance(p, str) and p.strip())):
+            raise _Problem(f"must be a number (or .nan) or an enum name, got {_r(p)}", f"[{i}]")
+    return v
+
+
+def _predicate(v: Any) -> Predicate:
+    if isinstance(v, Predicate):
+        return v
+    return Predicate(v)
+
+
+def _link_changes(v: Any) -> Any:
+    if not isinstance(v, Mapping) or not v or not all(isinstance(k, str) for k in v):
+        raise _Problem(f"must be a non-empty mapping of [link] fields, got {_r(v)}")
+    return dict(v)
+
+
+def _mission(v: Any, info: ValidationInfo) -> Any:
+    if isinstance(v, str):
+        path = Path(v)
+        base_dir = (info.context or {}).get("base_dir")
+        if not path.is_absolute() and base_dir is not None:
+            path = Path(base_dir) / path
+        try:
+            return load_wpl(path)
+        except (OSError, ValueError) as exc:
+            raise _Problem(str(exc) if isinstance(exc, ValueError) else f"cannot read {path}: {exc.strerror or exc}")
+    if not isinstance(v, list) or not v:
+        raise _Problem("must be a non-empty list of {lat, lon, alt} or a QGC WPL file path")
+    return v
+
+
+def _latitude(v: Any) -> Any:
+    if not (_is_number(v) and -90 <= v <= 90):
+        raise _Problem(f"must be within [-90, 90] deg, got {_r(v)}")
+    return float(v)
+
+
+def _longitude(v: Any) -> Any:
+    if not (_is_number(v) and -180 <= v <= 180):
+        raise _Problem(f"must be within [-180, 180] deg, got {_r(v)}")
+    return float(v)
+
+
+_OPS_SCHEMA = {
+    **{op: {"type": "number"} for op in _NUMBER_OPS},
+    "eq": {"type": ["string", "number", "boolean"]}, "ne": {"type": ["string", "number", "boolean"]},
+    "between": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
+    "outside": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
+    "in": {"type": "array", "items": {"type": ["string", "number", "boolean"]}, "minItems": 1},
+}
+_CONDITION_SCHEMA = {"anyOf": [{"type": ["string", "number", "boolean"]},
+                               {"type": "object", "properties": _OPS_SCHEMA, "additionalProperties": False,
+                                "minProperties": 1}]}
+_CONDITION_REF = {"$ref": "#/$defs/Condition"}
+_PREDICATE_REF = {"$ref": "#/$defs/Predicate"}
+PREDICATE_SCHEMA: dict = {
+    "type": "object", "minProperties": 1, "additionalProperties": False,
+    "description": "key: condition; keys are GroundState fields, link.<field>, truth.<field>, command.<id>",
+    "properties": {**{k: _CONDITION_REF for k in PREDICATE_KEYS},
+                   "any": {"type": "array", "items": _PREDICATE_REF, "minItems": 1},
+                   "all": {"type": "array", "items": _PREDICATE_REF, "minItems": 1},
+                   "not": _PREDICATE_REF},
+    "patternProperties": {r"^command\.[A-Za-z_][A-Za-z0-9_]*$": _CONDITION_REF},
+}
+
+PositiveS = Annotated[float, Field(gt=0), BeforeValidator(_positive)]
+OptPositiveS = Annotated[Union[Annotated[float, Field(gt=0)], None], BeforeValidator(_positive)]
+OnFail = Annotated[Union[Literal["stop", "continue"], None], BeforeValidator(_one_of("stop", "continue"))]
+Name = Annotated[Union[Annotated[str, Field(min_length=1)], None], BeforeValidator(_non_empty_str)]
+_PREDICATE_MARK = {"x-sailplane": "predicate"}  # replaced by _PREDICATE_REF (pydantic resolves no foreign $ref)
+PredicateField = Annotated[Predicate, BeforeValidator(_predicate), WithJsonSchema(_PREDICATE_MARK)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+
+
+class _Step(_Model):
+    name: Name = None
+    on_fail: OnFail = None
+
+
+class WaitStep(_Step):
+    """Let ``wait`` seconds of sim time pass."""
+
+    wait: PositiveS
+
+
+class WaitUntilStep(_Step):
+    """Wait (sim time) until the predicate holds; fail after ``timeout_s``."""
+
+    wait_until: PredicateField
+    timeout_s: PositiveS
+
+
+class CheckStep(_Step):
+    """The predicate, now."""
+
+    check: PredicateField
+
+
+class CheckAlwaysStep(_Step):
+    """The predicate at every station update over ``window_s`` of sim time."""
+
+    check_always: PredicateField
+    window_s: PositiveS
+
+
+class CheckNeverStep(_Step):
+    """The predicate at no station update over ``window_s`` of sim time."""
+
+    check_never: PredicateField
+    window_s: PositiveS
+
+
+class CommandStep(_Step):
+    """A deep-space command (SAILPLANE_COMMAND), optionally time-tagged, and its outcome."""
+
+    command: Annotated[Union[str, int], BeforeValidator(_command_name)]
+    params: Annotated[list[Union[float, str]], Field(max_length=7), BeforeValidator(_command_params)] = []
+    at: Annotated[Union[Annotated[float, Field(ge=0)], None], BeforeValidator(_sim_time)] = None
+    after: OptPositiveS = None
+    expect: Annotated[Union[Literal["radiated", "received", "executed", "refused", "expired"], None],
+                      BeforeValidator(_one_of(*COMMAND_STATES[1:]))] = None
+    wait: Annotated[Union[bool, None], BeforeValidator(_boolean)] = None
+    timeout_s: PositiveS = DEFAULT_COMMAND_TIMEOUT_S
+    id: Annotated[Union[Annotated[str, Field(pattern=_IDENT_RE.pattern)], None], BeforeValidator(_identifier)] = None
+
+    @model_validator(mode="after")
+    def _at_or_after(self) -> CommandStep:
+        if self.at is not None and self.after is not None:
+            raise _Problem("give either 'at' (absolute sim s) or 'after' (s after receipt), not both", "after")
+        return self
+
+    @property
+    def waits(self) -> bool:
+        """Wait for the outcome (``wait``; default: yes)."""
+        return True if self.wait is None else self.wait
+
+    @property
+    def expected(self) -> str | None:
+        return (self.expect or "executed") if self.waits else None
+
+
+class ParamSet(_Model):
+    name: Annotated[str, Field(min_length=1, max_length=16), BeforeValidator(lambda v: v if isinstance(v, str) and 0 < len(v) <= 16 else _raise(
+        _Problem(f"must be a parameter name of 1-16 characters, got {_r(v)}")))]
+    value: Annotated[float, BeforeValidator(_finite)]
+
+
+class SetParamStep(_Step):
+    """PARAM_SET and its echo (interactive link)."""
+
+    set_param: ParamSet
+    timeout_s: PositiveS = DEFAULT_PARAM_TIMEOUT_S
+
+
+class Waypoint(_Model):
+    lat: Annotated[float, Field(ge=-90, le=90), BeforeValidator(_latitude)]
+    lon: Annotated[float, Field(ge=-180, le=180), BeforeValidator(_longitude)]
+    alt: Annotated[float, BeforeValidator(_finite)]
+    acceptance_m: Annotated[Union[float, None], BeforeValidator(lambda v: v if v is None else _finite(v))] = None
+
+    def as_dict(self) -> dict:
+        return {k: v for k, v in self.model_dump().items() if v is not None}
+
+
+class UploadMissionStep(_Step):
+    """A mission upload with MAVSDK (interactive link): waypoints or a QGC WPL file."""
+
+    upload_mission: Annotated[list[Waypoint], BeforeValidator(_mission), WithJsonSchema({"anyOf": [
+        {"type": "string", "description": "a QGC WPL 110 file, relative to the sequence file"},
+        {"type": "array", "minItems": 1, "items": {
+            "type": "object", "additionalProperties": False, "required": ["lat", "lon", "alt"],
+            "properties": {"lat": {"type": "number", "minimum": -90, "maximum": 90},
+                           "lon": {"type": "number", "minimum": -180, "maximum": 180},
+                           "alt": {"type": "number"}, "acceptance_m": {"type": "number"}}}}]})]
+    timeout_s: PositiveS = DEFAULT_MISSION_TIMEOUT_S
+
+
+class LinkStep(_Step):
+    """``[link]`` field changes on ``link/set``; passes when the plant acknowledges them applied."""
+
+    link: Annotated[dict[str, Any], Field(min_length=1), BeforeValidator(_link_changes)]
+    timeout_s: PositiveS = DEFAULT_LINK_TIMEOUT_S
+
+
+STEP_MODELS: dict[str, type[_Step]] = {
+    "command": CommandStep, "wait": WaitStep, "wait_until": WaitUntilStep, "check": CheckStep,
+    "check_always": CheckAlwaysStep, "check_never": CheckNeverStep, "set_param": SetParamStep,
+    "upload_mission": UploadMissionStep, "link": LinkStep,
+}
+AnyStep = Union[CommandStep, WaitStep, WaitUntilStep, CheckStep, CheckAlwaysStep, CheckNeverStep, SetParamStep,
+                UploadMissionStep, LinkStep]
+
+
+class SequenceFile(_Model):
+    """A sequence file (the steps are validated one by one, each by its kind's model)."""
+
+    name: Name = None
+    description: Annotated[Union[str, None], BeforeValidator(
+        lambda v: v if v is None or isinstance(v, str) else _raise(_Problem(f"must be text, got {_r(v)}")))] = None
+    scenario: Name = None
+    duration_s: OptPositiveS = None
+    on_fail: OnFail = "stop"
+    wall_guard_s: OptPositiveS = None
+    steps: Annotated[list[Any], Field(min_length=1), BeforeValidator(
+        lambda v: v if isinstance(v, list) and v else _raise(_Problem("must be a non-empty list")))]
+
+
+class _SequenceSchema(SequenceFile):
+    """The same, with the steps' models, for the JSON Schema only."""
+
+    steps: Annotated[list[AnyStep], Field(min_length=1)]  # type: ignore[assignment]
+
+
+def json_schema() -> dict:
+    """JSON Schema (draft 2020-12) of a sequence file."""
+    def fix(node: Any) -> Any:
+        if isinstance(node, dict) and node.get("x-sailplane") == "predicate":
+            return dict(_PREDICATE_REF)
+        if isinstance(node, dict):
+            return {k: fix(v) for k, v in node.items()}
+        return [fix(v) for v in node] if isinstance(node, list) else node
+
+    schema = fix(_SequenceSchema.model_json_schema())
+    schema.setdefault("$defs", {}).update({"Predicate": PREDICATE_SCHEMA, "Condition": _CONDITION_SCHEMA})
+    schema["title"] = "sailplane sequence"
+    schema["description"] = "A command sequence for `sailplane run` (gcs.sequence)."
+    return schema
+
+
+def _raise(exc: Exception) -> Any:
+    raise exc
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _first_problem(exc: ValidationError, kind: str | None, allowed: list[str]) -> tuple[str, str]:
+    """(field path, problem) of the most useful error: an unknown field first."""
+    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+    e = errors[0]
+    path = _loc(tuple(e["loc"]))
+    err = (e.get("ctx") or {}).get("error")
+    if isinstance(err, _Problem):
+        return (f"{path}.{err.sub}" if err.sub and not err.sub.startswith("[") else path + err.sub) \
+            if err.sub else path, err.problem
+    if e["type"] == "missing":
+        return path, "is required"
+    if e["type"] == "extra_forbidden":
+        what = f"a {kind} step" if kind else "a sequence file"
+        return path, f"unknown field for {what} (allowed: {', '.join(allowed)})"
+    msg = e["msg"].removeprefix("Value error, ")
+    return path, f"{msg[:1].lower()}{msg[1:]}, got {_r(e.get('input'))}"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -344,17 +732,13 @@ def environment(station: Any, commands: Mapping[str, Any] | None = None) -> dict
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Step:
-    """One validated step: ``kind``, ``name``, 1-based ``index`` and its fields."""
+    """One validated step: ``kind``, ``name``, 1-based ``index`` and its model (``spec``)."""
 
     index: int
     kind: str
     name: str
-    args: dict
+    spec: Any  # the kind's model: WaitStep, CommandStep, ...
     on_fail: str | None = None
-
-
-def _positive(v: Any) -> bool:
-    return _is_number(v) and v > 0
 
 
 def _validate_step(raw: Any, index: int, where: str, base_dir: Path | None = None) -> Step:
@@ -363,140 +747,31 @@ def _validate_step(raw: Any, index: int, where: str, base_dir: Path | None = Non
         return SequenceError(f"{where}: step {index} ({name}):{fld} {problem}")
 
     if not isinstance(raw, Mapping):
-        return _raise(err(None, f"must be a mapping with one of {', '.join(STEP_KINDS)}", "?"))
+        raise err(None, f"must be a mapping with one of {', '.join(STEP_KINDS)}, got {_r(raw)}", "?")
     # on a command step, ``wait`` is the command's field (wait for the outcome), not a step kind
     kinds = [k for k in raw if k in STEP_KINDS and not (k == "wait" and "command" in raw)]
-    name = raw.get("name") if isinstance(raw.get("name"), str) else (kinds[0] if len(kinds) == 1 else "?")
+    raw_name = raw.get("name")
+    name = raw_name if isinstance(raw_name, str) and raw_name.strip() else (kinds[0] if len(kinds) == 1 else "?")
     if len(kinds) != 1:
         what = "no step kind" if not kinds else f"several step kinds {kinds}"
         raise err(None, f"{what}: give exactly one of {', '.join(STEP_KINDS)}", name)
     kind = kinds[0]
-    if "name" in raw and not (isinstance(raw["name"], str) and raw["name"]):
-        raise err("name", "must be a non-empty string", kind)
-    on_fail = raw.get("on_fail")
-    if on_fail is not None and on_fail not in ("stop", "continue"):
-        raise err("on_fail", f"must be 'stop' or 'continue', got {on_fail!r}", name)
-    allowed = {
-        "command": {"params", "at", "after", "expect", "wait", "timeout_s", "id"},
-        "wait": set(),
-        "wait_until": {"timeout_s"},
-        "check": set(),
-        "check_always": {"window_s"},
-        "check_never": {"window_s"},
-        "set_param": {"timeout_s"},
-        "upload_mission": {"timeout_s"},
-        "link": set(),
-    }[kind]
-    extra = sorted(set(raw) - allowed - {kind, *_COMMON})
-    if extra:
-        raise err(extra[0], f"unknown field for a {kind} step (allowed: {', '.join(sorted(allowed | {kind, *_COMMON}))})", name)
-    value = raw[kind]
-    args: dict = {}
-
-    def pred(field_name: str, spec: Any) -> Predicate:
-        try:
-            return Predicate(spec)
-        except _PredicateError as exc:
-            sub = field_name if not exc.path or exc.path == "predicate" else f"{field_name}.{exc.path}"
-            raise err(sub, exc.problem, name) from None
-
-    def need_positive(field_name: str, default: float | None = None) -> float | None:
-        if field_name not in raw:
-            if default is None:
-                raise err(field_name, "is required (sim seconds)", name)
-            return default
-        v = raw[field_name]
-        if not _positive(v):
-            raise err(field_name, f"must be > 0, got {v!r}", name)
-        return float(v)
-
-    if kind == "command":
-        if isinstance(value, bool) or not isinstance(value, (str, int)) or value == "":
-            raise err("command", f"must be a MAV_CMD name or number, got {value!r}", name)
-        params = raw.get("params", [])
-        if not isinstance(params, list) or len(params) > 7:
-            raise err("params", f"must be a list of at most 7 values, got {params!r}", name)
-        for i, p in enumerate(params):
-            # NaN is a value (MAVLink: "no value / use the default"), infinities are not
-            nan = isinstance(p, float) and math.isnan(p)
-            if isinstance(p, bool) or not (_is_number(p) or nan or (isinstance(p, str) and p)):
-                raise err(f"params[{i}]", f"must be a number (or .nan) or an enum name, got {p!r}", name)
-        if "at" in raw and "after" in raw:
-            raise err("after", "give either 'at' (absolute sim s) or 'after' (s after receipt), not both", name)
-        if "at" in raw and not (_is_number(raw["at"]) and raw["at"] >= 0):
-            raise err("at", f"must be a sim time >= 0 s, got {raw['at']!r}", name)
-        if "after" in raw and not _positive(raw["after"]):
-            raise err("after", f"must be > 0, got {raw['after']!r}", name)
-        expect = raw.get("expect")
-        if expect is not None and expect not in COMMAND_STATES[1:]:
-            raise err("expect", f"must be one of {', '.join(COMMAND_STATES[1:])}, got {expect!r}", name)
-        wait = raw.get("wait", expect is not None)
-        if not isinstance(wait, bool):
-            raise err("wait", f"must be true or false, got {wait!r}", name)
-        cid = raw.get("id")
-        if cid is not None and not (isinstance(cid, str) and re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", cid)):
-            raise err("id", f"must be an identifier (letters, digits, _), got {cid!r}", name)
-        args = {"command": value, "params": list(params), "at_s": raw.get("at"), "after_s": raw.get("after"), "id": cid,
-                "expect": expect if expect is not None else ("executed" if wait else None), "wait": wait,
-                "timeout_s": need_positive("timeout_s", DEFAULT_COMMAND_TIMEOUT_S)}
-    elif kind == "wait":
-        if not _positive(value):
-            raise err("wait", f"must be > 0 sim seconds, got {value!r}", name)
-        args = {"seconds": float(value)}
-    elif kind == "wait_until":
-        args = {"predicate": pred("wait_until", value), "timeout_s": need_positive("timeout_s")}
-    elif kind == "check":
-        args = {"predicate": pred("check", value)}
-    elif kind in ("check_always", "check_never"):
-        args = {"predicate": pred(kind, value), "window_s": need_positive("window_s")}
-    elif kind == "set_param":
-        if not isinstance(value, Mapping) or set(value) != {"name", "value"}:
-            raise err("set_param", f"must be {{name: PARAM, value: number}}, got {value!r}", name)
-        if not (isinstance(value["name"], str) and 0 < len(value["name"]) <= 16):
-            raise err("set_param.name", f"must be a parameter name of 1-16 characters, got {value['name']!r}", name)
-        if isinstance(value["value"], bool) or not _is_number(value["value"]):
-            raise err("set_param.value", f"must be a finite number, got {value['value']!r}", name)
-        args = {"name": value["name"], "value": value["value"], "timeout_s": need_positive("timeout_s", 30.0)}
-    elif kind == "upload_mission":
-        if isinstance(value, str):
-            path = Path(value)
-            if not path.is_absolute() and base_dir is not None:
-                path = base_dir / path
-            try:
-                items = load_wpl(path)
-            except (OSError, ValueError) as exc:
-                raise err("upload_mission", str(exc), name) from None
-        elif isinstance(value, list) and 1 <= len(value):
-            items = []
-            for i, wp in enumerate(value):
-                if not isinstance(wp, Mapping) or set(wp) - {"lat", "lon", "alt", "acceptance_m"} \
-                        or not {"lat", "lon", "alt"} <= set(wp):
-                    raise err(f"upload_mission[{i}]", f"must be {{lat, lon, alt[, acceptance_m]}}, got {wp!r}", name)
-                for k in wp:
-                    if not _is_number(wp[k]):
-                        raise err(f"upload_mission[{i}].{k}", f"must be a number, got {wp[k]!r}", name)
-                if not -90 <= wp["lat"] <= 90:
-                    raise err(f"upload_mission[{i}].lat", f"must be within [-90, 90] deg, got {wp['lat']}", name)
-                if not -180 <= wp["lon"] <= 180:
-                    raise err(f"upload_mission[{i}].lon", f"must be within [-180, 180] deg, got {wp['lon']}", name)
-                items.append(dict(wp))
-        else:
-            raise err("upload_mission", "must be a non-empty list of {lat, lon, alt} or a QGC WPL file path", name)
-        args = {"items": items, "timeout_s": need_positive("timeout_s", 60.0)}
-    elif kind == "link":
-        if not isinstance(value, Mapping) or not value:
-            raise err("link", f"must be a non-empty mapping of [link] fields, got {value!r}", name)
-        args = {"changes": dict(value)}
-    return Step(index=index, kind=kind, name=name, args=args, on_fail=on_fail)
-
-
-def _raise(exc: Exception):
-    raise exc
+    model = STEP_MODELS[kind]
+    try:
+        spec = model.model_validate(dict(raw), context={"base_dir": base_dir})
+    except ValidationError as exc:
+        path, problem = _first_problem(exc, kind, sorted(model.model_fields))
+        raise err(path or None, problem, name) from None
+    return Step(index=index, kind=kind, name=spec.name or kind, spec=spec, on_fail=spec.on_fail)
 
 
 def load_wpl(path: Path) -> list[dict]:
     """Waypoints of a QGC WPL 110 file (NAV_WAYPOINT rows; the home row 0 is skipped)."""
-    lines = [ln for ln in Path(path).read_text().splitlines() if ln.strip()]
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not UTF-8 text") from None
+    lines = [ln for ln in text.splitlines() if ln.strip()]
     if not lines or not lines[0].startswith("QGC WPL"):
         raise ValueError(f"{path}: not a QGC WPL file (first line must be 'QGC WPL 110')")
     items = []
@@ -522,6 +797,26 @@ def load_wpl(path: Path) -> list[dict]:
     return items
 
 
+def _check_command_ids(steps: list[Step], where: str) -> None:
+    """``command.<id>`` keys name an earlier command step's id; ids are unique."""
+    ids: dict[str, int] = {}
+    for st in steps:
+        pred = getattr(st.spec, st.kind, None)
+        if isinstance(pred, Predicate):
+            for key in pred.keys():
+                if key.startswith("command."):
+                    cid = key[8:]
+                    if cid not in ids:
+                        known = ", ".join(ids) or "none"
+                        raise SequenceError(f"{where}: step {st.index} ({st.name}): field '{st.kind}.{key}': "
+                                            f"no earlier command step has id '{cid}' (ids so far: {known})")
+        if isinstance(st.spec, CommandStep) and st.spec.id is not None:
+            if st.spec.id in ids:
+                raise SequenceError(f"{where}: step {st.index} ({st.name}): field 'id': '{st.spec.id}' is already "
+                                    f"the id of step {ids[st.spec.id]}")
+            ids[st.spec.id] = st.index
+
+
 @dataclass
 class Sequence:
     """A validated list of steps. ``Sequence(steps=[{"wait": 5}, ...])`` or ``from_yaml``."""
@@ -533,50 +828,67 @@ class Sequence:
     on_fail: str = "stop"
     wall_guard_s: float | None = None
     source: str = "<steps>"
+    description: str | None = None
 
     def __post_init__(self) -> None:
         where = self.source if self.source == "<steps>" else Path(self.source).name
         base_dir = None if self.source == "<steps>" else Path(self.source).parent
-        if not isinstance(self.steps, list) or not self.steps:
-            raise SequenceError(f"{where}: field 'steps': must be a non-empty list")
-        if self.on_fail not in ("stop", "continue"):
-            raise SequenceError(f"{where}: field 'on_fail': must be 'stop' or 'continue', got {self.on_fail!r}")
-        if self.duration_s is not None and not _positive(self.duration_s):
-            raise SequenceError(f"{where}: field 'duration_s': must be > 0, got {self.duration_s!r}")
-        if self.wall_guard_s is not None and not _positive(self.wall_guard_s):
-            raise SequenceError(f"{where}: field 'wall_guard_s': must be > 0, got {self.wall_guard_s!r}")
+        doc = {"name": self.name, "scenario": self.scenario, "duration_s": self.duration_s,
+               "on_fail": self.on_fail, "wall_guard_s": self.wall_guard_s, "steps": self.steps,
+               "description": self.description}
+        try:
+            head = SequenceFile.model_validate(doc)
+        except ValidationError as exc:
+            path, problem = _first_problem(exc, None, sorted(SequenceFile.model_fields))
+            raise SequenceError(f"{where}: field '{path}': {problem}") from None
+        self.duration_s, self.wall_guard_s = head.duration_s, head.wall_guard_s
+        self.name, self.on_fail = head.name or "sequence", head.on_fail or "stop"
         self.steps = [s if isinstance(s, Step) else _validate_step(s, i, where, base_dir)
-                      for i, s in enumerate(self.steps, start=1)]
+                      for i, s in enumerate(head.steps, start=1)]
+        _check_command_ids(self.steps, where)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> Sequence:
+        """Load and validate a sequence file; every problem is a one-line :class:`SequenceError`."""
         import yaml
 
         path = Path(path)
-        where = path.name
+        where = path.name or str(path)
         try:
-            doc = yaml.safe_load(path.read_text())
+            data = path.read_bytes()
+        except IsADirectoryError:
+            raise SequenceError(f"{where}: is a directory, not a sequence file") from None
         except OSError as exc:
             raise SequenceError(f"{where}: cannot read: {exc.strerror or exc}") from None
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise SequenceError(f"{where}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+        try:
+            doc = yaml.safe_load(text)
         except yaml.YAMLError as exc:
-            raise SequenceError(f"{where}: not valid YAML: {exc}") from None
+            mark = getattr(exc, "problem_mark", None)
+            at = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
+            problem = getattr(exc, "problem", None) or str(exc).strip().splitlines()[0]
+            raise SequenceError(f"{where}: not valid YAML: {at}{problem}") from None
+        except (RecursionError, ValueError, OverflowError) as exc:  # deep nesting; a YAML int too big for a date
+            raise SequenceError(f"{where}: not valid YAML: {type(exc).__name__}: {exc}") from None
         if isinstance(doc, list):
             doc = {"steps": doc}
         if not isinstance(doc, dict):
-            raise SequenceError(f"{where}: must be a mapping with 'steps' (or a list of steps)")
-        known = {"name", "scenario", "duration_s", "on_fail", "wall_guard_s", "steps", "description"}
-        extra = sorted(set(doc) - known)
+            raise SequenceError(f"{where}: must be a mapping with 'steps' (or a list of steps), got {_r(doc)}")
+        known = sorted(SequenceFile.model_fields)
+        extra = [k for k in doc if k not in known]
         if extra:
-            raise SequenceError(f"{where}: field '{extra[0]}': unknown (allowed: {', '.join(sorted(known))})")
+            raise SequenceError(f"{where}: field '{extra[0]}': unknown (allowed: {', '.join(known)})")
         if "steps" not in doc:
             raise SequenceError(f"{where}: field 'steps': is required")
-        for f in ("name", "scenario"):
-            if f in doc and not (isinstance(doc[f], str) and doc[f]):
-                raise SequenceError(f"{where}: field '{f}': must be a non-empty string")
-        seq = cls(steps=doc["steps"], name=doc.get("name", path.stem), scenario=doc.get("scenario"),
-                  duration_s=doc.get("duration_s"), on_fail=doc.get("on_fail", "stop"),
-                  wall_guard_s=doc.get("wall_guard_s"), source=str(path))
-        return seq
+        try:
+            return cls(steps=doc["steps"], name=doc.get("name", path.stem), scenario=doc.get("scenario"),
+                       duration_s=doc.get("duration_s"), on_fail=doc.get("on_fail", "stop"),
+                       wall_guard_s=doc.get("wall_guard_s"), source=str(path), description=doc.get("description"))
+        except RecursionError:
+            raise SequenceError(f"{where}: nested too deeply") from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -616,75 +928,109 @@ def _fmt(values: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in values.items())
 
 
-def wait_until(station, predicate, timeout_s: float, *, wall_guard_s: float | None = None,
-               step: int = 0, name: str = "wait_until") -> StepResult:
-    """Wait (sim time) until ``predicate`` holds; fail after ``timeout_s`` sim seconds."""
-    pred = predicate if isinstance(predicate, Predicate) else Predicate(predicate)
+def _as_predicate(predicate: Predicate | Mapping[str, Any]) -> Predicate:
+    return predicate if isinstance(predicate, Predicate) else Predicate(predicate)
+
+
+def _no_value(pred: Predicate, env: Env) -> str:
+    return f"no value for {', '.join(pred.missing(env))}"
+
+
+def wait_until(station: GroundStation, predicate, timeout_s: float, *, wall_guard_s: float | None = None,
+               commands: Mapping[str, Any] | None = None, step: int = 0, name: str = "wait_until") -> StepResult:
+    """Wait (sim time) until ``predicate`` holds; fail after ``timeout_s`` sim seconds, saying
+    which values never arrived if it was still unknown."""
+    pred = _as_predicate(predicate)
     t0 = _now_s(station)
     last: dict = {}
 
     def test() -> bool:
-        env = environment(station)
+        env = environment(station, commands)
         last["env"] = env
-        return pred.holds(env)
+        return pred.evaluate(env) is True
 
     ok = test() or bool(station.wait_until(_pred_callable(test), timeout_s, wall_guard_s=wall_guard_s))
-    vals = _fmt(pred.values(last.get("env") or environment(station)))
+    env = last.get("env") or environment(station, commands)
+    vals = _fmt(pred.values(env))
     t1 = _now_s(station)
-    detail = f"held at t={t1:.1f} s ({vals})" if ok else f"not within {timeout_s:g} s sim (last: {vals})"
+    if ok:
+        detail = f"held at t={t1:.1f} s ({vals})"
+    elif pred.evaluate(env) is None:
+        detail = f"not within {timeout_s:g} s sim: {_no_value(pred, env)} (never arrived; last: {vals})"
+    else:
+        detail = f"not within {timeout_s:g} s sim (last: {vals})"
     return _result(station, step, name, "wait_until", t0, ok, detail)
 
 
-def check(station, predicate, *, step: int = 0, name: str = "check") -> StepResult:
-    """The predicate, now."""
-    pred = predicate if isinstance(predicate, Predicate) else Predicate(predicate)
+def check(station: GroundStation, predicate, *, commands: Mapping[str, Any] | None = None, step: int = 0,
+          name: str = "check") -> StepResult:
+    """The predicate, now; a value it reads that has not arrived fails it."""
+    pred = _as_predicate(predicate)
     t0 = _now_s(station)
-    env = environment(station)
-    ok = pred.holds(env)
-    return _result(station, step, name, "check", t0, ok, ("holds: " if ok else "false: ") + _fmt(pred.values(env)))
+    env = environment(station, commands)
+    verdict = pred.evaluate(env)
+    if verdict is None:
+        return _result(station, step, name, "check", t0, False,
+                       f"unknown: {_no_value(pred, env)} (never arrived; {_fmt(pred.values(env))})")
+    return _result(station, step, name, "check", t0, verdict,
+                   ("holds: " if verdict else "false: ") + _fmt(pred.values(env)))
 
 
-def _window(station, predicate, window_s: float, *, never: bool, wall_guard_s, step, name) -> StepResult:
-    pred = predicate if isinstance(predicate, Predicate) else Predicate(predicate)
+def _window(station: GroundStation, predicate, window_s: float, *, never: bool, wall_guard_s, commands,
+            step, name) -> StepResult:
+    pred = _as_predicate(predicate)
     kind = "check_never" if never else "check_always"
     t0 = _now_s(station)
     end_us = station.sim_time_us + round(window_s * 1e6)
-    seen = {"n": 0, "bad": None}
+    seen: dict[str, Any] = {"n": 0, "bad": None}
 
     def violated() -> bool:
         if station.sim_time_us > end_us:
             return False
-        env = environment(station)
-        seen["n"] += 1
-        if pred.holds(env) == never:
-            seen["bad"] = (_now_s(station), pred.values(env))
+        env = environment(station, commands)
+        verdict = pred.evaluate(env)
+        if verdict is None:
+            seen["bad"] = (_now_s(station), f"unknown: {_no_value(pred, env)}", pred.values(env))
+            return True
+        newest = pred.newest_s(env)
+        if newest is not None and newest >= t0:  # a value that arrived within the window
+            seen["n"] += 1
+        if verdict == never:
+            seen["bad"] = (_now_s(station), "became true" if never else "violated", pred.values(env))
             return True
         return False
 
     if not violated():
         station.wait_until(_pred_callable(violated), window_s, wall_guard_s=wall_guard_s)
     if seen["bad"] is not None:
-        t_bad, vals = seen["bad"]
-        what = "became true" if never else "violated"
+        t_bad, what, vals = seen["bad"]
         return _result(station, step, name, kind, t0, False,
                        f"{what} at t={t_bad:.1f} s after {t_bad - t0:.1f} s of {window_s:g} s ({_fmt(vals)})")
     span = _now_s(station) - t0
     if span < window_s * 0.999:
         return _result(station, step, name, kind, t0, False,
                        f"window cut short: {span:.1f} of {window_s:g} s sim (wall guard or end of run)")
+    if seen["n"] == 0:
+        env = environment(station, commands)
+        newest = pred.newest_s(env)
+        return _result(station, step, name, kind, t0, False,
+                       f"no sample in {window_s:g} s sim: none of {', '.join(pred.keys())} arrived in the window "
+                       f"(newest from t={newest:.1f} s): nothing was checked")
     return _result(station, step, name, kind, t0, True, f"held over {window_s:g} s sim, {seen['n']} samples")
 
 
-def check_always(station, predicate, window_s: float, *, wall_guard_s: float | None = None,
-                 step: int = 0, name: str = "check_always") -> StepResult:
+def check_always(station: GroundStation, predicate, window_s: float, *, wall_guard_s: float | None = None,
+                 commands: Mapping[str, Any] | None = None, step: int = 0, name: str = "check_always") -> StepResult:
     """The predicate holds at every station update during ``window_s`` sim seconds."""
-    return _window(station, predicate, window_s, never=False, wall_guard_s=wall_guard_s, step=step, name=name)
+    return _window(station, predicate, window_s, never=False, wall_guard_s=wall_guard_s, commands=commands,
+                   step=step, name=name)
 
 
-def check_never(station, predicate, window_s: float, *, wall_guard_s: float | None = None,
-                step: int = 0, name: str = "check_never") -> StepResult:
-    """The predicate holds at no station update during ``window_s`` sim seconds."""
-    return _window(station, predicate, window_s, never=True, wall_guard_s=wall_guard_s, step=step, name=name)
+def check_never(station: GroundStation, predicate, window_s: float, *, wall_guard_s: float | None = None,
+                commands: Mapping[str, Any] | None = None, step: int = 0, name: str = "check_never") -> StepResult:
+    """The predicate is false (known false) at every station update during ``window_s`` sim seconds."""
+    return _window(station, predicate, window_s, never=True, wall_guard_s=wall_guard_s, commands=commands,
+                   step=step, name=name)
 
 
 def _state_name(s: Any) -> str:
@@ -709,10 +1055,12 @@ def resolve_param(p: Any) -> float:
     raise ValueError(f"unknown enum name {p!r} (a SAILPLANE_MODE such as LOITER, or a dialect enum entry)")
 
 
-def command(station, cmd, params=(), *, at_s=None, after_s=None, expect: str | None = None,
+def command(station: GroundStation, cmd, params=(), *, at_s=None, after_s=None, expect: str | None = None,
             timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S, wall_guard_s: float | None = None,
-            command_id: str | None = None, step: int = 0, name: str = "command") -> StepResult:
-    """Send a deep-space command; with ``expect``, wait (sim time) for that state."""
+            command_id: str | None = None, commands: dict[str, Any] | None = None, step: int = 0,
+            name: str = "command") -> StepResult:
+    """Send a deep-space command; with ``expect``, wait (sim time) for that state. With
+    ``command_id``, its record is stored in ``commands`` (the run's records by id)."""
     t0 = _now_s(station)
     try:
         values = [resolve_param(p) for p in params]
@@ -725,7 +1073,9 @@ def command(station, cmd, params=(), *, at_s=None, after_s=None, expect: str | N
         kw["after_s"] = after_s
     rec = station.send_command(cmd, tuple(values), **kw)
     if command_id is not None:
-        _COMMAND_IDS.setdefault(id(station), {})[command_id] = rec
+        if commands is None:
+            raise ValueError("command_id needs the run's commands dict to store the record in")
+        commands[command_id] = rec
     seq = getattr(rec, "seq", "?")
     tag = f" at {at_s:g} s" if at_s is not None else f" {after_s:g} s after receipt" if after_s is not None else ""
     if expect is None:
@@ -752,6 +1102,22 @@ def command(station, cmd, params=(), *, at_s=None, after_s=None, expect: str | N
     elif not ok:
         bits.append(f"expected {expect}")
     return _result(station, step, name, "command", t0, ok, ", ".join(bits))
+
+
+def set_link(station: GroundStation, changes: Mapping[str, Any], timeout_s: float = DEFAULT_LINK_TIMEOUT_S, *,
+             wall_guard_s: float | None = None, step: int = 0, name: str = "link") -> StepResult:
+    """Request ``[link]`` changes of the plant; pass when it acknowledges them applied (sim time)."""
+    t0 = _now_s(station)
+    rec = station.set_link(**changes)
+    if not rec.done:
+        station.wait_until(_pred_callable(lambda: rec.done), timeout_s, wall_guard_s=wall_guard_s)
+    what = _fmt(dict(changes))
+    if rec.state == "applied":
+        return _result(station, step, name, "link", t0, True, f"{what}: applied by the plant")
+    if rec.state == "rejected":
+        return _result(station, step, name, "link", t0, False, f"{what}: rejected by the plant: {rec.reason}")
+    return _result(station, step, name, "link", t0, False,
+                   f"{what}: no acknowledgement from the plant within {timeout_s:g} s sim")
 
 
 def mission_items(items: list[dict]) -> list:
@@ -786,44 +1152,45 @@ def _upload_mission(station, items: list[dict], timeout_s: float, step: int, nam
                    f"{len(items)} items uploaded, {len(down)} read back")
 
 
-def _run_step(st: Step, station, guard, mission_port: int | None = None) -> StepResult:
-    a, n, i = st.args, st.name, st.index
-    if st.kind == "wait":
+def _run_step(st: Step, station: GroundStation, guard: float | None, commands: dict[str, Any],
+              mission_port: int | None = None) -> StepResult:
+    a, n, i = st.spec, st.name, st.index
+    if isinstance(a, WaitStep):
         t0 = _now_s(station)
-        station.wait_sim(a["seconds"], wall_guard_s=guard)
+        station.wait_sim(a.wait, wall_guard_s=guard)
         span = _now_s(station) - t0
-        ok = span >= a["seconds"] * 0.999
-        return _result(station, i, n, "wait", t0, ok, f"{span:.1f} s sim" + ("" if ok else f" of {a['seconds']:g}"))
-    if st.kind == "wait_until":
-        return wait_until(station, a["predicate"], a["timeout_s"], wall_guard_s=guard, step=i, name=n)
-    if st.kind == "check":
-        return check(station, a["predicate"], step=i, name=n)
-    if st.kind == "check_always":
-        return check_always(station, a["predicate"], a["window_s"], wall_guard_s=guard, step=i, name=n)
-    if st.kind == "check_never":
-        return check_never(station, a["predicate"], a["window_s"], wall_guard_s=guard, step=i, name=n)
-    if st.kind == "command":
-        return command(station, a["command"], a["params"], at_s=a["at_s"], after_s=a["after_s"],
-                       expect=a["expect"] if a["wait"] else None, timeout_s=a["timeout_s"],
-                       wall_guard_s=guard, command_id=a["id"], step=i, name=n)
-    if st.kind == "set_param":
+        ok = span >= a.wait * 0.999
+        return _result(station, i, n, "wait", t0, ok, f"{span:.1f} s sim" + ("" if ok else f" of {a.wait:g}"))
+    if isinstance(a, WaitUntilStep):
+        return wait_until(station, a.wait_until, a.timeout_s, wall_guard_s=guard, commands=commands, step=i, name=n)
+    if isinstance(a, CheckStep):
+        return check(station, a.check, commands=commands, step=i, name=n)
+    if isinstance(a, CheckAlwaysStep):
+        return check_always(station, a.check_always, a.window_s, wall_guard_s=guard, commands=commands,
+                            step=i, name=n)
+    if isinstance(a, CheckNeverStep):
+        return check_never(station, a.check_never, a.window_s, wall_guard_s=guard, commands=commands,
+                           step=i, name=n)
+    if isinstance(a, CommandStep):
+        return command(station, a.command, a.params, at_s=a.at, after_s=a.after, expect=a.expected,
+                       timeout_s=a.timeout_s, wall_guard_s=guard, command_id=a.id, commands=commands, step=i, name=n)
+    if isinstance(a, SetParamStep):
         t0 = _now_s(station)
-        rec = station.set_param(a["name"], a["value"])
+        p = a.set_param
+        rec = station.set_param(p.name, p.value)
         if hasattr(rec, "done") and not rec.done:
-            station.wait_until(_pred_callable(lambda: rec.done), a["timeout_s"], wall_guard_s=guard)
+            station.wait_until(_pred_callable(lambda: rec.done), a.timeout_s, wall_guard_s=guard)
         state = getattr(rec, "state", "accepted")
         ok = state == "accepted"
         echo = getattr(rec, "echoed", None)
-        detail = f"{a['name']} = {a['value']:g}: {state}" + ("" if echo is None else f" (vehicle echoes {echo:g})")
+        detail = f"{p.name} = {p.value:g}: {state}" + ("" if echo is None else f" (vehicle echoes {echo:g})")
         if state == "sent":
-            detail += f", no echo within {a['timeout_s']:g} s sim"
+            detail += f", no echo within {a.timeout_s:g} s sim"
         return _result(station, i, n, "set_param", t0, ok, detail)
-    if st.kind == "upload_mission":
-        return _upload_mission(station, a["items"], a["timeout_s"], i, n, mission_port)
-    if st.kind == "link":
-        t0 = _now_s(station)
-        station.set_link(**a["changes"])
-        return _result(station, i, n, "link", t0, True, _fmt(a["changes"]))
+    if isinstance(a, UploadMissionStep):
+        return _upload_mission(station, [wp.as_dict() for wp in a.upload_mission], a.timeout_s, i, n, mission_port)
+    if isinstance(a, LinkStep):
+        return set_link(station, a.link, a.timeout_s, wall_guard_s=guard, step=i, name=n)
     raise AssertionError(st.kind)  # pragma: no cover
 
 
@@ -904,11 +1271,13 @@ def command_record_dict(rec: Any) -> dict:
     return json.loads(json.dumps(out, default=lambda o: getattr(o, "name", str(o))))
 
 
-def run_sequence(seq: Sequence, station, *, wall_guard_s: float | None = None,
+def run_sequence(seq: Sequence, station: GroundStation, *, wall_guard_s: float | None = None,
                  mission_port: int | None = None, log: Callable[[str], None] | None = None) -> Report:
     """Run every step against ``station`` (started, telemetry flowing); never raises for a
-    failing step: the report says what failed and why."""
+    failing step: the report says what failed and why. Command ids (``command.<id>``) are
+    this run's: a new run starts with none."""
     guard = wall_guard_s if wall_guard_s is not None else seq.wall_guard_s
+    commands: dict[str, Any] = {}  # command step id -> its record, for this run only
     report = Report(sequence=seq.name)
     wall0 = time.monotonic()
     report.sim_start_s = _now_s(station)
@@ -920,7 +1289,7 @@ def run_sequence(seq: Sequence, station, *, wall_guard_s: float | None = None,
             continue
         t0 = _now_s(station)
         try:
-            res = _run_step(st, station, guard, mission_port)
+            res = _run_step(st, station, guard, commands, mission_port)
         except Exception as exc:  # a step's error is that step's failure, not the runner's
             res = StepResult(st.index, st.name, st.kind, t0, _now_s(station), "fail",
                              f"{type(exc).__name__}: {exc}")
@@ -940,13 +1309,16 @@ def run_sequence(seq: Sequence, station, *, wall_guard_s: float | None = None,
 # sailplane run
 # ---------------------------------------------------------------------------------------------
 def _needs_mavsdk(seq: Sequence) -> bool:
-    return any(st.kind == "upload_mission" for st in seq.steps)
+    return any(isinstance(st.spec, UploadMissionStep) for st in seq.steps)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sailplane run",
                                      description="run a command sequence against the stack; exit 0 only if every step passed")
-    parser.add_argument("sequence", help="sequence YAML file")
+    parser.add_argument("sequence", nargs="?", help="sequence YAML file")
+    parser.add_argument("--check", action="store_true",
+                        help="validate the sequence file and exit (0 valid, 2 invalid with the error)")
+    parser.add_argument("--schema", action="store_true", help="print the JSON Schema of sequence files and exit")
     parser.add_argument("--scenario", default=None, help="scenario name or path (default: the file's, else interactive)")
     parser.add_argument("--report", default=None, metavar="DIR", help="report folder (default: the run folder)")
     parser.add_argument("--connect", default=None, metavar="ZENOH_ENDPOINT",
@@ -963,11 +1335,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wall-guard", type=float, default=None, metavar="S",
                         help="wall-clock guard per wait (default: the sequence's)")
     args = parser.parse_args(argv)
+    if args.schema:
+        print(json.dumps(json_schema(), indent=2))
+        return 0
+    if args.sequence is None:
+        parser.error("the sequence file is required (or --schema)")
     try:
         seq = Sequence.from_yaml(args.sequence)
     except SequenceError as exc:
         print(f"sailplane run: {exc}", file=sys.stderr)
         return 2
+    if args.check:
+        print(f"{args.sequence}: valid ({len(seq.steps)} steps)")
+        return 0
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
     from gcs.station import Station, StationError

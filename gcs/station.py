@@ -10,7 +10,9 @@ MAVSDK use:
   :meth:`Station.use_bridge_port` with the bridge's local port for this endpoint (the
   bridge's ``ready`` event lists it) so that commands can go up at once.
 - **Zenoh** (loopback, connecting to the plant's endpoint): ``sim/clock`` (the station's
-  time base: everything here runs on simulation time), ``link/stats``, ``link/set``, and
+  time base: everything here runs on simulation time), ``link/stats``, ``link/set`` with
+  the plant's answer on ``link/ack`` (:meth:`Station.set_link` returns a
+  :class:`LinkRecord` that becomes ``applied`` or ``rejected`` with the plant's reason), and
   ``sim/truth`` — **ground truth, for oracles and plots only**; nothing the station
   decides uses it (:attr:`Station.truth`).
 
@@ -29,7 +31,8 @@ Request/response protocols (parameters, missions, COMMAND_LONG, MAVSDK) work onl
 short link: :attr:`Station.interactive` and :meth:`Station.require_interactive` say so
 instead of hanging.
 
-All accessors are thread-safe; a background thread receives MAVLink, Zenoh callbacks
+:meth:`Station.state` is one typed :class:`gcs.ground.GroundState`, every value with the
+sim time it arrived. All accessors are thread-safe; a background thread receives MAVLink, Zenoh callbacks
 update the rest. Waiting (:meth:`wait_sim`, :meth:`wait_until`) is in simulation time; wall
 time only guards against a dead stack (:class:`StationError`).
 
@@ -40,7 +43,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import secrets
 import select
 import struct
 import threading
@@ -53,10 +58,12 @@ import zenoh
 from protocols.link import open_link
 from protocols.mavlink import dialect
 from protocols.signing import sign_outgoing
-from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_link_stats, decode_truth, encode_link_set,
-                                 session_config)
+from gcs.ground import GroundState, LinkState, Reading, TruthState
+from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_link_ack, decode_link_stats, decode_truth,
+                                 encode_link_set, session_config)
 
-__all__ = ["CommandRecord", "History", "ParamRecord", "Station", "StationError", "mode_name", "resolve_command"]
+__all__ = ["CommandRecord", "History", "LinkRecord", "ParamRecord", "Station", "StationError", "mode_name",
+           "resolve_command"]
 
 _d = dialect()
 
@@ -193,6 +200,23 @@ class ParamRecord:
         return self.state in ("accepted", "refused")
 
 
+@dataclass
+class LinkRecord:
+    """One ``link/set`` request and the plant's answer: ``sent`` → ``applied`` | ``rejected``."""
+
+    request_id: str
+    changes: dict
+    sent_us: int
+    state: str = "sent"
+    reason: str | None = None
+    #: plant sim time (µs) the request was handled
+    ack_time_us: int | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.state in ("applied", "rejected")
+
+
 class History:
     """Samples of (sim time, altitude, airspeed, energy, bank, in_contact) for plots.
 
@@ -277,10 +301,15 @@ class Station:
         self._counts: dict[str, int] = {}
         self._link_stats: dict | None = None
         self._link_stats_us: int | None = None
-        self._truth: Any = None
+        self._truth: tuple[Any, int] | None = None  # (HIL_STATE_QUATERNION, station sim µs)
         self.commands: list[CommandRecord] = []
         self._by_seq: dict[int, CommandRecord] = {}
         self.params: list[ParamRecord] = []
+        self.link_requests: list[LinkRecord] = []
+        self._link_by_id: dict[str, LinkRecord] = {}
+        self._link_token = f"{os.getpid():x}-{secrets.token_hex(4)}"  # request ids unique across stations
+        #: the bridge endpoints (``udp:HOST:PORT``) that ground tools connect to, once known
+        self.bridge_endpoints: list[str] = []
         self._param_types: dict[str, int] = {}
         self._param_values: dict[str, float] = {}
         self._next_seq = int(time.time()) & 0x7FFFFFFF or 1  # time-based base: increases across runs
@@ -308,6 +337,7 @@ class Station:
                 self._session.declare_subscriber(self.keys.sim_clock, self._on_clock),
                 self._session.declare_subscriber(self.keys.link_stats, self._on_stats),
                 self._session.declare_subscriber(self.keys.sim_truth, self._on_truth),
+                self._session.declare_subscriber(self.keys.link_ack, self._on_link_ack),
             ]
             self._set_pub = self._session.declare_publisher(self.keys.link_set)
             self._thread = threading.Thread(target=self._run, name="station", daemon=True)
@@ -358,6 +388,8 @@ class Station:
     def use_bridge(self, stack: Any) -> None:
         """:meth:`use_bridge_port` from a :class:`gcs.up.Stack` whose bridge serves this station."""
         ready = stack.bridge.last_event("ready") if stack.bridge is not None else None
+        self.bridge_endpoints = [ep["address"] for ep in (ready or {}).get("endpoints", [])
+                                 if isinstance(ep, dict) and isinstance(ep.get("address"), str)]
         for ep in (ready or {}).get("endpoints", []):
             if ep.get("address") == f"udp:127.0.0.1:{self.port}":
                 self.use_bridge_port(ep["local_port"])
@@ -401,7 +433,7 @@ class Station:
     def truth(self) -> Any:
         """GROUND TRUTH (plant's HIL_STATE_QUATERNION from ``sim/truth``): for oracles and plots only."""
         with self._lock:
-            return self._truth
+            return None if self._truth is None else self._truth[0]
 
     @property
     def one_way_latency_s(self) -> float | None:
@@ -442,14 +474,12 @@ class Station:
             raise StationError(f"{what} needs the interactive link; the link is out of contact: "
                                f"use the deep-space path")
 
-    def state(self) -> dict:
-        """Mode, altitude, airspeed, energy, bank and link state, each with the sim time it came from.
-
-        ``*_t_s`` is the station's sim time when the value's message arrived (telemetry is as
-        old as the downlink latency); ``source`` names the message.
-        """
+    def state(self) -> GroundState:
+        """Everything the station knows now, each value with the sim time its message arrived
+        (telemetry is as old as the downlink latency) and the message's name."""
         with self._lock:
-            out: dict[str, Any] = {"sim_time_s": (self._sim_us or 0) * 1e-6}
+            now_s = (self._sim_us or 0) * 1e-6
+            out: dict[str, Any] = {}
 
             def newest(*names: str) -> tuple[str, Any, int] | None:
                 best = None
@@ -459,29 +489,23 @@ class Station:
                         best = (n, e[0], e[1])
                 return best
 
-            def put(key: str, value: Any, src: str | None, t_us: int | None) -> None:
-                out[key] = value
-                out[f"{key}_source"] = src
-                out[f"{key}_t_s"] = None if t_us is None else t_us * 1e-6
+            def put(key: str, value: Any, src: str, t_us: int) -> None:
+                if value is not None:
+                    out[key] = Reading(value, t_us * 1e-6, src)
 
             m = newest("HEARTBEAT", "HIGH_LATENCY2", "SOARING_STATUS")
-            if m is None:
-                put("mode", None, None, None)
-            else:
-                value = m[1].mode if m[0] == "SOARING_STATUS" else m[1].custom_mode
-                put("mode", mode_name(value), m[0], m[2])
+            if m is not None:
+                put("mode", mode_name(m[1].mode if m[0] == "SOARING_STATUS" else m[1].custom_mode), m[0], m[2])
             a = newest("GLOBAL_POSITION_INT", "HIGH_LATENCY2", "VFR_HUD")
             alt = None
             if a is not None:
                 alt = {"GLOBAL_POSITION_INT": lambda x: x.alt * 1e-3, "HIGH_LATENCY2": lambda x: float(x.altitude),
                        "VFR_HUD": lambda x: float(x.alt)}[a[0]](a[1])
                 put("altitude_m", alt, a[0], a[2])
-            else:
-                put("altitude_m", None, None, None)
             # HIGH_LATENCY2 carries airspeed in 0.2 m/s steps up to 51 m/s (uint8): it is the
             # source only without a VFR_HUD of the last 5 s, and a saturated 255 is no value
-            v = self._latest.get("VFR_HUD")
-            v = None if v is None else ("VFR_HUD", v[0], v[1])
+            vf = self._latest.get("VFR_HUD")
+            v = None if vf is None else ("VFR_HUD", vf[0], vf[1])
             hl = self._latest.get("HIGH_LATENCY2")
             if hl is not None and hl[0].airspeed < 255 and (v is None or hl[1] - v[2] > 5_000_000):
                 v = ("HIGH_LATENCY2", hl[0], hl[1])
@@ -489,43 +513,52 @@ class Station:
             if v is not None:
                 va = float(v[1].airspeed) if v[0] == "VFR_HUD" else v[1].airspeed / 5.0
                 put("airspeed_m_s", va, v[0], v[2])
-            else:
-                put("airspeed_m_s", None, None, None)
             e = self._latest.get("SOARING_STATUS")
             if e is not None and (a is None or e[1] >= a[2] - 2_000_000):
                 put("total_energy_j", float(e[0].total_energy), "SOARING_STATUS", e[1])
-            elif alt is not None and va is not None:
+            elif alt is not None and va is not None and a is not None and v is not None:
                 put("total_energy_j", self.mass_kg * (MARS_G * alt + 0.5 * va * va), "computed", max(a[2], v[2]))
-            else:
-                put("total_energy_j", None, None, None)
             r = self._latest.get("ATTITUDE")
-            put("bank_rad", None if r is None else float(r[0].roll), "ATTITUDE" if r else None, r[1] if r else None)
-            s = self._link_stats
-            t = self._link_stats_us
-            put("in_contact", None if s is None else bool(s.get("in_contact")), "link/stats" if s else None, t)
-            put("one_way_latency_s", _one_way_latency(s), "link/stats" if s else None, t)
-            qd = None if s is None else {d: (s.get(d) or {}).get("queue_frames") for d in ("down", "up")}
-            put("queue_frames", qd, "link/stats" if s else None, t)
-            hl = self._latest.get("HIGH_LATENCY2")
+            if r is not None:
+                put("bank_rad", float(r[0].roll), "ATTITUDE", r[1])
+                put("bank_deg", math.degrees(r[0].roll), "ATTITUDE", r[1])
+            stats, t = self._link_stats, self._link_stats_us or 0
+            if stats is not None:
+                link = LinkState.from_stats(stats)
+                out["link"] = Reading(link, t * 1e-6, "link/stats")
+                put("in_contact", link.in_contact, "link/stats", t)
+                put("one_way_latency_s", link.one_way_latency_s, "link/stats", t)
+                put("down_queue_frames", link.down_queue_frames, "link/stats", t)
+                put("up_queue_frames", link.up_queue_frames, "link/stats", t)
+                put("interactive", bool(link.in_contact) and link.one_way_latency_s is not None
+                    and link.one_way_latency_s < INTERACTIVE_LATENCY_S, "link/stats", t)
             st = self._latest.get("SAILPLANE_COMMAND_STATUS")
-            out["commands_pending"] = st[0].pending if st else (hl[0].custom0 if hl else None)
-            out["last_executed_seq"] = (None if st is None or st[0].last_executed_seq == 0xFFFFFFFF
-                                        else st[0].last_executed_seq)
+            if st is not None and (hl is None or st[1] >= hl[1]):
+                put("commands_pending", int(st[0].pending), "SAILPLANE_COMMAND_STATUS", st[1])
+            elif hl is not None:
+                put("commands_pending", int(hl[0].custom0), "HIGH_LATENCY2", hl[1])
+            if st is not None and st[0].last_executed_seq != 0xFFFFFFFF:
+                put("last_executed_seq", int(st[0].last_executed_seq), "SAILPLANE_COMMAND_STATUS", st[1])
             so = self._latest.get("SOARING_STATUS")
-            for key, fld in (("wind_gradient_per_s", "wind_gradient"), ("planned_gain_j", "planned_gain"),
-                             ("measured_gain_j", "measured_gain"), ("cycle_index", "cycle_index"),
-                             ("cycle_phase", "cycle_phase")):
-                value = None if so is None else getattr(so[0], fld)
-                if isinstance(value, float) and not math.isfinite(value):
-                    value = None
-                put(key, value, "SOARING_STATUS" if so else None, so[1] if so else None)
+            if so is not None:
+                for key, fld in (("wind_gradient_per_s", "wind_gradient"), ("planned_gain_j", "planned_gain"),
+                                 ("measured_gain_j", "measured_gain"), ("cycle_index", "cycle_index"),
+                                 ("cycle_phase", "cycle_phase")):
+                    value = getattr(so[0], fld)
+                    if isinstance(value, float) and not math.isfinite(value):
+                        value = None
+                    put(key, value, "SOARING_STATUS", so[1])
             mc = self._latest.get("MISSION_CURRENT")
-            put("mission_seq", None if mc is None else int(mc[0].seq), "MISSION_CURRENT" if mc else None,
-                mc[1] if mc else None)
-            out["mission_total"] = None if mc is None else int(mc[0].total)
-            out["interactive"] = (s is not None and bool(s.get("in_contact"))
-                                  and (_one_way_latency(s) or 0.0) < INTERACTIVE_LATENCY_S)
-            return out
+            if mc is not None:
+                put("mission_seq", int(mc[0].seq), "MISSION_CURRENT", mc[1])
+                put("mission_total", int(mc[0].total), "MISSION_CURRENT", mc[1])
+            if self._truth is not None:
+                truth_msg, truth_us = self._truth
+                try:
+                    out["truth"] = Reading(TruthState.from_message(truth_msg), truth_us * 1e-6, "sim/truth")
+                except (TypeError, ValueError):
+                    pass
+            return GroundState(sim_time_s=now_s, **out)
 
     # -- commands ---------------------------------------------------------------------------
 
@@ -639,17 +672,25 @@ class Station:
 
     # -- link ---------------------------------------------------------------------------------
 
-    def set_link(self, **changes: Any) -> None:
-        """Publish link parameter changes on ``link/set`` (applied at the plant's sim time)."""
+    def set_link(self, **changes: Any) -> LinkRecord:
+        """Publish link parameter changes on ``link/set`` (applied at the plant's sim time); the
+        returned record becomes ``applied`` or ``rejected`` (with the plant's reason) when the
+        plant's ``link/ack`` for it arrives."""
         if not changes:
             raise StationError("set_link needs at least one field, e.g. light_time_s=600")
-        try:
-            payload = encode_link_set(changes)
-        except (TypeError, ValueError) as exc:
-            raise StationError(f"bad link change {changes!r}: {exc}") from None
-        if self._set_pub is None:
-            raise StationError("station not started")
+        with self._lock:
+            rid = f"{self._link_token}-{len(self.link_requests) + 1}"
+            try:
+                payload = encode_link_set(changes, rid)
+            except (TypeError, ValueError) as exc:
+                raise StationError(f"bad link change {changes!r}: {exc}") from None
+            if self._set_pub is None:
+                raise StationError("station not started")
+            rec = LinkRecord(rid, dict(changes), self._sim_us or 0)
+            self.link_requests.append(rec)
+            self._link_by_id[rid] = rec
         self._set_pub.put(payload)
+        return rec
 
     # -- waiting --------------------------------------------------------------------------------
 
@@ -759,7 +800,7 @@ class Station:
 
     def _sample(self, now: int) -> None:
         st = self.state()
-        self.history.maybe_record(now, {k: st.get(k) for k in History.FIELDS[1:]})
+        self.history.maybe_record(now, {k: st.value(k) for k in History.FIELDS[1:]})
 
     def _on_command_status(self, msg: Any, now: int) -> None:
         rec = self._by_seq.get(msg.seq)
@@ -834,7 +875,18 @@ class Station:
         except ValueError:
             return
         with self._lock:
-            self._truth = t
+            self._truth = (t, self._sim_us or 0)
+
+    def _on_link_ack(self, sample: Any) -> None:
+        try:
+            ack = decode_link_ack(sample.payload)
+        except ValueError:
+            return
+        with self._cond:
+            rec = self._link_by_id.get(ack.request_id or "")
+            if rec is not None and not rec.done:
+                rec.state, rec.reason, rec.ack_time_us = ack.status, ack.reason, ack.sim_time_us
+                self._cond.notify_all()
 
 
 def _one_way_latency(stats: dict | None) -> float | None:

@@ -23,9 +23,12 @@ Key expressions (:class:`Keys`), ``<id>`` being the vehicle id:
 ``sailplane/<id>/link/stats``   radio link emulator statistics, UTF-8 JSON object
                                 (:func:`encode_link_stats`, :func:`decode_link_stats`),
                                 at a sim-time rate and after each ``link/set``
-``sailplane/<id>/link/set``     link parameter changes, UTF-8 JSON object
+``sailplane/<id>/link/set``     a request to change link parameters, UTF-8 JSON object
                                 (:func:`encode_link_set`), applied at the plant's
                                 current sim time
+``sailplane/<id>/link/ack``     the plant's answer to each ``link/set``, UTF-8 JSON
+                                object (:func:`encode_link_ack`): applied or rejected,
+                                with the reason
 ==============================  ====================================================
 
 ``link/stats`` object: ``time_us`` (sim time), ``profile``, ``in_contact``,
@@ -40,8 +43,15 @@ delivery of the last delivered frame), ``queue_full_policy``; ``changes``
 (``applied``, ``rejected``, ``last``, ``last_error``: the acknowledgement of
 ``link/set``) and ``io`` counters.
 
-``link/set`` object: any ``[link]`` scenario fields, e.g. ``{"light_time_s": 600,
-"down": {"bit_error_rate": 1e-6}}``; ``down``/``up`` tables are merged field by field.
+``link/set`` object: ``{"id": REQUEST_ID, "changes": CHANGES}``, ``REQUEST_ID`` a string
+chosen by the sender (unique across senders: the station uses a random prefix) and
+``CHANGES`` any ``[link]`` scenario fields, e.g. ``{"light_time_s": 600, "down":
+{"bit_error_rate": 1e-6}}``; ``down``/``up`` tables are merged field by field.
+
+``link/ack`` object: ``{"id": REQUEST_ID, "status": "applied" | "rejected", "reason": TEXT
+or null, "sim_time_us": T}``, one per ``link/set`` received (``id`` null when the request
+was not even readable), published at the plant sim time ``T`` the request was handled.
+These are test-harness channels: the flight software never sees them.
 """
 
 from __future__ import annotations
@@ -67,11 +77,16 @@ __all__ = [
     "Keys",
     "check_endpoint",
     "decode_clock",
+    "decode_link_ack",
     "decode_link_set",
     "decode_link_stats",
     "decode_truth",
     "encode_clock",
+    "encode_link_ack",
     "encode_link_set",
+    "LinkAck",
+    "LinkSet",
+    "LinkSetError",
     "encode_link_stats",
     "encode_truth",
     "free_tcp_endpoint",
@@ -114,6 +129,7 @@ class Keys:
     sim_truth: str = field(init=False)
     link_stats: str = field(init=False)
     link_set: str = field(init=False)
+    link_ack: str = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle_id, str) or not _VEHICLE_ID_RE.match(self.vehicle_id):
@@ -126,6 +142,7 @@ class Keys:
             ("sim_truth", "sim/truth"),
             ("link_stats", "link/stats"),
             ("link_set", "link/set"),
+            ("link_ack", "link/ack"),
         ):
             object.__setattr__(self, name, f"{base}/{suffix}")
 
@@ -313,14 +330,86 @@ def decode_link_stats(payload: Any) -> dict:
     return _decode_json_object(payload, "link/stats")
 
 
-def encode_link_set(changes: dict) -> bytes:
-    """``link/set`` payload: ``[link]`` field changes as compact UTF-8 JSON."""
-    return _encode_json_object(changes, "link/set")
+@dataclass(frozen=True, slots=True)
+class LinkSet:
+    """One ``link/set`` request: the sender's id and the ``[link]`` field changes."""
+
+    request_id: str
+    changes: dict
 
 
-def decode_link_set(payload: Any) -> dict:
-    """The changes object of a ``link/set`` payload; ValueError unless a JSON object."""
-    return _decode_json_object(payload, "link/set")
+LINK_ACK_STATUSES = ("applied", "rejected")
+
+
+@dataclass(frozen=True, slots=True)
+class LinkAck:
+    """The plant's answer to one ``link/set`` (``request_id`` None: the request was unreadable)."""
+
+    request_id: str | None
+    status: str  # applied | rejected
+    reason: str | None
+    sim_time_us: int
+
+
+def encode_link_set(changes: dict, request_id: str | None = None) -> bytes:
+    """``link/set`` payload: ``{"id": request_id, "changes": changes}`` as compact UTF-8 JSON
+    (a random id if none is given: the sender then cannot match the acknowledgement)."""
+    if request_id is None:
+        import uuid
+
+        request_id = uuid.uuid4().hex
+    if not isinstance(request_id, str) or not request_id:
+        raise ValueError(f"link/set request id must be a non-empty string, got {request_id!r}")
+    if not isinstance(changes, dict):
+        raise ValueError(f"link/set changes must be a JSON object (dict), got {type(changes).__name__}")
+    return _encode_json_object({"id": request_id, "changes": changes}, "link/set")
+
+
+def decode_link_set(payload: Any) -> LinkSet:
+    """The request in a ``link/set`` payload; ValueError (saying what is wrong) otherwise.
+
+    The error of a readable request with a bad shape names its id (``LinkSetError.request_id``)
+    so that the rejection can be acknowledged to the sender.
+    """
+    obj = _decode_json_object(payload, "link/set")
+    rid = obj.get("id")
+    rid = rid if isinstance(rid, str) and rid else None
+    if rid is None:
+        raise LinkSetError(None, f"link/set: field 'id': must be a non-empty string, got {obj.get('id')!r}")
+    extra = sorted(set(obj) - {"id", "changes"})
+    if extra:
+        raise LinkSetError(rid, f"link/set: field '{extra[0]}': unknown (a request is {{id, changes}})")
+    changes = obj.get("changes")
+    if not isinstance(changes, dict):
+        raise LinkSetError(rid, f"link/set: field 'changes': must be an object of [link] fields, got {changes!r}")
+    return LinkSet(rid, changes)
+
+
+class LinkSetError(ValueError):
+    """A ``link/set`` payload that is not a request; ``request_id`` if it could be read."""
+
+    def __init__(self, request_id: str | None, message: str) -> None:
+        super().__init__(message)
+        self.request_id = request_id
+
+
+def encode_link_ack(ack: LinkAck) -> bytes:
+    """``link/ack`` payload (compact UTF-8 JSON)."""
+    if ack.status not in LINK_ACK_STATUSES:
+        raise ValueError(f"link/ack status must be one of {LINK_ACK_STATUSES}, got {ack.status!r}")
+    return _encode_json_object({"id": ack.request_id, "status": ack.status, "reason": ack.reason,
+                                "sim_time_us": int(ack.sim_time_us)}, "link/ack")
+
+
+def decode_link_ack(payload: Any) -> LinkAck:
+    """The acknowledgement in a ``link/ack`` payload; ValueError unless well formed."""
+    obj = _decode_json_object(payload, "link/ack")
+    rid, status, reason, t = obj.get("id"), obj.get("status"), obj.get("reason"), obj.get("sim_time_us")
+    if not (rid is None or isinstance(rid, str)) or status not in LINK_ACK_STATUSES \
+            or not (reason is None or isinstance(reason, str)) \
+            or not (isinstance(t, int) and not isinstance(t, bool) and t >= 0):
+        raise ValueError(f"link/ack payload is not {{id, status, reason, sim_time_us}}: {obj!r}")
+    return LinkAck(rid, status, reason, t)
 
 
 def close_quietly(*entities: Any) -> None:

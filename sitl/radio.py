@@ -6,7 +6,8 @@ simulation time (``poll(now_us)``). Each poll:
 1. reads the flight software's radio socket (only when its fd is readable): each MAVLink
    frame is offered to the downlink at ``now_us``;
 2. offers every sample that arrived on Zenoh ``radio/up`` (one frame's bytes each) to the
-   uplink at ``now_us``, and applies pending ``link/set`` changes at ``now_us``;
+   uplink at ``now_us``, and applies pending ``link/set`` requests at ``now_us``, answering
+   each on ``link/ack`` (applied, or rejected with the reason);
 3. publishes on ``radio/down`` each frame the downlink delivers (one frame per sample)
    and writes each frame the uplink delivers to the radio socket (as is: a corrupted frame
    is written corrupted and the flight software's CRC rejects it);
@@ -19,13 +20,13 @@ thread, on simulation time.
 
 from __future__ import annotations
 
-import json
 import select
 from collections import deque
 from typing import Any
 
 from protocols.link import Link
-from protocols.zenoh_net import Keys, close_quietly, decode_link_set, encode_link_stats
+from protocols.zenoh_net import (Keys, LinkAck, LinkSetError, close_quietly, decode_link_set, encode_link_ack,
+                                 encode_link_set, encode_link_stats)
 from sitl.config import ConfigError, Section
 from sitl.link_emulator import LinkEmulator, LinkParams, merge_changes, parse_link
 
@@ -57,11 +58,12 @@ class RadioBridge:
         self._up_inbox: deque = deque()
         self._set_inbox: deque = deque()
         self._subs: list = []
-        self._down_pub = self._stats_pub = None
+        self._down_pub = self._stats_pub = self._ack_pub = None
         self.changes_applied = 0
         self.changes_rejected = 0
         self.last_change: dict | None = None
         self.last_change_error: str | None = None
+        self.last_ack: LinkAck | None = None
         self.up_written = 0
         self.down_published = 0
         self.stats_published = 0
@@ -71,6 +73,7 @@ class RadioBridge:
             keys = Keys(vehicle_id)
             self._down_pub = zenoh_session.declare_publisher(keys.radio_down)
             self._stats_pub = zenoh_session.declare_publisher(keys.link_stats)
+            self._ack_pub = zenoh_session.declare_publisher(keys.link_ack)
             self._subs.append(zenoh_session.declare_subscriber(
                 keys.radio_up, lambda s: self._up_inbox.append(s.payload.to_bytes())))
             self._subs.append(zenoh_session.declare_subscriber(
@@ -105,26 +108,36 @@ class RadioBridge:
             self.publish_stats(now_us)
 
     # -- link parameter changes ------------------------------------------------------------
-    def _apply_change(self, payload: bytes, now_us: int) -> None:
+    def _apply_change(self, payload: bytes, now_us: int) -> LinkAck:
+        request_id = None
         try:
-            changes = decode_link_set(payload)
-            table = merge_changes(self.params.table, changes)
+            request = decode_link_set(payload)
+            request_id = request.request_id
+            table = merge_changes(self.params.table, request.changes)
             params = parse_link(Section(table, source="link/set", prefix="link"))
         except (ValueError, ConfigError) as exc:
+            if isinstance(exc, LinkSetError):
+                request_id = exc.request_id
             self.changes_rejected += 1
             self.last_change_error = str(exc)
+            ack = LinkAck(request_id, "rejected", str(exc), int(now_us))
         else:
             self.emulator.set_params(params, now_us)
             self.params = params
             self.changes_applied += 1
-            self.last_change = {"time_us": int(now_us), "changes": changes}
+            self.last_change = {"time_us": int(now_us), "id": request_id, "changes": request.changes}
             self.last_change_error = None
             self._stats_every_us = round(1e6 / params.stats_rate_hz) if params.stats_rate_hz > 0 else None
-        self.publish_stats(now_us)  # the acknowledgement: a sample right away
+            ack = LinkAck(request_id, "applied", None, int(now_us))
+        self.last_ack = ack
+        if self._ack_pub is not None:
+            self._ack_pub.put(encode_link_ack(ack))
+        self.publish_stats(now_us)  # the new parameters' statistics right away
+        return ack
 
-    def apply_changes(self, changes: dict, now_us: int) -> None:
-        """Apply a ``link/set`` change directly (in-process use, tests)."""
-        self._apply_change(json.dumps(changes).encode(), now_us)
+    def apply_changes(self, changes: dict, now_us: int, request_id: str | None = None) -> LinkAck:
+        """Apply a ``link/set`` change directly (in-process use, tests); returns the acknowledgement."""
+        return self._apply_change(encode_link_set(changes, request_id), now_us)
 
     # -- statistics -------------------------------------------------------------------------
     def snapshot(self, now_us: int) -> dict:
