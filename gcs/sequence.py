@@ -716,8 +716,9 @@ def _first_problem(exc: ValidationError, kind: str | None, allowed: list[str]) -
     path = _loc(tuple(e["loc"]))
     err = (e.get("ctx") or {}).get("error")
     if isinstance(err, _Problem):
-        return (f"{path}.{err.sub}" if err.sub and not err.sub.startswith("[") else path + err.sub) \
-            if err.sub else path, err.problem
+        if err.sub and path:
+            path = path + err.sub if err.sub.startswith("[") else f"{path}.{err.sub}"
+        return path or err.sub, err.problem
     if e["type"] == "missing":
         return path, "is required"
     if e["type"] == "extra_forbidden":
