@@ -184,22 +184,32 @@ class Stack:
 
 def _console(station, stop: threading.Event, interval_s: float, headless: bool) -> None:
     """The operator console from the station's telemetry: a line per ``interval_s`` of sim
-    time (headless), or a live rich panel refreshed a few times a second."""
+    time (headless), or a live rich panel refreshed a few times a second; both with the sim
+    speed (sim s per wall s) measured between two updates."""
     from gcs import console
 
+    last = [time.monotonic(), station.sim_time_us * 1e-6]
+
+    def speed() -> float | None:
+        wall, sim = time.monotonic(), station.sim_time_us * 1e-6
+        ratio = (sim - last[1]) / (wall - last[0]) if wall > last[0] and last[1] > 0 else None
+        last[:] = [wall, sim]
+        return ratio
+
     if headless:
+        print(console.header(station), flush=True)
         next_t = 0.0
         while not stop.wait(0.1):
             t = station.sim_time_us * 1e-6
             if t >= next_t and station.latest("HEARTBEAT") is not None:
-                print(console.line(station), flush=True)
+                print(console.line(station, sim_speed=speed()), flush=True)
                 next_t = t + interval_s
         return
     from rich.live import Live
 
     with Live(console.panel(station), refresh_per_second=4) as live:
         while not stop.wait(0.25):
-            live.update(console.panel(station))
+            live.update(console.panel(station, sim_speed=speed()))
 
 
 def main(argv: list[str] | None = None) -> int:

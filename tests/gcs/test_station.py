@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
 import pytest
 
+from gcs.ground import GroundState
 from gcs.interactive import InteractiveClient, free_udp_port, set_param as mavsdk_set_param
 from gcs.station import Station, StationError
 from gcs.up import Stack
@@ -42,7 +44,7 @@ def interactive(tmp_path_factory):
     station.mavsdk_port = mavsdk_port
     try:
         # deployment ends with the flight software in GLIDE: commands work from then on
-        assert station.wait_until(lambda s: s.state()["mode"] == "GLIDE", 120, wall_guard_s=WALL)
+        assert station.wait_until(lambda s: s.state().value("mode") == "GLIDE", 120, wall_guard_s=WALL)
         yield station
     finally:
         stack.stop()
@@ -54,11 +56,17 @@ def test_telemetry_and_state(interactive):
     for name in ("HEARTBEAT", "VFR_HUD", "ATTITUDE", "GLOBAL_POSITION_INT", "SOARING_STATUS"):
         assert s.latest(name) is not None, name
     st = s.state()
-    assert st["mode"] == "GLIDE"
-    assert 500 < st["altitude_m"] < 2500 and st["altitude_m_t_s"] > 0
-    assert 10 < st["airspeed_m_s"] < 120
-    assert st["total_energy_j"] > 0 and st["bank_rad"] is not None
-    assert st["in_contact"] is True and st["one_way_latency_s"] == 0.0
+    assert isinstance(st, GroundState) and st.sim_time_s > 0
+    assert st.mode.value == "GLIDE" and st.mode.source in ("HEARTBEAT", "SOARING_STATUS", "HIGH_LATENCY2")
+    assert 500 < st.altitude_m.value < 2500 and 0 < st.altitude_m.received_s <= st.sim_time_s
+    assert st.altitude_m.age_s(st.sim_time_s) < 5.0  # zero latency: fresh
+    assert 10 < st.airspeed_m_s.value < 120
+    assert st.total_energy_j.value > 0 and st.bank_rad is not None
+    assert st.bank_deg.value == pytest.approx(math.degrees(st.bank_rad.value))
+    assert st.in_contact.value is True and st.one_way_latency_s.value == 0.0
+    assert st.link.value.profile == "interactive" and st.link.source == "link/stats"
+    assert st.truth is not None and st.truth.source == "sim/truth"  # ground truth (oracles only)
+    assert st.value("mission_seq") is None or isinstance(st.value("mission_seq"), int)
     assert s.interactive is True
     s.require_interactive("a parameter read")  # does not raise
     assert s.sim_time_us > 0 and s.truth is not None  # ground truth (oracles only)
@@ -78,7 +86,7 @@ def test_set_mode_command_goes_through_every_state(interactive):
     assert rec.vehicle_received_us >= t["queued"] and rec.vehicle_time_us >= rec.vehicle_received_us
     assert s.wait_until(lambda st: st.latest("HEARTBEAT").custom_mode == d.SAILPLANE_MODE_LOITER, 10,
                         wall_guard_s=WALL)
-    assert s.state()["mode"] == "LOITER"
+    assert s.state().value("mode") == "LOITER"
     # by name, without the prefix, and a mode name as the parameter
     back = s.send_command("SAILPLANE_SET_MODE", ["GLIDE"])
     assert back.seq == rec.seq + 1
@@ -140,8 +148,10 @@ def test_mavsdk_helper_sets_a_parameter_on_the_interactive_link(interactive):
 
 def test_set_link_changes_link_stats(interactive):
     s = interactive
-    s.set_link(light_time_s=3.0)
+    rec = s.set_link(light_time_s=3.0)
     try:
+        assert s.wait_until(lambda _: rec.done, 10, wall_guard_s=WALL)
+        assert rec.state == "applied" and rec.reason is None and rec.ack_time_us >= rec.sent_us
         assert s.wait_until(lambda st: (st.link_stats or {}).get("light_time_s") == 3.0, 10, wall_guard_s=WALL)
         assert s.one_way_latency_s == 3.0 and s.interactive is False
         with pytest.raises(StationError, match="one-way latency is 3 s"):
@@ -149,6 +159,29 @@ def test_set_link_changes_link_stats(interactive):
     finally:
         s.set_link(light_time_s=0.0)
         assert s.wait_until(lambda st: st.interactive, 10, wall_guard_s=WALL)
+
+
+def test_a_rejected_link_change_is_acknowledged_with_the_plants_reason(interactive):
+    s = interactive
+    before = (s.link_stats or {}).get("changes", {}).get("rejected", 0)
+    bad = s.set_link(loss_good=7)
+    good = s.set_link(down={"bit_error_rate": 0.0})
+    assert s.wait_until(lambda _: bad.done and good.done, 10, wall_guard_s=WALL)
+    assert bad.state == "rejected" and bad.reason == "link/set: link.loss_good: must be <= 1, got 7", bad
+    assert good.state == "applied" and good.request_id != bad.request_id
+    assert s.wait_until(lambda st: (st.link_stats or {}).get("changes", {}).get("rejected", 0) == before + 1, 10,
+                        wall_guard_s=WALL)
+
+
+def test_a_link_step_fails_on_the_plants_rejection(interactive):
+    from gcs.sequence import Sequence, run_sequence
+
+    report = run_sequence(Sequence(steps=[{"name": "bad loss", "link": {"loss_good": 7}, "on_fail": "continue"},
+                                          {"link": {"loss_good": 0.0}}]), interactive, wall_guard_s=WALL)
+    bad, good = report.steps
+    assert bad.status == "fail" and bad.detail == ("loss_good=7: rejected by the plant: "
+                                                   "link/set: link.loss_good: must be <= 1, got 7")
+    assert good.status == "pass" and good.detail == "loss_good=0.0: applied by the plant"
 
 
 def test_bad_arguments_are_clear(interactive):
@@ -194,11 +227,37 @@ def test_airspeed_prefers_vfr_hud_over_the_saturating_high_latency_summary():
             0, 0, 0, 0, -1, 0, 0, 0, 0, 0)
         at(10.0, d.MAVLink_vfr_hud_message(97.3, 90.0, 0, 0, 900.0, 0.0))
         at(11.0, hl2(255))  # 97 m/s saturates the uint8 at 51 m/s
-        assert st.state()["airspeed_m_s"] == pytest.approx(97.3)
+        assert st.state().airspeed_m_s.value == pytest.approx(97.3)
         at(12.0, hl2(240))  # a valid 48 m/s, but VFR_HUD is fresh: still VFR_HUD
-        assert st.state()["airspeed_m_s_source"] == "VFR_HUD"
+        assert st.state().airspeed_m_s.source == "VFR_HUD"
         at(30.0, hl2(240))  # no VFR_HUD for 20 s (the deep-space link): the summary it is
-        assert st.state()["airspeed_m_s"] == pytest.approx(48.0)
-        assert st.state()["airspeed_m_s_source"] == "HIGH_LATENCY2"
+        airspeed = st.state().airspeed_m_s
+        assert airspeed.value == pytest.approx(48.0) and airspeed.source == "HIGH_LATENCY2"
+        assert airspeed.received_s == 30.0 and airspeed.age_s(42.5) == 12.5
+    finally:
+        st.close()
+
+
+def test_the_console_marks_stale_values_with_their_age_and_says_where_ground_stations_connect():
+    from gcs import console
+
+    d = dialect()
+    st = Station("tcp/127.0.0.1:9")  # never started: frames are handed in directly
+    try:
+        st._sim_us = 10_000_000
+        st._handle(d.MAVLink_heartbeat_message(d.MAV_TYPE_FIXED_WING, d.MAV_AUTOPILOT_GENERIC, 0,
+                                               d.SAILPLANE_MODE_GLIDE, d.MAV_STATE_ACTIVE, 3))
+        st._handle(d.MAVLink_vfr_hud_message(43.0, 43.0, 0, 0, 1810.0, -1.5))
+        fresh = console.line(st, sim_speed=15.26)
+        assert "x15.3" in fresh and "GLIDE" in fresh and "alt    1810 m  " in fresh and "old" not in fresh
+        st._sim_us = 100_000_000  # 90 s of sim without a new frame (a blackout, a dead bridge)
+        stale = console.line(st)
+        assert "GLIDE (90 s old)" in stale and "alt    1810 m (90 s old)" in stale and "Va  43.0 m/s (90 s old)" in stale
+        assert "x" not in stale.split("GLIDE")[0]  # no speed given, none shown
+        st._sim_us = 14_000_000  # 4 s: within the bound
+        assert "old" not in console.line(st, stale_after_s=5.0)
+        assert console.header(st) == "ground stations: no bridge endpoint besides this console's"
+        st.bridge_endpoints = ["udp:127.0.0.1:14550", f"udp:127.0.0.1:{st.port}"]
+        assert console.header(st).startswith("ground stations: listen on udp:127.0.0.1:14550 (")
     finally:
         st.close()
