@@ -94,9 +94,11 @@ class LinkState:
         def count(v: Any) -> int | None:
             return int(v) if isinstance(v, int) and not isinstance(v, bool) else None
 
-        down = stats.get("down") if isinstance(stats.get("down"), Mapping) else {}
-        up = stats.get("up") if isinstance(stats.get("up"), Mapping) else {}
-        changes = stats.get("changes") if isinstance(stats.get("changes"), Mapping) else {}
+        def table(name: str) -> Mapping[str, Any]:
+            sub = stats.get(name)
+            return sub if isinstance(sub, Mapping) else {}
+
+        down, up, changes = table("down"), table("up"), table("changes")
         latencies = [x for x in (num(stats.get("light_time_s")), num(down.get("latency_s")),
                                  num(up.get("latency_s"))) if x is not None]
         time_us = count(stats.get("time_us"))

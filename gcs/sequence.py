@@ -1391,7 +1391,7 @@ def main(argv: list[str] | None = None) -> int:
             station.use_bridge(type("_Attached", (), {"bridge": own_bridge})())
             print(f"attached to {args.connect}: run {run_dir}, station udp:127.0.0.1:{station.port}", flush=True)
         else:
-            stack = Stack(run_dir, scenario, args.duration or seq.duration_s, args.realtime, endpoints,
+            stack = Stack(run_dir, scenario or "interactive", args.duration or seq.duration_s, args.realtime, endpoints,
                           vehicle_id=args.vehicle_id, signing_key_file=args.signing_key)
             station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key)
             endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start

@@ -55,7 +55,7 @@ from typing import Any, Callable, Iterable
 
 import zenoh
 
-from protocols.link import open_link
+from protocols.link import Link, open_link
 from protocols.mavlink import dialect
 from protocols.signing import sign_outgoing
 from gcs.ground import GroundState, LinkState, Reading, TruthState
@@ -292,9 +292,9 @@ class Station:
                                source_component=STATION_COMPONENT)
         if signing_key is not None:
             sign_outgoing(self._link.mav, signing_key)
-        self._uplink = None  # a client link to the bridge's endpoint socket, if known
+        self._uplink: Link | None = None  # a client link to the bridge's endpoint socket, if known
         self._link_lock = threading.Lock()
-        self.port: int = self._link.local_port
+        self.port: int = int(self._link.local_port or 0)
         self._sim_us: int | None = None
         self._clock_wall = time.monotonic()
         self._latest: dict[str, tuple[Any, int]] = {}  # name -> (msg, station sim µs)
@@ -891,12 +891,4 @@ class Station:
 
 def _one_way_latency(stats: dict | None) -> float | None:
     """Configured one-way delay from link/stats: the longer direction (light time + store-and-forward)."""
-    if not stats:
-        return None
-    values = [stats.get("light_time_s")]
-    for d in ("down", "up"):
-        sub = stats.get(d)
-        if isinstance(sub, dict):
-            values.append(sub.get("latency_s"))
-    values = [float(v) for v in values if isinstance(v, (int, float))]
-    return max(values) if values else None
+    return None if not stats else LinkState.from_stats(stats).one_way_latency_s

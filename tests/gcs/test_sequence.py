@@ -411,6 +411,9 @@ def test_a_failing_check_exits_nonzero(tmp_path):
         scenario: interactive
         duration_s: 300
         steps:
+          - name: bad loss probability
+            link: {loss_good: 7}
+            on_fail: continue
           - wait_until: {altitude_m: {gt: 100}}
             timeout_s: 30
           - name: impossible altitude
@@ -421,7 +424,9 @@ def test_a_failing_check_exits_nonzero(tmp_path):
                         cwd=tmp_path)
     assert out.returncode == 1, out.stdout[-3000:] + out.stderr[-3000:]
     data = json.loads((tmp_path / "report" / "report.json").read_text())
-    assert [s["status"] for s in data["steps"]] == ["pass", "fail", "skipped"]
+    assert [s["status"] for s in data["steps"]] == ["fail", "pass", "fail", "skipped"]
+    assert data["steps"][0]["detail"] == ("loss_good=7: rejected by the plant: "
+                                          "link/set: link.loss_good: must be <= 1, got 7")
     assert "impossible altitude" in out.stdout and "FAIL" in out.stdout
 
 
