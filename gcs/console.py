@@ -65,7 +65,8 @@ def line(station: Any, *, sim_speed: float | None = None, stale_after_s: float =
     s: GroundState = station.state()
     now = s.sim_time_s
     pending = [c for c in station.commands if not c.done]
-    speed = f"  x{sim_speed:.1f}" if sim_speed is not None and math.isfinite(sim_speed) else ""
+    # sim s per wall s, fixed width so that the columns stay aligned
+    speed = f"  x{sim_speed:5.1f}" if sim_speed is not None and math.isfinite(sim_speed) else " " * 8
     return (f"t={now:8.1f} s{speed}  {_mode(s, stale_after_s):7s}  "
             f"alt {_fmt(s.altitude_m, now, '7.0f', ' m', stale_after_s=stale_after_s)}  "
             f"Va {_fmt(s.airspeed_m_s, now, '5.1f', ' m/s', stale_after_s=stale_after_s)}  "

@@ -619,7 +619,9 @@ class ParamSet(_Model):
 class SetParamStep(_Step):
     """PARAM_SET and its echo (interactive link)."""
 
-    set_param: ParamSet
+    set_param: Annotated[ParamSet, BeforeValidator(
+        lambda v: v if isinstance(v, (Mapping, ParamSet)) else _raise(
+            _Problem(f"must be {{name: PARAM, value: number}}, got {_r(v)}")))]
     timeout_s: PositiveS = DEFAULT_PARAM_TIMEOUT_S
 
 
@@ -758,6 +760,10 @@ def _validate_step(raw: Any, index: int, where: str, base_dir: Path | None = Non
         raise err(None, f"{what}: give exactly one of {', '.join(STEP_KINDS)}", name)
     kind = kinds[0]
     model = STEP_MODELS[kind]
+    odd = [k for k in raw if not isinstance(k, str)]
+    if odd:
+        raise err(str(odd[0]), f"unknown field for a {kind} step (fields are names: "
+                               f"{', '.join(sorted(model.model_fields))})", name)
     try:
         spec = model.model_validate(dict(raw), context={"base_dir": base_dir})
     except ValidationError as exc:
@@ -1400,6 +1406,8 @@ def main(argv: list[str] | None = None) -> int:
             station.use_bridge(stack)  # commands can go up before the first downlink arrives
             print(f"run {run_dir}: scenario {scenario}, zenoh {stack.zenoh}, station udp:127.0.0.1:{station.port}",
                   flush=True)
+        # the steps' sim times count from the station's first sim/clock sample (StationError if none comes)
+        station.wait_until(lambda s: s.sim_time_us > 0, None, wall_guard_s=args.wall_guard or seq.wall_guard_s)
         report = run_sequence(seq, station, wall_guard_s=args.wall_guard, mission_port=mission_port,
                               log=lambda s: print(s, flush=True))
         report.info.update({"scenario": scenario, "connect": args.connect, "run_dir": str(run_dir),

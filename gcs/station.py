@@ -211,6 +211,9 @@ class LinkRecord:
     reason: str | None = None
     #: plant sim time (µs) the request was handled
     ack_time_us: int | None = None
+    sends: int = 0
+    last_send_us: int | None = None
+    payload: bytes = field(default=b"", repr=False)
 
     @property
     def done(self) -> bool:
@@ -686,20 +689,38 @@ class Station:
                 raise StationError(f"bad link change {changes!r}: {exc}") from None
             if self._set_pub is None:
                 raise StationError("station not started")
-            rec = LinkRecord(rid, dict(changes), self._sim_us or 0)
+            rec = LinkRecord(rid, dict(changes), self._sim_us or 0, payload=payload)
             self.link_requests.append(rec)
             self._link_by_id[rid] = rec
-        self._set_pub.put(payload)
+            self._send_link_set(rec)
         return rec
+
+    def _send_link_set(self, rec: LinkRecord) -> None:
+        """Publish (again) a request (caller holds the lock); the plant applies an id once and
+        answers a repeat with the same acknowledgement, so a request lost before the Zenoh
+        route existed is simply sent again."""
+        if self._set_pub is None or self._closed:
+            return
+        self._set_pub.put(rec.payload)
+        rec.sends += 1
+        rec.last_send_us = self._sim_us or 0
 
     # -- waiting --------------------------------------------------------------------------------
 
     def wait_sim(self, seconds: float, *, wall_guard_s: float | None = None) -> int:
         """Block until sim time advanced by ``seconds``; returns the sim time (µs)."""
-        with self._lock:
-            target = (self._sim_us or 0) + int(seconds * 1e6)
-        self.wait_until(lambda s: s.sim_time_us >= target, timeout_sim_s=None, wall_guard_s=wall_guard_s,
-                        _what=f"wait_sim({seconds:g})")
+        span_us = int(seconds * 1e6)
+        target: list[int] = []  # from the first clock sample: before it, no sim time has passed
+
+        def reached(s: Station) -> bool:
+            now = s._sim_us
+            if now is None:
+                return False
+            if not target:
+                target.append(now + span_us)
+            return now >= target[0]
+
+        self.wait_until(reached, timeout_sim_s=None, wall_guard_s=wall_guard_s, _what=f"wait_sim({seconds:g})")
         return self.sim_time_us
 
     def wait_until(self, predicate: Callable[[Station], Any], timeout_sim_s: float | None, *,
@@ -710,14 +731,15 @@ class Station:
         if not self._started or self._closed:
             raise StationError(f"{_what}: station not started")
         wall0 = time.monotonic()
-        with self._lock:
-            start = self._sim_us
-        end = None if timeout_sim_s is None else (start or 0) + int(timeout_sim_s * 1e6)
+        span_us = None if timeout_sim_s is None else int(timeout_sim_s * 1e6)
+        end: int | None = None  # from the first clock sample: before it, no sim time has passed
         while True:
             if predicate(self):
                 return True
             with self._cond:
                 now = self._sim_us
+                if end is None and span_us is not None and now is not None:
+                    end = now + span_us
                 if end is not None and now is not None and now >= end:
                     return False
                 wall = time.monotonic()
@@ -770,6 +792,10 @@ class Station:
                     rec.gave_up = True
                 elif now - rec.last_send_us >= rec._resend_us:  # type: ignore[attr-defined]
                     self._radiate(rec)
+        for lr in self.link_requests:
+            if not lr.done and lr.sends < self.max_sends and lr.last_send_us is not None \
+                    and (now - lr.last_send_us >= self.resend_us or lr.last_send_us > now):
+                self._send_link_set(lr)
         for p in self.params:
             if p.done:
                 continue

@@ -21,7 +21,7 @@ thread, on simulation time.
 from __future__ import annotations
 
 import select
-from collections import deque
+from collections import OrderedDict, deque
 from typing import Any
 
 from protocols.link import Link
@@ -31,6 +31,9 @@ from sitl.config import ConfigError, Section
 from sitl.link_emulator import LinkEmulator, LinkParams, merge_changes, parse_link
 
 __all__ = ["RadioBridge"]
+
+#: request ids whose answer is kept to answer a repeated ``link/set`` without applying it twice
+ACKS_KEPT = 256
 
 
 class RadioBridge:
@@ -64,6 +67,7 @@ class RadioBridge:
         self.last_change: dict | None = None
         self.last_change_error: str | None = None
         self.last_ack: LinkAck | None = None
+        self._acks: OrderedDict[str, LinkAck] = OrderedDict()  # recent request id -> its answer
         self.up_written = 0
         self.down_published = 0
         self.stats_published = 0
@@ -113,6 +117,8 @@ class RadioBridge:
         try:
             request = decode_link_set(payload)
             request_id = request.request_id
+            if request_id in self._acks:  # a repeat (the sender did not hear the answer): answer again
+                return self._publish_ack(self._acks[request_id])
             table = merge_changes(self.params.table, request.changes)
             params = parse_link(Section(table, source="link/set", prefix="link"))
         except (ValueError, ConfigError) as exc:
@@ -130,9 +136,17 @@ class RadioBridge:
             self._stats_every_us = round(1e6 / params.stats_rate_hz) if params.stats_rate_hz > 0 else None
             ack = LinkAck(request_id, "applied", None, int(now_us))
         self.last_ack = ack
+        if request_id is not None:
+            self._acks[request_id] = ack
+            while len(self._acks) > ACKS_KEPT:
+                self._acks.popitem(last=False)
+        self._publish_ack(ack)
+        self.publish_stats(now_us)  # the new parameters' statistics right away
+        return ack
+
+    def _publish_ack(self, ack: LinkAck) -> LinkAck:
         if self._ack_pub is not None:
             self._ack_pub.put(encode_link_ack(ack))
-        self.publish_stats(now_us)  # the new parameters' statistics right away
         return ack
 
     def apply_changes(self, changes: dict, now_us: int, request_id: str | None = None) -> LinkAck:

@@ -249,7 +249,7 @@ def test_the_console_marks_stale_values_with_their_age_and_says_where_ground_sta
                                                d.SAILPLANE_MODE_GLIDE, d.MAV_STATE_ACTIVE, 3))
         st._handle(d.MAVLink_vfr_hud_message(43.0, 43.0, 0, 0, 1810.0, -1.5))
         fresh = console.line(st, sim_speed=15.26)
-        assert "x15.3" in fresh and "GLIDE" in fresh and "alt    1810 m  " in fresh and "old" not in fresh
+        assert "x 15.3" in fresh and "GLIDE" in fresh and "alt    1810 m  " in fresh and "old" not in fresh
         st._sim_us = 100_000_000  # 90 s of sim without a new frame (a blackout, a dead bridge)
         stale = console.line(st)
         assert "GLIDE (90 s old)" in stale and "alt    1810 m (90 s old)" in stale and "Va  43.0 m/s (90 s old)" in stale

@@ -56,3 +56,10 @@ def test_link_set_and_ack_payloads_round_trip():
     with pytest.raises(LinkSetError) as err:
         decode_link_set(b'{"id": "q", "changes": 3}')
     assert err.value.request_id == "q"
+
+
+def test_a_repeated_request_is_answered_again_and_applied_once(bridge):
+    first = bridge.apply_changes({"light_time_s": 3.0}, 10 * S, request_id="gcs-9")
+    again = bridge.apply_changes({"light_time_s": 3.0}, 12 * S, request_id="gcs-9")
+    assert again == first and first.sim_time_us == 10 * S
+    assert bridge.changes_applied == 1
