@@ -41,7 +41,6 @@ gcs never imports sitl or flight_sw.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re

@@ -1,0 +1,134 @@
+"""``sailplane run``: run a sequence against a launched or attached stack; ``--check``, ``--schema``."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import sys
+from pathlib import Path
+
+from gcs.sequence.runner import Report, run_sequence
+from gcs.sequence.schema import Sequence, SequenceError, UploadMissionStep, json_schema
+
+__all__ = ["main"]
+
+
+def _needs_mavsdk(seq: Sequence) -> bool:
+    return any(isinstance(st.spec, UploadMissionStep) for st in seq.steps)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sailplane run",
+                                     description="run a command sequence against the stack; exit 0 only if every step passed")
+    parser.add_argument("sequence", nargs="?", help="sequence YAML file")
+    parser.add_argument("--check", action="store_true",
+                        help="validate the sequence file and exit (0 valid, 2 invalid with the error)")
+    parser.add_argument("--schema", action="store_true", help="print the JSON Schema of sequence files and exit")
+    parser.add_argument("--scenario", default=None, help="scenario name or path (default: the file's, else interactive)")
+    parser.add_argument("--report", default=None, metavar="DIR", help="report folder (default: the run folder)")
+    parser.add_argument("--connect", default=None, metavar="ZENOH_ENDPOINT",
+                        help="attach to a running stack's Zenoh endpoint (e.g. tcp/127.0.0.1:7447) with a "
+                             "bridge of our own serving the station")
+    parser.add_argument("--vehicle-id", default="sp1")
+    parser.add_argument("--duration", type=float, default=None, help="sim seconds for the launched plant")
+    parser.add_argument("--realtime", action="store_true", help="pace the launched plant to the wall clock")
+    parser.add_argument("--endpoint", action="append", default=[], metavar="udp:HOST:PORT",
+                        help="extra bridge endpoints (QGroundControl, MAVProxy)")
+    parser.add_argument("--runs-dir", default="runs", help="parent folder of the run folders")
+    parser.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="sign the station's commands (and make a launched vehicle require it)")
+    parser.add_argument("--wall-guard", type=float, default=None, metavar="S",
+                        help="wall-clock guard per wait (default: the sequence's)")
+    args = parser.parse_args(argv)
+    if args.schema:
+        print(json.dumps(json_schema(), indent=2))
+        return 0
+    if args.sequence is None:
+        parser.error("the sequence file is required (or --schema)")
+    try:
+        seq = Sequence.from_yaml(args.sequence)
+    except SequenceError as exc:
+        print(f"sailplane run: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        print(f"{args.sequence}: valid ({len(seq.steps)} steps)")
+        return 0
+    if args.duration is not None and not args.duration > 0:
+        parser.error("--duration must be > 0")
+    from gcs.station import Station, StationError
+    from gcs.up import Child, ProcessError, Stack
+    from protocols.signing import SigningError, load_key
+
+    try:
+        key = load_key(args.signing_key) if args.signing_key else None
+    except SigningError as exc:
+        print(f"sailplane run: {exc}", file=sys.stderr)
+        return 2
+
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+    run_dir = Path(args.runs_dir) / stamp
+    run_dir.mkdir(parents=True, exist_ok=False)
+    report_dir = Path(args.report) if args.report else run_dir
+    scenario = None if args.connect else (args.scenario or seq.scenario or "interactive")
+    stack = station = own_bridge = None
+    report: Report | None = None
+    code = 1
+    mission_port = None
+    try:
+        endpoints = list(args.endpoint)
+        if _needs_mavsdk(seq):
+            from gcs.interactive import free_udp_port
+
+            mission_port = free_udp_port()
+            endpoints.append(f"udp:127.0.0.1:{mission_port}")
+        if args.connect:
+            # Our own bridge on the running stack's Zenoh: it subscribes to the same radio/down
+            # and publishes to the same radio/up, and sends to the station's port.
+            station = Station(args.connect, vehicle_id=args.vehicle_id, signing_key=key)
+            own_bridge = Child("bridge", [sys.executable, "-m", "gcs.bridge", "--zenoh-connect", args.connect,
+                                          "--vehicle-id", args.vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
+                                          "--endpoint", f"udp:127.0.0.1:{station.port}",
+                                          *sum((["--endpoint", e] for e in endpoints), [])],
+                               run_dir / "bridge.log")
+            own_bridge.wait_event("ready")
+            station.start()
+            station.use_bridge(type("_Attached", (), {"bridge": own_bridge})())
+            print(f"attached to {args.connect}: run {run_dir}, station udp:127.0.0.1:{station.port}", flush=True)
+        else:
+            stack = Stack(run_dir, scenario or "interactive", args.duration or seq.duration_s, args.realtime, endpoints,
+                          vehicle_id=args.vehicle_id, signing_key_file=args.signing_key)
+            station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key)
+            endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
+            stack.start()
+            station.start()
+            station.use_bridge(stack)  # commands can go up before the first downlink arrives
+            print(f"run {run_dir}: scenario {scenario}, zenoh {stack.zenoh}, station udp:127.0.0.1:{station.port}",
+                  flush=True)
+        # the steps' sim times count from the station's first sim/clock sample (StationError if none comes)
+        station.wait_until(lambda s: s.sim_time_us > 0, None, wall_guard_s=args.wall_guard or seq.wall_guard_s)
+        report = run_sequence(seq, station, wall_guard_s=args.wall_guard, mission_port=mission_port,
+                              log=lambda s: print(s, flush=True))
+        report.info.update({"scenario": scenario, "connect": args.connect, "run_dir": str(run_dir),
+                            "source": str(args.sequence)})
+        code = 0 if report.passed else 1
+    except (ProcessError, StationError) as exc:
+        print(f"sailplane run: error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("sailplane run: interrupted", file=sys.stderr)
+        code = 130
+    finally:
+        if station is not None:
+            try:
+                station.close()
+            except Exception as exc:  # pragma: no cover
+                print(f"sailplane run: station close: {exc}", file=sys.stderr)
+        if own_bridge is not None:
+            own_bridge.stop()
+        if stack is not None:
+            stack.stop()
+    if report is not None:
+        path = report.write(report_dir)
+        print(report.table(), flush=True)
+        print(f"report: {path}" + (f" (+ {len(report.plots)} plots)" if report.plots else ""), flush=True)
+    return code
