@@ -249,7 +249,8 @@ class FlightSoftware:
         self.estimate = est
         link_ok = self.radio.link_ok(stamp) if self.radio is not None else False
         sp = self.modes.step(est, stamp, link_ok)
-        if self.modes.mode is Mode.DEPLOY and (stamp - self.modes.boot_us) * 1e-6 < self.params["DEP_CTRL_S"]:
+        boot_us = stamp if self.modes.boot_us is None else self.modes.boot_us  # modes.step() has set it
+        if self.modes.mode is Mode.DEPLOY and (stamp - boot_us) * 1e-6 < self.params["DEP_CTRL_S"]:
             cmd = SurfaceCommand()
             self.controller.reset()
         else:

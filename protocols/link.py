@@ -504,7 +504,7 @@ class Link:
                     self.stats.tx_dropped += len(data)
                     return
                 try:
-                    _write_all(lambda b: self._sock.send(b), self._sock.fileno(), data)  # type: ignore[union-attr]
+                    _write_all(lambda b: self._sock.send(b), self._sock.fileno(), data)
                 except OSError:  # reset, broken pipe, or a peer not reading for SEND_TIMEOUT_S
                     self._drop_conn()
                     self.stats.tx_dropped += len(data)

@@ -315,7 +315,7 @@ def _max_payload_lengths(d: ModuleType) -> dict[int, int]:
     cached = getattr(d, "_sailplane_max_payload", None)
     if cached is None:
         cached = {msg_id: cls.unpacker.size for msg_id, cls in d.mavlink_map.items()}
-        d._sailplane_max_payload = cached
+        setattr(d, "_sailplane_max_payload", cached)  # memoised on the bindings module
     return cached
 
 

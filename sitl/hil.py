@@ -116,6 +116,8 @@ def _gps_fields(plant: Plant, f: SensorFrame) -> tuple[int, ...]:
     """HIL_GPS fields of a sample's fix, in wire order (time_usec, lat, lon, alt, eph, epv,
     vel, vn, ve, vd, cog, fix_type, satellites_visible, id, yaw)."""
     nav = f.nav
+    if nav is None:
+        raise ValueError("HIL_GPS without a navigation fix in the sample")
     n, e, d = nav.pos_ned_m
     vn, ve, vd = nav.vel_ned_m_s
     lat, lon = plant.lat_lon_rad(n, e)
