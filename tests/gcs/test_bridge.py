@@ -229,7 +229,8 @@ def test_frames_before_the_first_clock_are_stamped_with_the_first_sim_time(plant
     read = _read_tlog(tlog)
     assert [bytes(m.get_msgbuf()) for m in read] == early + late
     assert [m._timestamp for m in read] == [t1 * 1e-6] * 5
-    assert stats["tlog_held"] == 3 and stats["tlog_frames"] == 5 and stats["tlog_hold_dropped"] == 0
+    # Zenoh does not order samples across keys: the late frames may reach the bridge before the clock
+    assert 3 <= stats["tlog_held"] <= 5 and stats["tlog_frames"] == 5 and stats["tlog_hold_dropped"] == 0
 
 
 def test_tlog_stamps_never_go_back_and_an_unclocked_log_starts_at_zero(plant, stations, tmp_path):
