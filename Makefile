@@ -13,6 +13,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m protocols --install-dialect  # pymavlink's tools decode our messages: mavlogdump.py --dialect sailplane
 	touch $(STAMP)
 
 # The full stack on the deployment scenario with a short checkout sequence; it ends with

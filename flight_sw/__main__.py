@@ -12,6 +12,7 @@ import json
 import signal
 import sys
 
+from protocols import strict_json
 from protocols.prog import typed_prog
 
 DEFAULT_HIL = "tcp:127.0.0.1:4560"
@@ -69,7 +70,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         radio_addr = radio.address
         if radio.local_port is not None:
             radio_addr = {"address": radio.address, "local_port": radio.local_port}
-    print(json.dumps({"event": "ready", "hil": args.hil, "radio": radio_addr,
+    print(strict_json.dumps({"event": "ready", "hil": args.hil, "radio": radio_addr,
                       "params": len(params), "signed_commands": key is not None}), flush=True)
     encoder = ActuatorEncoder(hil.mav)
     try:
@@ -87,7 +88,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if radio is not None:
             radio.close()
         est = fsw.estimate
-        print(json.dumps({
+        print(strict_json.dumps({
             "event": "finished", "steps": fsw.stats.steps, "mode": fsw.modes.mode.name,
             "mode_reason": fsw.modes.reason, "repeated_stamps": fsw.stats.repeated_stamps,
             "nav_fixes": fsw.stats.nav_fixes, "hil_bad_frames": hil.stats.rx_bad,

@@ -66,7 +66,6 @@ closed, tlog flushed and closed).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import selectors
 import signal
@@ -80,6 +79,7 @@ from typing import Any, Sequence
 
 import zenoh
 
+from protocols import strict_json
 from protocols.framing import STX_V2, frame_length, split_frames
 from protocols.link import parse_address
 from protocols.mavlink import FrameParser, new_mav
@@ -507,7 +507,7 @@ class GroundBridge:
 
 
 def _emit(obj: dict[str, Any]) -> None:
-    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.write(strict_json.dumps(obj) + "\n")
     sys.stdout.flush()
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import pytest
 import zenoh
 
+from protocols.attitude import euler_from_quat
 from protocols.link import Link, open_link
 from protocols.mavlink import dialect
 from protocols.zenoh_net import Keys, decode_truth, free_tcp_endpoint, session_config
@@ -39,13 +40,6 @@ class TruthSample:
     east_m: float
 
 
-def _euler(q0, q1, q2, q3):
-    roll = math.atan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (q0 * q2 - q3 * q1))))
-    yaw = math.atan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3))
-    return roll, pitch, yaw
-
-
 @dataclass
 class Stack:
     plant: subprocess.Popen
@@ -59,7 +53,7 @@ class Stack:
 
     def on_truth(self, sample) -> None:
         msg = decode_truth(sample.payload.to_bytes())
-        r, p, y = _euler(*msg.attitude_quaternion)
+        r, p, y = euler_from_quat(*msg.attitude_quaternion)
         lat, lon = math.radians(msg.lat * 1e-7), math.radians(msg.lon * 1e-7)
         if self.origin is None:
             self.origin = (lat, lon)
