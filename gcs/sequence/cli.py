@@ -21,7 +21,8 @@ def _needs_mavsdk(seq: Sequence) -> bool:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sailplane run",
                                      description="run a command sequence against the stack; exit 0 only if every step passed")
-    parser.add_argument("sequence", nargs="?", help="sequence YAML file")
+    parser.add_argument("sequence", nargs="?",
+                        help="a sequence YAML file, or the name of a shipped one (e.g. glide_checkout)")
     parser.add_argument("--check", action="store_true",
                         help="validate the sequence file and exit (0 valid, 2 invalid with the error)")
     parser.add_argument("--schema", action="store_true", help="print the JSON Schema of sequence files and exit")
@@ -46,9 +47,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.sequence is None:
         parser.error("the sequence file is required (or --schema)")
+    from protocols.data import UnknownExample, resolve_example
+
     try:
-        seq = Sequence.from_yaml(args.sequence)
-    except SequenceError as exc:
+        seq = Sequence.from_yaml(resolve_example("sequences", args.sequence))
+    except (SequenceError, UnknownExample) as exc:
         print(f"sailplane run: {exc}", file=sys.stderr)
         return 2
     if args.check:

@@ -14,6 +14,7 @@ from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationE
                       WithJsonSchema, model_validator)
 
 from gcs.ground import PREDICATE_KEYS
+from protocols.data import UnreadableFile, read_text
 from gcs.sequence.predicates import _IDENT_RE, _NUMBER_OPS, Predicate, _is_number, _Problem, _r
 
 __all__ = ["STEP_MODELS", "Sequence", "SequenceError", "SequenceFile", "Step", "json_schema", "load_wpl"]
@@ -495,15 +496,9 @@ class Sequence:
         path = Path(path)
         where = path.name or str(path)
         try:
-            data = path.read_bytes()
-        except IsADirectoryError:
-            raise SequenceError(f"{where}: is a directory, not a sequence file") from None
-        except OSError as exc:
-            raise SequenceError(f"{where}: cannot read: {exc.strerror or exc}") from None
-        try:
-            text = data.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise SequenceError(f"{where}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+            text = read_text(path)
+        except UnreadableFile as exc:
+            raise SequenceError(f"{where}: {exc.problem}") from None
         try:
             doc = yaml.safe_load(text)
         except yaml.YAMLError as exc:

@@ -207,7 +207,7 @@ def test_file_level_errors(tmp_path):
         Sequence.from_yaml(write(tmp_path, "name: x\nsteps: []\n"))
     with pytest.raises(SequenceError, match=r"field 'colour': unknown"):
         Sequence.from_yaml(write(tmp_path, "colour: red\nsteps: [{wait: 1}]\n"))
-    with pytest.raises(SequenceError, match=r"missing.yaml: cannot read"):
+    with pytest.raises(SequenceError, match=r"missing.yaml: file not found"):
         Sequence.from_yaml(tmp_path / "missing.yaml")
 
 
@@ -532,9 +532,9 @@ def test_run_check_validates_without_running(tmp_path):
 
 @pytest.mark.parametrize("make, message", [
     (lambda d: (d / "latin1.yaml").write_bytes(b"name: caf\xe9\nsteps: [{wait: 1}]\n") and d / "latin1.yaml",
-     "latin1.yaml: not UTF-8 text (byte 9: invalid continuation byte)"),
-    (lambda d: (d / "seqdir").mkdir() or d / "seqdir", "seqdir: is a directory, not a sequence file"),
-    (lambda d: d / "missing.yaml", "missing.yaml: cannot read: No such file or directory"),
+     "latin1.yaml: not UTF-8 text: byte 0xe9 at offset 9"),
+    (lambda d: (d / "seqdir").mkdir() or d / "seqdir", "seqdir: is a directory, not a file"),
+    (lambda d: d / "missing.yaml", "missing.yaml: file not found"),
     (lambda d: (d / "broken.yaml").write_text("steps:\n  - wait: 1\n   - check: {mode: GLIDE\n") and d / "broken.yaml",
      "broken.yaml: not valid YAML: line 3 column 4: "),
     (lambda d: (d / "tab.yaml").write_text("steps:\n\t- wait: 1\n") and d / "tab.yaml",
@@ -697,3 +697,11 @@ def test_generated_sequence_documents_load_or_give_a_one_line_error(tmp_path_fac
 
     loads_or_one_line_error()
     assert seen["ok"] + seen["error"] >= 300 and seen["error"] > 0
+
+
+def test_a_shipped_sequence_is_found_by_name_and_an_unknown_name_lists_them():
+    out = _run("--check", "glide_checkout")
+    assert out.returncode == 0 and out.stdout.strip() == "glide_checkout: valid (10 steps)", out.stderr
+    out = _run("--check", "glide_chekout")
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+    assert "glide_chekout: no shipped sequence of that name" in out.stderr and "relay_latency" in out.stderr
