@@ -11,10 +11,12 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
+
+from support import procs
+from support.procs import alive, children_of
 
 SAILPLANE = shutil.which("sailplane", path=str(Path(sys.executable).parent)) or "sailplane"
 CHILDREN = ("sitl", "flight_sw", "bridge")
@@ -22,38 +24,20 @@ MODULES = {"sitl": "sitl", "flight_sw": "flight_sw", "gcs.bridge": "bridge"}  # 
 GONE_WITHIN_S = 10.0  # wall seconds for a child to be gone once it should be (a loaded 2-core machine)
 
 
-def alive(pid: int) -> bool:
-    """A process that exists and is not a zombie."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
 def wait_gone(pids: list[int], within_s: float = GONE_WITHIN_S) -> list[int]:
-    """Poll /proc until none of ``pids`` is alive or ``within_s`` passed; those still alive."""
-    deadline = time.monotonic() + within_s
-    while (left := [p for p in pids if alive(p)]) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return left
+    return procs.wait_gone(pids, within_s)
 
 
 def children_by_name(pid: int) -> dict[str, int]:
     """The launcher's children from /proc, named by the module they run (``python -m MODULE``)."""
     out = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
+    for child in children_of(pid):
         try:
-            stat = (entry / "stat").read_text()
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
+            argv = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"-m" in argv:
-            module = argv[argv.index(b"-m") + 1].decode()
-            if module in MODULES:
-                out[MODULES[module]] = int(entry.name)
+        if b"-m" in argv and (module := argv[argv.index(b"-m") + 1].decode()) in MODULES:
+            out[MODULES[module]] = child
     return out
 
 

@@ -1,43 +1,21 @@
 """``sailplane up``: three processes, a run folder, clean stops."""
 
 import json
-import os
 import re
 import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
 
 from protocols.link import open_link
+from support.procs import children_of, wait_gone
 
 ROOT = Path(__file__).resolve().parents[2]
 SAILPLANE = shutil.which("sailplane", path=str(Path(sys.executable).parent)) or "sailplane"
-
-
-def children_of(pid: int) -> set[int]:
-    out = set()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                stat = (entry / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.add(int(entry.name))
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def test_up_runs_the_stack_for_a_duration_and_leaves_a_run_folder(tmp_path):
@@ -90,10 +68,7 @@ def test_an_operator_signal_stops_all_three_and_leaves_no_child(tmp_path, sig):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0
-    deadline = time.monotonic() + 5
-    while any(alive(k) for k in kids) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not any(alive(k) for k in kids)
+    assert wait_gone(list(kids), within_s=5) == []
     (run_dir,) = list(tmp_path.iterdir())
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["stopped_by"] == "signal" and summary["operator_signal"] == sig.name

@@ -15,14 +15,12 @@ import pytest
 import zenoh
 
 from protocols.mavlink import FrameParser, new_mav
-from protocols.link import open_link
 from protocols.zenoh_net import (Keys, decode_link_stats, encode_link_set, free_tcp_endpoint,
                                  session_config)
 from sitl.config import ConfigError, Section
 from sitl.link_emulator import (SOL_S, DirectionParams, LinkEmulator, LinkParams, parse_link,
                                 with_direction)
 from sitl.minimal_client import run_minimal_client
-from sitl.radio import RadioBridge
 from sitl.scenario import load_scenario
 
 STEP_US = 4000
@@ -289,15 +287,6 @@ def test_bad_link_in_a_scenario_file_names_file_and_field(tmp_path):
 
 
 # -- the bridge (no Zenoh): parameter changes ----------------------------------------------
-
-@pytest.fixture
-def bridge():
-    link = open_link("udp:127.0.0.1:0", listen=True, source_system=1, source_component=51)
-    b = RadioBridge(LinkParams.defaults("interactive"), link, seed=0)
-    yield b
-    b.close()
-    link.close()
-
 
 def test_link_changes_apply_at_the_current_sim_time_and_are_counted(bridge):
     emu = bridge.emulator

@@ -5,22 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from protocols.link import open_link
 from protocols.zenoh_net import (LinkAck, LinkSetError, decode_link_ack, decode_link_set, encode_link_ack,
                                  encode_link_set)
-from sitl.link_emulator import LinkParams
-from sitl.radio import RadioBridge
 
 S = 1_000_000
-
-
-@pytest.fixture
-def bridge():
-    link = open_link("udp:127.0.0.1:0", listen=True, source_system=1, source_component=51)
-    b = RadioBridge(LinkParams.defaults("interactive"), link, seed=0)
-    yield b
-    b.close()
-    link.close()
 
 
 def test_each_request_is_acknowledged_with_its_id_and_the_reason(bridge):
