@@ -6,6 +6,7 @@ import argparse
 import datetime as _dt
 import json
 import sys
+import threading
 from pathlib import Path
 
 from gcs.sequence.runner import Report, run_sequence
@@ -75,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     report_dir = Path(args.report) if args.report else run_dir
     scenario = None if args.connect else (args.scenario or seq.scenario or "interactive")
     stack = station = own_bridge = None
+    bridge_failure: list[str] = []  # --connect: our own bridge died before we stopped it
+    stopping = threading.Event()
     report: Report | None = None
     code = 1
     mission_port = None
@@ -89,11 +92,17 @@ def main(argv: list[str] | None = None) -> int:
             # Our own bridge on the running stack's Zenoh: it subscribes to the same radio/down
             # and publishes to the same radio/up, and sends to the station's port.
             station = Station(args.connect, vehicle_id=args.vehicle_id, signing_key=key)
+
+            def bridge_exited(child: Child, station: Station = station) -> None:
+                if not stopping.is_set():  # supervised like a launched stack's: every wait ends at once
+                    bridge_failure.append(child.describe_exit())
+                    station.close()
+
             own_bridge = Child("bridge", [sys.executable, "-m", "gcs.bridge", "--zenoh-connect", args.connect,
                                           "--vehicle-id", args.vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
                                           "--endpoint", f"udp:127.0.0.1:{station.port}",
                                           *sum((["--endpoint", e] for e in endpoints), [])],
-                               run_dir / "bridge.log")
+                               run_dir / "bridge.log", on_exit=bridge_exited)
             own_bridge.wait_event("ready")
             station.start()
             station.use_bridge(type("_Attached", (), {"bridge": own_bridge})())
@@ -121,12 +130,17 @@ def main(argv: list[str] | None = None) -> int:
             report.info["failure"] = stack.failure
             print(f"sailplane run: error: {stack.failure['reason']} (log: {stack.failure['log']})", file=sys.stderr)
             code = 1
+        if bridge_failure:
+            report.info["failure"] = {"process": "bridge", "reason": bridge_failure[0]}
+            print(f"sailplane run: error: {bridge_failure[0]} (log: {run_dir / 'bridge.log'})", file=sys.stderr)
+            code = 1
     except (ProcessError, StationError) as exc:
         print(f"sailplane run: error: {exc}", file=sys.stderr)
     except KeyboardInterrupt:
         print("sailplane run: interrupted", file=sys.stderr)
         code = 130
     finally:
+        stopping.set()
         if station is not None:
             try:
                 station.close()

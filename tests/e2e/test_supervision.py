@@ -5,6 +5,7 @@ stack) on the interactive scenario; the children found in /proc, and in the run'
 from __future__ import annotations
 
 import json
+import re
 import os
 import shutil
 import signal
@@ -193,3 +194,35 @@ def test_sailplane_run_fails_at_once_when_the_flight_software_dies(tmp_path):
     (wait,) = [s for s in report["steps"] if s["name"] == "wait"]
     assert wait["status"] == "fail" and "station closed" in wait["detail"], wait
     assert wait_gone(list(pids.values())) == []
+
+
+@pytest.mark.timeout(300)
+def test_an_attached_run_fails_at_once_when_its_own_bridge_dies(tmp_path):
+    """``sailplane run --connect`` starts one process of its own, the bridge: it is watched too."""
+    seq = tmp_path / "long_wait.yaml"
+    seq.write_text(LONG_WAIT)
+    up = launch_up(tmp_path)
+    pids: dict[str, int] = {}
+    run = None
+    try:
+        zenoh = re.search(r"zenoh (tcp/127\.0\.0\.1:\d+)", up.wait_line("run ")).group(1)
+        pids = up.children()
+        runs = tmp_path / "attached"
+        run = Launched([SAILPLANE, "run", str(seq), "--connect", zenoh, "--runs-dir", str(runs)], runs)
+        run.wait_line("[t=")  # the first step passed: attached and receiving
+        (bridge,) = [p for p in children_of(run.proc.pid) if b"gcs.bridge" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        pids["attached bridge"] = bridge
+        os.kill(bridge, signal.SIGKILL)
+        run.proc.wait(timeout=60)  # at once: not after the 800 s wait nor the 200 s wall guard
+        err = run.proc.stderr.read() if run.proc.stderr else ""
+        assert run.proc.returncode == 1, err
+        assert "bridge was killed by SIGKILL" in err
+        report = json.loads((run.run_dir / "report.json").read_text())
+        assert not report["passed"] and report["failure"]["process"] == "bridge"
+        (wait,) = [s for s in report["steps"] if s["name"] == "wait"]
+        assert wait["status"] == "fail" and "station closed" in wait["detail"], wait
+        assert up.proc.poll() is None, "the attached run's failure must leave the stack running"
+    finally:
+        if run is not None:
+            run.cleanup([])
+        up.cleanup(list(pids.values()))
