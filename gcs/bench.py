@@ -16,7 +16,10 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
+
+from gcs.up import exit_text
 
 __all__ = ["lockstep_run", "main"]
 
@@ -26,6 +29,12 @@ def _start(args: list[str], profile: Path | None) -> subprocess.Popen:
     if profile is not None:
         prefix += ["-m", "cProfile", "-o", str(profile)]
     return subprocess.Popen([*prefix, "-m", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _stop_when_dead(watched: subprocess.Popen, other: subprocess.Popen) -> None:
+    """Kill ``other`` if ``watched`` fails: in lockstep the plant would wait for it forever."""
+    if watched.wait() != 0 and other.poll() is None:
+        other.kill()
 
 
 def lockstep_run(steps: int, scenario: str = "deploy", profile_dir: Path | None = None) -> dict:
@@ -43,9 +52,13 @@ def lockstep_run(steps: int, scenario: str = "deploy", profile_dir: Path | None 
         listening = json.loads(plant.stdout.readline())
         fsw = _start(["flight_sw", "run", "--hil", listening["hil"], *spin],
                      profile_dir / "flight_sw.prof" if profile_dir else None)
+        threading.Thread(target=_stop_when_dead, args=(fsw, plant), daemon=True).start()
         out, err = plant.communicate(timeout=1800)
+        if fsw.poll() not in (None, 0) and plant.returncode != 0:
+            raise RuntimeError(f"the flight software {exit_text(fsw.returncode)} during the run "
+                               f"(the plant was stopped): {fsw.communicate()[1].strip()[-500:]}")
         if plant.returncode != 0:
-            raise RuntimeError(f"plant failed: {err}")
+            raise RuntimeError(f"the plant {exit_text(plant.returncode)}: {err.strip()[-500:]}")
         plant_report = json.loads(out.strip().splitlines()[-1])
         fsw_out, fsw_err = fsw.communicate(timeout=120)
         if fsw.returncode != 0:

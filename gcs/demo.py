@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     from protocols.attitude import euler_from_quat
+    from gcs.up import exit_text
     from protocols.link import open_link
     from protocols.mavlink import dialect
     from protocols.zenoh_net import Keys, decode_truth, free_tcp_endpoint, session_config
@@ -99,6 +100,13 @@ def main(argv: list[str] | None = None) -> int:
                 glide_at = latest.time_usec * 1e-6
             if not msgs and plant.poll() is not None:
                 break
+            if fsw.poll() is not None and plant.poll() is None:  # the plant would wait for it forever
+                print(f"sailplane demo: error: the flight software {exit_text(fsw.returncode)} while the plant "
+                      "was running", file=sys.stderr)
+                return 1
+        if plant.returncode != 0:
+            print(f"sailplane demo: error: the plant {exit_text(plant.returncode)}", file=sys.stderr)
+            return 1
         finished = json.loads(plant.stdout.read().strip().splitlines()[-1])
         fsw.wait(timeout=30)
         session.close()

@@ -38,7 +38,7 @@ from typing import Any, Callable
 
 from protocols.signing import SigningError
 
-__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "main", "shipped_scenarios"]
+__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "exit_text", "main", "shipped_scenarios"]
 
 GRACE_S = 10.0  # wall seconds a child gets to stop on SIGTERM before SIGKILL (an I/O guard)
 SETTLE_S = 0.5  # wall seconds after an unexpected exit to collect the exits it caused, so the first is named
@@ -116,6 +116,12 @@ def _status(returncode: int | None) -> dict:
     return {"exit_status": returncode, "signal": None}
 
 
+def exit_text(returncode: int | None) -> str:
+    """``exited with status 2`` or ``was killed by SIGKILL``: how a child ended, for messages."""
+    st = _status(returncode)
+    return f"was killed by {st['signal']}" if st["signal"] else f"exited with status {st['exit_status']}"
+
+
 class Child:
     """One child process: its stdout JSON events are parsed, everything is also logged.
 
@@ -171,11 +177,9 @@ class Child:
 
     def describe_exit(self) -> str:
         """``exited with status 2: sitl: error: ...`` or ``was killed by SIGKILL``."""
-        st = _status(self.proc.returncode)
-        if st["signal"] is not None:
-            return f"{self.name} was killed by {st['signal']}"
-        error = _error_line(self.log_path) if st["exit_status"] else None
-        return f"{self.name} exited with status {st['exit_status']}" + (f": {error}" if error else "")
+        rc = self.proc.returncode
+        error = _error_line(self.log_path) if rc is not None and rc > 0 else None
+        return f"{self.name} {exit_text(rc)}" + (f": {error}" if error else "")
 
     def wait_event(self, kind: str, timeout_s: float = _READY_TIMEOUT_S,
                    abort: threading.Event | None = None) -> dict:
@@ -446,7 +450,7 @@ class Stack:
         error = _error_line(ex.child.log_path) if st["exit_status"] else None
         when = "during start-up" if ex.during == "start-up" else (
             f"at sim time {ex.sim_time_s:.1f} s" if ex.sim_time_s is not None else "at an unknown sim time")
-        what = f"was killed by {st['signal']}" if st["signal"] else f"exited with status {st['exit_status']}"
+        what = exit_text(ex.returncode)
         if ex.returncode == 0 and ex.child is self.fsw:
             what += " while the plant was running"
         return {"process": ex.child.name, "pid": ex.child.pid, "returncode": ex.returncode, **st,
