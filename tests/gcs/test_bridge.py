@@ -329,7 +329,8 @@ def test_bench_helper_reports_rate_and_latency():
 
 def _pymavlink_overlay(root: Path) -> Path:
     """A private view of the installed pymavlink under ``root`` (symlinks, its dialect folders
-    real), so that installing a dialect into it leaves the environment's copy untouched."""
+    real), so that installing a dialect into it leaves the environment's copy untouched. It is
+    pymavlink as shipped: our own dialect, which ``make venv`` installs, is left out."""
     import pymavlink
 
     real = Path(pymavlink.__file__).resolve().parent
@@ -343,7 +344,7 @@ def _pymavlink_overlay(root: Path) -> Path:
         if entry.name in ("v10", "v20"):
             (pkg / "dialects" / entry.name).mkdir()
             for f in entry.iterdir():
-                if f.name != "__pycache__":
+                if f.name != "__pycache__" and not f.name.startswith("sailplane."):
                     (pkg / "dialects" / entry.name / f.name).symlink_to(f)
         else:
             (pkg / "dialects" / entry.name).symlink_to(entry)

@@ -17,10 +17,11 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _pymavlink_ids():
-    """Message ids and MAV_CMD values of every dialect shipped with pymavlink."""
+    """Message ids and MAV_CMD values of every dialect shipped with pymavlink (not ours, which
+    ``make venv`` installs beside them)."""
     msgs, cmds = set(), set()
     for f in glob.glob(os.path.join(os.path.dirname(pymavlink.__file__), "dialects", "v20", "*.xml")):
-        if os.path.basename(f) == "all.xml":
+        if os.path.basename(f) in ("all.xml", "sailplane.xml"):
             continue
         root = ET.parse(f).getroot()
         msgs |= {int(m.get("id")) for m in root.iter("message")}
