@@ -88,8 +88,10 @@ def waypoints(n: int = 5, lat0_deg: float = 18.4, lon0_deg: float = 77.5) -> lis
             for i in range(n)]
 
 
-def upload_int(rig: Rig, items: list[MissionItem], drop_seq: set[int] = frozenset()):
-    """Ground-side upload loop; returns (final MISSION_ACK, every request seen)."""
+def upload_int(rig: Rig, items: list[MissionItem], drop_seq: set[int] = frozenset(), *,
+               encode=lambda item: item.to_int_message(1, 1), statustexts: list[str] | None = None):
+    """Ground-side upload loop; returns (final MISSION_ACK, every request seen). ``encode`` makes
+    the MISSION_ITEM_INT sent for an item; STATUSTEXTs seen go to ``statustexts``."""
     rig.ground.mav.mission_count_send(1, 1, len(items), d.MAV_MISSION_TYPE_MISSION)
     requests, dropped = [], set()
     for _ in range(5000):
@@ -99,9 +101,11 @@ def upload_int(rig: Rig, items: list[MissionItem], drop_seq: set[int] = frozense
                 if m.seq in drop_seq and m.seq not in dropped:
                     dropped.add(m.seq)
                     continue
-                rig.ground.send(items[m.seq].to_int_message(1, 1))
+                rig.ground.send(encode(items[m.seq]))
             elif m.get_type() == "MISSION_ACK":
                 return m, requests
+            elif m.get_type() == "STATUSTEXT" and statustexts is not None:
+                statustexts.append(m.text)
     raise AssertionError("upload never finished")
 
 
@@ -364,17 +368,8 @@ def mission_item_int(item, frame: int):
 ])
 def test_mission_item_int_in_every_global_frame_is_accepted_and_downloaded_as_sent(rig, frame, relative):
     items = waypoints(3)
-    rig.ground.mav.mission_count_send(1, 1, len(items), d.MAV_MISSION_TYPE_MISSION)
-    ack = None
-    for _ in range(2000):
-        for _t, m in rig.step():
-            if m.get_type() == "MISSION_REQUEST_INT":
-                rig.ground.send(mission_item_int(items[m.seq], frame))
-            elif m.get_type() == "MISSION_ACK":
-                ack = m
-        if ack is not None:
-            break
-    assert ack is not None and ack.type == d.MAV_MISSION_ACCEPTED
+    ack, _ = upload_int(rig, items, encode=lambda item: mission_item_int(item, frame))
+    assert ack.type == d.MAV_MISSION_ACCEPTED
     assert [(it.frame, it.x, it.y, it.z) for it in rig.store.items] == [(frame, i.x, i.y, i.z) for i in items]
     assert all(it.is_global and it.relative_alt == relative for it in rig.store.items)
     got = download(rig)
@@ -383,21 +378,9 @@ def test_mission_item_int_in_every_global_frame_is_accepted_and_downloaded_as_se
 
 @pytest.mark.parametrize("frame", [d.MAV_FRAME_GLOBAL_TERRAIN_ALT, d.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT])
 def test_terrain_frames_are_refused_with_the_reason(rig, frame):
-    items = waypoints(2)
-    texts = []
-    rig.ground.mav.mission_count_send(1, 1, len(items), d.MAV_MISSION_TYPE_MISSION)
-    ack = None
-    for _ in range(2000):
-        for _t, m in rig.step():
-            if m.get_type() == "MISSION_REQUEST_INT":
-                rig.ground.send(mission_item_int(items[m.seq], frame))
-            elif m.get_type() == "MISSION_ACK":
-                ack = m
-            elif m.get_type() == "STATUSTEXT":
-                texts.append(m.text)
-        if ack is not None:
-            break
-    assert ack is not None and ack.type == d.MAV_MISSION_UNSUPPORTED_FRAME
+    texts: list[str] = []
+    ack, _ = upload_int(rig, waypoints(2), encode=lambda item: mission_item_int(item, frame), statustexts=texts)
+    assert ack.type == d.MAV_MISSION_UNSUPPORTED_FRAME
     assert any("no terrain model" in t for t in texts) and rig.store.items == ()
 
 
