@@ -164,7 +164,7 @@ def write(tmp_path: Path, text: str, name: str = "sequence.yaml") -> Path:
 # ------------------------------------------------------------------------------------------
 # loading and validation
 # ------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("steps, message", [
+VALIDATION_CASES = [  # (steps, the error they must give)
     ("- wait_until: {mode: GLIDE}\n  timeout_s: 0",
      r"sequence.yaml: step 1 \(wait_until\): field 'timeout_s': must be > 0"),
     ("- wait: 5\n- wait: 5\n- name: glide\n  wait_until: {mode: GLIDE}\n  timeout_s: -3",
@@ -193,11 +193,19 @@ def write(tmp_path: Path, text: str, name: str = "sequence.yaml") -> Path:
     ("- wait: 5\n  timeout_s: 3", r"step 1 \(wait\): field 'timeout_s': unknown field for a wait step"),
     ("- wait: 5\n  check: {mode: GLIDE}", r"step 1 \(\?\): several step kinds"),
     ("- hover: 5", r"step 1 \(\?\): no step kind"),
-])
-def test_validation_errors_name_the_step_and_the_field(tmp_path, steps, message):
+]
+
+
+def assert_load_error(tmp_path, steps: str, message: str) -> None:
+    """A sequence of ``steps`` (YAML list items) is refused with an error matching ``message``."""
     path = write(tmp_path, "steps:\n" + textwrap.indent(steps, "  ") + "\n")
     with pytest.raises(SequenceError, match=message):
         Sequence.from_yaml(path)
+
+
+@pytest.mark.parametrize("steps, message", VALIDATION_CASES)
+def test_validation_errors_name_the_step_and_the_field(tmp_path, steps, message):
+    assert_load_error(tmp_path, steps, message)
 
 
 def test_file_level_errors(tmp_path):
@@ -480,9 +488,7 @@ def test_the_fake_implements_the_station_protocol():
     ("- wait_until: {mode: GLIDE}\n  timeout: 5", r"field 'timeout': unknown field for a wait_until step"),
 ])
 def test_every_key_and_field_is_declared(tmp_path, steps, message):
-    path = write(tmp_path, "steps:\n" + textwrap.indent(steps, "  ") + "\n")
-    with pytest.raises(SequenceError, match=message):
-        Sequence.from_yaml(path)
+    assert_load_error(tmp_path, steps, message)
 
 
 def test_an_earlier_command_id_is_accepted(tmp_path):
