@@ -25,10 +25,20 @@ Key expressions (:class:`Keys`), ``<id>`` being the vehicle id:
                                 at a sim-time rate and after each ``link/set``
 ``sailplane/<id>/link/set``     a request to change link parameters, UTF-8 JSON object
                                 (:func:`encode_link_set`), applied at the plant's
-                                current sim time
+                                current sim time or at a given sim time ``at_s``
 ``sailplane/<id>/link/ack``     the plant's answer to each ``link/set``, UTF-8 JSON
-                                object (:func:`encode_link_ack`): applied or rejected,
-                                with the reason
+                                object (:func:`encode_link_ack`): scheduled, applied or
+                                rejected, with the reason
+``sailplane/<id>/fault/set``    a device failure to inject (:func:`encode_fault_set`),
+                                now or at sim time ``at_s``
+``sailplane/<id>/fault/ack``    the plant's answer to each ``fault/set``
+                                (:func:`encode_fault_ack`): scheduled, applied or
+                                rejected, with the reason
+``sailplane/<id>/sim/hold``     hold the lockstep at sim time ``at_s``, or resume it
+                                (:func:`encode_sim_hold`)
+``sailplane/<id>/sim/held``     the plant's answer to each ``sim/hold``
+                                (:func:`encode_sim_held`): scheduled, held, resumed or
+                                rejected; repeated while held (the plant is alive)
 ==============================  ====================================================
 
 ``link/stats`` object: ``time_us`` (sim time), ``profile``, ``in_contact``,
@@ -43,28 +53,53 @@ delivery of the last delivered frame), ``queue_full_policy``; ``changes``
 (``applied``, ``rejected``, ``last``, ``last_error``: the acknowledgement of
 ``link/set``) and ``io`` counters.
 
-``link/set`` object: ``{"id": REQUEST_ID, "changes": CHANGES}``, ``REQUEST_ID`` a string
-chosen by the sender (unique across senders: the station uses a random prefix) and
+``link/set`` object: ``{"id": REQUEST_ID, "changes": CHANGES, "at_s": AT}``, ``REQUEST_ID`` a
+string chosen by the sender (unique across senders: the station uses a random prefix),
 ``CHANGES`` any ``[link]`` scenario fields, e.g. ``{"light_time_s": 600, "down":
-{"bit_error_rate": 1e-6}}``; ``down``/``up`` tables are merged field by field.
+{"bit_error_rate": 1e-6}}`` (``down``/``up`` tables are merged field by field) and ``AT``
+(optional, null or absent: now) the absolute plant sim time [s] at which they take effect.
 
-``link/ack`` object: ``{"id": REQUEST_ID, "status": "applied" | "rejected", "reason": TEXT
-or null, "sim_time_us": T}``, one per ``link/set`` received (``id`` null when the request
-was not even readable), published at the plant sim time ``T`` the request was handled.
+``link/ack`` object: ``{"id": REQUEST_ID, "status": "scheduled" | "applied" | "rejected",
+"reason": TEXT or null, "sim_time_us": T}``, published at the plant sim time ``T`` the
+request was handled (``id`` null when the request was not even readable). A request with
+a future ``at_s`` is answered ``scheduled`` at once and ``applied`` (or ``rejected``, if the
+link changed meanwhile so that it no longer validates) when it takes effect; a repeated
+request id is answered again with its latest answer and never applied twice.
+
+``fault/set`` object: ``{"id": REQUEST_ID, "unit": UNIT, "type": TYPE, "instance": 0,
+"at_s": AT, "params": {...}}`` (``instance``, ``at_s`` and ``params`` optional). ``UNIT`` is
+one of :data:`FAULT_UNITS` (``gyro``, ``accel``, ``baro``, ``airspeed``, ``nav``; MAVLink
+``FAILURE_UNIT_SENSOR_GYRO``, ``_ACCEL``, ``_BARO``, ``_AIRSPEED``, ``_GPS``, whose full names
+are accepted too), ``TYPE`` one of :data:`FAULT_TYPES` (``ok`` = clear, ``off``, ``stuck``,
+``garbage``, ``wrong``, ``slow``, ``delayed``, ``intermittent``; ``FAILURE_TYPE_*``). ``params``
+override the failure type's defaults (the plant documents and checks them,
+:mod:`sitl.faults`). ``fault/ack`` object: ``{"id", "status": "scheduled" | "applied" |
+"rejected", "reason", "sim_time_us", "unit", "type"}``, with the same timing rules as
+``link/ack``; ``unit`` and ``type`` are the short names (null if unreadable).
+
+``sim/hold`` object: ``{"id": REQUEST_ID, "at_s": AT}`` holds the lockstep when the plant's
+sim time reaches ``AT`` (null or absent: now): no further step is sent and no sim time
+passes, while the plant keeps serving Zenoh and accepting HIL and radio connections.
+``{"id": REQUEST_ID, "resume": true}`` resumes (or cancels a hold not yet reached).
+``sim/held`` object: ``{"id", "status": "scheduled" | "held" | "resumed" | "rejected",
+"reason", "sim_time_us"}``.
+
 These are test-harness channels: the flight software never sees them.
 """
 
 from __future__ import annotations
 
 import ipaddress
+import math
 import re
 import socket
 import struct
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Sequence, TypeGuard
 
 import zenoh
 
+from protocols.faults import FAULT_TYPES, FAULT_UNITS, fault_type, fault_unit
 from protocols.mavlink import FrameParser, dialect, new_mav
 
 __all__ = [
@@ -77,11 +112,32 @@ __all__ = [
     "Keys",
     "check_endpoint",
     "decode_clock",
+    "decode_fault_ack",
+    "decode_fault_set",
     "decode_link_ack",
     "decode_link_set",
     "decode_link_stats",
+    "decode_sim_held",
+    "decode_sim_hold",
     "decode_truth",
     "encode_clock",
+    "encode_fault_ack",
+    "encode_fault_set",
+    "encode_sim_held",
+    "encode_sim_hold",
+    "FAULT_ACK_STATUSES",
+    "FAULT_TYPES",
+    "FAULT_UNITS",
+    "FaultAck",
+    "FaultSet",
+    "FaultSetError",
+    "fault_type",
+    "fault_unit",
+    "HarnessRequestError",
+    "SIM_HELD_STATUSES",
+    "SimHeld",
+    "SimHold",
+    "SimHoldError",
     "encode_link_ack",
     "encode_link_set",
     "LinkAck",
@@ -130,6 +186,10 @@ class Keys:
     link_stats: str = field(init=False)
     link_set: str = field(init=False)
     link_ack: str = field(init=False)
+    fault_set: str = field(init=False)
+    fault_ack: str = field(init=False)
+    sim_hold: str = field(init=False)
+    sim_held: str = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle_id, str) or not _VEHICLE_ID_RE.match(self.vehicle_id):
@@ -143,6 +203,10 @@ class Keys:
             ("link_stats", "link/stats"),
             ("link_set", "link/set"),
             ("link_ack", "link/ack"),
+            ("fault_set", "fault/set"),
+            ("fault_ack", "fault/ack"),
+            ("sim_hold", "sim/hold"),
+            ("sim_held", "sim/held"),
         ):
             object.__setattr__(self, name, f"{base}/{suffix}")
 
@@ -332,13 +396,15 @@ def decode_link_stats(payload: Any) -> dict:
 
 @dataclass(frozen=True, slots=True)
 class LinkSet:
-    """One ``link/set`` request: the sender's id and the ``[link]`` field changes."""
+    """One ``link/set`` request: the sender's id, the ``[link]`` field changes and when
+    (``at_s``: absolute plant sim time [s]; None: now)."""
 
     request_id: str
     changes: dict
+    at_s: float | None = None
 
 
-LINK_ACK_STATUSES = ("applied", "rejected")
+LINK_ACK_STATUSES = ("scheduled", "applied", "rejected")
 
 
 @dataclass(frozen=True, slots=True)
@@ -346,51 +412,87 @@ class LinkAck:
     """The plant's answer to one ``link/set`` (``request_id`` None: the request was unreadable)."""
 
     request_id: str | None
-    status: str  # applied | rejected
+    status: str  # scheduled | applied | rejected
     reason: str | None
     sim_time_us: int
 
 
-def encode_link_set(changes: dict, request_id: str | None = None) -> bytes:
-    """``link/set`` payload: ``{"id": request_id, "changes": changes}`` as compact UTF-8 JSON
-    (a random id if none is given: the sender then cannot match the acknowledgement)."""
+class HarnessRequestError(ValueError):
+    """A test-harness request payload that is not a request; ``request_id`` if it could be read
+    (so that the rejection can be acknowledged to the sender)."""
+
+    def __init__(self, request_id: str | None, message: str) -> None:
+        super().__init__(message)
+        self.request_id = request_id
+
+
+class LinkSetError(HarnessRequestError):
+    """A ``link/set`` payload that is not a request; ``request_id`` if it could be read."""
+
+
+class FaultSetError(HarnessRequestError):
+    """A ``fault/set`` payload that is not a request; ``request_id`` if it could be read."""
+
+
+class SimHoldError(HarnessRequestError):
+    """A ``sim/hold`` payload that is not a request; ``request_id`` if it could be read."""
+
+
+def _request_id(request_id: str | None, what: str) -> str:
     if request_id is None:
         import uuid
 
         request_id = uuid.uuid4().hex
     if not isinstance(request_id, str) or not request_id:
-        raise ValueError(f"link/set request id must be a non-empty string, got {request_id!r}")
+        raise ValueError(f"{what} request id must be a non-empty string, got {request_id!r}")
+    return request_id
+
+
+def _check_at_s(at_s: Any, what: str, error: type[HarnessRequestError], rid: str | None) -> float | None:
+    """``at_s`` of a request: None, or a finite sim time >= 0 [s] (as float)."""
+    if at_s is None:
+        return None
+    if isinstance(at_s, bool) or not isinstance(at_s, (int, float)) or not math.isfinite(at_s) or at_s < 0:
+        raise error(rid, f"{what}: field 'at_s': must be a sim time >= 0 s or null, got {at_s!r}")
+    return float(at_s)
+
+
+def _read_request(payload: Any, what: str, error: type[HarnessRequestError], fields: set[str],
+                  shape: str) -> tuple[dict, str]:
+    """The object and id of a request payload; ``error`` for a missing id or an unknown field."""
+    try:
+        obj = _decode_json_object(payload, what)
+    except ValueError as exc:
+        raise error(None, str(exc)) from None
+    rid = obj.get("id")
+    if not (isinstance(rid, str) and rid):
+        raise error(None, f"{what}: field 'id': must be a non-empty string, got {obj.get('id')!r}")
+    extra = sorted(set(obj) - fields)
+    if extra:
+        raise error(rid, f"{what}: field '{extra[0]}': unknown (a request is {shape})")
+    return obj, rid
+
+
+def encode_link_set(changes: dict, request_id: str | None = None, at_s: float | None = None) -> bytes:
+    """``link/set`` payload: ``{"id": request_id, "changes": changes[, "at_s": at_s]}`` as compact
+    UTF-8 JSON (a random id if none is given: the sender then cannot match the acknowledgement)."""
+    request_id = _request_id(request_id, "link/set")
     if not isinstance(changes, dict):
         raise ValueError(f"link/set changes must be a JSON object (dict), got {type(changes).__name__}")
-    return _encode_json_object({"id": request_id, "changes": changes}, "link/set")
+    obj: dict = {"id": request_id, "changes": changes}
+    if at_s is not None:
+        obj["at_s"] = _check_at_s(at_s, "link/set", LinkSetError, request_id)
+    return _encode_json_object(obj, "link/set")
 
 
 def decode_link_set(payload: Any) -> LinkSet:
-    """The request in a ``link/set`` payload; ValueError (saying what is wrong) otherwise.
-
-    The error of a readable request with a bad shape names its id (``LinkSetError.request_id``)
-    so that the rejection can be acknowledged to the sender.
-    """
-    obj = _decode_json_object(payload, "link/set")
-    rid = obj.get("id")
-    rid = rid if isinstance(rid, str) and rid else None
-    if rid is None:
-        raise LinkSetError(None, f"link/set: field 'id': must be a non-empty string, got {obj.get('id')!r}")
-    extra = sorted(set(obj) - {"id", "changes"})
-    if extra:
-        raise LinkSetError(rid, f"link/set: field '{extra[0]}': unknown (a request is {{id, changes}})")
+    """The request in a ``link/set`` payload; :class:`LinkSetError` (a ValueError saying what is
+    wrong, with the request id when it could be read) otherwise."""
+    obj, rid = _read_request(payload, "link/set", LinkSetError, {"id", "changes", "at_s"}, "{id, changes, at_s}")
     changes = obj.get("changes")
     if not isinstance(changes, dict):
         raise LinkSetError(rid, f"link/set: field 'changes': must be an object of [link] fields, got {changes!r}")
-    return LinkSet(rid, changes)
-
-
-class LinkSetError(ValueError):
-    """A ``link/set`` payload that is not a request; ``request_id`` if it could be read."""
-
-    def __init__(self, request_id: str | None, message: str) -> None:
-        super().__init__(message)
-        self.request_id = request_id
+    return LinkSet(rid, changes, _check_at_s(obj.get("at_s"), "link/set", LinkSetError, rid))
 
 
 def encode_link_ack(ack: LinkAck) -> bytes:
@@ -401,15 +503,188 @@ def encode_link_ack(ack: LinkAck) -> bytes:
                                 "sim_time_us": int(ack.sim_time_us)}, "link/ack")
 
 
+def _is_sim_time_us(t: Any) -> TypeGuard[int]:
+    return isinstance(t, int) and not isinstance(t, bool) and t >= 0
+
+
 def decode_link_ack(payload: Any) -> LinkAck:
     """The acknowledgement in a ``link/ack`` payload; ValueError unless well formed."""
     obj = _decode_json_object(payload, "link/ack")
     rid, status, reason, t = obj.get("id"), obj.get("status"), obj.get("reason"), obj.get("sim_time_us")
     if not (rid is None or isinstance(rid, str)) or status not in LINK_ACK_STATUSES \
-            or not (reason is None or isinstance(reason, str)) \
-            or not (isinstance(t, int) and not isinstance(t, bool) and t >= 0):
+            or not (reason is None or isinstance(reason, str)) or not _is_sim_time_us(t):
         raise ValueError(f"link/ack payload is not {{id, status, reason, sim_time_us}}: {obj!r}")
     return LinkAck(rid, status, reason, t)
+
+
+# -- device failures (fault/set, fault/ack) ------------------------------------------------------
+
+FAULT_ACK_STATUSES = ("scheduled", "applied", "rejected")
+
+
+@dataclass(frozen=True, slots=True)
+class FaultSet:
+    """One ``fault/set`` request (``unit``, ``type``: short names; ``at_s``: plant sim time [s]
+    at which it takes effect, None: now; ``params``: overrides of the type's defaults)."""
+
+    request_id: str
+    unit: str
+    type: str
+    instance: int = 0
+    at_s: float | None = None
+    params: dict | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class FaultAck:
+    """The plant's answer to one ``fault/set`` (``request_id``/``unit``/``type`` None: unreadable)."""
+
+    request_id: str | None
+    status: str  # scheduled | applied | rejected
+    reason: str | None
+    sim_time_us: int
+    unit: str | None = None
+    type: str | None = None
+
+
+def _check_params(params: Any, what: str, rid: str | None) -> dict | None:
+    """``params``: None or an object whose values are numbers or lists of numbers (the plant
+    checks names and ranges)."""
+    if params is None:
+        return None
+    if not isinstance(params, dict):
+        raise FaultSetError(rid, f"{what}: field 'params': must be an object of failure parameters, got {params!r}")
+    for key, value in params.items():
+        values = value if isinstance(value, list) else [value]
+        if not values or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                                 for v in values):
+            raise FaultSetError(rid, f"{what}: field 'params.{key}': must be a finite number or a list of them, "
+                                     f"got {value!r}")
+    return dict(params)
+
+
+def encode_fault_set(unit: str, type: str, request_id: str | None = None, *, at_s: float | None = None,
+                     params: dict | None = None, instance: int = 0) -> bytes:
+    """``fault/set`` payload (compact UTF-8 JSON; unit and type as short names). ValueError for a
+    unit, type, time or parameters the plant would refuse to read."""
+    request_id = _request_id(request_id, "fault/set")
+    try:
+        unit, type = fault_unit(unit), fault_type(type)
+    except ValueError as exc:
+        raise ValueError(f"fault/set: {exc}") from None
+    if isinstance(instance, bool) or not isinstance(instance, int) or instance < 0:
+        raise ValueError(f"fault/set: instance must be an int >= 0, got {instance!r}")
+    obj: dict = {"id": request_id, "unit": unit, "type": type, "instance": instance,
+                 "at_s": _check_at_s(at_s, "fault/set", FaultSetError, request_id)}
+    checked = _check_params(params, "fault/set", request_id)
+    if checked is not None:
+        obj["params"] = checked
+    return _encode_json_object(obj, "fault/set")
+
+
+def decode_fault_set(payload: Any) -> FaultSet:
+    """The request in a ``fault/set`` payload; :class:`FaultSetError` (with the request id when it
+    could be read) saying what is wrong otherwise."""
+    obj, rid = _read_request(payload, "fault/set", FaultSetError,
+                             {"id", "unit", "type", "instance", "at_s", "params"},
+                             "{id, unit, type, instance, at_s, params}")
+    names = []
+    for key, convert in (("unit", fault_unit), ("type", fault_type)):
+        try:
+            names.append(convert(obj.get(key)))
+        except ValueError as exc:
+            raise FaultSetError(rid, f"fault/set: field '{key}': {exc}") from None
+    instance = obj.get("instance", 0)
+    if isinstance(instance, bool) or not isinstance(instance, int) or instance < 0:
+        raise FaultSetError(rid, f"fault/set: field 'instance': must be an int >= 0, got {instance!r}")
+    return FaultSet(rid, names[0], names[1], instance, _check_at_s(obj.get("at_s"), "fault/set", FaultSetError, rid),
+                    _check_params(obj.get("params"), "fault/set", rid))
+
+
+def encode_fault_ack(ack: FaultAck) -> bytes:
+    """``fault/ack`` payload (compact UTF-8 JSON)."""
+    if ack.status not in FAULT_ACK_STATUSES:
+        raise ValueError(f"fault/ack status must be one of {FAULT_ACK_STATUSES}, got {ack.status!r}")
+    return _encode_json_object({"id": ack.request_id, "status": ack.status, "reason": ack.reason,
+                                "sim_time_us": int(ack.sim_time_us), "unit": ack.unit, "type": ack.type},
+                               "fault/ack")
+
+
+def decode_fault_ack(payload: Any) -> FaultAck:
+    """The acknowledgement in a ``fault/ack`` payload; ValueError unless well formed."""
+    obj = _decode_json_object(payload, "fault/ack")
+    rid, status, reason, t = obj.get("id"), obj.get("status"), obj.get("reason"), obj.get("sim_time_us")
+    unit, type_ = obj.get("unit"), obj.get("type")
+    if not (rid is None or isinstance(rid, str)) or status not in FAULT_ACK_STATUSES \
+            or not (reason is None or isinstance(reason, str)) or not _is_sim_time_us(t) \
+            or not (unit is None or unit in FAULT_UNITS) or not (type_ is None or type_ in FAULT_TYPES):
+        raise ValueError(f"fault/ack payload is not {{id, status, reason, sim_time_us, unit, type}}: {obj!r}")
+    return FaultAck(rid, status, reason, t, unit, type_)
+
+
+# -- lockstep hold (sim/hold, sim/held) ----------------------------------------------------------
+
+SIM_HELD_STATUSES = ("scheduled", "held", "resumed", "rejected")
+
+
+@dataclass(frozen=True, slots=True)
+class SimHold:
+    """One ``sim/hold`` request: hold at ``at_s`` (plant sim time [s]; None: now), or ``resume``."""
+
+    request_id: str
+    at_s: float | None = None
+    resume: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class SimHeld:
+    """The plant's answer to one ``sim/hold`` (``request_id`` None: the request was unreadable)."""
+
+    request_id: str | None
+    status: str  # scheduled | held | resumed | rejected
+    reason: str | None
+    sim_time_us: int
+
+
+def encode_sim_hold(request_id: str | None = None, *, at_s: float | None = None, resume: bool = False) -> bytes:
+    """``sim/hold`` payload: ``{"id", "at_s"}`` (hold) or ``{"id", "resume": true}`` (resume)."""
+    request_id = _request_id(request_id, "sim/hold")
+    if resume:
+        if at_s is not None:
+            raise ValueError("sim/hold: a resume has no at_s")
+        return _encode_json_object({"id": request_id, "resume": True}, "sim/hold")
+    return _encode_json_object({"id": request_id, "at_s": _check_at_s(at_s, "sim/hold", SimHoldError, request_id)},
+                               "sim/hold")
+
+
+def decode_sim_hold(payload: Any) -> SimHold:
+    """The request in a ``sim/hold`` payload; :class:`SimHoldError` saying what is wrong otherwise."""
+    obj, rid = _read_request(payload, "sim/hold", SimHoldError, {"id", "at_s", "resume"}, "{id, at_s} or {id, resume}")
+    resume = obj.get("resume", False)
+    if not isinstance(resume, bool):
+        raise SimHoldError(rid, f"sim/hold: field 'resume': must be true or false, got {resume!r}")
+    at_s = _check_at_s(obj.get("at_s"), "sim/hold", SimHoldError, rid)
+    if resume and at_s is not None:
+        raise SimHoldError(rid, "sim/hold: field 'at_s': a resume has no at_s")
+    return SimHold(rid, at_s, resume)
+
+
+def encode_sim_held(held: SimHeld) -> bytes:
+    """``sim/held`` payload (compact UTF-8 JSON)."""
+    if held.status not in SIM_HELD_STATUSES:
+        raise ValueError(f"sim/held status must be one of {SIM_HELD_STATUSES}, got {held.status!r}")
+    return _encode_json_object({"id": held.request_id, "status": held.status, "reason": held.reason,
+                                "sim_time_us": int(held.sim_time_us)}, "sim/held")
+
+
+def decode_sim_held(payload: Any) -> SimHeld:
+    """The answer in a ``sim/held`` payload; ValueError unless well formed."""
+    obj = _decode_json_object(payload, "sim/held")
+    rid, status, reason, t = obj.get("id"), obj.get("status"), obj.get("reason"), obj.get("sim_time_us")
+    if not (rid is None or isinstance(rid, str)) or status not in SIM_HELD_STATUSES \
+            or not (reason is None or isinstance(reason, str)) or not _is_sim_time_us(t):
+        raise ValueError(f"sim/held payload is not {{id, status, reason, sim_time_us}}: {obj!r}")
+    return SimHeld(rid, status, reason, t)
 
 
 def close_quietly(*entities: Any) -> None:

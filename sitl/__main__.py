@@ -91,6 +91,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         summary = server.summary()
         summary["stopped_by"] = "signal"
     finally:
+        server.close()
         link.close()
         if radio is not None:
             radio.close()

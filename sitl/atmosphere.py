@@ -38,6 +38,7 @@ __all__ = [
     "MODELS",
     "air_temperature_k",
     "atmosphere",
+    "pressure_altitude_m",
     "density_function",
     "density_kg_m3",
     "pressure_pa",
@@ -147,6 +148,11 @@ def air_temperature_k(params: AtmosphereParams, altitude_m: float) -> float:
 def pressure_pa(altitude_m: float) -> float:
     """Glenn-fit pressure [Pa]: ``699 exp(-0.00009 h)``, both branches."""
     return 1000.0 * _P0_KPA * math.exp(-_P_DECAY_PER_M * altitude_m)
+
+
+def pressure_altitude_m(pressure_pa: float) -> float:
+    """Altitude [m] from pressure [Pa] by inverting the Glenn model's p = 0.699 exp(-0.00009 h) kPa."""
+    return math.log(1000.0 * _P0_KPA / max(pressure_pa, 1e-6)) / _P_DECAY_PER_M
 
 
 def viscosity_pa_s(temp_k: float) -> float:

@@ -17,7 +17,17 @@ stamped frame. That is a transport retry; the simulation does not move.
 
 An optional ``radio`` object (the link emulator's I/O, :class:`sitl.radio.RadioBridge`)
 is polled once per step with the simulation time, ``radio.poll(t_k)``, before the step's
-sensor frame goes out.
+sensor frame goes out; so is the test-harness channel (:class:`sitl.harness.Harness`:
+device failures on ``fault/set``, holds on ``sim/hold``; made from the Zenoh session when
+there is one).
+
+Hold: when a ``sim/hold`` falls due at ``t_k`` the server sends nothing of step ``t_k`` and
+no sim time passes. It keeps polling the harness (for the resume and other requests, handled
+at ``t_k``), the radio and the HIL link, so a new flight-software process can connect (TCP:
+the newest client wins); each ``resend_idle_s`` of wall time it repeats the ``held`` answer.
+On resume it samples and sends step ``t_k``'s frame: a client connected during the hold
+picks up exactly that step. Messages received while held are counted (``held_messages``)
+and dropped.
 
 Real-time mode paces each step to the wall clock and applies the latest controls received
 without waiting (non-lockstep HIL, for real hardware).
@@ -34,7 +44,8 @@ from protocols.link import Link
 from protocols.mavlink import dialect, new_mav
 from protocols.strict_json import finite_or_none
 from protocols.zenoh_net import Keys, encode_clock
-from sitl.plant import ControlInput, Plant, SensorFrame, Truth
+from sitl.harness import Harness
+from sitl.plant import ALL_FIELDS_UPDATED, ControlInput, Plant, SensorFrame, Truth
 
 __all__ = ["FIELDS_UPDATED", "HIL_COMPONENT_ID", "HIL_SYSTEM_ID", "HilServer", "HilStats",
            "encode_sensor_frame", "encode_truth_frame"]
@@ -42,11 +53,12 @@ __all__ = ["FIELDS_UPDATED", "HIL_COMPONENT_ID", "HIL_SYSTEM_ID", "HilServer", "
 HIL_SYSTEM_ID = 1
 HIL_COMPONENT_ID = 51  # the simulator; the autopilot is component 1
 
-# HIL_SENSOR fields_updated: accel 0x7, gyro 0x38, abs_pressure|pressure_alt|temperature
-# 0x1A00, diff_pressure 0x400. Mars has no global magnetic field and the vehicle carries no
-# magnetometer, so the mag bits 0x1C0 are never set and xmag..zmag are 0.
-FIELDS_UPDATED = 0x7 | 0x38 | 0x1A00 | 0x400
+#: HIL_SENSOR fields_updated with every device updated (:data:`sitl.plant.ALL_FIELDS_UPDATED`);
+#: each frame sends its own :attr:`SensorFrame.fields_updated`. xmag..zmag are always 0.
+FIELDS_UPDATED = ALL_FIELDS_UPDATED
 
+#: Wall seconds one poll of the HIL link waits while held (transport polling, not a model timeout).
+HOLD_POLL_S = 0.02
 _MG_M_S2 = 9.80665e-3  # one milli-g (Earth g) in m/s^2, the unit of HIL_STATE_QUATERNION acc
 _RHO_SEA_LEVEL_EARTH = 1.225  # equivalent airspeed reference density, kg/m^3
 
@@ -66,6 +78,12 @@ class HilStats:
     seq_gaps: int = 0
     seq_lost: int = 0
     nav_fixes_sent: int = 0
+    #: HIL_SENSOR frames sent with some device's fields_updated bits clear (a failed device)
+    frames_degraded: int = 0
+    #: lockstep holds (sim/hold), the wall time spent held, messages dropped while held
+    holds: int = 0
+    held_wall_s: float = 0.0
+    held_messages: int = 0
     first_controls_step: int = -1  # the step at which the first valid answer arrived
     truth_published: int = 0
     clock_published: int = 0
@@ -109,7 +127,7 @@ def encode_sensor_frame(mav, plant: Plant, f: SensorFrame) -> bytes:
     return data + frames.sensor.frame(mav, frames.sensor_payload.pack(
         f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
         f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,
-        f.temperature_k - 273.15, FIELDS_UPDATED, 0))
+        f.temperature_k - 273.15, f.fields_updated, 0))
 
 
 def _gps_fields(plant: Plant, f: SensorFrame) -> tuple[int, ...]:
@@ -141,7 +159,7 @@ def _encode_sensor_frame_pymavlink(mav, plant: Plant, f: SensorFrame) -> bytes:
     return data + pack(mav, mav.hil_sensor_encode(
         f.time_us, ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0,
         f.abs_pressure_pa / 100.0, f.diff_pressure_pa / 100.0, f.pressure_alt_m,
-        f.temperature_k - 273.15, FIELDS_UPDATED, 0))
+        f.temperature_k - 273.15, f.fields_updated, 0))
 
 
 def encode_truth_frame(mav, plant: Plant, truth: Truth) -> bytes:
@@ -165,9 +183,12 @@ class HilServer:
 
     def __init__(self, plant: Plant, link: Link, *, zenoh_session=None, vehicle_id: str = "sp1",
                  realtime: bool = False, resend_idle_s: float = 1.0, spin_s: float = 0.001,
-                 radio=None) -> None:
+                 radio=None, harness: Harness | None = None) -> None:
         self.plant = plant
         self.radio = radio
+        if harness is None and zenoh_session is not None:
+            harness = Harness(plant.faults, zenoh_session=zenoh_session, vehicle_id=vehicle_id)
+        self.harness = harness
         self.link = link
         if not realtime:
             link.spin_s = spin_s  # lockstep: busy-poll briefly for the answer (see Link)
@@ -253,13 +274,21 @@ class HilServer:
         step = 0
         wall0 = self._wall0
         radio_poll = self.radio.poll if self.radio is not None else None
+        harness = self.harness
         while plant.ended is None and plant.time_us < end_us and (max_steps is None or step < max_steps):
             if radio_poll is not None:
                 radio_poll(plant.time_us)
+            if harness is not None:
+                harness.poll(plant.time_us)
+                if harness.hold_due(plant.time_us):
+                    held_s = self._hold(plant.time_us)
+                    wall0 += held_s  # real time: the pacing resumes where it stood
             out = plant.current_outputs()
             frame = plant.sample_sensors(out)
             self._frame = encode_sensor_frame(self.link.mav, plant, frame)
             self.stats.nav_fixes_sent += frame.nav is not None
+            if frame.fields_updated != ALL_FIELDS_UPDATED:
+                self.stats.frames_degraded += 1
             self._publish(step)
             if self.realtime:
                 delay = wall0 + plant.time_us * 1e-6 - time.monotonic()
@@ -280,6 +309,38 @@ class HilServer:
                 # connection, its control design) is not simulation speed
                 self._wall_first, self._sim_first = time.monotonic(), plant.time_us * 1e-6
         return self.summary()
+
+    def _hold(self, now_us: int) -> float:
+        """Hold the lockstep at ``now_us`` until the harness resumes it; returns the wall seconds held.
+
+        Sim time does not pass; the only wall-clock timing is the transport's: the poll
+        interval and the ``held`` keepalive every ``resend_idle_s``.
+        """
+        harness, link, stats = self.harness, self.link, self.stats
+        assert harness is not None
+        stats.holds += 1
+        if self._clock_pub is not None:  # the ground's clock shows the held step exactly
+            self._clock_pub.put(encode_clock(now_us))
+            self.stats.clock_published += 1
+        radio_poll = self.radio.poll if self.radio is not None else None
+        wall0 = last_keepalive = time.monotonic()
+        while not harness.poll_held(now_us):
+            # reading the link serves its reconnections (TCP: the newest client wins)
+            stats.held_messages += len(link.recv(HOLD_POLL_S))
+            if radio_poll is not None:
+                radio_poll(now_us)
+            wall = time.monotonic()
+            if wall - last_keepalive >= self.resend_idle_s:
+                harness.keepalive()
+                last_keepalive = wall
+        held_s = time.monotonic() - wall0
+        stats.held_wall_s += held_s
+        return held_s
+
+    def close(self) -> None:
+        """Release the harness channel's Zenoh subscribers (the links and session are the caller's)."""
+        if self.harness is not None:
+            self.harness.close()
 
     def summary(self) -> dict:
         """The ``finished`` report: times, speed, how the flight ended, counters."""
@@ -308,6 +369,7 @@ class HilServer:
         }
         if self.radio is not None:
             summary["radio"] = self.radio.snapshot(plant.time_us)
+        summary["faults"] = self.harness.snapshot() if self.harness is not None else plant.faults.snapshot()
         return summary
 
 

@@ -13,14 +13,21 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sitl.atmosphere import air_temperature_k, density_function, pressure_pa
+from sitl.atmosphere import air_temperature_k, density_function, pressure_altitude_m, pressure_pa
 from sitl.airframe import ActuatorSpec
+from protocols.faults import HIL_SENSOR_BITS
 from sitl.dynamics import AeroScale, Dynamics, Environment, Outputs, euler_from_quat, quat_from_euler
+from sitl.faults import FaultInjector
 from sitl.scenario import Scenario
 from sitl.sensors import NavFix, SensorSuite
 from sitl.wind import WindField
 
-__all__ = ["ControlInput", "Plant", "SensorFrame", "Truth", "pressure_altitude_m"]
+__all__ = ["ALL_FIELDS_UPDATED", "ControlInput", "Plant", "SensorFrame", "Truth", "pressure_altitude_m"]
+
+#: HIL_SENSOR ``fields_updated`` of a frame in which every device produced a sample: accel 0x7,
+#: gyro 0x38, abs_pressure|pressure_alt|temperature 0x1A00, diff_pressure 0x400. Mars has no
+#: global magnetic field and the vehicle carries no magnetometer: the mag bits 0x1C0 are never set.
+ALL_FIELDS_UPDATED = sum(HIL_SENSOR_BITS.values())
 
 
 @dataclass(frozen=True)
@@ -37,7 +44,12 @@ class ControlInput:
 
 @dataclass(frozen=True)
 class SensorFrame:
-    """One HIL sensor sample at ``time_us`` (what crosses the HIL link, in SI units)."""
+    """One HIL sensor sample at ``time_us`` (what crosses the HIL link, in SI units).
+
+    ``fields_updated`` holds the HIL_SENSOR bits of the devices that produced a sample this
+    step (:data:`ALL_FIELDS_UPDATED` unless a device failure, :mod:`sitl.faults`, withheld
+    one); ``nav`` is None when no fix is due or the nav fix failed.
+    """
 
     time_us: int
     accel_body_m_s2: tuple[float, float, float]
@@ -47,6 +59,7 @@ class SensorFrame:
     pressure_alt_m: float
     temperature_k: float
     nav: NavFix | None
+    fields_updated: int = ALL_FIELDS_UPDATED
 
 
 @dataclass(frozen=True)
@@ -83,11 +96,6 @@ def _clip_unit(u: float) -> float:
     return max(-1.0, min(1.0, u)) if math.isfinite(u) else 0.0
 
 
-def pressure_altitude_m(pressure_pa: float) -> float:
-    """Altitude from pressure by inverting the Glenn model's p = 0.699 exp(-0.00009 h) kPa."""
-    return math.log(699.0 / max(pressure_pa, 1e-6)) / 0.00009
-
-
 class Plant:
     """A deterministic simulation of one scenario."""
 
@@ -99,6 +107,8 @@ class Plant:
         self.time_us = 0
         self.wind = WindField(scenario.wind, scenario.seed, self.dt_s)
         self.sensors = SensorSuite(scenario.sensors, scenario.seed, self.dt_s)
+        #: device failures (sitl.faults): scheduled and applied on sim time to each sample
+        self.faults = FaultInjector(scenario.seed)
         atm = scenario.atmosphere
         self.env = Environment(
             g_m_s2=scenario.planet.g_m_s2,
@@ -209,7 +219,8 @@ class Plant:
         return self.dynamics.outputs(self.state, self.surfaces, self._wing(), self._wind_at)
 
     def sample_sensors(self, out: Outputs | None = None) -> SensorFrame:
-        """Sample every sensor at the current time (call exactly once per step)."""
+        """Sample every sensor at the current time (call exactly once per step), as the
+        devices report it: failures due by now (:attr:`faults`) are applied first."""
         out = out or self.current_outputs()
         x = self.state
         accel, gyro = self.sensors.imu(out.specific_force_body_m_s2, (x[10], x[11], x[12]))
@@ -218,7 +229,10 @@ class Plant:
         nav = self.sensors.nav_fix(self._t_s, (x[0], x[1], x[2]), (x[3], x[4], x[5]))
         self.max_load_factor = max(self.max_load_factor, out.load_factor)
         self.min_load_factor = min(self.min_load_factor, out.load_factor)
-        return SensorFrame(self.time_us, accel, gyro, p_pa, dp, pressure_altitude_m(p_pa), t_k, nav)
+        frame = SensorFrame(self.time_us, accel, gyro, p_pa, dp, pressure_altitude_m(p_pa), t_k, nav)
+        if self.faults.next_us <= self.time_us:  # a failure active or due (one comparison otherwise)
+            return self.faults.process(frame)
+        return frame
 
     def truth(self, out: Outputs | None = None) -> Truth:
         out = out or self.current_outputs()

@@ -6,8 +6,10 @@ simulation time (``poll(now_us)``). Each poll:
 1. reads the flight software's radio socket (only when its fd is readable): each MAVLink
    frame is offered to the downlink at ``now_us``;
 2. offers every sample that arrived on Zenoh ``radio/up`` (one frame's bytes each) to the
-   uplink at ``now_us``, and applies pending ``link/set`` requests at ``now_us``, answering
-   each on ``link/ack`` (applied, or rejected with the reason);
+   uplink at ``now_us``, and handles the ``link/set`` requests that arrived, answering each
+   on ``link/ack``: applied at ``now_us``, or, with a future ``at_s``, ``scheduled`` now and
+   ``applied`` at the first poll at or after ``at_s`` (validated both times: against the link
+   now, and against the link as it is then); a bad request is ``rejected`` with the reason;
 3. publishes on ``radio/down`` each frame the downlink delivers (one frame per sample)
    and writes each frame the uplink delivers to the radio socket (as is: a corrupted frame
    is written corrupted and the flight software's CRC rejects it);
@@ -25,8 +27,8 @@ from collections import OrderedDict, deque
 from typing import Any
 
 from protocols.link import Link
-from protocols.zenoh_net import (Keys, LinkAck, LinkSetError, close_quietly, decode_link_set, encode_link_ack,
-                                 encode_link_set, encode_link_stats)
+from protocols.zenoh_net import (Keys, LinkAck, LinkSet, LinkSetError, close_quietly, decode_link_set,
+                                 encode_link_ack, encode_link_set, encode_link_stats)
 from sitl.config import ConfigError, Section
 from sitl.link_emulator import LinkEmulator, LinkParams, merge_changes, parse_link
 
@@ -68,6 +70,9 @@ class RadioBridge:
         self.last_change_error: str | None = None
         self.last_ack: LinkAck | None = None
         self._acks: OrderedDict[str, LinkAck] = OrderedDict()  # recent request id -> its answer
+        #: link/set requests with a future at_s: (at_us, arrival order, request), earliest first
+        self._scheduled: list[tuple[int, int, LinkSet]] = []
+        self._arrivals = 0
         self.up_written = 0
         self.down_published = 0
         self.stats_published = 0
@@ -93,6 +98,9 @@ class RadioBridge:
         if self._set_inbox:
             while self._set_inbox:
                 self._apply_change(self._set_inbox.popleft(), now_us)
+        if self._scheduled and self._scheduled[0][0] <= now_us:
+            while self._scheduled and self._scheduled[0][0] <= now_us:
+                self._apply_request(self._scheduled.pop(0)[2], now_us)
         if self._up_inbox:
             up, inbox = emu.up, self._up_inbox
             while inbox:
@@ -113,51 +121,77 @@ class RadioBridge:
 
     # -- link parameter changes ------------------------------------------------------------
     def _apply_change(self, payload: bytes, now_us: int) -> LinkAck:
-        request_id = None
+        """Handle one ``link/set`` payload at ``now_us``: apply, schedule or reject it."""
         try:
             request = decode_link_set(payload)
-            request_id = request.request_id
-            if request_id in self._acks:  # a repeat (the sender did not hear the answer): answer again
-                return self._publish_ack(self._acks[request_id])
-            table = merge_changes(self.params.table, request.changes)
-            params = parse_link(Section(table, source="link/set", prefix="link"))
-        except (ValueError, ConfigError) as exc:
-            if isinstance(exc, LinkSetError):
-                request_id = exc.request_id
-            self.changes_rejected += 1
-            self.last_change_error = str(exc)
-            ack = LinkAck(request_id, "rejected", str(exc), int(now_us))
-        else:
-            self.emulator.set_params(params, now_us)
-            self.params = params
-            self.changes_applied += 1
-            self.last_change = {"time_us": int(now_us), "id": request_id, "changes": request.changes}
-            self.last_change_error = None
-            self._stats_every_us = round(1e6 / params.stats_rate_hz) if params.stats_rate_hz > 0 else None
-            ack = LinkAck(request_id, "applied", None, int(now_us))
-        self.last_ack = ack
-        if request_id is not None:
-            self._acks[request_id] = ack
-            while len(self._acks) > ACKS_KEPT:
-                self._acks.popitem(last=False)
-        self._publish_ack(ack)
+        except LinkSetError as exc:
+            return self._reject(exc.request_id, str(exc), now_us)
+        if request.request_id in self._acks:  # a repeat (the sender did not hear the answer): answer again
+            return self._publish_ack(self._acks[request.request_id])
+        at_us = now_us if request.at_s is None else max(now_us, round(request.at_s * 1e6))
+        if at_us <= now_us:
+            return self._apply_request(request, now_us)
+        try:
+            self._validated(request)
+        except ConfigError as exc:
+            return self._reject(request.request_id, str(exc), now_us)
+        self._scheduled.append((at_us, self._arrivals, request))
+        self._arrivals += 1
+        self._scheduled.sort(key=lambda e: (e[0], e[1]))
+        return self._answer(LinkAck(request.request_id, "scheduled", None, int(now_us)))
+
+    def _validated(self, request: LinkSet) -> LinkParams:
+        """The link parameters with ``request``'s changes merged in; ConfigError if they are invalid."""
+        table = merge_changes(self.params.table, request.changes)
+        return parse_link(Section(table, source="link/set", prefix="link"))
+
+    def _apply_request(self, request: LinkSet, now_us: int) -> LinkAck:
+        try:
+            params = self._validated(request)
+        except ConfigError as exc:
+            return self._reject(request.request_id, str(exc), now_us)
+        self.emulator.set_params(params, now_us)
+        self.params = params
+        self.changes_applied += 1
+        self.last_change = {"time_us": int(now_us), "id": request.request_id, "changes": request.changes}
+        self.last_change_error = None
+        self._stats_every_us = round(1e6 / params.stats_rate_hz) if params.stats_rate_hz > 0 else None
+        ack = self._answer(LinkAck(request.request_id, "applied", None, int(now_us)))
         self.publish_stats(now_us)  # the new parameters' statistics right away
         return ack
+
+    def _reject(self, request_id: str | None, reason: str, now_us: int) -> LinkAck:
+        self.changes_rejected += 1
+        self.last_change_error = reason
+        ack = self._answer(LinkAck(request_id, "rejected", reason, int(now_us)))
+        self.publish_stats(now_us)
+        return ack
+
+    def _answer(self, ack: LinkAck) -> LinkAck:
+        self.last_ack = ack
+        if ack.request_id is not None:
+            self._acks[ack.request_id] = ack
+            self._acks.move_to_end(ack.request_id)
+            while len(self._acks) > ACKS_KEPT:
+                self._acks.popitem(last=False)
+        return self._publish_ack(ack)
 
     def _publish_ack(self, ack: LinkAck) -> LinkAck:
         if self._ack_pub is not None:
             self._ack_pub.put(encode_link_ack(ack))
         return ack
 
-    def apply_changes(self, changes: dict, now_us: int, request_id: str | None = None) -> LinkAck:
-        """Apply a ``link/set`` change directly (in-process use, tests); returns the acknowledgement."""
-        return self._apply_change(encode_link_set(changes, request_id), now_us)
+    def apply_changes(self, changes: dict, now_us: int, request_id: str | None = None,
+                      at_s: float | None = None) -> LinkAck:
+        """A ``link/set`` made directly (in-process use, tests); returns the first acknowledgement."""
+        return self._apply_change(encode_link_set(changes, request_id, at_s), now_us)
 
     # -- statistics -------------------------------------------------------------------------
     def snapshot(self, now_us: int) -> dict:
         s = self.emulator.snapshot(now_us)
         s["changes"] = {"applied": self.changes_applied, "rejected": self.changes_rejected,
-                        "last": self.last_change, "last_error": self.last_change_error}
+                        "last": self.last_change, "last_error": self.last_change_error,
+                        "scheduled": [{"id": r.request_id, "at_s": at * 1e-6} for at, _, r in self._scheduled]}
         s["io"] = {"down_published": self.down_published, "up_written": self.up_written,
                    "radio_rx_bad": self.link.stats.rx_bad, "radio_tx_dropped_bytes": self.link.stats.tx_dropped}
         return s
