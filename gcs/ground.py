@@ -238,6 +238,14 @@ class GroundStation(Protocol):
 
     def set_param(self, name: str, value: float) -> Any: ...
 
-    def set_link(self, **changes: Any) -> Any: ...  # a record with done, state, reason
+    def set_link(self, *, at_s: float | None = None, **changes: Any) -> Any: ...  # a record: done, state, reason
+
+    def set_fault(self, unit: str, type: str, at_s: float | None = None,
+                  params: dict | None = None) -> Any: ...  # a record: done, state, reason, ack_time_us
+
+    def hold(self, at_s: float | None = None, *, wait: bool = False,
+             wall_guard_s: float | None = None) -> Any: ...  # a record: done, state, reason
+
+    def resume(self, *, wait: bool = False, wall_guard_s: float | None = None) -> Any: ...
 
     def require_interactive(self, what: str) -> None: ...

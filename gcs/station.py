@@ -10,11 +10,25 @@ MAVSDK use:
   :meth:`Station.use_bridge_port` with the bridge's local port for this endpoint (the
   bridge's ``ready`` event lists it) so that commands can go up at once.
 - **Zenoh** (loopback, connecting to the plant's endpoint): ``sim/clock`` (the station's
-  time base: everything here runs on simulation time), ``link/stats``, ``link/set`` with
-  the plant's answer on ``link/ack`` (:meth:`Station.set_link` returns a
-  :class:`LinkRecord` that becomes ``applied`` or ``rejected`` with the plant's reason), and
-  ``sim/truth`` — **ground truth, for oracles and plots only**; nothing the station
+  time base: everything here runs on simulation time), ``link/stats``, and the test-harness
+  channels, each request a record that follows the plant's answers:
+
+  - ``link/set`` / ``link/ack``: :meth:`Station.set_link` returns a :class:`LinkRecord`
+    (``sent`` → [``scheduled`` →] ``applied`` | ``rejected`` with the plant's reason);
+  - ``fault/set`` / ``fault/ack``: :meth:`Station.set_fault` injects a device failure and
+    returns a :class:`FaultRecord` (the same states);
+  - ``sim/hold`` / ``sim/held``: :meth:`Station.hold` and :meth:`Station.resume` return a
+    :class:`HoldRecord` (``sent`` → ``scheduled`` → ``held``; ``resumed``; or ``rejected``).
+    While the plant is held no sim time passes; its repeated ``held`` answers tell the
+    station's dead-stack guard that it is alive;
+
+  and ``sim/truth`` — **ground truth, for oracles and plots only**; nothing the station
   decides uses it (:attr:`Station.truth`).
+
+  An unanswered request is published again every ``resend_s`` of sim time (at most
+  ``max_sends`` times; the plant answers a repeated id again and applies it once), and,
+  while the plant is held (sim time stands still), every ``HELD_RESEND_WALL_S`` of wall time
+  (a transport retry).
 
 With ``signing_key`` every frame the station sends is MAVLink 2 signed
 (:mod:`protocols.signing`); a vehicle started with the same key drops unsigned commands.
@@ -58,11 +72,12 @@ from protocols.link import Link, open_link
 from protocols.mavlink import dialect
 from protocols.signing import sign_outgoing
 from gcs.ground import GroundState, LinkState, Reading, TruthState
-from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_link_ack, decode_link_stats, decode_truth,
-                                 encode_link_set, session_config)
+from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
+                                 decode_link_stats, decode_sim_held, decode_truth, encode_fault_set, encode_link_set,
+                                 encode_sim_hold, fault_type, fault_unit, session_config)
 
-__all__ = ["CommandRecord", "History", "LinkRecord", "ParamRecord", "Station", "StationError", "mode_name",
-           "resolve_command"]
+__all__ = ["CommandRecord", "FaultRecord", "History", "HoldRecord", "LinkRecord", "ParamRecord", "Station",
+           "StationError", "mode_name", "resolve_command"]
 
 _d = dialect()
 
@@ -76,6 +91,8 @@ VEHICLE_COMPONENT = 1
 INTERACTIVE_LATENCY_S = 1.0
 #: Wall seconds without a sim/clock advance after which a wait gives up (dead stack).
 STALL_WALL_S = 30.0
+#: Wall seconds between repeats of an unanswered harness request while the plant is held.
+HELD_RESEND_WALL_S = 1.0
 MARS_G = 3.72
 DEFAULT_MASS_KG = 5.5
 
@@ -200,23 +217,80 @@ class ParamRecord:
 
 
 @dataclass
-class LinkRecord:
-    """One ``link/set`` request and the plant's answer: ``sent`` → ``applied`` | ``rejected``."""
+class _Request:
+    """A test-harness request published on Zenoh until the plant answers it."""
 
     request_id: str
-    changes: dict
     sent_us: int
     state: str = "sent"
     reason: str | None = None
-    #: plant sim time (µs) the request was handled
-    ack_time_us: int | None = None
     sends: int = 0
     last_send_us: int | None = None
+    last_send_wall: float | None = field(default=None, repr=False)
     payload: bytes = field(default=b"", repr=False)
+
+    @property
+    def answered(self) -> bool:
+        """The plant has heard it (any answer): no more repeats."""
+        return self.state != "sent"
+
+
+@dataclass
+class LinkRecord(_Request):
+    """One ``link/set`` request and the plant's answers: ``sent`` → [``scheduled`` →] ``applied`` |
+    ``rejected`` (with the reason)."""
+
+    changes: dict = field(default_factory=dict)
+    at_s: float | None = None
+    #: plant sim time (µs) of the latest answer (applied / rejected: when it was handled)
+    ack_time_us: int | None = None
+    #: plant sim time (µs) at which it was scheduled (a request with a future ``at_s``)
+    scheduled_time_us: int | None = None
 
     @property
     def done(self) -> bool:
         return self.state in ("applied", "rejected")
+
+
+@dataclass
+class FaultRecord(_Request):
+    """One ``fault/set`` request and the plant's answers: ``sent`` → [``scheduled`` →] ``applied`` |
+    ``rejected`` (with the reason). ``unit``/``type`` are the short names."""
+
+    unit: str = ""
+    type: str = ""
+    at_s: float | None = None
+    params: dict | None = None
+    #: plant sim time (µs) of the latest answer: for ``applied``, the step whose sample first failed
+    ack_time_us: int | None = None
+    scheduled_time_us: int | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.state in ("applied", "rejected")
+
+    def as_dict(self) -> dict:
+        return {"id": self.request_id, "unit": self.unit, "type": self.type, "at_s": self.at_s,
+                "params": self.params, "state": self.state, "reason": self.reason,
+                "applied_s": None if self.state != "applied" or self.ack_time_us is None else self.ack_time_us / 1e6}
+
+
+@dataclass
+class HoldRecord(_Request):
+    """One ``sim/hold`` request (``action`` hold or resume) and the plant's answers: a hold goes
+    ``sent`` → ``scheduled`` → ``held`` (at ``ack_time_us``, the held step's sim time), a resume
+    ``sent`` → ``resumed``; either may be ``rejected`` with the reason."""
+
+    action: str = "hold"
+    at_s: float | None = None
+    ack_time_us: int | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.state in (("held", "rejected") if self.action == "hold" else ("resumed", "rejected"))
+
+
+_HOLD_ORDER = {"sent": 0, "scheduled": 1, "held": 2, "resumed": 3, "rejected": 3}
 
 
 class History:
@@ -309,6 +383,11 @@ class Station:
         self.params: list[ParamRecord] = []
         self.link_requests: list[LinkRecord] = []
         self._link_by_id: dict[str, LinkRecord] = {}
+        self.fault_requests: list[FaultRecord] = []
+        self._fault_by_id: dict[str, FaultRecord] = {}
+        self.hold_requests: list[HoldRecord] = []
+        self._hold_by_id: dict[str, HoldRecord] = {}
+        self._held = False  # the plant said held, and not yet resumed
         self._link_token = f"{os.getpid():x}-{secrets.token_hex(4)}"  # request ids unique across stations
         #: the bridge endpoints (``udp:HOST:PORT``) that ground tools connect to, once known
         self.bridge_endpoints: list[str] = []
@@ -322,6 +401,8 @@ class Station:
         self._session: Any = None
         self._subs: list[Any] = []
         self._set_pub: Any = None
+        self._fault_pub: Any = None
+        self._hold_pub: Any = None
         self._started = self._closed = False
         self.rx_frames = 0
 
@@ -340,8 +421,12 @@ class Station:
                 self._session.declare_subscriber(self.keys.link_stats, self._on_stats),
                 self._session.declare_subscriber(self.keys.sim_truth, self._on_truth),
                 self._session.declare_subscriber(self.keys.link_ack, self._on_link_ack),
+                self._session.declare_subscriber(self.keys.fault_ack, self._on_fault_ack),
+                self._session.declare_subscriber(self.keys.sim_held, self._on_sim_held),
             ]
             self._set_pub = self._session.declare_publisher(self.keys.link_set)
+            self._fault_pub = self._session.declare_publisher(self.keys.fault_set)
+            self._hold_pub = self._session.declare_publisher(self.keys.sim_hold)
             self._thread = threading.Thread(target=self._run, name="station", daemon=True)
             self._thread.start()
         except BaseException:
@@ -356,7 +441,7 @@ class Station:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)
-        close_quietly(*self._subs, self._set_pub, self._session)
+        close_quietly(*self._subs, self._set_pub, self._fault_pub, self._hold_pub, self._session)
         self._subs.clear()
         with self._link_lock:
             self._link.close()
@@ -674,35 +759,108 @@ class Station:
 
     # -- link ---------------------------------------------------------------------------------
 
-    def set_link(self, **changes: Any) -> LinkRecord:
-        """Publish link parameter changes on ``link/set`` (applied at the plant's sim time); the
-        returned record becomes ``applied`` or ``rejected`` (with the plant's reason) when the
-        plant's ``link/ack`` for it arrives."""
+    def set_link(self, *, at_s: float | None = None, **changes: Any) -> LinkRecord:
+        """Publish link parameter changes on ``link/set``, applied at the plant's sim time, or at
+        sim time ``at_s`` [s]; the returned record becomes ``scheduled`` (a future ``at_s``), then
+        ``applied`` or ``rejected`` (with the plant's reason) as the plant's ``link/ack`` arrive."""
         if not changes:
             raise StationError("set_link needs at least one field, e.g. light_time_s=600")
         with self._lock:
             rid = f"{self._link_token}-{len(self.link_requests) + 1}"
             try:
-                payload = encode_link_set(changes, rid)
+                payload = encode_link_set(changes, rid, at_s)
             except (TypeError, ValueError) as exc:
                 raise StationError(f"bad link change {changes!r}: {exc}") from None
             if self._set_pub is None:
                 raise StationError("station not started")
-            rec = LinkRecord(rid, dict(changes), self._sim_us or 0, payload=payload)
+            rec = LinkRecord(rid, self._sim_us or 0, changes=dict(changes), at_s=at_s, payload=payload)
             self.link_requests.append(rec)
             self._link_by_id[rid] = rec
-            self._send_link_set(rec)
+            self._publish_request(self._set_pub, rec)
         return rec
 
-    def _send_link_set(self, rec: LinkRecord) -> None:
-        """Publish (again) a request (caller holds the lock); the plant applies an id once and
-        answers a repeat with the same acknowledgement, so a request lost before the Zenoh
-        route existed is simply sent again."""
-        if self._set_pub is None or self._closed:
+    def set_fault(self, unit: str, type: str, at_s: float | None = None,
+                  params: dict | None = None) -> FaultRecord:
+        """Inject a device failure (``fault/set``): ``unit`` gyro, accel, baro, airspeed or nav and
+        ``type`` ok (clear), off, stuck, garbage, wrong, slow, delayed or intermittent (short or
+        MAVLink FAILURE_UNIT_* / FAILURE_TYPE_* names), at the plant's sim time or at ``at_s`` [s],
+        ``params`` overriding the type's defaults. The record becomes ``scheduled`` (a future
+        ``at_s``), then ``applied`` or ``rejected`` (the plant's reason) as ``fault/ack`` arrive.
+        StationError for a unit, type or time that cannot be sent."""
+        with self._lock:
+            if self._fault_pub is None:
+                raise StationError("station not started")
+            rid = f"{self._link_token}-f{len(self.fault_requests) + 1}"
+            try:
+                short_unit, short_type = fault_unit(unit), fault_type(type)
+                payload = encode_fault_set(short_unit, short_type, rid, at_s=at_s, params=params)
+            except (TypeError, ValueError) as exc:
+                raise StationError(f"bad fault {unit!r} {type!r}: {exc}") from None
+            rec = FaultRecord(rid, self._sim_us or 0, unit=short_unit, type=short_type, at_s=at_s,
+                              params=None if params is None else dict(params), payload=payload)
+            self.fault_requests.append(rec)
+            self._fault_by_id[rid] = rec
+            self._publish_request(self._fault_pub, rec)
+        return rec
+
+    def hold(self, at_s: float | None = None, *, wait: bool = False,
+             wall_guard_s: float | None = None) -> HoldRecord:
+        """Hold the plant's lockstep when its sim time reaches ``at_s`` [s] (None: now) on ``sim/hold``;
+        the record becomes ``scheduled`` then ``held`` (``ack_time_us``: the held step) or ``rejected``.
+        ``wait``: return once it is held or rejected (sim time runs up to ``at_s``)."""
+        rec = self._hold_request("hold", at_s)
+        if wait:
+            self.wait_until(lambda s: rec.done, None, wall_guard_s=wall_guard_s, _what=f"hold({at_s})")
+        return rec
+
+    def resume(self, *, wait: bool = False, wall_guard_s: float | None = None) -> HoldRecord:
+        """Resume a held plant (or cancel a scheduled hold) on ``sim/hold``; the record becomes
+        ``resumed`` or ``rejected`` (not held). ``wait``: return once answered."""
+        rec = self._hold_request("resume", None)
+        if wait:
+            self.wait_until(lambda s: rec.done, None, wall_guard_s=wall_guard_s, _what="resume()")
+        return rec
+
+    @property
+    def held(self) -> bool:
+        """True while the plant reports its lockstep held (no sim time passes)."""
+        with self._lock:
+            return self._held
+
+    def _hold_request(self, action: str, at_s: float | None) -> HoldRecord:
+        with self._lock:
+            if self._hold_pub is None:
+                raise StationError("station not started")
+            rid = f"{self._link_token}-h{len(self.hold_requests) + 1}"
+            try:
+                payload = encode_sim_hold(rid, at_s=at_s, resume=action == "resume")
+            except (TypeError, ValueError) as exc:
+                raise StationError(f"bad hold time {at_s!r}: {exc}") from None
+            rec = HoldRecord(rid, self._sim_us or 0, action=action, at_s=at_s, payload=payload)
+            self.hold_requests.append(rec)
+            self._hold_by_id[rid] = rec
+            self._publish_request(self._hold_pub, rec)
+        return rec
+
+    def _publish_request(self, pub: Any, rec: _Request) -> None:
+        """Publish (again) a harness request (caller holds the lock); the plant applies an id once and
+        answers a repeat with its latest answer, so a request lost before the Zenoh route existed
+        is simply sent again."""
+        if pub is None or self._closed:
             return
-        self._set_pub.put(rec.payload)
+        pub.put(rec.payload)
         rec.sends += 1
         rec.last_send_us = self._sim_us or 0
+        rec.last_send_wall = time.monotonic()
+
+    def _resend_due(self, rec: _Request, now: int) -> bool:
+        """An unanswered request is due again: ``resend_s`` of sim time, or (plant held) of wall time."""
+        if rec.answered or rec.sends >= self.max_sends or rec.last_send_us is None:
+            return False
+        if now - rec.last_send_us >= self.resend_us or rec.last_send_us > now:
+            return True
+        return self._held and rec.last_send_wall is not None \
+            and time.monotonic() - rec.last_send_wall >= HELD_RESEND_WALL_S
 
     # -- waiting --------------------------------------------------------------------------------
 
@@ -791,10 +949,11 @@ class Station:
                     rec.gave_up = True
                 elif now - rec.last_send_us >= rec._resend_us:  # type: ignore[attr-defined]
                     self._radiate(rec)
-        for lr in self.link_requests:
-            if not lr.done and lr.sends < self.max_sends and lr.last_send_us is not None \
-                    and (now - lr.last_send_us >= self.resend_us or lr.last_send_us > now):
-                self._send_link_set(lr)
+        for pub, records in ((self._set_pub, self.link_requests), (self._fault_pub, self.fault_requests),
+                             (self._hold_pub, self.hold_requests)):
+            for req in records:
+                if self._resend_due(req, now):
+                    self._publish_request(pub, req)
         for p in self.params:
             if p.done:
                 continue
@@ -908,10 +1067,40 @@ class Station:
         except ValueError:
             return
         with self._cond:
-            rec = self._link_by_id.get(ack.request_id or "")
-            if rec is not None and not rec.done:
-                rec.state, rec.reason, rec.ack_time_us = ack.status, ack.reason, ack.sim_time_us
-                self._cond.notify_all()
+            self._answered(self._link_by_id.get(ack.request_id or ""), ack.status, ack.reason, ack.sim_time_us)
+
+    def _on_fault_ack(self, sample: Any) -> None:
+        try:
+            ack = decode_fault_ack(sample.payload)
+        except ValueError:
+            return
+        with self._cond:
+            self._answered(self._fault_by_id.get(ack.request_id or ""), ack.status, ack.reason, ack.sim_time_us)
+
+    def _answered(self, rec: LinkRecord | FaultRecord | None, status: str, reason: str | None, t_us: int) -> None:
+        """Apply a link/fault answer (caller holds the lock): scheduled, then applied or rejected."""
+        if rec is None or rec.done or (status == "scheduled" and rec.state == "scheduled"):
+            return
+        rec.state, rec.reason, rec.ack_time_us = status, reason, t_us
+        if status == "scheduled":
+            rec.scheduled_time_us = t_us
+        self._cond.notify_all()
+
+    def _on_sim_held(self, sample: Any) -> None:
+        try:
+            held = decode_sim_held(sample.payload)
+        except ValueError:
+            return
+        with self._cond:
+            self._clock_wall = time.monotonic()  # the plant is alive (held: its clock stands still)
+            if held.status == "held":
+                self._held = True
+            elif held.status == "resumed":
+                self._held = False
+            rec = self._hold_by_id.get(held.request_id or "")
+            if rec is not None and _HOLD_ORDER[held.status] > _HOLD_ORDER[rec.state]:
+                rec.state, rec.reason, rec.ack_time_us = held.status, held.reason, held.sim_time_us
+            self._cond.notify_all()
 
 
 def _one_way_latency(stats: dict | None) -> float | None:
