@@ -127,11 +127,12 @@ from __future__ import annotations
 
 from gcs.sequence.predicates import Env, Predicate, environment
 from gcs.sequence.runner import (Report, StepResult, check, check_always, check_never, command,
-                                 command_record_dict, mission_items, resolve_param, run_sequence, set_link,
-                                 wait_until)
+                                 command_record_dict, mission_items, resolve_param, run_sequence, sensor_fault,
+                                 set_link, wait_until)
 from gcs.sequence.schema import (STEP_KINDS, STEP_MODELS, CheckAlwaysStep, CheckNeverStep, CheckStep, CommandStep,
-                                 LinkStep, ParamSet, Sequence, SequenceError, SequenceFile, SetParamStep, Step,
-                                 UploadMissionStep, WaitStep, WaitUntilStep, Waypoint, json_schema, load_wpl)
+                                 LinkStep, ParamSet, SensorFault, SensorFaultStep, Sequence, SequenceError,
+                                 SequenceFile, SetParamStep, Step, UploadMissionStep, WaitStep, WaitUntilStep,
+                                 Waypoint, json_schema, load_wpl)
 from gcs.sequence.cli import main
 
 __all__ = [
@@ -156,6 +157,9 @@ __all__ = [
     "Report",
     "resolve_param",
     "run_sequence",
+    "sensor_fault",
+    "SensorFault",
+    "SensorFaultStep",
     "Sequence",
     "SequenceError",
     "SequenceFile",

@@ -11,12 +11,13 @@ from typing import Any
 
 from gcs.ground import GroundStation
 from gcs.sequence.predicates import Env, Predicate, _state_name, environment
-from gcs.sequence.schema import (COMMAND_STATES, DEFAULT_COMMAND_TIMEOUT_S, DEFAULT_LINK_TIMEOUT_S, FINAL_STATES,
-                                 CheckAlwaysStep, CheckNeverStep, CheckStep, CommandStep, LinkStep, Sequence,
-                                 SetParamStep, Step, UploadMissionStep, WaitStep, WaitUntilStep)
+from gcs.sequence.schema import (COMMAND_STATES, DEFAULT_COMMAND_TIMEOUT_S, DEFAULT_FAULT_TIMEOUT_S,
+                                 DEFAULT_LINK_TIMEOUT_S, FINAL_STATES, CheckAlwaysStep, CheckNeverStep, CheckStep,
+                                 CommandStep, LinkStep, SensorFaultStep, Sequence, SetParamStep, Step,
+                                 UploadMissionStep, WaitStep, WaitUntilStep)
 
 __all__ = ["Report", "StepResult", "check", "check_always", "check_never", "command", "command_record_dict",
-           "mission_items", "resolve_param", "run_sequence", "set_link", "wait_until"]
+           "mission_items", "resolve_param", "run_sequence", "sensor_fault", "set_link", "wait_until"]
 
 
 @dataclass
@@ -223,20 +224,59 @@ def command(station: GroundStation, cmd, params=(), *, at_s=None, after_s=None, 
     return _result(station, step, name, "command", t0, ok, ", ".join(bits))
 
 
+def _ack_window_s(station: GroundStation, at_s: float | None, timeout_s: float) -> float:
+    """Sim seconds to wait for an acknowledgement: ``timeout_s`` after ``at_s`` (or after now)."""
+    return timeout_s + max(0.0, (at_s or 0.0) - _now_s(station))
+
+
 def set_link(station: GroundStation, changes: Mapping[str, Any], timeout_s: float = DEFAULT_LINK_TIMEOUT_S, *,
-             wall_guard_s: float | None = None, step: int = 0, name: str = "link") -> StepResult:
-    """Request ``[link]`` changes of the plant; pass when it acknowledges them applied (sim time)."""
+             at_s: float | None = None, wall_guard_s: float | None = None, step: int = 0,
+             name: str = "link") -> StepResult:
+    """Request ``[link]`` changes of the plant, now or at sim time ``at_s``; pass when it
+    acknowledges them applied (within ``timeout_s`` sim seconds of ``at_s`` or now)."""
     t0 = _now_s(station)
-    rec = station.set_link(**changes)
+    rec = station.set_link(**changes) if at_s is None else station.set_link(at_s=at_s, **changes)
     if not rec.done:
-        station.wait_until(_pred_callable(lambda: rec.done), timeout_s, wall_guard_s=wall_guard_s)
-    what = _fmt(dict(changes))
+        station.wait_until(_pred_callable(lambda: rec.done), _ack_window_s(station, at_s, timeout_s),
+                           wall_guard_s=wall_guard_s)
+    what = _fmt(dict(changes)) + ("" if at_s is None else f" at {at_s:g} s")
     if rec.state == "applied":
-        return _result(station, step, name, "link", t0, True, f"{what}: applied by the plant")
+        when = getattr(rec, "ack_time_us", None)
+        return _result(station, step, name, "link", t0, True, f"{what}: applied by the plant"
+                       + ("" if when is None else f" at t={when / 1e6:.3f} s"))
     if rec.state == "rejected":
         return _result(station, step, name, "link", t0, False, f"{what}: rejected by the plant: {rec.reason}")
     return _result(station, step, name, "link", t0, False,
-                   f"{what}: no acknowledgement from the plant within {timeout_s:g} s sim")
+                   f"{what}: no acknowledgement from the plant within {timeout_s:g} s sim"
+                   + (f" ({rec.state})" if rec.state != "sent" else ""))
+
+
+def sensor_fault(station: GroundStation, unit: str, type: str, *, at_s: float | None = None,
+                 params: Mapping[str, Any] | None = None, wait: bool = True,
+                 timeout_s: float = DEFAULT_FAULT_TIMEOUT_S, wall_guard_s: float | None = None, step: int = 0,
+                 name: str = "sensor_fault") -> StepResult:
+    """Inject a device failure (``fault/set``), now or at sim time ``at_s``; pass when the plant
+    acknowledges it applied (``wait=False``: scheduled or applied), within ``timeout_s`` sim
+    seconds of ``at_s`` or now; a rejection fails, quoting the plant's reason."""
+    t0 = _now_s(station)
+    rec = station.set_fault(unit, type, at_s=at_s, params=None if params is None else dict(params))
+    targets = ("applied", "rejected") if wait else ("scheduled", "applied", "rejected")
+    if rec.state not in targets:
+        station.wait_until(_pred_callable(lambda: rec.state in targets), _ack_window_s(station, at_s, timeout_s),
+                           wall_guard_s=wall_guard_s)
+    what = f"{rec.unit} {rec.type}" + ("" if not params else f" {_fmt(dict(params))}") \
+        + ("" if at_s is None else f" at {at_s:g} s")
+    when = getattr(rec, "ack_time_us", None)
+    if rec.state == "applied":
+        return _result(station, step, name, "sensor_fault", t0, True, f"{what}: applied by the plant"
+                       + ("" if when is None else f" at t={when / 1e6:.3f} s"))
+    if rec.state == "scheduled" and not wait:
+        return _result(station, step, name, "sensor_fault", t0, True, f"{what}: scheduled by the plant")
+    if rec.state == "rejected":
+        return _result(station, step, name, "sensor_fault", t0, False, f"{what}: rejected by the plant: {rec.reason}")
+    return _result(station, step, name, "sensor_fault", t0, False,
+                   f"{what}: no acknowledgement from the plant within {timeout_s:g} s sim"
+                   + (f" ({rec.state})" if rec.state != "sent" else ""))
 
 
 def mission_items(items: list[dict]) -> list:
@@ -309,7 +349,11 @@ def _run_step(st: Step, station: GroundStation, guard: float | None, commands: d
     if isinstance(a, UploadMissionStep):
         return _upload_mission(station, [wp.as_dict() for wp in a.upload_mission], a.timeout_s, i, n, mission_port)
     if isinstance(a, LinkStep):
-        return set_link(station, a.link, a.timeout_s, wall_guard_s=guard, step=i, name=n)
+        return set_link(station, a.link, a.timeout_s, at_s=a.at, wall_guard_s=guard, step=i, name=n)
+    if isinstance(a, SensorFaultStep):
+        f = a.sensor_fault
+        return sensor_fault(station, f.unit, f.type, at_s=f.at, params=f.params, wait=a.waits,
+                            timeout_s=a.timeout_s, wall_guard_s=guard, step=i, name=n)
     raise AssertionError(st.kind)  # pragma: no cover
 
 
@@ -420,5 +464,8 @@ def run_sequence(seq: Sequence, station: GroundStation, *, wall_guard_s: float |
     report.sim_end_s = _now_s(station)
     report.wall_s = time.monotonic() - wall0
     report.commands = [command_record_dict(r) for r in list(getattr(station, "commands", []) or [])]
+    faults = [r.as_dict() for r in list(getattr(station, "fault_requests", []) or []) if hasattr(r, "as_dict")]
+    if faults:
+        report.info["faults"] = faults
     report.history = getattr(station, "history", None)
     return report

@@ -15,17 +15,22 @@ from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationE
 
 from gcs.ground import PREDICATE_KEYS
 from protocols.data import UnreadableFile, read_text
+from protocols.faults import FAULT_TYPES, FAULT_UNITS, fault_type, fault_unit
 from gcs.sequence.predicates import _IDENT_RE, _NUMBER_OPS, Predicate, _is_number, _Problem, _r
 
-__all__ = ["STEP_MODELS", "Sequence", "SequenceError", "SequenceFile", "Step", "json_schema", "load_wpl"]
+__all__ = ["STEP_MODELS", "SensorFault", "SensorFaultStep", "Sequence", "SequenceError", "SequenceFile", "Step",
+           "json_schema", "load_wpl"]
 
 DEFAULT_COMMAND_TIMEOUT_S = 120.0
 DEFAULT_PARAM_TIMEOUT_S = 30.0
 DEFAULT_MISSION_TIMEOUT_S = 60.0
 DEFAULT_LINK_TIMEOUT_S = 10.0  # sim seconds for the plant's link/ack (it answers within one step)
+DEFAULT_FAULT_TIMEOUT_S = 10.0  # sim seconds for the plant's fault/ack, from the fault's time
 
 STEP_KINDS = ("command", "wait", "wait_until", "check", "check_always", "check_never",
-              "set_param", "upload_mission", "link")
+              "set_param", "upload_mission", "link", "sensor_fault")
+#: step kinds that have a ``wait`` field of their own (wait for the outcome): not a wait step
+_WAIT_FIELD_KINDS = ("command", "sensor_fault")
 COMMAND_STATES = ("queued", "radiated", "received", "executed", "refused", "expired")
 FINAL_STATES = ("executed", "refused", "expired", "rejected_stale")
 
@@ -113,6 +118,27 @@ def _predicate(v: Any) -> Predicate:
 def _link_changes(v: Any) -> Any:
     if not isinstance(v, Mapping) or not v or not all(isinstance(k, str) for k in v):
         raise _Problem(f"must be a non-empty mapping of [link] fields, got {_r(v)}")
+    return dict(v)
+
+
+def _fault_name(convert: Callable[[Any], str]) -> Callable[[Any], Any]:
+    def check(v: Any) -> Any:
+        try:
+            return convert(v)
+        except ValueError as exc:
+            raise _Problem(str(exc)) from None
+    return check
+
+
+def _fault_params(v: Any) -> Any:
+    if v is None:
+        return v
+    if not isinstance(v, Mapping) or not all(isinstance(k, str) for k in v):
+        raise _Problem(f"must be a mapping of failure parameters (name: number or list of numbers), got {_r(v)}")
+    for key, value in v.items():
+        values = value if isinstance(value, list) else [value]
+        if not values or not all(_is_number(x) for x in values):
+            raise _Problem(f"must be a finite number or a list of them, got {_r(value)}", key)
     return dict(v)
 
 
@@ -282,20 +308,60 @@ class UploadMissionStep(_Step):
     timeout_s: PositiveS = DEFAULT_MISSION_TIMEOUT_S
 
 
+SimTime = Annotated[Union[Annotated[float, Field(ge=0)], None], BeforeValidator(_sim_time)]
+
+
 class LinkStep(_Step):
-    """``[link]`` field changes on ``link/set``; passes when the plant acknowledges them applied."""
+    """``[link]`` field changes on ``link/set``, now or at sim time ``at``; passes when the plant
+    acknowledges them applied (``timeout_s`` of sim time from ``at`` or now)."""
 
     link: Annotated[dict[str, Any], Field(min_length=1), BeforeValidator(_link_changes)]
+    at: SimTime = None
     timeout_s: PositiveS = DEFAULT_LINK_TIMEOUT_S
+
+
+_FAULT_UNIT_SCHEMA = {"enum": [*FAULT_UNITS, *FAULT_UNITS.values()],
+                      "description": "failing device (MAVLink FAILURE_UNIT; nav = FAILURE_UNIT_SENSOR_GPS)"}
+_FAULT_TYPE_SCHEMA = {"enum": [*FAULT_TYPES, *FAULT_TYPES.values()],
+                      "description": "failure type (MAVLink FAILURE_TYPE; ok clears)"}
+_FAULT_PARAMS_SCHEMA = {"type": "object", "description": "overrides of the failure type's defaults (docs/faults.md)",
+                        "additionalProperties": {"anyOf": [{"type": "number"},
+                                                           {"type": "array", "items": {"type": "number"},
+                                                            "minItems": 1}]}}
+
+
+class SensorFault(_Model):
+    unit: Annotated[str, BeforeValidator(_fault_name(fault_unit)), WithJsonSchema(_FAULT_UNIT_SCHEMA)]
+    type: Annotated[str, BeforeValidator(_fault_name(fault_type)), WithJsonSchema(_FAULT_TYPE_SCHEMA)]
+    at: SimTime = None
+    params: Annotated[Union[dict[str, Any], None], BeforeValidator(_fault_params),
+                      WithJsonSchema(_FAULT_PARAMS_SCHEMA)] = None
+
+
+class SensorFaultStep(_Step):
+    """A device failure on ``fault/set``, now or at sim time ``at``; passes when the plant
+    acknowledges it applied (``wait: false``: as soon as it is scheduled or applied), within
+    ``timeout_s`` of sim time from ``at`` or now."""
+
+    sensor_fault: Annotated[SensorFault, BeforeValidator(
+        lambda v: v if isinstance(v, (Mapping, SensorFault)) else _raise(
+            _Problem(f"must be {{unit: UNIT, type: TYPE, at: SIM_S, params: {{...}}}}, got {_r(v)}")))]
+    wait: Annotated[Union[bool, None], BeforeValidator(_boolean)] = None
+    timeout_s: PositiveS = DEFAULT_FAULT_TIMEOUT_S
+
+    @property
+    def waits(self) -> bool:
+        """Wait until applied (``wait``; default: yes)."""
+        return True if self.wait is None else self.wait
 
 
 STEP_MODELS: dict[str, type[_Step]] = {
     "command": CommandStep, "wait": WaitStep, "wait_until": WaitUntilStep, "check": CheckStep,
     "check_always": CheckAlwaysStep, "check_never": CheckNeverStep, "set_param": SetParamStep,
-    "upload_mission": UploadMissionStep, "link": LinkStep,
+    "upload_mission": UploadMissionStep, "link": LinkStep, "sensor_fault": SensorFaultStep,
 }
 AnyStep = Union[CommandStep, WaitStep, WaitUntilStep, CheckStep, CheckAlwaysStep, CheckNeverStep, SetParamStep,
-                UploadMissionStep, LinkStep]
+                UploadMissionStep, LinkStep, SensorFaultStep]
 
 
 class SequenceFile(_Model):
@@ -359,6 +425,11 @@ def _first_problem(exc: ValidationError, kind: str | None, allowed: list[str]) -
         return path, "is required"
     if e["type"] == "extra_forbidden":
         what = f"a {kind} step" if kind else "a sequence file"
+        if kind and len(e["loc"]) == 2:  # a field of a step's sub-mapping (sensor_fault, set_param)
+            sub = STEP_MODELS[kind].model_fields.get(str(e["loc"][0]))
+            inner = getattr(sub, "annotation", None)
+            if isinstance(inner, type) and issubclass(inner, _Model):
+                what, allowed = f"'{e['loc'][0]}'", sorted(inner.model_fields)
         return path, f"unknown field for {what} (allowed: {', '.join(allowed)})"
     msg = e["msg"].removeprefix("Value error, ")
     return path, f"{msg[:1].lower()}{msg[1:]}, got {_r(e.get('input'))}"
@@ -385,8 +456,8 @@ def _validate_step(raw: Any, index: int, where: str, base_dir: Path | None = Non
 
     if not isinstance(raw, Mapping):
         raise err(None, f"must be a mapping with one of {', '.join(STEP_KINDS)}, got {_r(raw)}", "?")
-    # on a command step, ``wait`` is the command's field (wait for the outcome), not a step kind
-    kinds = [k for k in raw if k in STEP_KINDS and not (k == "wait" and "command" in raw)]
+    # on a command or sensor_fault step, ``wait`` is its field (wait for the outcome), not a step kind
+    kinds = [k for k in raw if k in STEP_KINDS and not (k == "wait" and any(w in raw for w in _WAIT_FIELD_KINDS))]
     raw_name = raw.get("name")
     name = raw_name if isinstance(raw_name, str) and raw_name.strip() else (kinds[0] if len(kinds) == 1 else "?")
     if len(kinds) != 1:
