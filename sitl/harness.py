@@ -9,8 +9,10 @@ time (``poll(now_us)``), before the step's sensor frame is sampled. Each poll:
    at the sim time it takes effect (the first step at or after ``at_s``: that step's sample is
    the first to fail). A bad request is answered ``rejected`` with the reason and counted; the
    plant keeps running;
-2. reads every ``sim/hold``: a hold is answered ``scheduled`` (or ``held`` when due now); a
-   resume ends the current hold (``resumed``) or cancels the scheduled ones;
+2. reads every ``sim/hold``: a hold is answered ``scheduled``, then ``held`` when the step at
+   or after its ``at_s`` is reached (while held, only a later hold can be scheduled); a
+   resume ends the current hold (``resumed``) or, when none is in force, cancels the
+   scheduled ones; a resume with nothing to resume is ``rejected``;
 3. applies the failures due now and acknowledges them.
 
 Holding is the server's (:meth:`sitl.hil.HilServer.run`): when :meth:`hold_due` says so it
@@ -195,11 +197,11 @@ class Harness:
             self.holds_rejected += 1
             return self._answer_hold(SimHeld(rid, "rejected", "sim/hold: resume: the plant is not held",
                                              int(now_us)))
-        if self.held_id is not None:
+        at_us = now_us if req.at_s is None else max(now_us, round(req.at_s * 1e6))
+        if self.held_id is not None and at_us <= now_us:
             self.holds_rejected += 1
             return self._answer_hold(SimHeld(rid, "rejected", f"sim/hold: already held by {self.held_id}",
                                              int(now_us)))
-        at_us = now_us if req.at_s is None else max(now_us, round(req.at_s * 1e6))
         self._holds.append((at_us, rid))
         self._holds.sort()
         return self._answer_hold(SimHeld(rid, "scheduled", None, int(now_us)))
