@@ -144,6 +144,16 @@ class FakeStation:
         self.links.append(rec)
         return rec
 
+    # the harness channel's other requests (tests/gcs/test_sequence_faults.py runs those steps)
+    def set_fault(self, unit, type, at_s=None, params=None):
+        raise NotImplementedError("set_fault")
+
+    def hold(self, at_s=None, *, wait=False, wall_guard_s=None):
+        raise NotImplementedError("hold")
+
+    def resume(self, *, wait=False, wall_guard_s=None):
+        raise NotImplementedError("resume")
+
     def require_interactive(self, what: str) -> None:
         if not self.interactive:
             raise RuntimeError(f"{what} needs the interactive link; one-way latency is 750 s")
