@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from flight_sw.app import FlightSoftware
 from flight_sw.params import ParamStore, all_params
 from protocols.mavlink import FrameParser, new_mav
+from sitl.faults import make_fault
 from sitl.hil import encode_sensor_frame
 from sitl.plant import ControlInput, Plant
 from sitl.scenario import Scenario, load_scenario
@@ -54,6 +55,11 @@ class ClosedLoop:
     @property
     def time_s(self) -> float:
         return self.plant.time_us * 1e-6
+
+    def inject(self, unit: str, type: str, at_s: float | None = None, params: dict | None = None) -> None:
+        """A device failure (sitl.faults) from sim time ``at_s`` (None: now), as ``fault/set`` makes it."""
+        at_us = self.plant.time_us if at_s is None else round(at_s * 1e6)
+        self.plant.faults.schedule(make_fault(unit, type, params), at_us)
 
     def run(self, until_s: float, hook: Callable[["ClosedLoop"], bool | None] | None = None,
             record_every: int = 25) -> None:
