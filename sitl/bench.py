@@ -9,7 +9,9 @@
   ceiling the transport puts on lockstep;
 * link emulator: the cost per step of an idle radio bridge's poll (what ``--radio`` adds
   to every step when nothing is in flight) and of evaluating a relay contact schedule
-  at every second of a sol.
+  at every second of a sol;
+* device failures: the cost of one sensor sample (``Plant.sample_sensors``) with no
+  failure, with a failure of each type on the gyro, and of an idle harness poll.
 
 Real-time factor = simulated seconds per wall second at the scenario's HIL rate.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -26,7 +29,7 @@ import time
 from sitl.plant import Plant
 from sitl.scenario import load_scenario
 
-__all__ = ["bench_alone", "bench_link_emulator", "bench_lockstep", "bench_transport", "main"]
+__all__ = ["bench_alone", "bench_faults", "bench_link_emulator", "bench_lockstep", "bench_transport", "main"]
 
 
 def bench_alone(scenario_name: str, steps: int, repeats: int = 3) -> dict:
@@ -128,6 +131,38 @@ def bench_link_emulator(polls: int = 50_000, repeats: int = 3) -> dict:
             "relay_sol_schedule_s": sol_wall, "relay_passes": len(passes), "relay_contact_s": in_contact}
 
 
+def bench_faults(scenario_name: str, samples: int = 5000, repeats: int = 3) -> dict:
+    """Microseconds per ``Plant.sample_sensors`` (sim time advancing, the state frozen): no
+    failure, then one failure of each type on the gyro; and per idle harness poll."""
+    from sitl.faults import TYPES, make_fault
+    from sitl.harness import Harness
+
+    scenario = load_scenario(scenario_name)
+    dt_us = scenario.hil.dt_us
+
+    def per_sample(fault_type: str | None) -> float:
+        best = math.inf
+        for _ in range(repeats):
+            plant = Plant(scenario)
+            if fault_type is not None:
+                plant.faults.schedule(make_fault("gyro", fault_type), 0)
+            out = plant.current_outputs()
+            t0 = time.perf_counter()
+            for k in range(samples):
+                plant.time_us = k * dt_us
+                plant.sample_sensors(out)
+            best = min(best, (time.perf_counter() - t0) / samples)
+        return best * 1e6
+
+    harness = Harness(Plant(scenario).faults)
+    t0 = time.perf_counter()
+    for k in range(samples):
+        harness.poll(k * dt_us)
+    poll_us = (time.perf_counter() - t0) / samples * 1e6
+    return {"sample_us": {"none": per_sample(None), **{f"gyro_{t}": per_sample(t) for t in TYPES if t != "ok"}},
+            "idle_harness_poll_us": poll_us, "samples": samples, "repeats": repeats}
+
+
 def main(args: argparse.Namespace) -> int:
     report = {
         "benchmark": "plant",
@@ -137,6 +172,7 @@ def main(args: argparse.Namespace) -> int:
         "lockstep": bench_lockstep(args.scenario, args.steps),
         "transport": bench_transport(args.steps),
         "link_emulator": bench_link_emulator(),
+        "faults": bench_faults(args.scenario, samples=min(5000, args.steps)),
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -148,4 +184,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"HIL transport:  {t['round_trips_per_s']:8.0f} round trips/s (TCP loopback, no plant)")
         print(f"radio idle poll: {e['idle_poll_us']:7.2f} us per step; relay schedule over a sol "
               f"(every second): {e['relay_sol_schedule_s']:.3f} s")
+        f = report["faults"]
+        worst = max((v, k) for k, v in f["sample_us"].items() if k != "none")
+        print(f"sensor sample:  {f['sample_us']['none']:7.2f} us with no failure, {worst[0]:.2f} us with "
+              f"{worst[1]}; idle harness poll {f['idle_harness_poll_us']:.2f} us")
     return 0

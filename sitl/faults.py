@@ -304,18 +304,20 @@ class FaultInjector:
         """``frame`` as the failing devices report it (a new frame; ``frame`` is unchanged)."""
         t_us = frame.time_us
         bits = frame.fields_updated
-        changes: dict[str, Any] = {}
+        values: dict[str, Any] = {"gyro": frame.gyro_body_rad_s, "accel": frame.accel_body_m_s2,
+                                  "baro": (frame.abs_pressure_pa, frame.pressure_alt_m, frame.temperature_k),
+                                  "airspeed": frame.diff_pressure_pa, "nav": frame.nav}
         for unit, st in self._failing.items():
-            sample = _read(frame, unit)
-            value, produced = self._sample(st, unit, sample, t_us)
+            value, produced = self._sample(st, unit, values[unit], t_us)
             if unit == "nav":
-                changes["nav"] = value if produced else None
+                values["nav"] = value if produced else None
                 continue
             if not produced:
                 bits &= ~HIL_SENSOR_BITS[unit]
-            _write(changes, unit, value)
-        changes["fields_updated"] = bits
-        return dataclasses.replace(frame, **changes)
+            values[unit] = value
+        p_pa, alt_m, t_k = values["baro"]
+        return type(frame)(t_us, values["accel"], values["gyro"], p_pa, values["airspeed"], alt_m, t_k,
+                           values["nav"], bits)
 
     def _sample(self, st: _Failing, unit: str, sample: Any, t_us: int) -> tuple[Any, bool]:
         """(value the device's fields carry, whether it produced a sample this frame)."""
@@ -366,29 +368,6 @@ class FaultInjector:
         if kind == "wrong":
             return _wrong(unit, sample, p), True
         raise AssertionError(kind)  # pragma: no cover
-
-
-def _read(frame: SensorFrame, unit: str) -> Any:
-    if unit == "gyro":
-        return frame.gyro_body_rad_s
-    if unit == "accel":
-        return frame.accel_body_m_s2
-    if unit == "baro":
-        return (frame.abs_pressure_pa, frame.pressure_alt_m, frame.temperature_k)
-    if unit == "airspeed":
-        return frame.diff_pressure_pa
-    return frame.nav
-
-
-def _write(changes: dict[str, Any], unit: str, value: Any) -> None:
-    if unit == "gyro":
-        changes["gyro_body_rad_s"] = value
-    elif unit == "accel":
-        changes["accel_body_m_s2"] = value
-    elif unit == "baro":
-        changes["abs_pressure_pa"], changes["pressure_alt_m"], changes["temperature_k"] = value
-    else:
-        changes["diff_pressure_pa"] = value
 
 
 def _baro(pressure_pa: float, temperature_k: float) -> tuple[float, float, float]:
