@@ -241,7 +241,7 @@ def set_link(station: GroundStation, changes: Mapping[str, Any], timeout_s: floa
                            wall_guard_s=wall_guard_s)
     what = _fmt(dict(changes)) + ("" if at_s is None else f" at {at_s:g} s")
     if rec.state == "applied":
-        when = getattr(rec, "ack_time_us", None)
+        when = getattr(rec, "ack_time_us", None) if at_s is not None else None
         return _result(station, step, name, "link", t0, True, f"{what}: applied by the plant"
                        + ("" if when is None else f" at t={when / 1e6:.3f} s"))
     if rec.state == "rejected":
