@@ -324,15 +324,19 @@ class HilServer:
             self.stats.clock_published += 1
         radio_poll = self.radio.poll if self.radio is not None else None
         wall0 = last_keepalive = time.monotonic()
-        while not harness.poll_held(now_us):
-            # reading the link serves its reconnections (TCP: the newest client wins)
-            stats.held_messages += len(link.recv(HOLD_POLL_S))
-            if radio_poll is not None:
-                radio_poll(now_us)
-            wall = time.monotonic()
-            if wall - last_keepalive >= self.resend_idle_s:
-                harness.keepalive()
-                last_keepalive = wall
+        spin_s, link.spin_s = link.spin_s, 0.0  # nothing to answer quickly while held: no busy-polling
+        try:
+            while not harness.poll_held(now_us):
+                # reading the link serves its reconnections (TCP: the newest client wins)
+                stats.held_messages += len(link.recv(HOLD_POLL_S))
+                if radio_poll is not None:
+                    radio_poll(now_us)
+                wall = time.monotonic()
+                if wall - last_keepalive >= self.resend_idle_s:
+                    harness.keepalive()
+                    last_keepalive = wall
+        finally:
+            link.spin_s = spin_s
         held_s = time.monotonic() - wall0
         stats.held_wall_s += held_s
         return held_s

@@ -7,6 +7,7 @@ import json
 import queue
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import pytest
 import zenoh
@@ -67,6 +68,39 @@ def test_holds_are_scheduled_reached_resumed_and_refused_when_they_make_no_sense
     assert (snap["held"], snap["resumed"], snap["rejected"]) == (1, 1, 2)
     assert snap["log"] == [{"id": "h1", "held_s": 0.008, "resumed_s": 0.008}]
     assert snap["scheduled"] == [{"id": "h3", "at_s": 1.0}]
+
+
+class FakeSession:
+    """A Zenoh session's declare_publisher / declare_subscriber, in memory."""
+
+    def __init__(self) -> None:
+        self.published: list[tuple[str, bytes]] = []
+        self.callbacks: dict[str, object] = {}
+
+    def declare_publisher(self, key):
+        return SimpleNamespace(put=lambda payload: self.published.append((key, payload)), undeclare=lambda: None)
+
+    def declare_subscriber(self, key, callback):
+        self.callbacks[key] = callback
+        return SimpleNamespace(undeclare=lambda: None)
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        self.callbacks[key](SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: payload)))
+
+
+def test_requests_arrive_on_the_keys_and_a_held_plant_repeats_its_answer():
+    session, keys = FakeSession(), Keys("sp1")
+    h = Harness(FaultInjector(0), zenoh_session=session)
+    session.deliver(keys.sim_hold, encode_sim_hold("h1", at_s=0.004))
+    session.deliver(keys.fault_set, encode_fault_set("nav", "off", "f1"))
+    h.poll(0)  # handled once per step, in the caller's thread
+    assert [(k, decode_fault_ack(p) if k == keys.fault_ack else decode_sim_held(p)) for k, p in session.published] \
+        == [(keys.fault_ack, FaultAck("f1", "applied", None, 0, "nav", "off")),
+            (keys.sim_held, SimHeld("h1", "scheduled", None, 0))]
+    assert h.hold_due(4000)
+    h.keepalive()
+    h.keepalive()
+    assert [decode_sim_held(p) for _, p in session.published[2:]] == [SimHeld("h1", "held", None, 4000)] * 3
 
 
 def test_a_link_change_at_a_sim_time_is_scheduled_then_applied_then(bridge):
