@@ -239,11 +239,6 @@ class FaultInjector:
         self._scheduled.sort(key=lambda e: (e[0], e[1]))
         self.next_us = 0 if self.active else self._scheduled[0][0]
 
-    def set(self, fault: DeviceFault, now_us: int, tag: Any = None) -> None:
-        """Apply ``fault`` now (sim time ``now_us``)."""
-        self.schedule(fault, now_us, tag)
-        self.activate_due(now_us)
-
     def activate_due(self, now_us: int) -> None:
         """Apply every scheduled failure due at ``now_us`` (in the order scheduled)."""
         while self._scheduled and self._scheduled[0][0] <= now_us:
