@@ -1,4 +1,4 @@
-"""``python -m flight_sw``: run the flight software, print its control design or its parameters, plan a soaring cycle.
+"""``python -m flight_sw``: run the flight software, print its control design, parameters or events, plan a soaring cycle.
 
 ``run`` (the default) connects to the plant's HIL port, answers every HIL_SENSOR with
 HIL_ACTUATOR_CONTROLS carrying the same stamp, and serves the ground on its radio port.
@@ -16,7 +16,7 @@ from protocols import strict_json
 from protocols.prog import typed_prog
 
 DEFAULT_HIL = "tcp:127.0.0.1:4560"
-COMMANDS = ("run", "design", "plan", "bench-plan", "params")  # the first argument; run when it is none of these
+COMMANDS = ("run", "design", "plan", "bench-plan", "params", "events")  # the first argument; run when it is none of these
 
 
 def _overrides(pairs: list[str]) -> dict[str, float]:
@@ -34,7 +34,8 @@ def _overrides(pairs: list[str]) -> dict[str, float]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from flight_sw.app import ActuatorEncoder, FlightSoftware
-    from flight_sw.params import ParamError, ParamStore, all_params
+    from flight_sw.app import all_params
+    from flight_sw.params import ParamError, ParamStore
     from protocols.link import open_link
 
     try:
@@ -99,7 +100,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_params(args: argparse.Namespace) -> int:
-    from flight_sw.params import all_params
+    from flight_sw.app import all_params
 
     table = all_params()
     if args.json:
@@ -109,6 +110,23 @@ def cmd_params(args: argparse.Namespace) -> int:
     print("| --- | --- | --- | --- | --- | --- |")
     for p in table:
         print(f"| `{p.name}` | {p.default:g} | {p.unit} | {p.min:g} | {p.max:g} | {p.description} |")
+    return 0
+
+
+def cmd_events(args: argparse.Namespace) -> int:
+    """The event catalogue: markdown, or JSON (the ground's ``protocols/dialect/events.json``)."""
+    from flight_sw.app import all_events
+    from flight_sw.events import catalogue_entries
+
+    entries = catalogue_entries(all_events())
+    if args.json:
+        print(json.dumps(entries, indent=1))
+        return 0
+    print("| id | name | severity | format | description |")
+    print("| --- | --- | --- | --- | --- |")
+    for e in entries:
+        fmt = e["format"].replace("|", "\\|")
+        print(f"| `{e['id_hex']}` | `{e['name']}` | {e['severity']} | `{fmt}` | {e['description']} |")
     return 0
 
 
@@ -146,6 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("params", prog=prog if argv[0] == "params" else None,
                        help="the parameter table (markdown, or --json)")
     p.add_argument("--json", action="store_true")
+    e = sub.add_parser("events", prog=prog if argv[0] == "events" else None,
+                       help="the event catalogue (markdown, or --json: protocols/dialect/events.json)")
+    e.add_argument("--json", action="store_true")
     args, extra = parser.parse_known_args(argv)
     if extra:  # reported by the command's own parser: its usage line, its name
         sub.choices[args.cmd].error(f"unrecognized arguments: {' '.join(extra)}")
@@ -155,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_run(args)
         if args.cmd == "params":
             return cmd_params(args)
+        if args.cmd == "events":
+            return cmd_events(args)
     except (OSError, ConnectionError) as exc:
         print(f"flight_sw: error: {exc}", file=sys.stderr)
         return 1

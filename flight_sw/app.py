@@ -7,6 +7,12 @@ Wiring (components never reach into each other)::
     ModeManager(Estimate) --> AttitudeSetpoint --AttitudeController--> SurfaceCommand
     SurfaceCommand --> HIL_ACTUATOR_CONTROLS with the same stamp
 
+The tables are assembled here too, where the components are wired: :func:`all_params` (the
+parameter table, in protocol index order) and :func:`all_events` (the event catalogue, by id);
+the component modules declare their ``PARAMS`` and ``EVENTS`` and import none of this.
+One :class:`~flight_sw.events.EventLog` (``FlightSoftware.events``) is handed to every
+component that reports; the radio drains it.
+
 Every HIL_SENSOR stamp is answered exactly once (a re-sent stamp is answered again with
 the same command, never re-integrated: the estimator and the modes see each stamp once).
 All time is the HIL stamp; the wall clock only paces I/O polling.
@@ -18,19 +24,48 @@ import math
 import struct
 from dataclasses import dataclass
 
+from flight_sw import command_queue, control, estimator, guidance, mission, model, modes, params, radio
 from flight_sw.control import AttitudeController
 from flight_sw.estimator import Estimator
+from flight_sw.events import EventDef, EventLog, Severity, check_catalogue
 from flight_sw.mission import MissionStore
 from flight_sw.model import AirframeModel
 from flight_sw.modes import MAV_RESULT, ModeManager
-from flight_sw.params import ParamStore, all_params
+from flight_sw.params import Param, ParamStore
 from flight_sw.radio import RadioLink
+from flight_sw.soaring import onboard, planner
 from flight_sw.types import AirData, Estimate, ImuSample, Mode, NavFix, SensorSample, SurfaceCommand, Telemetry
 from protocols.framing import Framer, pack
 from protocols.link import Link
 from protocols.mavlink import dialect
 
-__all__ = ["ActuatorEncoder", "FlightSoftware", "HilStats", "decode_sensor", "decode_nav"]
+__all__ = ["APP_RESUMED", "EVENTS", "ActuatorEncoder", "FlightSoftware", "HilStats", "all_events", "all_params",
+           "decode_sensor", "decode_nav"]
+
+APP_RESUMED = EventDef(0x0701, "APP_RESUMED", Severity.NOTICE, "flight software resumed from its saved state",
+                       "The process started with persisted state (run --state-dir) and resumed from it: "
+                       "parameters, mission, mode, command queue and history; the estimator re-initialised.")
+EVENTS = (APP_RESUMED,)
+
+#: Modules whose ``PARAMS`` make the parameter table, in protocol index order.
+PARAM_MODULES = (model, estimator, control, guidance, modes, onboard, planner, mission, radio, command_queue)
+#: Modules whose ``EVENTS`` make the event catalogue (block 0x01 radio and commands, 0x02 modes,
+#: 0x03 estimator and sensor health, 0x04 mission, 0x05 soaring, 0x06 parameters, 0x07 this module).
+EVENT_MODULES = (radio, command_queue, modes, estimator, mission, onboard, params)
+
+
+def all_params() -> list[Param]:
+    """Every declared parameter of the flight software, in protocol index order."""
+    out: list[Param] = []
+    for module in PARAM_MODULES:
+        out.extend(getattr(module, "PARAMS", ()))
+    return out
+
+
+def all_events() -> tuple[EventDef, ...]:
+    """Every declared event of the flight software, by id; ValueError on a repeated id or name."""
+    defs = [d for module in EVENT_MODULES for d in getattr(module, "EVENTS", ())] + list(EVENTS)
+    return tuple(sorted(check_catalogue(defs), key=lambda d: d.id))
 
 _DEG7 = math.pi / 180.0 * 1e-7
 
@@ -104,6 +139,7 @@ class FlightSoftware:
     def __init__(self, params: ParamStore | None = None, radio_link: Link | None = None, *,
                  signing_key: bytes | None = None) -> None:
         self.params = params or ParamStore(all_params())
+        self.events = EventLog()
         self.model = AirframeModel.from_params(self.params)
         self._glide_model: AirframeModel | None = None
         self._glide_factors = (0.0, 1.0, 1.0)
@@ -112,8 +148,10 @@ class FlightSoftware:
         self.mission = MissionStore(self.params)
         self.modes = ModeManager(self.params, self.mission, self._glide_speed,
                                  on_item_reached=self._item_reached,
-                                 stall_speed_m_s=lambda rho: self.model.stall_speed_m_s(rho))
-        self.radio = (RadioLink(radio_link, self.params, self, self.mission, signing_key=signing_key)
+                                 stall_speed_m_s=lambda rho: self.model.stall_speed_m_s(rho),
+                                 events=self.events)
+        self.radio = (RadioLink(radio_link, self.params, self, self.mission, signing_key=signing_key,
+                                events=self.events)
                       if radio_link else None)
         self.params.on_change(self._param_changed)
         self.stats = HilStats()
@@ -257,10 +295,7 @@ class FlightSoftware:
             cmd = self.controller.update(est, sp, dt_s)
         self.command_out = cmd
         if self.radio is not None:
-            for text in self.modes.events:
-                self.radio.status_text(6, text)
-            self.modes.events.clear()
-            self.radio.poll(stamp)
+            self.radio.poll(stamp)  # sends this step's events
         else:
-            self.modes.events.clear()
+            self.events.drain()  # no ground to tell: counted and kept in events.recent only
         return cmd

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
 
-__all__ = ["Event", "EventDef", "EventLog", "Severity", "check_catalogue"]
+__all__ = ["Event", "EventDef", "EventLog", "Severity", "catalogue_entries", "check_catalogue"]
 
 _NAME_RE = re.compile(r"^[A-Z][A-Z0-9_]{2,39}$")
 
@@ -89,14 +89,23 @@ def check_catalogue(defs: Iterable[EventDef]) -> tuple[EventDef, ...]:
     return table
 
 
+def catalogue_entries(defs: Iterable[EventDef]) -> list[dict[str, Any]]:
+    """The table as the ground's catalogue (``protocols/dialect/events.json``) lists it, by id."""
+    return [{"id": d.id, "id_hex": f"0x{d.id:04x}", "name": d.name, "severity": d.severity.name,
+             "format": d.format, "description": d.description}
+            for d in sorted(check_catalogue(defs), key=lambda d: d.id)]
+
+
 class EventLog:
     """Where components report; the radio drains :attr:`pending`. Counts every occurrence.
 
-    ``capacity`` bounds the undrained backlog (the oldest go first, counted in ``overflowed``).
+    ``capacity`` bounds the undrained backlog (the oldest go first, counted in ``overflowed``);
+    ``recent`` keeps the last ``keep`` occurrences, drained or not (for logs and tests).
     """
 
-    def __init__(self, capacity: int = 256) -> None:
+    def __init__(self, capacity: int = 256, keep: int = 64) -> None:
         self.pending: deque[Event] = deque()
+        self.recent: deque[Event] = deque(maxlen=keep)
         self.capacity = capacity
         self.counts: Counter[str] = Counter()
         self.first_us: dict[str, int] = {}
@@ -112,6 +121,7 @@ class EventLog:
             self.pending.popleft()
             self.overflowed += 1
         self.pending.append(event)
+        self.recent.append(event)
         return event
 
     def drain(self) -> list[Event]:

@@ -65,10 +65,16 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from flight_sw.events import EventDef, Severity
 from flight_sw.params import Param, ParamStore
 from protocols.mavlink import dialect
 
 __all__ = [
+    "EVENTS",
+    "MISSION_COMPLETE",
+    "MISSION_ITEM_REACHED",
+    "MISSION_REFUSED",
+    "MISSION_SET_CURRENT_REFUSED",
     "PARAMS",
     "MAX_ITEMS",
     "SUPPORTED_COMMANDS",
@@ -91,10 +97,23 @@ PARAMS = (
           integer=True),
 )
 
+MISSION_ITEM_REACHED = EventDef(0x0401, "MISSION_ITEM_REACHED", Severity.INFO, "mission item {seq} reached",
+                                "The vehicle passed a mission item within its acceptance radius: seq.")
+MISSION_COMPLETE = EventDef(0x0402, "MISSION_COMPLETE", Severity.INFO, "mission complete: {count} items",
+                            "The last position item was reached (or none was left): the vehicle loiters.")
+MISSION_REFUSED = EventDef(0x0403, "MISSION_REFUSED", Severity.WARNING, "{reason}",
+                           "A mission upload or transfer was refused or failed (MISSION_ACK other than "
+                           "ACCEPTED): result (MAV_MISSION_RESULT), reason.")
+MISSION_SET_CURRENT_REFUSED = EventDef(0x0404, "MISSION_SET_CURRENT_REFUSED", Severity.WARNING,
+                                       "set current mission item {seq} refused: mission has {count} items",
+                                       "MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT named no item: seq, count.")
+EVENTS = (MISSION_ITEM_REACHED, MISSION_COMPLETE, MISSION_REFUSED, MISSION_SET_CURRENT_REFUSED)
+
 #: Storage limit (items); an upload with more is refused with MAV_MISSION_NO_SPACE.
 MAX_ITEMS = 1000
 
 _d = dialect()
+_MISSION_RESULT_NAMES = {v: e.name.removeprefix("MAV_MISSION_") for v, e in _d.enums["MAV_MISSION_RESULT"].items()}
 
 #: Item commands the flight software accepts in a mission; others get MAV_MISSION_UNSUPPORTED.
 SUPPORTED_COMMANDS = frozenset({
@@ -382,17 +401,17 @@ class MissionProtocol:
         Holds ``MIS_ITEM_TMO_S`` and ``MIS_RETRIES`` (this module's ``PARAMS``).
     send : callable
         ``send(msg)`` puts a dialect message on the radio link.
-    status_text : callable
-        ``status_text(severity, text)`` explains refusals to the ground.
+    report : callable
+        ``report(event_def, **args)`` tells the ground why (an :data:`EVENTS` occurrence).
     """
 
     def __init__(self, store: MissionStore, params: ParamStore, send: Callable[[Any], None],
-                 status_text: Callable[[int, str], None]) -> None:
+                 report: Callable[..., None]) -> None:
         self.store = store
         self.stats = MissionStats()
         self._params = params
         self._send = send
-        self._status_text = status_text
+        self._report = report
         self._upload: _Upload | None = None
         #: (partner, count) of the last accepted upload: a repeated last item re-sends the ACK.
         self._last_upload: tuple[tuple[int, int], int] | None = None
@@ -480,15 +499,14 @@ class MissionProtocol:
     def set_current(self, seq: int) -> bool:
         """Set the current item (MISSION_SET_CURRENT, MAV_CMD_DO_SET_MISSION_CURRENT).
 
-        On failure a STATUSTEXT says why (the spec's answer); on success the radio
+        On failure MISSION_SET_CURRENT_REFUSED says why (the spec's answer); on success the radio
         broadcasts MISSION_CURRENT when it sees the store change.
         """
         if self.store.set_current(seq):
             self.stats.set_current_ok += 1
             return True
         self.stats.set_current_refused += 1
-        self._status_text(_d.MAV_SEVERITY_WARNING,
-                          f"set current mission item {seq} refused: mission has {len(self.store.items)} items")
+        self._report(MISSION_SET_CURRENT_REFUSED, seq=seq, count=len(self.store.items))
         return False
 
     def update(self, now_us: int) -> None:
@@ -579,7 +597,7 @@ class MissionProtocol:
         if result != _d.MAV_MISSION_ACCEPTED:
             self.stats.refused += 1
             if reason:
-                self._status_text(_d.MAV_SEVERITY_WARNING, reason)
+                self._report(MISSION_REFUSED, result=_MISSION_RESULT_NAMES.get(result, result), reason=reason)
         self._send(_d.MAVLink_mission_ack_message(partner[0], partner[1], result, mission_type))
 
 

@@ -2,7 +2,8 @@
 
 Consumes the :class:`~flight_sw.types.Estimate` and mode requests (from the radio's
 command handler); produces an :class:`~flight_sw.types.AttitudeSetpoint` for the attitude
-controller and status texts (events) for the ground. Every timer runs on the HIL stamp.
+controller and events (``EVENTS``, block 0x02, into the flight software's
+:class:`~flight_sw.events.EventLog`) for the ground. Every timer runs on the HIL stamp.
 
 DEPLOY (the paper's sequence): the vehicle boots at release (first HIL stamp), the wing
 inflates (3 s) and the booms extend (10 s) with the surfaces neutral; at ``DEP_CTRL_S``
@@ -19,17 +20,24 @@ within the stall margin), wait: the vehicle stays in SAFE until the ground comma
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import Any
 
 from flight_sw import guidance
-from flight_sw.mission import MissionStore
+from flight_sw.events import EventDef, EventLog, Severity
+from flight_sw.mission import MISSION_COMPLETE, MISSION_ITEM_REACHED, MissionStore
 from flight_sw.params import Param, ParamStore
-from flight_sw.soaring.onboard import Soaring, SoarPhase
+from flight_sw.soaring.onboard import SOAR_DISARMED, Soaring, SoarPhase
 from flight_sw.types import AttitudeSetpoint, Estimate, Mode
 
-__all__ = ["PARAMS", "ModeManager", "MAV_RESULT"]
+__all__ = ["EVENTS", "MODE_CHANGED", "PARAMS", "RELEASED", "ModeManager", "MAV_RESULT"]
+
+MODE_CHANGED = EventDef(0x0201, "MODE_CHANGED", Severity.INFO, "mode {mode}: {reason}",
+                        "The vehicle entered a mode: mode (SAILPLANE_MODE name), reason (commanded, pull-out "
+                        "complete, no link, mission complete, SOAR engaged or left and why).")
+RELEASED = EventDef(0x0202, "RELEASED", Severity.INFO, "released: DEPLOY",
+                    "The first HIL step: the vehicle was released and starts in DEPLOY.")
+EVENTS = (MODE_CHANGED, RELEASED)
 
 PARAMS = (
     Param("DEP_CTRL_S", 15.0, "s", 0.0, 120.0, "time from release at which the controls are active"),
@@ -58,7 +66,8 @@ class ModeManager:
     def __init__(self, params: ParamStore, mission: MissionStore,
                  glide_speed_m_s: Callable[[float], float],
                  on_item_reached: Callable[[int], None] = lambda seq: None,
-                 stall_speed_m_s: Callable[[float], float] | None = None) -> None:
+                 stall_speed_m_s: Callable[[float], float] | None = None,
+                 events: EventLog | None = None) -> None:
         self.params = params
         self.mission = mission
         self.glide_speed_m_s = glide_speed_m_s
@@ -69,11 +78,10 @@ class ModeManager:
         self.boot_us: int | None = None
         self.entered_us = 0
         self.last_contact_us = 0
-        self.events: list[str] = []  # status texts for the ground, drained by the scheduler
-        self.event_log: deque[tuple[int, str]] = deque(maxlen=64)  # (stamp, text), kept for logs
+        self.events = events if events is not None else EventLog()  # drained by the radio
         self.reason = "released"
         self.transitions = 0
-        self.soaring = Soaring(params)
+        self.soaring = Soaring(params, events=self.events)
         self._handlers = {m: getattr(self, f"_step_{m.name.lower()}") for m in Mode}  # per-step dispatch
         self._speed_ref: float | None = None
         self._heading_rad = 0.0
@@ -85,9 +93,8 @@ class ModeManager:
         self._dt_s = 0.0
 
     # -- transitions ----------------------------------------------------------------------
-    def _event(self, text: str) -> None:
-        self.events.append(text)
-        self.event_log.append((self._step_us or 0, text))
+    def _event(self, definition: EventDef, time_us: int, **args: Any) -> None:
+        self.events.emit(definition, time_us, **args)
 
     def _enter(self, mode: Mode, time_us: int, reason: str) -> None:
         est = self._last_est
@@ -95,7 +102,7 @@ class ModeManager:
         self.entered_us = time_us
         self.reason = reason
         self.transitions += 1
-        self._event(f"mode {mode.name}: {reason}")
+        self._event(MODE_CHANGED, time_us, mode=mode.name, reason=reason)
         if est is not None:
             self._heading_rad = guidance._course(est)
             if mode in (Mode.LOITER, Mode.SAFE) and self._circle is None:
@@ -163,7 +170,7 @@ class ModeManager:
                 return MAV_RESULT.ACCEPTED, "soaring stopped"
             if self.soaring.phase is not SoarPhase.IDLE:
                 self.soaring.disarm("stopped by the ground")
-                self._event("soaring disarmed by the ground")
+                self._event(SOAR_DISARMED, time_us)
                 return MAV_RESULT.ACCEPTED, "soaring disarmed"
             return MAV_RESULT.ACCEPTED, "not soaring"
         if self.boot_us is None or self._last_est is None or self.mode is Mode.DEPLOY:
@@ -174,8 +181,7 @@ class ModeManager:
         if isinstance(request, str):
             return MAV_RESULT.DENIED, request
         self.last_contact_us = time_us
-        text = self.soaring.arm(request, time_us)
-        self._event(text)
+        text = self.soaring.arm(request, time_us)  # reports SOAR_ARMED
         if self.mode is Mode.SAFE:
             self._enter(Mode.GLIDE, time_us, "soaring commanded by ground")
         return MAV_RESULT.ACCEPTED, text
@@ -199,7 +205,7 @@ class ModeManager:
         if self.boot_us is None:
             self.boot_us = time_us
             self.last_contact_us = time_us
-            self._event("released: DEPLOY")
+            self._event(RELEASED, time_us)
         self._last_est = est
         self._dt_s = (time_us - self._step_us) * 1e-6 if self._step_us is not None else 0.0
         self._step_us = time_us
@@ -217,9 +223,7 @@ class ModeManager:
             if out is not None:
                 verdict, why = out
                 if verdict == "engage":
-                    self._enter(Mode.SOAR, time_us, why)
-                else:
-                    self._event(why)
+                    self._enter(Mode.SOAR, time_us, why)  # a decline reported SOAR_DECLINED
         return self._handlers[self.mode](est, time_us)
 
     def _step_deploy(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
@@ -270,6 +274,7 @@ class ModeManager:
             last = next((it for it in reversed(items) if _is_position_item(it)), None)
             centre = self.local_ne(est, last.lat_rad, last.lon_rad) if last else (est.pos_ned_m[0], est.pos_ned_m[1])
             self._circle = guidance.Circle(centre, self.params["GD_LOIT_RAD"])
+            self._event(MISSION_COMPLETE, time_us, count=len(items))
             self._enter(Mode.LOITER, time_us, "mission complete")
             return self._step_loiter(est, time_us)
         if seq != self.mission.current_seq:
@@ -279,13 +284,14 @@ class ModeManager:
         accept_m = self.mission.acceptance_radius_m(item)
         if math.hypot(target[0] - est.pos_ned_m[0], target[1] - est.pos_ned_m[1]) <= accept_m:
             self.on_item_reached(seq)
-            self._event(f"mission item {seq} reached")
+            self._event(MISSION_ITEM_REACHED, time_us, seq=seq)
             self._leg_start_ne = target
             if seq + 1 < len(items):
                 self.mission.set_current(seq + 1)
                 return self._step_mission(est, time_us)
             centre = target
             self._circle = guidance.Circle(centre, self.params["GD_LOIT_RAD"])
+            self._event(MISSION_COMPLETE, time_us, count=len(items))
             self._enter(Mode.LOITER, time_us, "mission complete")
             return self._step_loiter(est, time_us)
         start = self._leg_start_ne or (est.pos_ned_m[0], est.pos_ned_m[1])

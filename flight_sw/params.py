@@ -1,8 +1,10 @@
 """Flight-software parameters: declared once, with default, unit, range and description.
 
 Each component module declares its tunables in a module-level ``PARAMS`` tuple of
-:class:`Param`; :func:`all_params` collects them in a fixed order and that one table drives
-the MAVLink parameter protocol, validation and the docs (``python -m flight_sw params``).
+:class:`Param`; the table is assembled where the components are wired
+(:func:`flight_sw.app.all_params`, in a fixed order) and that one table drives the MAVLink
+parameter protocol, validation and the docs (``python -m flight_sw params``). This module
+imports no component. ``EVENTS``: what the parameter protocol reports (block 0x06).
 Names are MAVLink parameter ids: at most 16 characters, upper case, ``PREFIX_NAME``.
 Values are SI units and radians unless the name ends in ``_DEG`` (never used internally).
 """
@@ -14,7 +16,16 @@ import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-__all__ = ["Param", "ParamError", "ParamStore", "all_params"]
+from flight_sw.events import EventDef, Severity
+
+__all__ = ["EVENTS", "PARAM_SET_REFUSED", "PARAM_UNKNOWN", "Param", "ParamError", "ParamStore"]
+
+PARAM_SET_REFUSED = EventDef(0x0601, "PARAM_SET_REFUSED", Severity.WARNING, "param set refused: {text}",
+                             "A PARAM_SET out of range, mistyped or unusable: name, text (why); the old value "
+                             "is echoed.")
+PARAM_UNKNOWN = EventDef(0x0602, "PARAM_UNKNOWN", Severity.WARNING, "{text}",
+                         "A parameter read or set named an unknown id or index: text.")
+EVENTS = (PARAM_SET_REFUSED, PARAM_UNKNOWN)
 
 _NAME_RE = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
 
@@ -123,13 +134,3 @@ class ParamStore:
     def snapshot(self) -> dict[str, float]:
         return dict(self._values)
 
-
-def all_params() -> list[Param]:
-    """Every declared parameter of the flight software, in protocol index order."""
-    from flight_sw import command_queue, control, estimator, guidance, mission, model, modes, radio
-    from flight_sw.soaring import onboard, planner
-
-    out: list[Param] = []
-    for module in (model, estimator, control, guidance, modes, onboard, planner, mission, radio, command_queue):
-        out.extend(getattr(module, "PARAMS", ()))
-    return out

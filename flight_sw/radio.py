@@ -111,13 +111,34 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from flight_sw.command_queue import CommandQueue, CommandStatus, State
+from flight_sw.events import Event, EventDef, EventLog, Severity
 from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
-from flight_sw.params import Param, ParamError, ParamStore
+from flight_sw.params import PARAM_SET_REFUSED, PARAM_UNKNOWN, Param, ParamError, ParamStore
 from flight_sw.types import Mode, Telemetry
+from protocols.events import encode_args
 from protocols.mavlink import dialect
 from protocols.signing import signature_ok
 
-__all__ = ["MODES", "PARAMS", "STREAMS", "ModeInfo", "RadioLink", "RadioStats", "Stream", "Vehicle"]
+__all__ = ["CMD_REFUSED", "CMD_UNSIGNED", "CMDQ_REFUSED", "EVENTS", "LINK_LOST", "LINK_UP", "MODES", "PARAMS",
+           "RADIO_ERROR", "STREAMS", "ModeInfo", "RadioLink", "RadioStats", "Stream", "Vehicle"]
+
+CMD_REFUSED = EventDef(0x0101, "CMD_REFUSED", Severity.WARNING, "{text}",
+                       "A COMMAND_LONG/INT was not accepted (COMMAND_ACK result other than ACCEPTED or "
+                       "IN_PROGRESS): command, result (MAV_RESULT name), text (why).")
+CMDQ_REFUSED = EventDef(0x0102, "CMDQ_REFUSED", Severity.WARNING, "cmd seq {seq}: {text}",
+                        "A deep-space command was refused, expired or rejected as stale: seq, command, "
+                        "state, text (why).")
+CMD_UNSIGNED = EventDef(0x0103, "CMD_UNSIGNED", Severity.WARNING, "dropped {count} commands: no valid signature",
+                        "SAILPLANE_COMMANDs without a valid signature were dropped (signing on): count so far. "
+                        "Reported for the first, then every 100th.")
+RADIO_ERROR = EventDef(0x0104, "RADIO_ERROR", Severity.ERROR, "{text}",
+                       "An internal error in the radio (a handler or a telemetry builder raised): text. All are "
+                       "counted; reported at most once per ERROR_TEXT_INTERVAL_US of sim time.")
+LINK_LOST = EventDef(0x0105, "LINK_LOST", Severity.WARNING, "ground link lost: no heartbeat for {timeout_s:g} s",
+                     "No ground-station HEARTBEAT within RAD_LOSS_S of sim time (told when the link returns).")
+LINK_UP = EventDef(0x0106, "LINK_UP", Severity.INFO, "ground link up",
+                   "A ground-station HEARTBEAT arrived: the first one, or the first after the link was lost.")
+EVENTS = (CMD_REFUSED, CMDQ_REFUSED, CMD_UNSIGNED, RADIO_ERROR, LINK_LOST, LINK_UP)
 
 PARAMS = (
     Param("RAD_LOSS_S", 5.0, "s", 0.5, 86400.0,
@@ -150,6 +171,7 @@ FLIGHT_SW_VERSION = (0, 1, 0, 0)
 ERROR_TEXT_INTERVAL_US = 1_000_000
 
 _MAV_COMP_ID_ALL = 0
+_RESULT_NAMES = {v: e.name.removeprefix("MAV_RESULT_") for v, e in _d.enums["MAV_RESULT"].items()}
 _STATUSTEXT_LEN = 50
 _INT_TYPES = {  # MAV_PARAM_TYPE -> struct format of the value in the low bytes (byte-wise)
     _d.MAV_PARAM_TYPE_UINT8: "<B", _d.MAV_PARAM_TYPE_INT8: "<b",
@@ -287,6 +309,9 @@ class RadioStats:
     command_statuses: int = 0  # SAILPLANE_COMMAND_STATUS sent on a change or a repeat of a seq
     command_status_repeats: int = 0  # ... sent again by the repetition cycle
     commands_unsigned: int = 0  # SAILPLANE_COMMAND without a valid signature (signing on): dropped
+    events_sent: int = 0  # SAILPLANE_EVENTs sent (each with its STATUSTEXT)
+    events_unsent: int = 0  # ... that the link dropped at once (no peer): counted, not repeated
+    events_overflowed: int = 0  # occurrences the event log discarded before the radio drained it
     mission: MissionStats = field(default_factory=MissionStats)
 
 
@@ -311,11 +336,16 @@ class RadioLink:
         The core: telemetry snapshots and command execution.
     mission : MissionStore
         The mission the radio uploads into and serves.
+    events : EventLog, optional
+        The flight software's event log: drained at every poll (and at once when the radio
+        reports), each occurrence sent as SAILPLANE_EVENT plus its STATUSTEXT. Default: its own.
     """
 
     def __init__(self, link: Any, params: ParamStore, vehicle: Vehicle, mission: MissionStore, *,
-                 system_id: int = 1, component_id: int = 1, signing_key: bytes | None = None) -> None:
+                 system_id: int = 1, component_id: int = 1, signing_key: bytes | None = None,
+                 events: EventLog | None = None) -> None:
         self.link = link
+        self.events = events if events is not None else EventLog()
         self.signing_key = signing_key  # None: deep-space commands need no signature
         self.params = params
         self.vehicle = vehicle
@@ -323,7 +353,7 @@ class RadioLink:
         self.system_id = system_id
         self.component_id = component_id
         self.stats = RadioStats()
-        self.missions = MissionProtocol(mission, params, self._send, self.status_text)
+        self.missions = MissionProtocol(mission, params, self._send, self._report)
         self.stats.mission = self.missions.stats
         self._now_us = 0
         self._boot_us: int | None = None
@@ -395,21 +425,58 @@ class RadioLink:
         for msg in self.link.recv(0.0):
             self._dispatch(msg)
         self.stats.rx_bad = self.link.stats.rx_bad
+        self._watch_link(now_us)
         self._guard(self.missions.update, now_us)
         self._guard(self._poll_command_queue, now_us)
         self._send_queued_params()
         self._announce_mission_changes()
         self._announce_mode_changes()
         self._send_due_streams()
-        ok = self.link_ok(now_us)
-        if self._was_ok and not ok:
-            self.stats.link_losses += 1
-        self._was_ok = ok
+        self._send_events()
 
     def link_ok(self, now_us: int) -> bool:
         """True if a ground-station HEARTBEAT arrived within ``RAD_LOSS_S`` of simulation time."""
         last = self._last_ground_hb_us
         return last is not None and now_us - last <= self.params["RAD_LOSS_S"] * 1e6
+
+    def _watch_link(self, now_us: int) -> None:
+        ok = self.link_ok(now_us)
+        if self._was_ok and not ok:
+            self.stats.link_losses += 1
+            self._report(LINK_LOST, timeout_s=self.params["RAD_LOSS_S"])
+        elif ok and not self._was_ok:
+            self._report(LINK_UP)
+        self._was_ok = ok
+
+    def _report(self, definition: EventDef, **args: Any) -> None:
+        """Log an occurrence of the radio's own (or the mission protocol's) event and send it at once."""
+        self.events.emit(definition, self._now_us, **args)
+        self._send_events()
+
+    def _send_events(self) -> None:
+        """Each occurrence in the log as SAILPLANE_EVENT then the STATUSTEXT of its format.
+
+        Both go out at once like every reply, never through a stream schedule, so a slow
+        deep-space link queues them (the link emulator's queue) instead of the radio skipping
+        them; what the link drops is counted (``events_unsent`` here, sequence gaps on the ground).
+        """
+        log = self.events
+        if log.overflowed != self.stats.events_overflowed:
+            self.stats.events_overflowed = log.overflowed
+        if not log.pending:
+            return
+        for event in log.drain():
+            self._send_event(event)
+
+    def _send_event(self, event: Event) -> None:
+        d = event.definition
+        dropped = getattr(self.link.stats, "tx_dropped", 0)
+        self._send(_d.MAVLink_sailplane_event_message(
+            (event.time_us // 1000) & 0xFFFFFFFF, d.id, event.seq & 0xFFFF, int(d.severity), encode_args(event.args)))
+        self.status_text(int(d.severity), event.text)
+        self.stats.events_sent += 1
+        if getattr(self.link.stats, "tx_dropped", 0) != dropped:
+            self.stats.events_unsent += 1
 
     def notify_mission_item_reached(self, seq: int) -> None:
         """Broadcast MISSION_ITEM_REACHED (guidance calls this when it passes an item)."""
@@ -498,7 +565,7 @@ class RadioLink:
             return
         self._last_error_text_us = self._now_us
         try:
-            self.status_text(_d.MAV_SEVERITY_ERROR, text)
+            self._report(RADIO_ERROR, text=text)
         except Exception:
             pass
 
@@ -592,8 +659,7 @@ class RadioLink:
             self.stats.commands_unsigned += 1
             n = self.stats.commands_unsigned
             if n == 1 or n % 100 == 0:
-                self.status_text(_d.MAV_SEVERITY_WARNING,
-                                 f"dropped {n} commands: no valid signature")
+                self._report(CMD_UNSIGNED, count=n)
             return
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         for status in self.cmdq.receive(msg.seq, msg.command, params, msg.execute_at_usec,
@@ -635,7 +701,8 @@ class RadioLink:
             self.stats.command_statuses += 1
             if status.text and status.state in (State.REFUSED, State.EXPIRED, State.REJECTED_STALE) \
                     and status.changed_us == self._now_us:
-                self.status_text(_d.MAV_SEVERITY_WARNING, f"cmd seq {status.seq}: {status.text}")
+                self._report(CMDQ_REFUSED, seq=status.seq, command=status.command, state=status.state.name,
+                             text=status.text)
         self._send(_d.MAVLink_sailplane_command_status_message(
             status.changed_us, status.seq & 0xFFFFFFFF, status.command & 0xFFFF, int(status.state),
             status.result & 0xFF, int(status.reason), max(0, status.execute_at_us),
@@ -647,7 +714,7 @@ class RadioLink:
             self.stats.commands_by_result[result] = self.stats.commands_by_result.get(result, 0) + 1
         self._send(_d.MAVLink_command_ack_message(command, result, progress, 0, requester[0], requester[1]))
         if text and result not in (_d.MAV_RESULT_ACCEPTED, _d.MAV_RESULT_IN_PROGRESS):
-            self.status_text(_d.MAV_SEVERITY_WARNING, text)
+            self._report(CMD_REFUSED, command=command, result=_RESULT_NAMES.get(result, result), text=text)
 
     def _local_commands(self) -> dict[int, Callable[[tuple[float, ...]], tuple[int, str]]]:
         return {
@@ -759,7 +826,7 @@ class RadioLink:
                 self._param_echo_pending = False
         except ParamError as exc:
             self.stats.param_sets_refused += 1
-            self.status_text(_d.MAV_SEVERITY_WARNING, f"param set refused: {exc}")
+            self._report(PARAM_SET_REFUSED, name=name, text=str(exc))
             self._send_param(index)  # the old value: the spec's way of saying no
             return
         self.stats.param_sets_ok += 1
@@ -769,7 +836,7 @@ class RadioLink:
 
     def _param_unknown(self, text: str) -> None:
         self.stats.param_unknown += 1
-        self.status_text(_d.MAV_SEVERITY_WARNING, text)
+        self._report(PARAM_UNKNOWN, text=text)
 
     def _on_param_change(self, name: str, value: float) -> None:
         if not self._param_echo_pending:  # changed onboard: tell the ground (spec)

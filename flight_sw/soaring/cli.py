@@ -44,7 +44,8 @@ def _fail(message: str):
 
 
 def _store(pairs: list[str]):
-    from flight_sw.params import ParamError, ParamStore, all_params
+    from flight_sw.app import all_params
+    from flight_sw.params import ParamError, ParamStore
 
     overrides = {}
     for pair in pairs:

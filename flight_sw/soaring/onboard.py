@@ -58,6 +58,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from flight_sw.events import EventDef, EventLog, Severity
 from flight_sw.guidance import wrap_pi
 from flight_sw.model import param_value
 from flight_sw.params import Param, ParamStore
@@ -66,7 +67,18 @@ from flight_sw.types import AttitudeSetpoint, Estimate
 if TYPE_CHECKING:  # the planner loads CasADi: imported on first use (see the module docstring)
     from flight_sw.soaring.planner import Cycle, CycleReference
 
-__all__ = ["PARAMS", "Soaring", "SoarPhase", "SoarRequest"]
+__all__ = ["EVENTS", "PARAMS", "SOAR_ARMED", "SOAR_DECLINED", "SOAR_DISARMED", "Soaring", "SoarPhase", "SoarRequest"]
+
+SOAR_ARMED = EventDef(0x0501, "SOAR_ARMED", Severity.INFO,
+                      "soaring armed: engage at dW/dh >= {min_gradient_per_s:.4f} 1/s{band}",
+                      "MAV_CMD_SAILPLANE_DYNAMIC_SOARING armed soaring: min_gradient_per_s, band (the "
+                      "altitude band as text, empty when none).")
+SOAR_DECLINED = EventDef(0x0502, "SOAR_DECLINED", Severity.WARNING, "SOAR declined: {why}",
+                         "Armed soaring gave up before SOAR: the gradient was not found in SOAR_ARM_S, the "
+                         "planner did not converge or planned no gain, or the cycle cannot be entered: why.")
+SOAR_DISARMED = EventDef(0x0503, "SOAR_DISARMED", Severity.INFO, "soaring disarmed by the ground",
+                         "The ground stopped soaring before SOAR was entered.")
+EVENTS = (SOAR_ARMED, SOAR_DECLINED, SOAR_DISARMED)
 
 PARAMS = (
     Param("SOAR_GRAD_MIN", 0.017, "1/s", 0.0, 0.5,
@@ -136,8 +148,9 @@ class SoarStatus:
 class Soaring:
     """Arming, planning, entry, tracking and re-planning of dynamic-soaring cycles."""
 
-    def __init__(self, params: ParamStore, planner=None) -> None:
+    def __init__(self, params: ParamStore, planner=None, events: EventLog | None = None) -> None:
         self.params = params
+        self.events = events if events is not None else EventLog()  # SOAR_ARMED, SOAR_DECLINED go here
         self.phase = SoarPhase.IDLE
         self.request: SoarRequest | None = None
         self.status = SoarStatus()
@@ -174,9 +187,9 @@ class Soaring:
         self.phase = SoarPhase.ARMED
         self._armed_us = time_us
         self.reason = "armed"
-        return (f"soaring armed: engage at dW/dh >= {self.min_gradient():.4f} 1/s"
-                + ("" if not math.isfinite(request.alt_lower_m) else f", band {request.alt_lower_m:.0f}"
-                   f"..{request.alt_upper_m:.0f} m"))
+        band = ("" if not math.isfinite(request.alt_lower_m)
+                else f", band {request.alt_lower_m:.0f}..{request.alt_upper_m:.0f} m")
+        return self.events.emit(SOAR_ARMED, time_us, min_gradient_per_s=self.min_gradient(), band=band).text
 
     def disarm(self, reason: str) -> None:
         self.phase = SoarPhase.IDLE
@@ -221,18 +234,16 @@ class Soaring:
                 return None
             if not (math.isfinite(beta) and beta >= self.min_gradient() and sigma <= self.params["SOAR_GRAD_SIG"]):
                 if waited > self.params["SOAR_ARM_S"]:
-                    gave_up = (f"SOAR declined: dW/dh {beta:.4f} +- {sigma:.4f} 1/s not >= {self.min_gradient():.4f} "
-                               f"with sigma <= {self.params['SOAR_GRAD_SIG']:.4f} within {waited:.0f} s")
-                    self.disarm(gave_up)
-                    return "decline", gave_up
+                    return self._decline(time_us, f"dW/dh {beta:.4f} +- {sigma:.4f} 1/s not >= "
+                                         f"{self.min_gradient():.4f} with sigma <= "
+                                         f"{self.params['SOAR_GRAD_SIG']:.4f} within {waited:.0f} s")
                 return None
             cycle = self._plan(est, beta)
             why = self._unusable(cycle, beta)
             if why is None:
                 why = self._choose_entry(est, cycle, time_us)
             if why is not None:
-                self.disarm(f"SOAR declined: {why}")
-                return "decline", self.reason
+                return self._decline(time_us, why)
             self.cycle = cycle
             self.status.planned_gain_j = float(cycle.energy_gain_J)
             self.phase = SoarPhase.ALIGN
@@ -249,6 +260,11 @@ class Soaring:
             bank = max(-lim, min(lim, math.atan(est.airspeed_m_s * err / (g * self.params["GD_HDG_TAU"]))))
             return AttitudeSetpoint(roll_rad=bank, airspeed_m_s=float(cycle.va[self._entry_index]))
         return None
+
+    def _decline(self, time_us: int, why: str) -> tuple[str, str]:
+        event = self.events.emit(SOAR_DECLINED, time_us, why=why)
+        self.disarm(event.text)
+        return "decline", event.text
 
     def _flown(self) -> tuple[Cycle, _Anchor]:
         """The cycle and where it sits: both set from ALIGN on (an invariant of the phases)."""

@@ -7,11 +7,13 @@
   AVAILABLE_MODES (435) and CURRENT_MODE (436), which pymavlink 2.4.50 does not have in
   common.xml; a ground station learns our mode names from them.
   Ids were chosen in ranges no dialect shipped with pymavlink 2.4.50 uses:
-  messages 42500-42502 (free between ardupilotmega's 42000-42001 and 50001+; the
+  messages 42500-42503 (free between ardupilotmega's 42000-42001 and 50001+; the
   MAV_CMD values 42501-42505 of ardupilotmega are commands, another id space),
   commands 31100-31101 (above MAV_CMD_USER_5 = 31014, below MAV_CMD_CAN_FORWARD = 32000).
   The deep-space command path: SAILPLANE_COMMAND (42501) up, SAILPLANE_COMMAND_STATUS
   (42502) down; sim time throughout; not signed (see flight_sw/command_queue.py).
+  SAILPLANE_EVENT (42503) down: one occurrence of a declared flight-software event; the ids
+  are decoded with the catalogue protocols/dialect/events.json (protocols.events).
   The Python bindings are generated from this file by protocols.mavlink.
 -->
 <mavlink>
@@ -160,6 +162,14 @@
       <field type="uint64_t" name="execute_at_usec" units="us">Absolute simulation time the command is or was scheduled for (receipt time for untagged commands).</field>
       <field type="uint32_t" name="last_executed_seq" invalid="UINT32_MAX">seq of the command most recently executed onboard (any command), UINT32_MAX if none yet.</field>
       <field type="uint16_t" name="pending">Number of time-tagged commands waiting onboard.</field>
+    </message>
+    <message id="42503" name="SAILPLANE_EVENT">
+      <description>One occurrence of a declared flight-software event (vehicle to ground), sent at once when it happens, followed by a STATUSTEXT rendered from the event's format. The id names the event in the catalogue generated from the flight software's declarations (protocols/dialect/events.json, read by protocols.events: id -> name, severity, format); the high byte is the reporting module's block (0x01 radio and commands, 0x02 modes, 0x03 estimator and sensor health, 0x04 mission, 0x05 soaring, 0x06 parameters, 0x07 application). A gap in sequence tells the ground how many occurrences the link lost.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Simulation time of the occurrence: the HIL stamp (us) / 1000.</field>
+      <field type="uint16_t" name="event_id">Event id (catalogue).</field>
+      <field type="uint16_t" name="sequence">Occurrence counter of the vehicle's event log (wraps at 65536).</field>
+      <field type="uint8_t" name="severity" enum="MAV_SEVERITY">Severity declared for the event.</field>
+      <field type="char[40]" name="args">The occurrence's arguments as compact JSON (an object), shortened to fit: long strings are cut and arguments that still do not fit are left out ("~": n arguments left out); always valid JSON.</field>
     </message>
   </messages>
 </mavlink>

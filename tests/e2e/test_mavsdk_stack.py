@@ -22,7 +22,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.mavlink_direct import MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem as RawItem
 
-from flight_sw.params import all_params
+from flight_sw.app import all_params
 from protocols.mavlink import dialect
 
 d = dialect()

@@ -203,7 +203,7 @@ def test_a_store_without_the_queue_params_uses_the_declared_defaults():
 
 
 def test_params_are_declared_with_units_and_in_all_params():
-    from flight_sw.params import all_params
+    from flight_sw.app import all_params
 
     names = [p.name for p in all_params()]
     for p in cq.PARAMS:

@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from flight_sw.params import all_params
+from flight_sw.app import all_params
 
 SAILPLANE = shutil.which("sailplane", path=str(Path(sys.executable).parent)) or "sailplane"
 

@@ -8,7 +8,8 @@ software die at boot. The range now ends where the design still has a solution.
 import pytest
 
 from flight_sw.app import FlightSoftware
-from flight_sw.params import ParamStore, all_params
+from flight_sw.app import all_params
+from flight_sw.params import ParamStore
 
 TABLE = {p.name: p for p in all_params()}
 

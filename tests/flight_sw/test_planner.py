@@ -10,7 +10,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from flight_sw.params import ParamStore, all_params
+from flight_sw.app import all_params
+from flight_sw.params import ParamStore
 from flight_sw.soaring import planner as pl
 from flight_sw.soaring.planner import PlanOptions, initial_guess, plan_cycle, plan_min_gradient
 from flight_sw.soaring.pointmass import (LinearShear, PointMass, casadi_rhs, derivative, energy_rate_w,

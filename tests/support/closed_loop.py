@@ -13,7 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from flight_sw.app import FlightSoftware
-from flight_sw.params import ParamStore, all_params
+from flight_sw.app import all_params
+from flight_sw.params import ParamStore
 from protocols.mavlink import FrameParser, new_mav
 from sitl.hil import encode_sensor_frame
 from sitl.plant import ControlInput, Plant
