@@ -4,7 +4,9 @@
 instant: :meth:`gcs.station.Station.state` builds it, the operator console
 (:mod:`gcs.console`) shows it, and the sequence runner (:mod:`gcs.sequence`) evaluates its
 predicates on it. A predicate key is a field name of this class (``altitude_m``), a field of
-:class:`LinkState` (``link.in_contact``) or of :class:`TruthState` (``truth.roll_deg``), or
+:class:`LinkState` (``link.in_contact``) or of :class:`TruthState` (``truth.roll_deg``),
+``event.<NAME>`` (occurrences of a flight-software event received, by its name in the
+catalogue :mod:`protocols.events`: 0 until one arrives, unknown only before any telemetry), or
 ``command.<id>``; :data:`PREDICATE_KEYS` is derived from the declarations, so a key that is
 not declared here cannot be used in a sequence (it is a load error).
 
@@ -24,8 +26,10 @@ from dataclasses import dataclass, fields
 from typing import Any, Callable, Generic, Iterable, Mapping, Protocol, TypeVar, runtime_checkable
 
 from protocols.attitude import euler_from_quat
+from protocols.events import catalogue
 
 __all__ = [
+    "EVENT_KEYS",
     "GroundState",
     "GroundStation",
     "LINK_KEYS",
@@ -176,6 +180,9 @@ class GroundState:
     cycle_phase: Reading[float] | None = None
     link: Reading[LinkState] | None = None
     truth: Reading[TruthState] | None = None
+    #: occurrences received of each flight-software event, by catalogue name (``event.<NAME>``
+    #: keys); present once any telemetry arrived, received_s = the latest SAILPLANE_EVENT's arrival
+    events: Reading[Mapping[str, int]] | None = None
 
     def value(self, key: str) -> Any:
         """The value of a plain or ``link.``/``truth.`` key, or None if it has not arrived."""
@@ -183,10 +190,14 @@ class GroundState:
         return None if r is None else r.value
 
     def reading(self, key: str) -> Reading[Any] | None:
-        """The :class:`Reading` of a plain, ``link.<field>`` or ``truth.<field>`` key (None: no value)."""
+        """The :class:`Reading` of a plain, ``link.<field>``, ``truth.<field>`` or ``event.<NAME>`` key
+        (None: no value)."""
         if key == "sim_time_s":
             return Reading(self.sim_time_s, self.sim_time_s, "sim/clock")
         head, _, sub = key.partition(".")
+        if head == "event" and sub:
+            ev = self.events
+            return None if ev is None else Reading(int(ev.value.get(sub, 0)), ev.received_s, ev.source)
         if sub:
             outer = getattr(self, head) if head in ("link", "truth") else None
             if outer is None:
@@ -202,12 +213,14 @@ class GroundState:
 
 
 #: plain predicate keys (GroundState fields other than the nested link and truth)
-STATE_KEYS: tuple[str, ...] = tuple(f.name for f in fields(GroundState) if f.name not in ("link", "truth"))
+STATE_KEYS: tuple[str, ...] = tuple(f.name for f in fields(GroundState) if f.name not in ("link", "truth", "events"))
 LINK_KEYS: tuple[str, ...] = tuple(f.name for f in fields(LinkState))
 TRUTH_KEYS: tuple[str, ...] = tuple(f.name for f in fields(TruthState))
+#: ``event.<NAME>`` for every event of the shipped catalogue
+EVENT_KEYS: tuple[str, ...] = tuple(f"event.{name}" for name in catalogue().names)
 #: every declared predicate key except ``command.<id>`` (validated against the sequence's ids)
 PREDICATE_KEYS: tuple[str, ...] = (STATE_KEYS + tuple(f"link.{k}" for k in LINK_KEYS)
-                                   + tuple(f"truth.{k}" for k in TRUTH_KEYS))
+                                   + tuple(f"truth.{k}" for k in TRUTH_KEYS) + EVENT_KEYS)
 
 
 @runtime_checkable

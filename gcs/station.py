@@ -27,6 +27,13 @@ it arrives (at most ``max_sends`` times); the vehicle executes a seq once. Each
 :class:`CommandRecord` moves queued → radiated → received → executed / refused / expired /
 rejected_stale, with the station's sim time of each transition.
 
+Flight-software events: each ``SAILPLANE_EVENT`` is decoded with the catalogue shipped in
+:mod:`protocols.events` (id -> name, severity, format) into an :class:`EventRecord` in
+:attr:`Station.events` (in arrival order); an id the catalogue does not know is kept as
+``UNKNOWN_0x....`` and counted in :attr:`Station.events_unknown`; occurrences the link lost
+show as gaps in the vehicle's sequence numbers, counted in :attr:`Station.events_lost`.
+``state().events`` counts them by name (the sequences' ``event.<NAME>`` keys).
+
 Request/response protocols (parameters, missions, COMMAND_LONG, MAVSDK) work only on a
 short link: :attr:`Station.interactive` and :meth:`Station.require_interactive` say so
 instead of hanging.
@@ -54,6 +61,7 @@ from typing import Any, Callable, Iterable
 
 import zenoh
 
+from protocols.events import SEVERITIES, catalogue, decode_args
 from protocols.link import Link, open_link
 from protocols.mavlink import dialect
 from protocols.signing import sign_outgoing
@@ -61,8 +69,8 @@ from gcs.ground import GroundState, LinkState, Reading, TruthState
 from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_link_ack, decode_link_stats, decode_truth,
                                  encode_link_set, session_config)
 
-__all__ = ["CommandRecord", "History", "LinkRecord", "ParamRecord", "Station", "StationError", "mode_name",
-           "resolve_command"]
+__all__ = ["CommandRecord", "EventRecord", "History", "LinkRecord", "ParamRecord", "Station", "StationError",
+           "mode_name", "resolve_command"]
 
 _d = dialect()
 
@@ -180,6 +188,30 @@ class CommandRecord:
                 "times_s": {k: v * 1e-6 for k, v in self.times.items()}, "sends": self.sends,
                 "result": self.result_name, "reason": self.reason_name, "text": self.text,
                 "vehicle_execute_at_s": None if self.vehicle_execute_at_us is None else self.vehicle_execute_at_us * 1e-6}
+
+
+@dataclass
+class EventRecord:
+    """One flight-software event as received: ``name`` from the catalogue (``UNKNOWN_0x....`` if
+    it has no such id), ``time_us`` the vehicle's sim time of the occurrence (ms resolution),
+    ``received_us`` the station's sim time of arrival, ``text`` the STATUSTEXT the vehicle sent
+    right after it (chunks joined), or until that arrives the catalogue format rendered with
+    ``args`` (arguments cut to fit the message read as sent)."""
+
+    name: str
+    id: int
+    seq: int
+    time_us: int
+    severity: str
+    args: dict
+    text: str
+    received_us: int
+    known: bool = True
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "id": self.id, "id_hex": f"0x{self.id:04x}", "seq": self.seq,
+                "time_s": self.time_us * 1e-6, "received_s": self.received_us * 1e-6, "severity": self.severity,
+                "args": self.args, "text": self.text}
 
 
 @dataclass
@@ -324,6 +356,16 @@ class Station:
         self._set_pub: Any = None
         self._started = self._closed = False
         self.rx_frames = 0
+        self._first_rx_us: int | None = None
+        #: flight-software events received (arrival order), and their counts by name
+        self.events: list[EventRecord] = []
+        self._event_counts: dict[str, int] = {}
+        self._last_event_us: int | None = None
+        self._last_event_seq: int | None = None
+        self.events_unknown = 0  # SAILPLANE_EVENTs whose id the catalogue does not know
+        self.events_lost = 0  # occurrences missing from the vehicle's sequence (lost on the link)
+        self._event_awaiting_text: EventRecord | None = None  # the vehicle sends its STATUSTEXT next
+        self._event_chunks: list[str] = []
 
     # -- lifecycle ----------------------------------------------------------------------
 
@@ -554,6 +596,9 @@ class Station:
             if mc is not None:
                 put("mission_seq", int(mc[0].seq), "MISSION_CURRENT", mc[1])
                 put("mission_total", int(mc[0].total), "MISSION_CURRENT", mc[1])
+            if self._first_rx_us is not None:
+                out["events"] = Reading(dict(self._event_counts), (self._last_event_us or self._first_rx_us) * 1e-6,
+                                        "SAILPLANE_EVENT")
             if self._truth is not None:
                 truth_msg, truth_us = self._truth
                 try:
@@ -808,13 +853,20 @@ class Station:
             return
         self.rx_frames += 1
         now = self._sim_us or 0
+        if self._first_rx_us is None:
+            self._first_rx_us = now
         self._latest[name] = (msg, now)
         self._counts[name] = self._counts.get(name, 0) + 1
+        if name == "SAILPLANE_EVENT":
+            self._on_event(msg, now)
+        elif name != "STATUSTEXT":
+            self._event_awaiting_text = None  # the radio sends an event's text right after it, or it was lost
         if name == "SAILPLANE_COMMAND_STATUS":
             self._on_command_status(msg, now)
         elif name == "PARAM_VALUE":
             self._on_param_value(msg, now)
         elif name == "STATUSTEXT":
+            self._event_text(msg)
             m = _STATUSTEXT_CMD.match(msg.text.rstrip("\x00") if isinstance(msg.text, str) else "")
             if m:
                 rec = self._by_seq.get(int(m[1]))
@@ -826,6 +878,49 @@ class Station:
     def _sample(self, now: int) -> None:
         st = self.state()
         self.history.maybe_record(now, {k: st.value(k) for k in History.FIELDS[1:]})
+
+    def _on_event(self, msg: Any, now: int) -> None:
+        seq = int(msg.sequence)
+        if self._last_event_seq is not None:
+            gap = (seq - self._last_event_seq - 1) & 0xFFFF
+            if gap < 0x8000:  # larger: the vehicle's log started again (a restart), nothing lost
+                self.events_lost += gap
+        self._last_event_seq = seq
+        info = catalogue().get(int(msg.event_id))
+        raw = msg.args if isinstance(msg.args, (str, bytes)) else str(msg.args)
+        args = decode_args(raw)
+        sev = int(msg.severity)
+        severity = SEVERITIES[sev] if 0 <= sev < len(SEVERITIES) else str(sev)
+        if info is None:
+            self.events_unknown += 1
+            rec = EventRecord(f"UNKNOWN_0x{msg.event_id:04x}", int(msg.event_id), seq, int(msg.time_boot_ms) * 1000,
+                              severity, args, f"unknown event 0x{msg.event_id:04x} {args}", now, known=False)
+        else:
+            rec = EventRecord(info.name, info.id, seq, int(msg.time_boot_ms) * 1000, severity, args,
+                              info.render(args), now)
+        self.events.append(rec)
+        self._event_counts[rec.name] = self._event_counts.get(rec.name, 0) + 1
+        self._last_event_us = now
+        self._event_awaiting_text, self._event_chunks = rec, []
+
+    def _event_text(self, msg: Any) -> None:
+        """The STATUSTEXT that follows a SAILPLANE_EVENT (same severity) is that event's whole text."""
+        rec = self._event_awaiting_text
+        if rec is None or msg.get_srcSystem() != VEHICLE_SYSTEM or SEVERITIES[msg.severity % 8] != rec.severity:
+            self._event_awaiting_text = None
+            return
+        text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else ""
+        if msg.id == 0:
+            rec.text, self._event_awaiting_text = text, None
+            return
+        self._event_chunks.append(text)
+        if len(text) < 50:  # the last chunk (MAVLink: shorter than 50, or an empty terminator)
+            rec.text, self._event_awaiting_text = "".join(self._event_chunks), None
+
+    def event_counts(self) -> dict[str, int]:
+        """Occurrences received by event name (unknown ids as ``UNKNOWN_0x....``)."""
+        with self._lock:
+            return dict(self._event_counts)
 
     def _on_command_status(self, msg: Any, now: int) -> None:
         rec = self._by_seq.get(msg.seq)

@@ -33,6 +33,7 @@ ARGS_LEN = 40
 SEVERITIES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
 _LEFT_OUT = "~"
 _CUT = "~"  # ends a string that was cut
+_MIN_CUT = 8  # characters a cut string keeps at least (with its ~)
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,33 +106,43 @@ def _dump(obj: Mapping[str, Any]) -> bytes:
     return json.dumps(obj, separators=(",", ":"), ensure_ascii=True, allow_nan=False).encode("ascii")
 
 
+def _shrink(obj: dict[str, Any], limit: int) -> bytes | None:
+    """``obj`` as JSON within ``limit`` bytes by cutting its strings (none below :data:`_MIN_CUT`), or None."""
+    obj = dict(obj)
+    raw = _dump(obj)
+    while len(raw) > limit:  # cut the longest string, at most down to the next longest (share the room)
+        strings = sorted((k for k, v in obj.items() if isinstance(v, str) and len(v) > _MIN_CUT),
+                         key=lambda k: len(obj[k]), reverse=True)
+        if not strings:
+            return None
+        v = obj[strings[0]]
+        base = v[:-1] if v.endswith(_CUT) else v
+        floor = max(_MIN_CUT - 1, len(obj[strings[1]]) - 1 if len(strings) > 1 else 0)
+        keep = min(len(base) - 1, max(floor, len(base) - (len(raw) - limit) - (0 if v.endswith(_CUT) else 1)))
+        obj[strings[0]] = base[:keep] + _CUT
+        raw = _dump(obj)
+    return raw
+
+
 def encode_args(args: Mapping[str, Any], limit: int = ARGS_LEN) -> bytes:
     """Compact JSON of ``args`` in at most ``limit`` bytes, always a valid JSON object.
 
-    Floats keep 6 significant digits; enums go by name. Too long: the longest string is
-    cut (a trailing ``~`` marks it) until it fits or no string is longer than 3 characters;
-    then the last arguments are left out and ``"~": n`` says how many.
+    Floats keep 6 significant digits; enums go by name. Too long: the longest strings are
+    cut in turn (a trailing ``~`` marks each, none below 8 characters), sharing the room; if
+    that is not enough the last arguments are left out (``"~": n`` says how many, when it
+    fits). Declare the arguments that matter most first.
     """
     obj = {str(k): _compact(v) for k, v in args.items()}
-    raw = _dump(obj)
-    cut: set[str] = set()
-    while len(raw) > limit:
-        longest = max((k for k, v in obj.items() if isinstance(v, str) and len(v) > 3),
-                      key=lambda k: len(obj[k]), default=None)
-        if longest is None:
-            break
-        base = obj[longest][:-1] if longest in cut else obj[longest]
-        keep = max(2, len(base) - (len(raw) - limit) - (0 if longest in cut else 1))
-        obj[longest] = base[:keep] + _CUT
-        cut.add(longest)
-        raw = _dump(obj)
     keys = list(obj)
-    left_out = 0
-    while len(raw) > limit and keys:
-        obj.pop(keys.pop())
-        left_out += 1
-        raw = _dump({**obj, _LEFT_OUT: left_out})
-    return raw
+    for n in range(len(keys), -1, -1):
+        kept = {k: obj[k] for k in keys[:n]}
+        left_out = len(keys) - n
+        raw = _shrink({**kept, _LEFT_OUT: left_out} if left_out else kept, limit)
+        if raw is None and left_out:
+            raw = _shrink(kept, limit)
+        if raw is not None:
+            return raw
+    return b"{}"
 
 
 def decode_args(raw: bytes | str) -> dict[str, Any]:

@@ -79,12 +79,16 @@ def _validate_key(key: Any, path: str) -> None:
         if not _IDENT_RE.match(rest):
             raise _Problem(f"command.<id> needs an id (letters, digits, _), got {_r(rest)}", path)
         return
+    if head == "event" and dot:
+        known = [k.partition(".")[2] for k in PREDICATE_KEYS if k.startswith("event.")]
+        raise _Problem(f"unknown event {_r(rest)} (the flight software's events: {', '.join(known)}; "
+                       f"python -m flight_sw events)", path)
     if head in ("truth", "link") and dot:
         known = [k.partition(".")[2] for k in PREDICATE_KEYS if k.startswith(head + ".")]
         raise _Problem(f"unknown {head} key (use one of {', '.join(head + '.' + k for k in known)})", path)
     plain = [k for k in PREDICATE_KEYS if "." not in k]
     raise _Problem(f"unknown key (ground state fields: {', '.join(plain)}; or link.<field>, truth.<field>, "
-                   f"command.<id>)", path)
+                   f"event.<NAME>, command.<id>)", path)
 
 
 def _validate_predicate(pred: Any, path: str = "") -> None:

@@ -315,11 +315,13 @@ def _run_step(st: Step, station: GroundStation, guard: float | None, commands: d
 
 @dataclass
 class Report:
-    """Outcome of one sequence run: the step table, command records, timings."""
+    """Outcome of one sequence run: the step table, command records, events received, timings."""
 
     sequence: str
     steps: list[StepResult] = field(default_factory=list)
     commands: list[dict] = field(default_factory=list)
+    #: flight-software events the station received (name, id, time_s onboard, severity, args, text)
+    events: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     sim_start_s: float | None = None
     sim_end_s: float | None = None
@@ -349,7 +351,7 @@ class Report:
         return {"sequence": self.sequence, "passed": self.passed, "wall_s": self.wall_s,
                 "sim_start_s": self.sim_start_s, "sim_end_s": self.sim_end_s,
                 "steps": [asdict(s) for s in self.steps], "commands": self.commands,
-                "plots": self.plots, **self.info}
+                "events": self.events, "plots": self.plots, **self.info}
 
     def write(self, directory: str | Path, history: Any = None) -> Path:
         """``report.json`` and the PNG plots into ``directory``; returns the JSON path."""
@@ -390,6 +392,12 @@ def command_record_dict(rec: Any) -> dict:
     return json.loads(json.dumps(out, default=lambda o: getattr(o, "name", str(o))))
 
 
+def event_record_dict(rec: Any) -> dict:
+    """An :class:`gcs.station.EventRecord` (or a fake's) as JSON-ready data."""
+    out = rec.as_dict() if callable(getattr(rec, "as_dict", None)) else dict(getattr(rec, "__dict__", {}))
+    return json.loads(json.dumps(out, default=str))
+
+
 def run_sequence(seq: Sequence, station: GroundStation, *, wall_guard_s: float | None = None,
                  mission_port: int | None = None, log: Callable[[str], None] | None = None) -> Report:
     """Run every step against ``station`` (started, telemetry flowing); never raises for a
@@ -420,5 +428,6 @@ def run_sequence(seq: Sequence, station: GroundStation, *, wall_guard_s: float |
     report.sim_end_s = _now_s(station)
     report.wall_s = time.monotonic() - wall0
     report.commands = [command_record_dict(r) for r in list(getattr(station, "commands", []) or [])]
+    report.events = [event_record_dict(e) for e in list(getattr(station, "events", []) or [])]
     report.history = getattr(station, "history", None)
     return report

@@ -157,7 +157,7 @@ _CONDITION_REF = {"$ref": "#/$defs/Condition"}
 _PREDICATE_REF = {"$ref": "#/$defs/Predicate"}
 PREDICATE_SCHEMA: dict = {
     "type": "object", "minProperties": 1, "additionalProperties": False,
-    "description": "key: condition; keys are GroundState fields, link.<field>, truth.<field>, command.<id>",
+    "description": "key: condition; keys are GroundState fields, link.<field>, truth.<field>, event.<NAME>, command.<id>",
     "properties": {**{k: _CONDITION_REF for k in PREDICATE_KEYS},
                    "any": {"type": "array", "items": _PREDICATE_REF, "minItems": 1},
                    "all": {"type": "array", "items": _PREDICATE_REF, "minItems": 1},

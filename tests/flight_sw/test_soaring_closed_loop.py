@@ -91,12 +91,13 @@ def test_weak_shear_is_declined_with_the_reason():
     result, _ = cl.fsw.command(SOAR, (1, 0.005, 30, 8000, NAN, 0), cl.plant.time_us)
     assert result == 0
     cl.run(600.0, hook=lambda c: c.fsw.modes.soaring.phase is SoarPhase.IDLE)
-    texts = [text for _, text in cl.fsw.modes.event_log]
+    declined = [e for e in cl.fsw.events.recent if e.definition.name == "SOAR_DECLINED"]
     soaring = cl.fsw.modes.soaring
     assert soaring.phase is SoarPhase.IDLE
     assert cl.fsw.modes.mode is Mode.GLIDE  # never entered SOAR
     assert "SOAR declined: planned gain" in soaring.reason and "1/s" in soaring.reason
-    assert any("SOAR declined" in t for t in texts)  # the status text for the ground
+    assert cl.fsw.events.counts["SOAR_DECLINED"] == 1  # the event for the ground, its text the reason
+    assert [e.text for e in declined] == [soaring.reason] and "planned gain" in declined[0].args["why"]
     assert cl.fsw.estimate.wind_gradient_per_s == pytest.approx(0.015, abs=0.003)
 
 

@@ -177,6 +177,9 @@ VALIDATION_CASES = [  # (steps, the error they must give)
      r"step 1 \(check\): field 'check.airspeed_m_s': unknown operator 'about'"),
     ("- check: {truth.altitude: {lt: 3}}",
      r"step 1 \(check\): field 'check.truth.altitude': unknown truth key"),
+    ("- check: {event.NO_SUCH_EVENT: 0}",
+     r"step 1 \(check\): field 'check.event.NO_SUCH_EVENT': unknown event 'NO_SUCH_EVENT' \(the flight software's "
+     r"events: .*MODE_CHANGED"),
     ("- check_never: {mode: SAFE}",
      r"step 1 \(check_never\): field 'window_s': is required"),
     ("- command: MAV_CMD_SAILPLANE_SET_MODE\n  at: 10\n  after: 5",
@@ -711,3 +714,19 @@ def test_a_shipped_sequence_is_found_by_name_and_an_unknown_name_lists_them():
     out = _run("--check", "glide_chekout")
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     assert "glide_chekout: no shipped sequence of that name" in out.stderr and "relay_latency" in out.stderr
+
+
+def test_event_predicates_count_occurrences_and_the_report_lists_the_events():
+    received = [SimpleNamespace(as_dict=lambda: {"name": "MODE_CHANGED", "id": 0x0201, "time_s": 3.0,
+                                                 "args": {"mode": "LOITER"}, "text": "mode LOITER: x"})]
+    st = FakeStation(telemetry=lambda t: {**glide(t), "events": {"MODE_CHANGED": 1 if t >= 3 else 0}})
+    st.events = received  # type: ignore[attr-defined]
+    seq = Sequence(steps=[
+        {"check": {"event.MODE_CHANGED": 0, "event.LINK_LOST": 0}},
+        {"wait_until": {"event.MODE_CHANGED": {"ge": 1}}, "timeout_s": 10},
+        {"check": {"event.LINK_LOST": {"gt": 0}}},
+    ])
+    report = run_sequence(seq, st)
+    assert [s.status for s in report.steps] == ["pass", "pass", "fail"]
+    assert report.steps[1].ended_s == pytest.approx(3.0, abs=0.03)
+    assert report.to_dict()["events"] == [received[0].as_dict()]  # report.json lists them

@@ -258,3 +258,51 @@ def test_the_console_marks_stale_values_with_their_age_and_says_where_ground_sta
         assert console.header(st).startswith("ground stations: listen on udp:127.0.0.1:14550 (")
     finally:
         st.close()
+
+
+def test_events_are_decoded_by_id_with_the_shipped_catalogue():
+    """SAILPLANE_EVENT frames as the flight software's radio packs them: name from the id, the
+    STATUSTEXT after it as the text, an unknown id kept and counted, a sequence gap counted lost."""
+    from protocols.events import catalogue, encode_args
+    from protocols.mavlink import FrameParser, new_mav
+
+    vehicle, parser = new_mav(1, 1), FrameParser(new_mav(255, 190))
+    mode_changed = catalogue().by_name["MODE_CHANGED"]
+    st = Station("tcp/127.0.0.1:9")  # never started: frames are handed in directly
+    try:
+        def at(t_s: float, *msgs) -> None:
+            st._sim_us = int(t_s * 1e6)
+            for m in parser.feed(b"".join(m.pack(vehicle) for m in msgs)):
+                st._handle(m)
+
+        def event(seq: int, event_id: int, time_ms: int, severity: int, **args):
+            return d.MAVLink_sailplane_event_message(time_ms, event_id, seq, severity, encode_args(args))
+
+        at(1.0, d.MAVLink_heartbeat_message(d.MAV_TYPE_FIXED_WING, d.MAV_AUTOPILOT_GENERIC, 0, 1, 4, 3))
+        before = st.state()
+        assert before.value("event.MODE_CHANGED") == 0 and before.reading("event.MODE_CHANGED").received_s == 1.0
+        at(2.0, event(1, mode_changed.id, 1500, d.MAV_SEVERITY_INFO, mode="LOITER", reason="commanded by ground"),
+           d.MAVLink_statustext_message(d.MAV_SEVERITY_INFO, b"mode LOITER: commanded by ground", 0, 0))
+        at(3.0, event(4, 0x7FFF, 2500, d.MAV_SEVERITY_WARNING, x=1))  # seq 2 and 3 lost, an id nobody declared
+        first, unknown = st.events
+        assert (first.name, first.id, first.seq, first.time_us, first.severity) == \
+            ("MODE_CHANGED", mode_changed.id, 1, 1_500_000, "INFO")
+        assert first.args == {"mode": "LOITER", "reason": "commanded ~"}  # cut to 40 bytes on the wire
+        assert first.text == "mode LOITER: commanded by ground" and first.received_us == 2_000_000
+        assert unknown.name == "UNKNOWN_0x7fff" and not unknown.known and unknown.args == {"x": 1}
+        assert (st.events_unknown, st.events_lost) == (1, 2)
+        state = st.state()
+        assert state.value("event.MODE_CHANGED") == 1 and state.value("event.LINK_LOST") == 0
+        assert state.reading("event.MODE_CHANGED").received_s == 3.0
+        assert st.event_counts() == {"MODE_CHANGED": 1, "UNKNOWN_0x7fff": 1}
+        assert first.as_dict()["id_hex"] == f"0x{mode_changed.id:04x}"
+    finally:
+        st.close()
+
+
+def test_event_keys_are_unknown_before_any_telemetry():
+    st = Station("tcp/127.0.0.1:9")
+    try:
+        assert st.state().reading("event.MODE_CHANGED") is None
+    finally:
+        st.close()
