@@ -3,9 +3,13 @@
 Public surface
 --------------
 ``PARAMS``
-    ``RAD_LOSS_S`` (ground heartbeat timeout) and the default rate of every telemetry
-    stream (``RAD_*_HZ``, 0 = off). ``MAV_CMD_SET_MESSAGE_INTERVAL`` overrides a rate
-    until it is reset (interval 0) or the process restarts.
+    ``RAD_LOSS_S`` (ground heartbeat timeout), the default rate of every telemetry
+    stream (``RAD_*_HZ``, 0 = off; ``MAV_CMD_SET_MESSAGE_INTERVAL`` overrides a rate
+    until it is reset, interval 0, or the process restarts) and the event repetition
+    (``RAD_EVT_N``, ``RAD_EVT_HZ``).
+``EVENTS``
+    What the radio reports (block 0x01): command refusals, unsigned commands dropped,
+    internal errors, link loss and return.
 :class:`Vehicle`
     What the flight-software core provides: a :class:`flight_sw.types.Telemetry`
     snapshot and vehicle-level command execution.
@@ -23,9 +27,24 @@ see an autopilot): HEARTBEAT (``MAV_TYPE_FIXED_WING``, ``MAV_AUTOPILOT_GENERIC``
 STABILIZE_ENABLED plus AUTO/GUIDED by mode: a sailplane is always flying), SYS_STATUS,
 ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, WIND_COV, HOME_POSITION, HIGH_LATENCY2,
 SOARING_STATUS, MISSION_CURRENT (also at once when the current item changes),
-CURRENT_MODE (also at once on every mode change), MISSION_ITEM_REACHED, STATUSTEXT; on
+CURRENT_MODE (also at once on every mode change), MISSION_ITEM_REACHED, SAILPLANE_EVENT and
+STATUSTEXT (below); on
 request AUTOPILOT_VERSION, AVAILABLE_MODES, MESSAGE_INTERVAL, PARAM_VALUE, PING replies,
 COMMAND_ACK, the mission protocol's messages.
+
+Events
+------
+The flight software's :class:`~flight_sw.events.EventLog` (``events``) is drained at every
+poll, and at once when the radio reports one of its own: each occurrence goes down as
+``SAILPLANE_EVENT`` (dialect 42503: time_boot_ms = HIL stamp / 1000, event id, the log's
+sequence number, MAV_SEVERITY, the arguments as at most 40 bytes of JSON,
+:func:`protocols.events.encode_args`) followed by the STATUSTEXT rendered from the event's
+format. Both are sent at once, like replies, never through a stream schedule: on a slow
+deep-space link they wait in the link's queue instead of being skipped. Besides, one of the
+``RAD_EVT_N`` most recent SAILPLANE_EVENTs is sent again every 1/``RAD_EVT_HZ`` s of sim
+time, in turn, so that one the link lost arrives later (the ground keeps the first copy).
+Counted in ``stats``: ``events_sent``, ``event_repeats``, ``events_unsent`` (the link had no
+peer), ``events_overflowed`` (the log's backlog bound); the ground counts sequence gaps.
 
 Modes (MAVLink standard modes, https://mavlink.io/en/services/standard_modes.html)
 --------------------------------------------------------------------------------
@@ -155,6 +174,10 @@ PARAMS = (
     Param("RAD_MCUR_HZ", 1.0, "Hz", 0.0, 50.0, "Default MISSION_CURRENT rate (0: off; also sent on every change)."),
     Param("RAD_CMODE_HZ", 0.5, "Hz", 0.0, 50.0,
           "Default CURRENT_MODE rate (0: off; also sent on every mode change). The spec's nominal 0.5 Hz."),
+    Param("RAD_EVT_N", 8, "", 0, 64,
+          "SAILPLANE_EVENTs repeated: the most recent this many are sent again in turn (0: none), so that "
+          "one lost on the link arrives later; the ground keeps the first copy of each.", integer=True),
+    Param("RAD_EVT_HZ", 0.2, "Hz", 0.0, 10.0, "Rate of the SAILPLANE_EVENT repetition, in sim time (0: off)."),
 )
 
 _d = dialect()
@@ -312,6 +335,7 @@ class RadioStats:
     events_sent: int = 0  # SAILPLANE_EVENTs sent (each with its STATUSTEXT)
     events_unsent: int = 0  # ... that the link dropped at once (no peer): counted, not repeated
     events_overflowed: int = 0  # occurrences the event log discarded before the radio drained it
+    event_repeats: int = 0  # SAILPLANE_EVENTs sent again by the repetition cycle (no STATUSTEXT)
     mission: MissionStats = field(default_factory=MissionStats)
 
 
@@ -375,6 +399,9 @@ class RadioLink:
         self.cmdq = CommandQueue(params, self._execute_queued)
         self._cmdq_next_repeat_us: int | None = None
         self._cmdq_cursor = 0
+        self._sent_events: deque[Event] = deque(maxlen=64)  # the repetition cycle's material
+        self._evt_next_repeat_us: int | None = None
+        self._evt_cursor = 0
         self._handlers: dict[str, Callable[[Any], None]] = {
             "HEARTBEAT": self._handle_heartbeat,
             "PING": self._handle_ping,
@@ -433,6 +460,7 @@ class RadioLink:
         self._announce_mode_changes()
         self._send_due_streams()
         self._send_events()
+        self._repeat_events(now_us)
 
     def link_ok(self, now_us: int) -> bool:
         """True if a ground-station HEARTBEAT arrived within ``RAD_LOSS_S`` of simulation time."""
@@ -469,14 +497,34 @@ class RadioLink:
             self._send_event(event)
 
     def _send_event(self, event: Event) -> None:
-        d = event.definition
         dropped = getattr(self.link.stats, "tx_dropped", 0)
-        self._send(_d.MAVLink_sailplane_event_message(
-            (event.time_us // 1000) & 0xFFFFFFFF, d.id, event.seq & 0xFFFF, int(d.severity), encode_args(event.args)))
-        self.status_text(int(d.severity), event.text)
+        self._send(_event_message(event))
+        self.status_text(int(event.definition.severity), event.text)
         self.stats.events_sent += 1
+        self._sent_events.append(event)
         if getattr(self.link.stats, "tx_dropped", 0) != dropped:
             self.stats.events_unsent += 1
+
+    def _repeat_events(self, now_us: int) -> None:
+        """One of the ``RAD_EVT_N`` most recent events again every 1/``RAD_EVT_HZ`` s, in turn."""
+        rate = self.params["RAD_EVT_HZ"] if "RAD_EVT_HZ" in self.params else 0.0
+        n = int(self.params["RAD_EVT_N"]) if "RAD_EVT_N" in self.params else 0
+        if rate <= 0 or n <= 0 or not self._sent_events:
+            self._evt_next_repeat_us = None
+            return
+        interval = int(round(1e6 / rate))
+        due = self._evt_next_repeat_us
+        if due is None or due - now_us > interval:  # first time, a faster rate, or time went back
+            due = self._evt_next_repeat_us = now_us + interval
+        if now_us < due:
+            return
+        recent = list(self._sent_events)[-n:]
+        self._evt_cursor %= len(recent)
+        self._send(_event_message(recent[self._evt_cursor]))
+        self._evt_cursor += 1
+        self.stats.event_repeats += 1
+        due += interval
+        self._evt_next_repeat_us = due if due > now_us else now_us + interval
 
     def notify_mission_item_reached(self, seq: int) -> None:
         """Broadcast MISSION_ITEM_REACHED (guidance calls this when it passes an item)."""
@@ -1071,6 +1119,13 @@ _BASE_MODE_BY_MODE = {
     Mode.SOAR: _d.MAV_MODE_FLAG_AUTO_ENABLED,
     Mode.SAFE: _d.MAV_MODE_FLAG_AUTO_ENABLED,
 }
+
+
+def _event_message(event: Event) -> Any:
+    """SAILPLANE_EVENT of one occurrence: time_boot_ms = HIL stamp / 1000, the log's sequence (16 bits)."""
+    return _d.MAVLink_sailplane_event_message((event.time_us // 1000) & 0xFFFFFFFF, event.definition.id,
+                                              event.seq & 0xFFFF, int(event.definition.severity),
+                                              encode_args(event.args))
 
 
 def _encode_param(decl: Param, value: float) -> tuple[float, int]:

@@ -1,10 +1,10 @@
 """The operator console: what the station knows, as a line or as a live (rich) panel.
 
 Shows mode, altitude, airspeed, total energy, bank, the link (in contact, one-way latency,
-queues) and the deep-space command statuses, each from the station's own telemetry
-(:class:`gcs.ground.GroundState`), never from ground truth. A value older than
-``stale_after_s`` of sim time is marked with its age (``alt 1810 m (92 s old)``): after a
-blackout, or a dead bridge, the console shows that nothing new has arrived instead of
+queues), the deep-space command statuses and (in the panel) the latest flight-software
+events, each from the station's own telemetry (:class:`gcs.ground.GroundState`), never
+from ground truth. A value older than ``stale_after_s`` of sim time is marked with its age
+(``alt 1810 m (92 s old)``): after a blackout, or a dead bridge, the console shows that nothing new has arrived instead of
 repeating the last values as if they were current. :func:`header` says where ground
 stations connect; ``sim_speed`` (sim seconds per wall second, measured by the caller) is
 shown when given.
@@ -105,4 +105,9 @@ def panel(station: Any, *, sim_speed: float | None = None, stale_after_s: float 
         commands.add_column(col)
     for rec in station.commands[-8:]:
         commands.add_row(str(rec.seq), rec.command_name, rec.state, rec.result_name or "", str(rec.sends))
-    return Group(vehicle, link, commands)
+    events = Table(title="events (vehicle time)")
+    for col in ("t s", "severity", "event", "text"):
+        events.add_column(col)
+    for ev in list(getattr(station, "events", []))[-6:]:
+        events.add_row(f"{ev.time_us * 1e-6:.1f}", ev.severity, ev.name, ev.text)
+    return Group(vehicle, link, commands, events)

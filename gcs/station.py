@@ -30,8 +30,10 @@ rejected_stale, with the station's sim time of each transition.
 Flight-software events: each ``SAILPLANE_EVENT`` is decoded with the catalogue shipped in
 :mod:`protocols.events` (id -> name, severity, format) into an :class:`EventRecord` in
 :attr:`Station.events` (in arrival order); an id the catalogue does not know is kept as
-``UNKNOWN_0x....`` and counted in :attr:`Station.events_unknown`; occurrences the link lost
-show as gaps in the vehicle's sequence numbers, counted in :attr:`Station.events_lost`.
+``UNKNOWN_0x....`` and counted in :attr:`Station.events_unknown`. The vehicle repeats its
+recent events (``RAD_EVT_N``/``RAD_EVT_HZ``): a copy already received is only counted
+(:attr:`Station.events_repeated`); occurrences the link lost show as gaps in the vehicle's
+sequence numbers, counted in :attr:`Station.events_lost` until a repeat brings them.
 ``state().events`` counts them by name (the sequences' ``event.<NAME>`` keys).
 
 Request/response protocols (parameters, missions, COMMAND_LONG, MAVSDK) work only on a
@@ -364,6 +366,9 @@ class Station:
         self._last_event_seq: int | None = None
         self.events_unknown = 0  # SAILPLANE_EVENTs whose id the catalogue does not know
         self.events_lost = 0  # occurrences missing from the vehicle's sequence (lost on the link)
+        self.events_repeated = 0  # copies of an occurrence already received (the vehicle's repetition)
+        self._event_keys: dict[tuple[int, int, int], None] = {}  # (seq, id, time_boot_ms) seen, oldest first
+        self._last_event_ms = 0
         self._event_awaiting_text: EventRecord | None = None  # the vehicle sends its STATUSTEXT next
         self._event_chunks: list[str] = []
 
@@ -880,12 +885,25 @@ class Station:
         self.history.maybe_record(now, {k: st.value(k) for k in History.FIELDS[1:]})
 
     def _on_event(self, msg: Any, now: int) -> None:
-        seq = int(msg.sequence)
-        if self._last_event_seq is not None:
-            gap = (seq - self._last_event_seq - 1) & 0xFFFF
-            if gap < 0x8000:  # larger: the vehicle's log started again (a restart), nothing lost
-                self.events_lost += gap
-        self._last_event_seq = seq
+        seq, time_ms = int(msg.sequence), int(msg.time_boot_ms)
+        key = (seq, int(msg.event_id), time_ms)
+        if key in self._event_keys:
+            self.events_repeated += 1
+            self._event_awaiting_text = None
+            return
+        self._event_keys[key] = None
+        if len(self._event_keys) > 4096:
+            self._event_keys.pop(next(iter(self._event_keys)))
+        last = self._last_event_seq
+        ahead = None if last is None else (seq - last) & 0xFFFF
+        recovered = ahead is not None and ahead >= 0x8000 and time_ms < self._last_event_ms
+        if recovered:  # an older occurrence, lost before, brought by the repetition
+            self.events_lost = max(0, self.events_lost - 1)
+        else:
+            if ahead is not None and 0 < ahead < 0x8000:
+                self.events_lost += ahead - 1
+            # otherwise the first, or the vehicle's log started again (a restart): nothing lost
+            self._last_event_seq, self._last_event_ms = seq, max(time_ms, self._last_event_ms)
         info = catalogue().get(int(msg.event_id))
         raw = msg.args if isinstance(msg.args, (str, bytes)) else str(msg.args)
         args = decode_args(raw)
@@ -901,7 +919,7 @@ class Station:
         self.events.append(rec)
         self._event_counts[rec.name] = self._event_counts.get(rec.name, 0) + 1
         self._last_event_us = now
-        self._event_awaiting_text, self._event_chunks = rec, []
+        self._event_awaiting_text, self._event_chunks = (None if recovered else rec), []
 
     def _event_text(self, msg: Any) -> None:
         """The STATUSTEXT that follows a SAILPLANE_EVENT (same severity) is that event's whole text."""

@@ -130,6 +130,22 @@ def test_link_loss_and_return_are_events(rig):
     assert f"ground link lost: no heartbeat for {loss_s:g} s" in texts(msgs)
 
 
+def test_recent_events_are_repeated_without_their_text():
+    rig = Rig({"RAD_EVT_HZ": 10.0, "RAD_EVT_N": 2})
+    try:
+        msgs = rig.step()  # LINK_UP is sequence 1
+        for seq in (1, 2, 3):
+            rig.radio.events.emit(mission.MISSION_ITEM_REACHED, 1_000_000, seq=seq)
+        msgs += rig.run(0.45)  # 4 repeats at 10 Hz of the 2 most recent, in turn
+        events = [(m.sequence, decode_args(m.args).get("seq")) for m in of_type(msgs, "SAILPLANE_EVENT")]
+        assert events[:4] == [(1, None), (2, 1), (3, 2), (4, 3)]
+        assert events[4:] == [(3, 2), (4, 3), (3, 2), (4, 3)]
+        assert rig.radio.stats.event_repeats == 4 and rig.radio.stats.events_sent == 4
+        assert texts(msgs).count("mission item 2 reached") == 1
+    finally:
+        rig.close()
+
+
 def test_an_undrained_log_drops_the_oldest_and_counts_them():
     log = EventLog(capacity=2)
     for i in range(5):

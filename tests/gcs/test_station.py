@@ -291,10 +291,15 @@ def test_events_are_decoded_by_id_with_the_shipped_catalogue():
         assert first.text == "mode LOITER: commanded by ground" and first.received_us == 2_000_000
         assert unknown.name == "UNKNOWN_0x7fff" and not unknown.known and unknown.args == {"x": 1}
         assert (st.events_unknown, st.events_lost) == (1, 2)
+        at(4.0, event(1, mode_changed.id, 1500, d.MAV_SEVERITY_INFO, mode="LOITER"),  # a repeat: kept once
+           event(3, mode_changed.id, 2000, d.MAV_SEVERITY_INFO, mode="GLIDE", reason="x"))  # a lost one, repeated
+        assert len(st.events) == 3 and st.events[-1].seq == 3 and st.events[-1].text == "mode GLIDE: x"
+        assert (st.events_repeated, st.events_lost) == (1, 1)
+        assert st.events[0].text == "mode LOITER: commanded by ground"
         state = st.state()
-        assert state.value("event.MODE_CHANGED") == 1 and state.value("event.LINK_LOST") == 0
-        assert state.reading("event.MODE_CHANGED").received_s == 3.0
-        assert st.event_counts() == {"MODE_CHANGED": 1, "UNKNOWN_0x7fff": 1}
+        assert state.value("event.MODE_CHANGED") == 2 and state.value("event.LINK_LOST") == 0
+        assert state.reading("event.MODE_CHANGED").received_s == 4.0
+        assert st.event_counts() == {"MODE_CHANGED": 2, "UNKNOWN_0x7fff": 1}
         assert first.as_dict()["id_hex"] == f"0x{mode_changed.id:04x}"
     finally:
         st.close()
