@@ -152,3 +152,18 @@ def test_an_undrained_log_drops_the_oldest_and_counts_them():
         log.emit(mission.MISSION_ITEM_REACHED, i, seq=i)
     assert [e.args["seq"] for e in log.drain()] == [3, 4]
     assert log.overflowed == 3 and log.counts["MISSION_ITEM_REACHED"] == 5 and len(log.recent) == 5
+
+
+def test_the_declaration_modules_import_no_component():
+    """params.py and events.py are what components import; the tables are assembled in app.py.
+    (params.all_params importing every component once made 17 files one import circle.)"""
+    import ast
+    from pathlib import Path
+
+    from flight_sw import events
+
+    for module, allowed in ((params, {"flight_sw.events"}), (events, set())):
+        tree = ast.parse(Path(module.__file__).read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+        imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        assert {m for m in imported if m.startswith("flight_sw")} <= allowed, module.__name__

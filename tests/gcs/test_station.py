@@ -283,13 +283,16 @@ def test_events_are_decoded_by_id_with_the_shipped_catalogue():
         assert before.value("event.MODE_CHANGED") == 0 and before.reading("event.MODE_CHANGED").received_s == 1.0
         at(2.0, event(1, mode_changed.id, 1500, d.MAV_SEVERITY_INFO, mode="LOITER", reason="commanded by ground"),
            d.MAVLink_statustext_message(d.MAV_SEVERITY_INFO, b"mode LOITER: commanded by ground", 0, 0))
-        at(3.0, event(4, 0x7FFF, 2500, d.MAV_SEVERITY_WARNING, x=1))  # seq 2 and 3 lost, an id nobody declared
+        at(3.0, event(4, 0x7FFF, 2500, d.MAV_SEVERITY_WARNING, x=1),  # seq 2 and 3 lost, an id nobody declared
+           d.MAVLink_statustext_message(d.MAV_SEVERITY_WARNING, b"u" * 50, 7, 0),  # its text in two chunks
+           d.MAVLink_statustext_message(d.MAV_SEVERITY_WARNING, b"vw", 7, 1))
         first, unknown = st.events
         assert (first.name, first.id, first.seq, first.time_us, first.severity) == \
             ("MODE_CHANGED", mode_changed.id, 1, 1_500_000, "INFO")
         assert first.args == {"mode": "LOITER", "reason": "commanded ~"}  # cut to 40 bytes on the wire
         assert first.text == "mode LOITER: commanded by ground" and first.received_us == 2_000_000
         assert unknown.name == "UNKNOWN_0x7fff" and not unknown.known and unknown.args == {"x": 1}
+        assert unknown.text == "u" * 50 + "vw"
         assert (st.events_unknown, st.events_lost) == (1, 2)
         at(4.0, event(1, mode_changed.id, 1500, d.MAV_SEVERITY_INFO, mode="LOITER"),  # a repeat: kept once
            event(3, mode_changed.id, 2000, d.MAV_SEVERITY_INFO, mode="GLIDE", reason="x"))  # a lost one, repeated
