@@ -185,6 +185,7 @@ def test_refusals_go_down_with_reason_and_text_and_are_counted(rig):
     assert by_seq[12].reason == d.SAILPLANE_COMMAND_REASON_BAD_TIME_REFERENCE
     texts = [m.text for _, m in msgs if m.get_type() == "STATUSTEXT"]
     assert any("seq 12" in t for t in texts)
+    assert rig.radio.events.counts["CMDQ_REFUSED"] == 2  # seq 10 and 12
     assert rig.radio.cmdq.stats.refused_by_reason["BAD_TIME_REFERENCE"] == 1
 
 
@@ -230,6 +231,7 @@ def test_with_a_signing_key_only_signed_commands_reach_the_queue():
         assert rig.radio.stats.commands_unsigned == 2 and rig.radio.cmdq.stats.received == 0
         assert not statuses(msgs) and rig.vehicle.mode == Mode.GLIDE
         assert any("commands: no valid signature" in m.text for _, m in msgs if m.get_type() == "STATUSTEXT")
+        assert rig.radio.events.counts["CMD_UNSIGNED"] == 1  # the first, then every 100th
         # the station's signed command with that seq executes
         sign_outgoing(rig.ground.mav, key)
         rig.send(50, d.MAV_CMD_SAILPLANE_SET_MODE, d.SAILPLANE_MODE_LOITER)

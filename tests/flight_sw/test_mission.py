@@ -24,7 +24,8 @@ d = dialect()
 DT_US = 4000
 GCS_SYS, GCS_COMP = 255, 190
 MISSION_MSGS = {"MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM",
-                "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "STATUSTEXT", "COMMAND_ACK"}
+                "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "STATUSTEXT", "COMMAND_ACK",
+                "SAILPLANE_EVENT"}
 
 
 class StubVehicle:
@@ -197,6 +198,8 @@ def test_set_current_by_message_and_by_command_and_refusals(rig):
     msgs = rig.run(0.05)
     assert [m.result for _, m in msgs if m.get_type() == "COMMAND_ACK"] == [d.MAV_RESULT_DENIED]
     assert len([m for _, m in msgs if m.get_type() == "STATUSTEXT" and "refused" in m.text]) == 2
+    assert [m.event_id for _, m in msgs if m.get_type() == "SAILPLANE_EVENT"] == \
+        [mission_mod.MISSION_SET_CURRENT_REFUSED.id] * 2
     assert rig.store.current_seq == 1 and rig.radio.stats.mission.set_current_refused == 2
 
 

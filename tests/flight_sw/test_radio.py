@@ -13,6 +13,7 @@ import struct
 import pytest
 
 from flight_sw import mission as mission_mod
+from flight_sw import params as params_mod
 from flight_sw import radio as radio_mod
 from flight_sw.mission import MissionStore
 from flight_sw.params import Param, ParamStore
@@ -337,7 +338,7 @@ def test_param_set_out_of_range_is_refused_with_the_old_value(rig, name, value, 
     msgs = rig.run(0.05)
     (v,) = of_type(msgs, "PARAM_VALUE")
     assert v.param_id == name and decode_value(v) == old and rig.params[name] == old
-    assert any("refused" in t for t in texts(msgs))
+    assert any("refused" in t for t in texts(msgs)) and rig.radio.events.counts["PARAM_SET_REFUSED"] == 1
     assert rig.radio.stats.param_sets_refused == 1
 
 
@@ -348,7 +349,9 @@ def test_unknown_parameter_is_explained_and_counted(rig):
     msgs = rig.run(0.05)
     assert of_type(msgs, "PARAM_VALUE") == []
     assert len([t for t in texts(msgs) if "unknown" in t]) == 3
-    assert rig.radio.stats.param_unknown == 3
+    assert rig.radio.stats.param_unknown == 3 == rig.radio.events.counts["PARAM_UNKNOWN"]
+    assert [m.event_id for m in of_type(msgs, "SAILPLANE_EVENT")
+            if m.event_id != radio_mod.LINK_UP.id] == [params_mod.PARAM_UNKNOWN.id] * 3
 
 
 def test_a_parameter_changed_onboard_is_announced(rig):
