@@ -2,7 +2,10 @@
 
 ``run`` (the default) connects to the plant's HIL port, answers every HIL_SENSOR with
 HIL_ACTUATOR_CONTROLS carrying the same stamp, and serves the ground on its radio port.
-Machine-readable events go to stdout as JSON lines (``ready``, ``finished``).
+Machine-readable events go to stdout as JSON lines (``ready``, ``resumed``, ``finished``).
+With ``--state-dir DIR`` it persists its state there and, started again with the same
+directory, resumes from it (:mod:`flight_sw.persist`); a state file it cannot use is an
+error (exit status 2).
 """
 
 from __future__ import annotations
@@ -51,6 +54,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         except SigningError as exc:
             print(f"flight_sw: error: {exc}", file=sys.stderr)
             return 2
+    state_dir = state = None
+    if args.state_dir:
+        from flight_sw.persist import StateDir, StateError
+
+        try:
+            state_dir = StateDir(args.state_dir)
+            state = state_dir.load()
+        except (StateError, OSError) as exc:
+            print(f"flight_sw: error: --state-dir: {exc} (remove the file to boot afresh)", file=sys.stderr)
+            return 2
     radio = None
     if args.radio or args.radio_listen:
         radio = open_link(args.radio or args.radio_listen, listen=bool(args.radio_listen),
@@ -62,6 +75,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         if radio is not None:
             radio.close()
         return 2
+    persist = None
+    if state_dir is not None:
+        from flight_sw.persist import Persistence, StateError
+
+        persist = Persistence(fsw, state_dir)
+        if state is not None:
+            try:
+                persist.resume(state)
+            except StateError as exc:
+                print(f"flight_sw: error: --state-dir: {exc} (remove the file to boot afresh)", file=sys.stderr)
+                if radio is not None:
+                    radio.close()
+                return 2
+        fsw.on_resumed = lambda info: print(strict_json.dumps({"event": "resumed", **info}), flush=True)
     hil = open_link(args.hil, listen=False, source_system=1, source_component=1,
                     connect_timeout_s=args.connect_timeout)
     hil.spin_s = max(0.0, args.spin_us) * 1e-6
@@ -71,7 +98,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         if radio.local_port is not None:
             radio_addr = {"address": radio.address, "local_port": radio.local_port}
     print(strict_json.dumps({"event": "ready", "hil": args.hil, "radio": radio_addr,
-                      "params": len(params), "signed_commands": key is not None}), flush=True)
+                      "params": len(params), "signed_commands": key is not None,
+                      "state_dir": args.state_dir, "resuming": state is not None,
+                      "restarts": persist.restarts if persist is not None else 0}), flush=True)
     encoder = ActuatorEncoder(hil.mav)
     try:
         while True:
@@ -85,15 +114,27 @@ def cmd_run(args: argparse.Namespace) -> int:
                 hil.send_bytes(out)
     finally:
         hil.close()
+        if persist is not None:
+            persist.close(fsw.last_stamp_us)
         if radio is not None:
             radio.close()
         est = fsw.estimate
+        cmdq = fsw.radio.cmdq if fsw.radio is not None else None
+        frames = (persist.radio_frames_sent() if persist is not None else
+                  sum(fsw.radio.stats.tx_by_type.values()) if fsw.radio is not None else 0)
         print(strict_json.dumps({
             "event": "finished", "steps": fsw.stats.steps, "mode": fsw.modes.mode.name,
             "mode_reason": fsw.modes.reason, "repeated_stamps": fsw.stats.repeated_stamps,
             "nav_fixes": fsw.stats.nav_fixes, "hil_bad_frames": hil.stats.rx_bad,
             "hil_seq_gaps": hil.stats.rx_seq_gaps, "hil_seq_lost": hil.stats.rx_seq_lost,
             "altitude_m": est.alt_m if est else None, "airspeed_m_s": est.airspeed_m_s if est else None,
+            # cumulative over restarts with --state-dir
+            "mode_time_s": {m.name: us * 1e-6 for m, us in fsw.mode_time_us().items()},
+            "radio_frames_sent": frames,
+            "commands_executed": cmdq.stats.executed if cmdq is not None else 0,
+            "commands_refused": (cmdq.stats.expired + sum(cmdq.stats.refused_by_reason.values())
+                                 if cmdq is not None else 0),
+            "restarts": persist.restarts if persist is not None else 0,
         }), flush=True)
     return 0
 
@@ -138,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--signing-key", default=None, metavar="FILE",
                    help="accept SAILPLANE_COMMAND only with a valid MAVLink 2 signature by this key "
                         "(64 hex digits; python -m protocols --new-key FILE)")
+    r.add_argument("--state-dir", default=None, metavar="DIR",
+                   help="persist parameters, mission, mode and the command queue in DIR and resume from "
+                        "them when started again with it; DIR/commands.jsonl logs every command's outcome")
     r.add_argument("--spin-us", type=float, default=1000.0, help="busy-poll the HIL port this long (0 = never)")
     r.add_argument("--connect-timeout", type=float, default=30.0, help="wall seconds to wait for the plant")
     sub.add_parser("design", help="control design report per flight condition (--json)")

@@ -10,13 +10,20 @@ Wiring (components never reach into each other)::
 Every HIL_SENSOR stamp is answered exactly once (a re-sent stamp is answered again with
 the same command, never re-integrated: the estimator and the modes see each stamp once).
 All time is the HIL stamp; the wall clock only paces I/O polling.
+
+Restarts: with a :class:`flight_sw.persist.Persistence` attached (``persist``), each step
+ends with its change check, and after :meth:`FlightSoftware.begin_resume` the surfaces
+stay neutral and the modes and the radio wait until the new estimator has its first nav
+fix (at most ``APP_REINIT_S``), then the persisted mode takes over in the new frame.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from flight_sw.control import AttitudeController
 from flight_sw.estimator import Estimator
@@ -29,6 +36,9 @@ from flight_sw.types import AirData, Estimate, ImuSample, Mode, NavFix, SensorSa
 from protocols.framing import Framer, pack
 from protocols.link import Link
 from protocols.mavlink import dialect
+
+if TYPE_CHECKING:
+    from flight_sw.persist import Persistence
 
 __all__ = ["ActuatorEncoder", "FlightSoftware", "HilStats", "decode_sensor", "decode_nav"]
 
@@ -122,6 +132,14 @@ class FlightSoftware:
         self._last_stamp: int | None = None
         self._pending_nav: NavFix | None = None
         self._mod = dialect()
+        self.persist: Persistence | None = None  # attached by flight_sw.persist with --state-dir
+        self.on_resumed: Callable[[dict[str, Any]], None] | None = None  # told once resumed (the run loop prints it)
+        self._mode_time_us: dict[Mode, int] = {}  # completed time in each mode (sim µs)
+        self._timed_mode: Mode | None = None
+        self._timed_since_us = 0
+        self._home: tuple[float, float, float] | None = None  # the navigation origin kept across a restart
+        self._resume: tuple[dict, tuple[float, float, float] | None] | None = None  # (mode state, saved origin)
+        self._resume_t0_us: int | None = None
 
     # -- wiring -------------------------------------------------------------------------------
     def _glide_speed(self, density_kg_m3: float) -> float:
@@ -144,10 +162,80 @@ class FlightSoftware:
         if self.radio is not None:
             self.radio.notify_mission_item_reached(seq)
 
+    # -- figures and restarts ------------------------------------------------------------
+    @property
+    def last_stamp_us(self) -> int | None:
+        return self._last_stamp
+
+    def home(self) -> tuple[float, float, float] | None:
+        """Home (lat rad, lon rad, alt m): the first nav fix of the flight, kept across restarts."""
+        if self._home is not None:
+            return self._home
+        return self.estimator.origin() if hasattr(self.estimator, "origin") else None
+
+    def mode_time_us(self, now_us: int | None = None) -> dict[Mode, int]:
+        """Sim time spent in each mode so far (µs), the current one up to ``now_us``."""
+        out = dict(self._mode_time_us)
+        now = self._last_stamp if now_us is None else now_us
+        if self._timed_mode is not None and now is not None:
+            out[self._timed_mode] = out.get(self._timed_mode, 0) + max(0, now - self._timed_since_us)
+        return out
+
+    def _time_modes(self, stamp: int) -> None:
+        mode = self.modes.mode
+        if self._timed_mode is not None:
+            self._mode_time_us[self._timed_mode] = (self._mode_time_us.get(self._timed_mode, 0)
+                                                    + stamp - self._timed_since_us)
+        self._timed_mode, self._timed_since_us = mode, stamp
+
+    def begin_resume(self, modes_state: dict, origin: tuple[float, float, float] | None,
+                     mode_time_us: dict[Mode, int], saved_us: int) -> None:
+        """Resume from a persisted state: fly neutral until the estimator has a frame, then
+        restore ``modes_state`` moved from the saved navigation frame (``origin``) into it."""
+        self._resume = (modes_state, origin)
+        self._home = origin
+        self._mode_time_us = dict(mode_time_us)
+        # The saved figures hold the current mode's time up to saved_us; it runs on from there
+        # (the mode did not change after the save: a change would have saved again).
+        mode = Mode[str(modes_state["mode"])]
+        self._mode_time_us[mode] = self._mode_time_us.get(mode, 0) - saved_us
+        self._timed_mode, self._timed_since_us = mode, 0
+
+    def _resume_ready(self, est: Estimate, stamp: int) -> bool:
+        """True once the persisted mode flies again (the estimator has its nav fix, or the wait ran out)."""
+        assert self._resume is not None
+        if self._resume_t0_us is None:
+            self._resume_t0_us = stamp
+        waited_s = (stamp - self._resume_t0_us) * 1e-6
+        if not est.nav_valid and waited_s < self.params["APP_REINIT_S"]:
+            return False
+        modes_state, saved = self._resume
+        offset = (0.0, 0.0)
+        new = self.estimator.origin() if hasattr(self.estimator, "origin") else None
+        if saved is not None and new is not None:
+            radius = self.params["ENV_R_PLANET"] if "ENV_R_PLANET" in self.params else 3_389_500.0
+            offset = ((saved[0] - new[0]) * radius, (saved[1] - new[1]) * radius * math.cos(new[0]))
+        elif saved is None and new is not None:
+            self._home = None  # the first fix of the flight is this one
+        self.modes.restore_state(modes_state, offset)
+        self._resume = None
+        if self.persist is not None and self.radio is not None:
+            definition, args = self.persist.resumed_text()
+            log = getattr(self, "event_log", None)
+            if log is not None and hasattr(log, "emit"):
+                log.emit(definition, stamp, **args)
+            else:
+                self.radio.status_text(int(definition.severity), definition.render(args))
+        if self.on_resumed is not None:
+            self.on_resumed({"sim_time_s": stamp * 1e-6, "waited_s": waited_s, "nav_valid": est.nav_valid,
+                             "mode": self.modes.mode.name, "offset_ne_m": list(offset),
+                             "restarts": self.persist.restarts if self.persist is not None else 0})
+        return True
+
     # -- the Vehicle API the radio calls ---------------------------------------------------
     def telemetry(self) -> Telemetry:
         est = self.estimate
-        home = self.estimator.origin() if hasattr(self.estimator, "origin") else None
+        home = self.home()
         return Telemetry(
             time_us=self._last_stamp or 0,
             mode=self.modes.mode,
@@ -247,8 +335,14 @@ class FlightSoftware:
         self.stats.steps += 1
         est = self.estimator.update(sample)
         self.estimate = est
+        if self._resume is not None and not self._resume_ready(est, stamp):
+            self.controller.reset()
+            self.command_out = SurfaceCommand()  # neutral until the estimator has a frame again
+            return self.command_out
         link_ok = self.radio.link_ok(stamp) if self.radio is not None else False
         sp = self.modes.step(est, stamp, link_ok)
+        if self.modes.mode is not self._timed_mode:
+            self._time_modes(stamp)
         boot_us = stamp if self.modes.boot_us is None else self.modes.boot_us  # modes.step() has set it
         if self.modes.mode is Mode.DEPLOY and (stamp - boot_us) * 1e-6 < self.params["DEP_CTRL_S"]:
             cmd = SurfaceCommand()
@@ -263,4 +357,6 @@ class FlightSoftware:
             self.radio.poll(stamp)
         else:
             self.modes.events.clear()
+        if self.persist is not None:
+            self.persist.after_step(stamp)
         return cmd

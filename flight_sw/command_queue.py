@@ -50,6 +50,13 @@ Semantics
   (the station's seqs must increase; it must persist its counter across restarts).
 - Simulation time going backwards (a new run) is not special-cased: schedules stay as
   they are, i.e. ``RadioLink`` users start a new queue with a new run.
+- Restarts (:mod:`flight_sw.persist`): ``export_state()`` is everything that decides what
+  a seq gets (every remembered record, waiting or finished, the change order, the highest
+  evicted seq, ``last_executed_seq``, the counters) as JSON-ready data;
+  ``restore_state(data)`` rebuilds the queue from it in a new process, so a seq answered
+  before the restart is answered from the history after it, and a waiting command
+  executes once, at its time. ``on_change(rec)``, when set, is called each time a
+  record's state changed and the record is stored, before the caller sends its status.
 
 Not done: MAVLink 2 signing of SAILPLANE_COMMAND. Frames are accepted unsigned; the
 design's "signed bundles" remain open (no key handling exists).
@@ -182,6 +189,8 @@ class CommandQueue:
         self._heap: list[tuple[int, int]] = []  # (execute_at_us, seq) of RECEIVED commands
         self._changes: OrderedDict[int, None] = OrderedDict()  # seqs by last state change, oldest first
         self._forgotten_up_to: int | None = None  # highest evicted seq
+        #: called with each record whose state changed, once stored, before its status goes out
+        self.on_change: Callable[[CommandStatus], None] | None = None
 
     # -- queries --------------------------------------------------------------------
 
@@ -263,6 +272,7 @@ class CommandQueue:
             if now_us - at > late_us:
                 self._set(rec, State.EXPIRED, _DENIED, Reason.LATE, now_us,
                           f"came due {(now_us - at) / 1e6:.3f} s ago")
+                self._changed(rec)
                 out.append(rec)
                 continue
             try:
@@ -271,6 +281,7 @@ class CommandQueue:
             except Exception as exc:  # never let a command stop the queue
                 self._set(rec, State.REFUSED, _FAILED, Reason.INTERNAL_ERROR, now_us,
                           f"command {rec.command} failed: {type(exc).__name__}: {exc}")
+                self._changed(rec)
                 out.append(rec)
                 continue
             self.stats.results[result] = self.stats.results.get(result, 0) + 1
@@ -280,6 +291,7 @@ class CommandQueue:
                 self._set(rec, State.EXECUTED, result, Reason.NONE, now_us, text)
             else:
                 self._set(rec, State.REFUSED, result, Reason.VEHICLE, now_us, text)
+            self._changed(rec)
             out.append(rec)
         self._evict()
         return out
@@ -293,6 +305,7 @@ class CommandQueue:
                     self._set(rec, State.EXECUTED, _ACCEPTED, Reason.NONE, now_us, text)
                 else:
                     self._set(rec, State.REFUSED, int(result), Reason.VEHICLE, now_us, text)
+                self._changed(rec)
                 return rec
         return None
 
@@ -314,7 +327,55 @@ class CommandQueue:
     def _store(self, rec: CommandStatus) -> list[CommandStatus]:
         self._records[rec.seq] = rec
         self._evict()
+        self._changed(rec)
         return [rec]
+
+    def _changed(self, rec: CommandStatus) -> None:
+        if self.on_change is not None:
+            self.on_change(rec)
+
+    # -- restarts -------------------------------------------------------------------
+
+    def export_state(self) -> dict[str, Any]:
+        """The queue as JSON-ready data (see the module docstring, Restarts)."""
+        return {
+            "records": [[r.seq, r.command, list(r.params), r.received_us, r.execute_at_us, int(r.state),
+                         r.result, int(r.reason), r.text, r.changed_us] for r in self._records.values()],
+            "changes": list(self._changes),
+            "forgotten_up_to": self._forgotten_up_to,
+            "last_executed_seq": self.last_executed_seq,
+            "stats": {"received": self.stats.received, "accepted": self.stats.accepted,
+                      "duplicates": self.stats.duplicates, "seq_conflicts": self.stats.seq_conflicts,
+                      "stale": self.stats.stale, "executed": self.stats.executed, "expired": self.stats.expired,
+                      "refused_by_reason": dict(self.stats.refused_by_reason),
+                      "results": {str(k): v for k, v in self.stats.results.items()},
+                      "evicted": self.stats.evicted},
+        }
+
+    def restore_state(self, data: Mapping[str, Any]) -> None:
+        """Replace this queue's contents by ``export_state()`` data; ValueError (queue
+        unchanged) if the data is not such a state."""
+        try:
+            records: OrderedDict[int, CommandStatus] = OrderedDict()
+            for seq, command, params, received, at, state, result, reason, text, changed in data["records"]:
+                rec = CommandStatus(int(seq), int(command), tuple(float(p) for p in params), int(received), int(at),
+                                    State(int(state)), int(result), Reason(int(reason)), str(text), int(changed))
+                records[rec.seq] = rec
+            changes: OrderedDict[int, None] = OrderedDict((int(s), None) for s in data["changes"] if int(s) in records)
+            forgotten = data["forgotten_up_to"]
+            forgotten = None if forgotten is None else int(forgotten)
+            last = int(data["last_executed_seq"])
+            st = data["stats"]
+            stats = QueueStats(int(st["received"]), int(st["accepted"]), int(st["duplicates"]),
+                               int(st["seq_conflicts"]), int(st["stale"]), int(st["executed"]), int(st["expired"]),
+                               {str(k): int(v) for k, v in st["refused_by_reason"].items()},
+                               {int(k): int(v) for k, v in st["results"].items()}, int(st["evicted"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not a command-queue state: {type(exc).__name__}: {exc}") from None
+        self._records, self._changes, self._forgotten_up_to = records, changes, forgotten
+        self.last_executed_seq, self.stats = last, stats
+        self._heap = [(r.execute_at_us, r.seq) for r in records.values() if r.state == State.RECEIVED]
+        heapq.heapify(self._heap)
 
     def _evict(self) -> None:
         limit = int(self.param("CMDQ_HIST"))

@@ -180,6 +180,43 @@ class ModeManager:
             self._enter(Mode.GLIDE, time_us, "soaring commanded by ground")
         return MAV_RESULT.ACCEPTED, text
 
+    # -- restarts ------------------------------------------------------------------------------
+    def export_state(self) -> dict:
+        """What a restarted process needs to fly on in this mode (JSON-ready; NE in metres of
+        the estimator's navigation frame at the time of the export)."""
+        c = self._circle
+        return {"mode": self.mode.name, "reason": self.reason, "boot_us": self.boot_us,
+                "entered_us": self.entered_us, "last_contact_us": self.last_contact_us,
+                "transitions": self.transitions, "heading_rad": self._heading_rad,
+                "circle": None if c is None else [c.center_ne_m[0], c.center_ne_m[1], c.radius_m, c.clockwise],
+                "leg_start_ne_m": None if self._leg_start_ne is None else list(self._leg_start_ne),
+                "airspeed_override_m_s": self._airspeed_override}
+
+    def restore_state(self, data: dict, offset_ne_m: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Take over an :meth:`export_state`; ``offset_ne_m`` moves its NE positions into the
+        current navigation frame. Soaring (plan, cycle, arming) is not kept: SOAR resumes
+        as GLIDE. ValueError (nothing changed) on data that is not such a state."""
+        try:
+            mode = Mode[str(data["mode"])]
+            boot = None if data["boot_us"] is None else int(data["boot_us"])
+            entered, contact = int(data["entered_us"]), int(data["last_contact_us"])
+            transitions, heading = int(data["transitions"]), float(data["heading_rad"])
+            c = data["circle"]
+            circle = None if c is None else guidance.Circle(
+                (float(c[0]) + offset_ne_m[0], float(c[1]) + offset_ne_m[1]), float(c[2]), bool(c[3]))
+            leg = data["leg_start_ne_m"]
+            leg_ne = None if leg is None else (float(leg[0]) + offset_ne_m[0], float(leg[1]) + offset_ne_m[1])
+            speed = data["airspeed_override_m_s"]
+            speed = None if speed is None else float(speed)
+            reason = str(data["reason"])
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"not a mode state: {type(exc).__name__}: {exc}") from None
+        if mode is Mode.SOAR:
+            mode, reason = Mode.GLIDE, "restart: soaring plan lost, gliding"
+        self.mode, self.reason, self.boot_us, self.entered_us = mode, reason, boot, entered
+        self.last_contact_us, self.transitions, self._heading_rad = contact, transitions, heading
+        self._circle, self._leg_start_ne, self._airspeed_override = circle, leg_ne, speed
+
     @property
     def cycle_index(self) -> int:
         return self.soaring.status.cycle_index
