@@ -12,9 +12,11 @@ the same command, never re-integrated: the estimator and the modes see each stam
 All time is the HIL stamp; the wall clock only paces I/O polling.
 
 Restarts: with a :class:`flight_sw.persist.Persistence` attached (``persist``), each step
-ends with its change check, and after :meth:`FlightSoftware.begin_resume` the surfaces
-stay neutral and the modes and the radio wait until the new estimator has its first nav
-fix (at most ``APP_REINIT_S``), then the persisted mode takes over in the new frame.
+ends with its change check. After :meth:`FlightSoftware.begin_resume` the persisted mode
+is back at once (telemetry shows it), but until the new estimator has its first nav fix
+(at most ``APP_REINIT_S``) the surfaces stay neutral, the mode logic does not run and the
+command queue executes nothing (the radio serves the link and answers receipts); then
+the mode's positions are moved into the new navigation frame and it flies on.
 """
 
 from __future__ import annotations
@@ -138,7 +140,7 @@ class FlightSoftware:
         self._timed_mode: Mode | None = None
         self._timed_since_us = 0
         self._home: tuple[float, float, float] | None = None  # the navigation origin kept across a restart
-        self._resume: tuple[dict, tuple[float, float, float] | None] | None = None  # (mode state, saved origin)
+        self._resume: tuple[float, float, float] | None | bool = None  # saved origin while resuming, else None
         self._resume_t0_us: int | None = None
 
     # -- wiring -------------------------------------------------------------------------------
@@ -190,9 +192,13 @@ class FlightSoftware:
 
     def begin_resume(self, modes_state: dict, origin: tuple[float, float, float] | None,
                      mode_time_us: dict[Mode, int], saved_us: int) -> None:
-        """Resume from a persisted state: fly neutral until the estimator has a frame, then
-        restore ``modes_state`` moved from the saved navigation frame (``origin``) into it."""
-        self._resume = (modes_state, origin)
+        """Resume from a persisted state: the mode now (ValueError if ``modes_state`` is not one);
+        neutral surfaces and a paused command queue until the estimator has a frame, into
+        which the mode's positions are then moved from the saved one (``origin``)."""
+        self.modes.restore_state(modes_state)
+        self._resume = origin if origin is not None else True
+        if self.radio is not None:
+            self.radio.cmdq.pause()
         self._home = origin
         self._mode_time_us = dict(mode_time_us)
         # The saved figures hold the current mode's time up to saved_us; it runs on from there
@@ -209,7 +215,7 @@ class FlightSoftware:
         waited_s = (stamp - self._resume_t0_us) * 1e-6
         if not est.nav_valid and waited_s < self.params["APP_REINIT_S"]:
             return False
-        modes_state, saved = self._resume
+        saved = self._resume if isinstance(self._resume, tuple) else None
         offset = (0.0, 0.0)
         new = self.estimator.origin() if hasattr(self.estimator, "origin") else None
         if saved is not None and new is not None:
@@ -217,8 +223,10 @@ class FlightSoftware:
             offset = ((saved[0] - new[0]) * radius, (saved[1] - new[1]) * radius * math.cos(new[0]))
         elif saved is None and new is not None:
             self._home = None  # the first fix of the flight is this one
-        self.modes.restore_state(modes_state, offset)
+        self.modes.shift_ne(offset)
         self._resume = None
+        if self.radio is not None:
+            self.radio.cmdq.resume(stamp)
         if self.persist is not None and self.radio is not None:
             definition, args = self.persist.resumed_text()
             log = getattr(self, "event_log", None)
@@ -338,6 +346,11 @@ class FlightSoftware:
         if self._resume is not None and not self._resume_ready(est, stamp):
             self.controller.reset()
             self.command_out = SurfaceCommand()  # neutral until the estimator has a frame again
+            if self.radio is not None:
+                for text in self.modes.events:
+                    self.radio.status_text(6, text)
+                self.modes.events.clear()
+                self.radio.poll(stamp)  # the link (and the plant's radio: a new peer) at once
             return self.command_out
         link_ok = self.radio.link_ok(stamp) if self.radio is not None else False
         sp = self.modes.step(est, stamp, link_ok)

@@ -55,7 +55,10 @@ Semantics
   evicted seq, ``last_executed_seq``, the counters) as JSON-ready data;
   ``restore_state(data)`` rebuilds the queue from it in a new process, so a seq answered
   before the restart is answered from the history after it, and a waiting command
-  executes once, at its time. ``on_change(rec)``, when set, is called each time a
+  executes once, at its time. ``pause()`` / ``resume(now_us)``: while paused (a restarted
+  vehicle whose estimator is not initialised yet) ``poll`` executes nothing; a command
+  that came due meanwhile runs at the resume, its lateness counted from then.
+  ``on_change(rec)``, when set, is called each time a
   record's state changed and the record is stored, before the caller sends its status.
 
 Not done: MAVLink 2 signing of SAILPLANE_COMMAND. Frames are accepted unsigned; the
@@ -191,6 +194,8 @@ class CommandQueue:
         self._forgotten_up_to: int | None = None  # highest evicted seq
         #: called with each record whose state changed, once stored, before its status goes out
         self.on_change: Callable[[CommandStatus], None] | None = None
+        self.paused = False
+        self._resumed_us: int | None = None  # lateness of what came due while paused counts from here
 
     # -- queries --------------------------------------------------------------------
 
@@ -263,13 +268,16 @@ class CommandQueue:
     def poll(self, now_us: int) -> list[CommandStatus]:
         """Execute every command due at ``now_us``, in time order; returns the status changes."""
         out: list[CommandStatus] = []
+        if self.paused:
+            return out
         late_us = self.param("CMDQ_LATE_S") * 1e6
+        resumed = self._resumed_us
         while self._heap and self._heap[0][0] <= now_us:
             at, seq = heapq.heappop(self._heap)
             rec = self._records.get(seq)
             if rec is None or rec.state != State.RECEIVED:
                 continue
-            if now_us - at > late_us:
+            if now_us - (at if resumed is None else max(at, resumed)) > late_us:
                 self._set(rec, State.EXPIRED, _DENIED, Reason.LATE, now_us,
                           f"came due {(now_us - at) / 1e6:.3f} s ago")
                 self._changed(rec)
@@ -295,6 +303,14 @@ class CommandQueue:
             out.append(rec)
         self._evict()
         return out
+
+    def pause(self) -> None:
+        """Execute nothing until :meth:`resume` (receipts are still answered)."""
+        self.paused = True
+
+    def resume(self, now_us: int) -> None:
+        self.paused = False
+        self._resumed_us = now_us
 
     def finish(self, command: int, result: int, now_us: int, text: str = "") -> CommandStatus | None:
         """Final result of the oldest executed command ``command`` still IN_PROGRESS, if any."""

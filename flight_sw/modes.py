@@ -192,9 +192,8 @@ class ModeManager:
                 "leg_start_ne_m": None if self._leg_start_ne is None else list(self._leg_start_ne),
                 "airspeed_override_m_s": self._airspeed_override}
 
-    def restore_state(self, data: dict, offset_ne_m: tuple[float, float] = (0.0, 0.0)) -> None:
-        """Take over an :meth:`export_state`; ``offset_ne_m`` moves its NE positions into the
-        current navigation frame. Soaring (plan, cycle, arming) is not kept: SOAR resumes
+    def restore_state(self, data: dict) -> None:
+        """Take over an :meth:`export_state` (its NE positions as saved: see :meth:`shift_ne`). Soaring (plan, cycle, arming) is not kept: SOAR resumes
         as GLIDE. ValueError (nothing changed) on data that is not such a state."""
         try:
             mode = Mode[str(data["mode"])]
@@ -203,9 +202,9 @@ class ModeManager:
             transitions, heading = int(data["transitions"]), float(data["heading_rad"])
             c = data["circle"]
             circle = None if c is None else guidance.Circle(
-                (float(c[0]) + offset_ne_m[0], float(c[1]) + offset_ne_m[1]), float(c[2]), bool(c[3]))
+                (float(c[0]), float(c[1])), float(c[2]), bool(c[3]))
             leg = data["leg_start_ne_m"]
-            leg_ne = None if leg is None else (float(leg[0]) + offset_ne_m[0], float(leg[1]) + offset_ne_m[1])
+            leg_ne = None if leg is None else (float(leg[0]), float(leg[1]))
             speed = data["airspeed_override_m_s"]
             speed = None if speed is None else float(speed)
             reason = str(data["reason"])
@@ -216,6 +215,16 @@ class ModeManager:
         self.mode, self.reason, self.boot_us, self.entered_us = mode, reason, boot, entered
         self.last_contact_us, self.transitions, self._heading_rad = contact, transitions, heading
         self._circle, self._leg_start_ne, self._airspeed_override = circle, leg_ne, speed
+
+    def shift_ne(self, offset_ne_m: tuple[float, float]) -> None:
+        """Move the NE positions held (circle centre, leg start) by ``offset_ne_m``: the same
+        places in a navigation frame whose origin moved (a restarted estimator's)."""
+        dn, de = offset_ne_m
+        c = self._circle
+        if c is not None:
+            self._circle = guidance.Circle((c.center_ne_m[0] + dn, c.center_ne_m[1] + de), c.radius_m, c.clockwise)
+        if self._leg_start_ne is not None:
+            self._leg_start_ne = (self._leg_start_ne[0] + dn, self._leg_start_ne[1] + de)
 
     @property
     def cycle_index(self) -> int:

@@ -25,9 +25,11 @@
 On start with a ``state.json`` the process resumes from it: parameters, mission, mode,
 commands; the estimator starts afresh and initialises from the sensors (its first nav
 fix). Until then (at most ``APP_REINIT_S`` of sim time) the surfaces are held neutral, the
-mode logic and the radio wait: the stored navigation frame is moved onto the new one
-once it exists (the mode's circle and leg), so nothing is flown from an estimate that is
-not there yet. Then it emits ``APP_RESUMED`` (a STATUSTEXT) and flies on.
+mode logic waits and the command queue executes nothing (the radio serves the link and
+answers receipts; what came due runs at the end of the wait); then the mode's positions
+(circle centre, mission leg) are moved from the saved navigation frame into the new one,
+so nothing is flown from an estimate that is not there yet, ``APP_RESUMED`` is emitted (a
+STATUSTEXT) and it flies on.
 
 Not kept: the estimator's state (re-initialised: attitude converges again from the nav fix
 and the air data), the soaring plan and arming (a vehicle in SOAR resumes in GLIDE),
@@ -272,7 +274,6 @@ class Persistence:
             origin = state["origin"]
             saved_origin = None if origin is None else (float(origin[0]), float(origin[1]), float(origin[2]))
             modes_state = dict(state["modes"])
-            Mode[str(modes_state["mode"])]  # checked now; applied once the estimator has its frame
             fig = state["figures"]
             mode_time = {Mode[str(k)]: int(v) for k, v in dict(fig["mode_time_us"]).items()}
             frames, steps = int(fig["radio_frames_sent"]), int(fig["steps"])
@@ -280,13 +281,13 @@ class Persistence:
             intended = int(state["intended_mode"])
             if fsw.radio is not None and state["cmdq"] is not None:
                 fsw.radio.cmdq.restore_state(state["cmdq"])
+            fsw.begin_resume(modes_state, saved_origin, mode_time, int(state["saved_us"]))
         except ParamError as exc:
             raise StateError(f"{where}: parameter refused: {exc}") from None
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise StateError(f"{where}: {type(exc).__name__}: {exc}") from None
         if fsw.radio is not None:
             fsw.radio._intended_mode = intended
-        fsw.begin_resume(modes_state, saved_origin, mode_time, int(state["saved_us"]))
         self._frames_base, self._steps_base, self.restarts = frames, steps, restarts
         self.resumed_from = dict(state)
         if fsw.radio is not None:  # a final state saved but not logged (a kill between the two writes)
