@@ -17,6 +17,16 @@ child's pid, written as it starts), the tlog and ``summary.json``: ``verdict``
 process, its ``exit_status`` or ``signal``, ``sim_time_s``, its own ``error`` line),
 ``processes`` and each child's ``finished`` event. Exit status: 0 unless failed; 1, or 2
 when a child rejected its input at start-up (a scenario that fails validation).
+
+The flight software always runs with ``--state-dir RUN_DIR/fsw_state`` (its persisted
+state and its command log ``commands.jsonl``). ``Stack.restart_flight_software(sig)``
+kills it on purpose (SIGKILL by default: not a failure, the supervisor was told) and
+starts it again with the same arguments; it resumes from that state. While it is down the
+plant waits in its lockstep step (it re-sends the step's frame to the new HIL client),
+and its radio port takes the new process as its peer at its first datagram. Each restart
+is in ``processes.json`` and ``summary.json`` (``restarts``: sim time, signal, old and new
+pid); a new process that dies or never reports ready fails the run, named as a failed
+restart.
 """
 
 from __future__ import annotations
@@ -306,6 +316,8 @@ class Stack:
         self._on_end: Callable[[dict | None], Any] | None = None
         self._exits: queue.Queue = queue.Queue()
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
+        self.restarts: list[dict] = []  # restart_flight_software: one record each
+        self._intended: list[Child] = []  # children stopped on purpose: their exit is no failure
 
     # -- start ------------------------------------------------------------------------------
 
@@ -353,12 +365,12 @@ class Stack:
         if self.signing_key_file:
             boot += ["--signing-key", str(self.signing_key_file)]
         self.fsw = self._start("flight_sw", [py, "-m", "flight_sw", "run", "--hil", listening["hil"],
-                                             "--radio", radio, *boot])
+                                             "--radio", radio, "--state-dir", str(run_dir / "fsw_state"), *boot])
         self.fsw.wait_event("ready", abort=self.ended)
         self.listening = listening
 
-    def _start(self, name: str, argv: list[str]) -> Child:
-        child = Child(name, argv, self.run_dir / f"{name}.log", on_exit=self._on_exit)
+    def _start(self, name: str, argv: list[str], log_name: str | None = None) -> Child:
+        child = Child(name, argv, self.run_dir / (log_name or f"{name}.log"), on_exit=self._on_exit)
         self.children.append(child)
         self._write_processes()
         return child
@@ -366,7 +378,10 @@ class Stack:
     def _write_processes(self) -> None:
         """``processes.json``: each child's pid, argv and log, as soon as it runs (for tools
         that watch or fault the run from outside)."""
-        table = {c.name: {"pid": c.pid, "argv": c.argv, "log": str(c.log_path)} for c in self.children}
+        table: dict[str, dict] = {c.name: {"pid": c.pid, "argv": c.argv, "log": str(c.log_path)}
+                                  for c in self.children}
+        if self.restarts and "flight_sw" in table:
+            table["flight_sw"]["restarts"] = [dict(r) for r in self.restarts]
         tmp = self.run_dir / "processes.json.tmp"
         tmp.write_text(json.dumps(table, indent=2))
         tmp.replace(self.run_dir / "processes.json")
@@ -425,7 +440,9 @@ class Stack:
                 if self._stopping or self.failure is not None:
                     pending.clear()
                     continue
-                if isinstance(item, _Exit):
+                if isinstance(item, _Exit) and item.child in self._intended:
+                    pass  # restart_flight_software stopped it
+                elif isinstance(item, _Exit):
                     if self._finished_normally(item.child):
                         self.end_of_run = True
                         pending = [e for e in pending if e.returncode != 0]
@@ -463,6 +480,65 @@ class Stack:
             self.failure = failure
             self.ended.set()
 
+    # -- restarts -----------------------------------------------------------------------------
+
+    def restart_flight_software(self, sig: signal.Signals | int | str = signal.SIGKILL) -> dict:
+        """Stop the flight software with ``sig`` (SIGKILL, or SIGTERM: it saves and exits) as an
+        intended stop, start it again with the same arguments and wait for its ``ready``.
+
+        Returns the restart's record (also in ``restarts``, ``processes.json`` and
+        ``summary.json``): ``sim_time_s`` of the kill (the station's clock), ``signal``,
+        ``old_pid``, ``pid``, ``old_returncode``, ``resuming`` (the new process found a state).
+        A new process that exits or never reports ready fails the run (ChildFailed, reason
+        ``flight_sw restart N failed: ...``); ProcessError if there is no running flight
+        software to restart. Call from the main thread (see Child).
+        """
+        sig = _signal_of(sig)
+        with self._lock:
+            old = self.fsw
+            if old is None or self._stopping or self.failure is not None or self.end_of_run:
+                raise ProcessError("restart_flight_software: no running flight software "
+                                   f"({'the run has ended' if self.ended.is_set() else 'not started'})")
+            if old.exited.is_set():
+                raise ProcessError(f"restart_flight_software: {old.describe_exit()} already")
+            self._intended.append(old)
+        try:
+            sim = self._sim_time_s()
+        except Exception:
+            sim = None
+        old._signal_group(sig)
+        if not old.exited.wait(GRACE_S):  # an I/O guard: SIGTERM not honoured
+            old._signal_group(signal.SIGKILL)
+            old.exited.wait(GRACE_S)
+        old_rc = old.stop()
+        n = len(self.restarts) + 1
+        record: dict[str, Any] = {"n": n, "sim_time_s": sim, "signal": sig.name, "old_pid": old.pid,
+                                  "old_returncode": old_rc, **{f"old_{k}": v for k, v in _status(old_rc).items()},
+                                  "pid": None, "ready": False, "resuming": None, "log": None}
+        with self._lock:
+            if self._stopping or self.failure is not None:
+                raise ProcessError("restart_flight_software: the run ended during the restart")
+            new = Child("flight_sw", old.argv, self.run_dir / f"flight_sw.restart{n}.log", on_exit=self._on_exit)
+            self.children[self.children.index(old)] = new
+            self.fsw = new
+            record.update(pid=new.pid, log=str(new.log_path))
+            self.restarts.append(record)
+        self._write_processes()
+        try:
+            ready = new.wait_event("ready", abort=self.ended)
+        except ProcessError as exc:
+            with self._lock:
+                self._record_failure({"process": "flight_sw", "pid": new.pid, "returncode": new.returncode,
+                                      **_status(new.returncode), "sim_time_s": sim, "during": "restart",
+                                      "error": str(exc), "log": str(new.log_path),
+                                      "reason": f"flight_sw restart {n} failed: {exc}"})
+                failure = self.failure
+            assert failure is not None
+            raise ChildFailed(failure) from None
+        record.update(ready=True, resuming=ready.get("resuming"))
+        self._write_processes()
+        return dict(record)
+
     # -- stop ---------------------------------------------------------------------------------
 
     def stop(self, stopped_by: str = "stopped by the launcher", **extra: Any) -> dict:
@@ -485,7 +561,7 @@ class Stack:
                         "processes": {c.name: {"pid": c.pid, "returncode": c.proc.returncode,
                                                **_status(c.proc.returncode), "log": str(c.log_path)}
                                       for c in self.children},
-                        "exit_codes": codes}
+                        "exit_codes": codes, "restarts": [dict(r) for r in self.restarts]}
         for key, role in (("plant", self.plant), ("fsw", self.fsw), ("bridge", self.bridge)):
             self.summary[key] = role.last_event("finished") if role is not None else None
         (self.run_dir / "summary.json").write_text(json.dumps(self.summary, indent=2, default=str))
@@ -510,6 +586,17 @@ class Stack:
         reason = f"stopped by the operator{at}" if verdict == STOPPED else f"{stopped_by}{at}"
         return {"verdict": verdict, "reason": reason, "stopped_by": stopped_by, "failure": None, "error": None,
                 "sim_time_s": sim}
+
+
+def _signal_of(sig: signal.Signals | int | str) -> signal.Signals:
+    """A signal from itself, its number or its name (``KILL``, ``SIGTERM``); ValueError otherwise."""
+    if isinstance(sig, str):
+        name = sig.upper()
+        try:
+            return signal.Signals[name if name.startswith("SIG") else f"SIG{name}"]
+        except KeyError:
+            raise ValueError(f"unknown signal {sig!r} (KILL or TERM)") from None
+    return signal.Signals(sig)
 
 
 def _console(station, stop: threading.Event, interval_s: float, headless: bool) -> None:

@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         # the steps' sim times count from the station's first sim/clock sample (StationError if none comes)
         station.wait_until(lambda s: s.sim_time_us > 0, None, wall_guard_s=args.wall_guard or seq.wall_guard_s)
         report = run_sequence(seq, station, wall_guard_s=args.wall_guard, mission_port=mission_port,
-                              log=lambda s: print(s, flush=True))
+                              log=lambda s: print(s, flush=True), harness=stack)  # --connect: None
         report.info.update({"scenario": scenario, "connect": args.connect, "run_dir": str(run_dir),
                             "source": str(args.sequence)})
         code = 0 if report.passed else 1

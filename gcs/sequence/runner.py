@@ -7,17 +7,17 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from gcs.ground import GroundStation
 from gcs.sequence.predicates import Env, Predicate, _state_name, environment
 from gcs.sequence.schema import (COMMAND_STATES, DEFAULT_COMMAND_TIMEOUT_S, DEFAULT_FAULT_TIMEOUT_S,
                                  DEFAULT_LINK_TIMEOUT_S, FINAL_STATES, CheckAlwaysStep, CheckNeverStep, CheckStep,
-                                 CommandStep, LinkStep, SensorFaultStep, Sequence, SetParamStep, Step,
+                                 CommandStep, LinkStep, RestartStep, SensorFaultStep, Sequence, SetParamStep, Step,
                                  UploadMissionStep, WaitStep, WaitUntilStep)
 
 __all__ = ["Report", "StepResult", "check", "check_always", "check_never", "command", "command_record_dict",
-           "mission_items", "resolve_param", "run_sequence", "sensor_fault", "set_link", "wait_until"]
+           "mission_items", "resolve_param", "restart", "run_sequence", "sensor_fault", "set_link", "wait_until"]
 
 
 @dataclass
@@ -279,6 +279,66 @@ def sensor_fault(station: GroundStation, unit: str, type: str, *, at_s: float | 
                    + (f" ({rec.state})" if rec.state != "sent" else ""))
 
 
+class Harness(Protocol):
+    """What a restart step needs of the launched stack (:class:`gcs.up.Stack` provides it)."""
+
+    def restart_flight_software(self, sig: Any = ...) -> dict:
+        ...
+
+
+def restart(station: GroundStation, harness: Harness | None, process: str = "flight_sw", *,
+            at_s: float | None = None, sig: str = "KILL", timeout_s: float = DEFAULT_LINK_TIMEOUT_S,
+            wall_guard_s: float | None = None, step: int = 0, name: str = "restart") -> StepResult:
+    """Hold the plant at sim time ``at_s`` (now if None), restart ``process`` through ``harness``
+    with signal ``sig`` (KILL or TERM), resume the plant. Fails, saying why, without a harness,
+    when the plant rejects or does not answer the hold (``timeout_s`` sim seconds after
+    ``at_s``) or when the restart fails. A station without ``hold`` kills once its sim time
+    reaches ``at_s`` (the plant still waits in its lockstep step while the process is down)."""
+    t0 = _now_s(station)
+    what = f"{process} SIG{sig}" + ("" if at_s is None else f" at {at_s:g} s")
+    if harness is None:
+        return _result(station, step, name, "restart", t0, False,
+                       f"{what}: no launched stack to restart it in (sailplane run --connect attaches to a "
+                       "running one: restart steps need sailplane run without --connect)")
+    if process != "flight_sw":
+        return _result(station, step, name, "restart", t0, False, f"{what}: only flight_sw can be restarted")
+    hold = getattr(station, "hold", None)
+    held = None
+    if callable(hold):
+        held = hold(at_s)
+        window = _ack_window_s(station, at_s, timeout_s)
+        if not held.done:
+            station.wait_until(_pred_callable(lambda: held.done), window, wall_guard_s=wall_guard_s)
+        if held.state != "held":
+            if held.state == "rejected":
+                return _result(station, step, name, "restart", t0, False,
+                               f"{what}: hold rejected by the plant: {held.reason}")
+            station.resume()  # cancel a hold that may still come due
+            return _result(station, step, name, "restart", t0, False,
+                           f"{what}: the plant did not hold within {window:g} s sim ({held.state})")
+        kill_s = held.ack_time_us / 1e6 if getattr(held, "ack_time_us", None) is not None else _now_s(station)
+    else:
+        if at_s is not None and station.sim_time_us < at_s * 1e6:
+            station.wait_until(_pred_callable(lambda: station.sim_time_us >= at_s * 1e6), at_s - _now_s(station)
+                               + timeout_s, wall_guard_s=wall_guard_s)
+        kill_s = _now_s(station)
+    try:
+        info = harness.restart_flight_software(sig)
+        error = None
+    except Exception as exc:  # the restart's failure is this step's (and, from the Stack, the run's)
+        info, error = {}, f"{type(exc).__name__}: {exc}" if not str(exc).startswith(process) else str(exc)
+    finally:
+        if held is not None:
+            station.resume(wait=True, wall_guard_s=wall_guard_s)
+    plant = "plant held" if held is not None else "plant waiting in its step"
+    if error is not None:
+        return _result(station, step, name, "restart", t0, False, f"{what}: at t={kill_s:.3f} s ({plant}): {error}")
+    rc = info.get("old_signal") or f"status {info.get('old_exit_status')}"
+    return _result(station, step, name, "restart", t0, True,
+                   f"pid {info.get('old_pid')} ended by {rc} at t={kill_s:.3f} s ({plant}); pid {info.get('pid')} "
+                   f"ready ({'resuming its state' if info.get('resuming') else 'no state: booted afresh'})")
+
+
 def mission_items(items: list[dict]) -> list:
     """MAVSDK ``mission_raw`` items (NAV_WAYPOINT, global frame) from ``{lat, lon, alt[, acceptance_m]}``."""
     from mavsdk.plugins.mission_raw import MissionItem as RawItem
@@ -312,7 +372,7 @@ def _upload_mission(station, items: list[dict], timeout_s: float, step: int, nam
 
 
 def _run_step(st: Step, station: GroundStation, guard: float | None, commands: dict[str, Any],
-              mission_port: int | None = None) -> StepResult:
+              mission_port: int | None = None, harness: Harness | None = None) -> StepResult:
     a, n, i = st.spec, st.name, st.index
     if isinstance(a, WaitStep):
         t0 = _now_s(station)
@@ -350,6 +410,9 @@ def _run_step(st: Step, station: GroundStation, guard: float | None, commands: d
         return _upload_mission(station, [wp.as_dict() for wp in a.upload_mission], a.timeout_s, i, n, mission_port)
     if isinstance(a, LinkStep):
         return set_link(station, a.link, a.timeout_s, at_s=a.at, wall_guard_s=guard, step=i, name=n)
+    if isinstance(a, RestartStep):
+        return restart(station, harness, a.restart, at_s=a.at, sig=a.signal, timeout_s=a.timeout_s,
+                       wall_guard_s=guard, step=i, name=n)
     if isinstance(a, SensorFaultStep):
         f = a.sensor_fault
         return sensor_fault(station, f.unit, f.type, at_s=f.at, params=f.params, wait=a.waits,
@@ -435,7 +498,8 @@ def command_record_dict(rec: Any) -> dict:
 
 
 def run_sequence(seq: Sequence, station: GroundStation, *, wall_guard_s: float | None = None,
-                 mission_port: int | None = None, log: Callable[[str], None] | None = None) -> Report:
+                 mission_port: int | None = None, log: Callable[[str], None] | None = None,
+                 harness: Harness | None = None) -> Report:
     """Run every step against ``station`` (started, telemetry flowing); never raises for a
     failing step: the report says what failed and why. Command ids (``command.<id>``) are
     this run's: a new run starts with none."""
@@ -452,7 +516,7 @@ def run_sequence(seq: Sequence, station: GroundStation, *, wall_guard_s: float |
             continue
         t0 = _now_s(station)
         try:
-            res = _run_step(st, station, guard, commands, mission_port)
+            res = _run_step(st, station, guard, commands, mission_port, harness)
         except Exception as exc:  # a step's error is that step's failure, not the runner's
             res = StepResult(st.index, st.name, st.kind, t0, _now_s(station), "fail",
                              f"{type(exc).__name__}: {exc}")

@@ -18,7 +18,7 @@ from protocols.data import UnreadableFile, read_text
 from protocols.faults import FAULT_TYPES, FAULT_UNITS, fault_type, fault_unit
 from gcs.sequence.predicates import _IDENT_RE, _NUMBER_OPS, Predicate, _is_number, _Problem, _r
 
-__all__ = ["STEP_MODELS", "SensorFault", "SensorFaultStep", "Sequence", "SequenceError", "SequenceFile", "Step",
+__all__ = ["STEP_MODELS", "RestartStep", "SensorFault", "SensorFaultStep", "Sequence", "SequenceError", "SequenceFile", "Step",
            "json_schema", "load_wpl"]
 
 DEFAULT_COMMAND_TIMEOUT_S = 120.0
@@ -26,9 +26,11 @@ DEFAULT_PARAM_TIMEOUT_S = 30.0
 DEFAULT_MISSION_TIMEOUT_S = 60.0
 DEFAULT_LINK_TIMEOUT_S = 10.0  # sim seconds for the plant's link/ack (it answers within one step)
 DEFAULT_FAULT_TIMEOUT_S = 10.0  # sim seconds for the plant's fault/ack, from the fault's time
+RESTART_PROCESSES = ("flight_sw",)  # what a restart step can restart
+RESTART_SIGNALS = ("KILL", "TERM")
 
 STEP_KINDS = ("command", "wait", "wait_until", "check", "check_always", "check_never",
-              "set_param", "upload_mission", "link", "sensor_fault")
+              "set_param", "upload_mission", "link", "sensor_fault", "restart")
 #: step kinds that have a ``wait`` field of their own (wait for the outcome): not a wait step
 _WAIT_FIELD_KINDS = ("command", "sensor_fault")
 COMMAND_STATES = ("queued", "radiated", "received", "executed", "refused", "expired")
@@ -355,13 +357,26 @@ class SensorFaultStep(_Step):
         return True if self.wait is None else self.wait
 
 
+class RestartStep(_Step):
+    """``restart: flight_sw``: the plant holds its lockstep at sim time ``at`` (default: now), the
+    flight-software process is killed with ``signal`` (KILL, default, or TERM) and started again
+    with the same arguments; once it is ready the plant resumes. Needs a launched stack
+    (``sailplane run`` without ``--connect``)."""
+
+    restart: Annotated[Literal["flight_sw"], BeforeValidator(_one_of(*RESTART_PROCESSES))]
+    at: SimTime = None
+    signal: Annotated[Literal["KILL", "TERM"], BeforeValidator(_one_of(*RESTART_SIGNALS))] = "KILL"
+    timeout_s: PositiveS = DEFAULT_LINK_TIMEOUT_S
+
+
 STEP_MODELS: dict[str, type[_Step]] = {
     "command": CommandStep, "wait": WaitStep, "wait_until": WaitUntilStep, "check": CheckStep,
     "check_always": CheckAlwaysStep, "check_never": CheckNeverStep, "set_param": SetParamStep,
     "upload_mission": UploadMissionStep, "link": LinkStep, "sensor_fault": SensorFaultStep,
+    "restart": RestartStep,
 }
 AnyStep = Union[CommandStep, WaitStep, WaitUntilStep, CheckStep, CheckAlwaysStep, CheckNeverStep, SetParamStep,
-                UploadMissionStep, LinkStep, SensorFaultStep]
+                UploadMissionStep, LinkStep, SensorFaultStep, RestartStep]
 
 
 class SequenceFile(_Model):
