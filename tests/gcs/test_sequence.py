@@ -515,7 +515,7 @@ def test_run_schema_prints_the_json_schema_of_every_step_kind():
     schema = json.loads(out.stdout)
     steps = {ref["$ref"].rsplit("/", 1)[1] for ref in schema["properties"]["steps"]["items"]["anyOf"]}
     assert steps == {"CommandStep", "WaitStep", "WaitUntilStep", "CheckStep", "CheckAlwaysStep", "CheckNeverStep",
-                     "SetParamStep", "UploadMissionStep", "LinkStep", "SensorFaultStep"}
+                     "SetParamStep", "UploadMissionStep", "LinkStep", "SensorFaultStep", "RestartStep"}
     for name in steps:
         assert schema["$defs"][name]["additionalProperties"] is False, name
     pred = schema["$defs"]["Predicate"]
