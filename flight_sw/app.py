@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 from flight_sw.control import AttitudeController
 from flight_sw.estimator import Estimator
+from flight_sw.events import EventLog
 from flight_sw.mission import MissionStore
 from flight_sw.model import AirframeModel
 from flight_sw.modes import MAV_RESULT, ModeManager
@@ -140,7 +141,7 @@ class FlightSoftware:
         self._timed_mode: Mode | None = None
         self._timed_since_us = 0
         self._home: tuple[float, float, float] | None = None  # the navigation origin kept across a restart
-        self._resume: tuple[float, float, float] | None | bool = None  # saved origin while resuming, else None
+        self._resume: tuple[float, float, float] | None | bool = None  # saved frame origin (or True) while resuming
         self._resume_t0_us: int | None = None
 
     # -- wiring -------------------------------------------------------------------------------
@@ -190,16 +191,26 @@ class FlightSoftware:
                                                     + stamp - self._timed_since_us)
         self._timed_mode, self._timed_since_us = mode, stamp
 
-    def begin_resume(self, modes_state: dict, origin: tuple[float, float, float] | None,
+    def nav_frame_origin(self) -> tuple[float, float, float] | None:
+        """Origin (lat rad, lon rad, alt m) of the frame the modes' NE positions are in: the
+        estimator's, or while resuming the saved one they have not been moved out of yet."""
+        if isinstance(self._resume, tuple):
+            return self._resume
+        if self._resume is not None:
+            return None
+        return self.estimator.origin() if hasattr(self.estimator, "origin") else None
+
+    def begin_resume(self, modes_state: dict, home: tuple[float, float, float] | None,
+                     frame_origin: tuple[float, float, float] | None,
                      mode_time_us: dict[Mode, int], saved_us: int) -> None:
         """Resume from a persisted state: the mode now (ValueError if ``modes_state`` is not one);
         neutral surfaces and a paused command queue until the estimator has a frame, into
-        which the mode's positions are then moved from the saved one (``origin``)."""
+        which the mode's positions are then moved from the saved one (``frame_origin``)."""
         self.modes.restore_state(modes_state)
-        self._resume = origin if origin is not None else True
+        self._resume = frame_origin if frame_origin is not None else True
         if self.radio is not None:
             self.radio.cmdq.pause()
-        self._home = origin
+        self._home = home
         self._mode_time_us = dict(mode_time_us)
         # The saved figures hold the current mode's time up to saved_us; it runs on from there
         # (the mode did not change after the save: a change would have saved again).
@@ -221,16 +232,16 @@ class FlightSoftware:
         if saved is not None and new is not None:
             radius = self.params["ENV_R_PLANET"] if "ENV_R_PLANET" in self.params else 3_389_500.0
             offset = ((saved[0] - new[0]) * radius, (saved[1] - new[1]) * radius * math.cos(new[0]))
-        elif saved is None and new is not None:
-            self._home = None  # the first fix of the flight is this one
+        if self._home is None:
+            self._home = new  # no fix before the restart: this is the flight's first
         self.modes.shift_ne(offset)
         self._resume = None
         if self.radio is not None:
             self.radio.cmdq.resume(stamp)
         if self.persist is not None and self.radio is not None:
             definition, args = self.persist.resumed_text()
-            log = getattr(self, "event_log", None)
-            if log is not None and hasattr(log, "emit"):
+            log = getattr(self, "events", None)  # the event log, once the events are wired (C3)
+            if isinstance(log, EventLog):
                 log.emit(definition, stamp, **args)
             else:
                 self.radio.status_text(int(definition.severity), definition.render(args))

@@ -6,7 +6,8 @@
     Written atomically (temporary file, ``fsync``, ``os.replace``) whenever something it
     holds changes, never per step: parameters changed from their boot values, the
     mission (items, current item, last item reached), the mode and what it needs to fly
-    on (:meth:`flight_sw.modes.ModeManager.export_state`), the navigation origin (home),
+    on (:meth:`flight_sw.modes.ModeManager.export_state`), home (the flight's first nav fix)
+    and the origin of the navigation frame its positions are in,
     the mode the ground last commanded, the deep-space command queue with its history
     (:meth:`flight_sw.command_queue.CommandQueue.export_state`: commands accepted and not
     yet executed, and every remembered seq's outcome, so that a seq sent again after a
@@ -81,6 +82,19 @@ EVENTS = (
 )
 
 _FINAL_STATES = frozenset({State.EXECUTED, State.REFUSED, State.EXPIRED, State.REJECTED_STALE})
+
+
+def _triple_or_none(v: tuple[float, float, float] | None) -> list[float] | None:
+    return None if v is None else [float(v[0]), float(v[1]), float(v[2])]
+
+
+def _triple(v: Any) -> tuple[float, float, float] | None:
+    """A saved (lat rad, lon rad, alt m), None kept; TypeError/ValueError/IndexError otherwise."""
+    if v is None:
+        return None
+    if len(v) != 3:
+        raise ValueError(f"expected [lat, lon, alt], got {v!r}")
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 class StateError(Exception):
@@ -232,7 +246,8 @@ class Persistence:
             "mission": {"items": [asdict(it) for it in fsw.mission.items], "current_seq": fsw.mission.current_seq,
                         "reached_seq": fsw.mission.reached_seq},
             "modes": fsw.modes.export_state(),
-            "origin": list(home) if home is not None else None,
+            "home": list(home) if home is not None else None,
+            "frame_origin": _triple_or_none(fsw.nav_frame_origin()),
             "intended_mode": getattr(radio, "_intended_mode", 0),
             "cmdq": radio.cmdq.export_state() if radio is not None else None,
             "figures": {"mode_time_us": {m.name: us for m, us in fsw.mode_time_us(now_us).items()},
@@ -271,8 +286,7 @@ class Persistence:
             if items:
                 fsw.mission.set_current(int(mission["current_seq"]))
             fsw.mission.reached_seq = int(mission["reached_seq"])
-            origin = state["origin"]
-            saved_origin = None if origin is None else (float(origin[0]), float(origin[1]), float(origin[2]))
+            home, frame = _triple(state["home"]), _triple(state["frame_origin"])
             modes_state = dict(state["modes"])
             fig = state["figures"]
             mode_time = {Mode[str(k)]: int(v) for k, v in dict(fig["mode_time_us"]).items()}
@@ -281,7 +295,7 @@ class Persistence:
             intended = int(state["intended_mode"])
             if fsw.radio is not None and state["cmdq"] is not None:
                 fsw.radio.cmdq.restore_state(state["cmdq"])
-            fsw.begin_resume(modes_state, saved_origin, mode_time, int(state["saved_us"]))
+            fsw.begin_resume(modes_state, home, frame, mode_time, int(state["saved_us"]))
         except ParamError as exc:
             raise StateError(f"{where}: parameter refused: {exc}") from None
         except (KeyError, TypeError, ValueError, IndexError) as exc:

@@ -233,6 +233,14 @@ def test_the_resumed_loiter_circle_is_the_same_place_in_the_new_navigation_frame
     assert moved[1] == pytest.approx(circle.center_ne_m[1] + (old[1] - new[1]) * r * math.cos(new[0]), abs=1.0)
     assert abs(moved[0] - circle.center_ne_m[0]) > 10.0  # it did move (the vehicle flew on)
     assert f.fsw.modes.mode is Mode.LOITER
+    f.kill()  # a second reboot: the positions saved since are in the second frame
+    f.boot()
+    f.fly(13.0)
+    newer = f.fsw.estimator.origin()
+    again = f.fsw.modes._circle.center_ne_m
+    assert again[0] == pytest.approx(circle.center_ne_m[0] + (old[0] - newer[0]) * r, abs=1.0)
+    assert again[1] == pytest.approx(circle.center_ne_m[1] + (old[1] - newer[1]) * r * math.cos(newer[0]), abs=2.0)
+    assert f.fsw.home() == old and f.fsw.telemetry().home_lat_rad == old[0]  # home: the flight's first fix
 
 
 def test_a_kill_between_the_state_and_the_log_write_logs_the_command_once_on_resume(tmp_path, flight, monkeypatch):
