@@ -100,7 +100,9 @@ validated), ``run_sequence(seq, station) -> Report`` (``report.passed``,
 ``report.steps``, ``report.write(dir)``: ``report.json`` and PNG plots), and step helpers
 that return a :class:`StepResult`: :func:`wait_until`, :func:`check`,
 :func:`check_always`, :func:`check_never`, :func:`command`. ``station`` is anything
-implementing :class:`gcs.ground.GroundStation`. Command ids belong to one run: pass the
+implementing :class:`gcs.ground.GroundStation`. ``run_sequence(..., harness=stack)`` gives
+``restart`` steps the launched stack (anything with ``restart_flight_software(sig)``, as
+:class:`gcs.up.Stack`); without one they fail, saying so. Command ids belong to one run: pass the
 same ``commands`` dict to :func:`command` and to the checks that read ``command.<id>``.
 
 Modules
@@ -127,10 +129,10 @@ from __future__ import annotations
 
 from gcs.sequence.predicates import Env, Predicate, environment
 from gcs.sequence.runner import (Report, StepResult, check, check_always, check_never, command,
-                                 command_record_dict, mission_items, resolve_param, run_sequence, sensor_fault,
-                                 set_link, wait_until)
+                                 command_record_dict, mission_items, resolve_param, restart, run_sequence,
+                                 sensor_fault, set_link, wait_until)
 from gcs.sequence.schema import (STEP_KINDS, STEP_MODELS, CheckAlwaysStep, CheckNeverStep, CheckStep, CommandStep,
-                                 LinkStep, ParamSet, SensorFault, SensorFaultStep, Sequence, SequenceError,
+                                 LinkStep, ParamSet, RestartStep, SensorFault, SensorFaultStep, Sequence, SequenceError,
                                  SequenceFile, SetParamStep, Step, UploadMissionStep, WaitStep, WaitUntilStep,
                                  Waypoint, json_schema, load_wpl)
 from gcs.sequence.cli import main
@@ -156,6 +158,8 @@ __all__ = [
     "Predicate",
     "Report",
     "resolve_param",
+    "restart",
+    "RestartStep",
     "run_sequence",
     "sensor_fault",
     "SensorFault",
