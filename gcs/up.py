@@ -482,12 +482,14 @@ class Stack:
 
     # -- restarts -----------------------------------------------------------------------------
 
-    def restart_flight_software(self, sig: signal.Signals | int | str = signal.SIGKILL) -> dict:
+    def restart_flight_software(self, sig: signal.Signals | int | str = signal.SIGKILL, *,
+                                sim_time_s: float | None = None) -> dict:
         """Stop the flight software with ``sig`` (SIGKILL, or SIGTERM: it saves and exits) as an
         intended stop, start it again with the same arguments and wait for its ``ready``.
 
         Returns the restart's record (also in ``restarts``, ``processes.json`` and
-        ``summary.json``): ``sim_time_s`` of the kill (the station's clock), ``signal``,
+        ``summary.json``): ``sim_time_s`` of the kill (the caller's, e.g. the plant's held step,
+        else the station's clock, which lags the plant by up to a ``sim/clock`` period), ``signal``,
         ``old_pid``, ``pid``, ``old_returncode``, ``resuming`` (the new process found a state).
         A new process that exits or never reports ready fails the run (ChildFailed, reason
         ``flight_sw restart N failed: ...``); ProcessError if there is no running flight
@@ -502,10 +504,12 @@ class Stack:
             if old.exited.is_set():
                 raise ProcessError(f"restart_flight_software: {old.describe_exit()} already")
             self._intended.append(old)
-        try:
-            sim = self._sim_time_s()
-        except Exception:
-            sim = None
+        sim = sim_time_s
+        if sim is None:
+            try:
+                sim = self._sim_time_s()
+            except Exception:
+                sim = None
         old._signal_group(sig)
         if not old.exited.wait(GRACE_S):  # an I/O guard: SIGTERM not honoured
             old._signal_group(signal.SIGKILL)

@@ -282,7 +282,9 @@ def sensor_fault(station: GroundStation, unit: str, type: str, *, at_s: float | 
 class Harness(Protocol):
     """What a restart step needs of the launched stack (:class:`gcs.up.Stack` provides it)."""
 
-    def restart_flight_software(self, sig: Any = ...) -> dict:
+    def restart_flight_software(self, sig: Any = ..., *, sim_time_s: float | None = None) -> dict:
+        """Kill the flight software with ``sig``, start it again, wait until it is ready; its
+        record (``old_pid``, ``pid``, ``old_signal`` ...). ``sim_time_s``: when it was killed."""
         ...
 
 
@@ -323,7 +325,7 @@ def restart(station: GroundStation, harness: Harness | None, process: str = "fli
                                + timeout_s, wall_guard_s=wall_guard_s)
         kill_s = _now_s(station)
     try:
-        info = harness.restart_flight_software(sig)
+        info = harness.restart_flight_software(sig, sim_time_s=kill_s)
         error = None
     except Exception as exc:  # the restart's failure is this step's (and, from the Stack, the run's)
         info, error = {}, f"{type(exc).__name__}: {exc}" if not str(exc).startswith(process) else str(exc)

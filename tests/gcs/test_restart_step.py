@@ -66,8 +66,8 @@ class Harness:
     def __init__(self, station, fail: str | None = None) -> None:
         self.station, self.fail, self.calls = station, fail, []
 
-    def restart_flight_software(self, sig="KILL"):
-        self.calls.append((sig, self.station.sim_time_us, self.station.held))
+    def restart_flight_software(self, sig="KILL", *, sim_time_s=None):
+        self.calls.append((sig, self.station.sim_time_us, self.station.held, sim_time_s))
         if self.fail:
             raise RuntimeError(self.fail)
         return {"old_pid": 100, "pid": 200, "old_signal": f"SIG{sig}", "resuming": True}
@@ -84,7 +84,7 @@ def test_the_plant_is_held_at_the_time_while_the_process_restarts_then_resumed(t
     harness = Harness(station)
     report = run_sequence(_seq(tmp_path, "{restart: flight_sw, at: 12.5, signal: TERM}"), station, harness=harness)
     assert report.passed, report.table()
-    assert harness.calls == [("TERM", 12_500_000, True)]  # killed while held, at the exact time
+    assert harness.calls == [("TERM", 12_500_000, True, 12.5)]  # killed while held, at the exact time
     assert station.log == [("held", 12_500_000), ("resumed", 12_500_000)]  # no sim time passed
     assert "pid 100 ended by SIGTERM at t=12.500 s (plant held); pid 200 ready" in report.steps[0].detail
 
