@@ -133,4 +133,3 @@ class ParamStore:
 
     def snapshot(self) -> dict[str, float]:
         return dict(self._values)
-

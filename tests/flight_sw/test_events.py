@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from flight_sw import app, estimator, mission, modes, params, radio
+from flight_sw import estimator, mission, modes, params, persist, radio
 from flight_sw.__main__ import main as fsw_main
-from flight_sw.app import APP_RESUMED, all_events
+from flight_sw.app import all_events
 from flight_sw.events import EventDef, EventLog, Severity, catalogue_entries, check_catalogue
 from flight_sw.soaring import onboard
 from protocols.events import ARGS_LEN, CATALOGUE_PATH, catalogue, decode_args, encode_args
@@ -23,7 +23,7 @@ from test_radio import Rig, of_type, texts
 
 d = dialect()
 #: the high byte of every module's ids (contract C3)
-BLOCKS = {radio: 0x01, modes: 0x02, estimator: 0x03, mission: 0x04, onboard: 0x05, params: 0x06, app: 0x07}
+BLOCKS = {radio: 0x01, modes: 0x02, estimator: 0x03, mission: 0x04, onboard: 0x05, params: 0x06, persist: 0x07}
 
 
 def test_every_event_is_declared_once_in_its_modules_block():
@@ -34,7 +34,7 @@ def test_every_event_is_declared_once_in_its_modules_block():
         for e in getattr(module, "EVENTS", ()):
             assert e.id >> 8 == block, (module.__name__, e.name, hex(e.id))
             assert e in table
-    assert APP_RESUMED.id == 0x0701 and APP_RESUMED.name == "APP_RESUMED"
+    assert [(e.id, e.name) for e in persist.EVENTS] == [(0x0701, "APP_RESUMED")]
     assert {e.name for e in table} >= {"MODE_CHANGED", "CMD_REFUSED", "MISSION_ITEM_REACHED", "SOAR_DECLINED",
                                         "PARAM_SET_REFUSED", "LINK_LOST"}
 
