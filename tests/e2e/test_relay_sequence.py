@@ -1,9 +1,13 @@
-"""The relay-latency sequence over the whole stack: 750 s one-way light time with passes.
+"""Deep-space commanding over the orbiter relay, the whole stack: 180 s one-way light time, passes.
 
-Two time-tagged SET_MODE commands (LOITER at 780 s, GLIDE at 800 s of sim time) go up at
-once; each must execute exactly once and in order — from the station's CommandRecords and
-from the vehicle's own SAILPLANE_COMMAND_STATUS frames in the bridge's tlog — and the
-sequence's waits run in sim time: ~1650 s of flight in a few minutes of wall time.
+The shipped relay scenario with its light time cut from 12.5 min to 3 min (the suite's time
+budget; the 12.5-min sequence ``examples/sequences/relay_latency.yaml`` runs in the fault
+campaign's default matrix) and a sequence of the same shape as ``relay_latency.yaml``: two
+time-tagged SET_MODE commands (LOITER at 240 s, GLIDE at 260 s of sim time) go up at once,
+through the orbiter during its 03:00 pass; each must execute exactly once and in order —
+from the station's CommandRecords and from the vehicle's own SAILPLANE_COMMAND_STATUS frames
+in the bridge's tlog — nothing can come back before two light times, and the sequence's
+waits run in sim time.
 """
 
 from __future__ import annotations
@@ -21,16 +25,60 @@ from protocols.mavlink import dialect
 from support.tlog import tlog_messages
 
 ROOT = Path(__file__).resolve().parents[2]
-SEQUENCE = ROOT / "examples" / "sequences" / "relay_latency.yaml"
-WALL_BOUND_S = 480.0  # a guard; the real check is sim time running ahead of wall time
+SCENARIO = ROOT / "examples" / "scenarios" / "relay.toml"
+LIGHT_TIME_S = 180.0
+SEQUENCE = f"""
+name: relay_latency_3min
+duration_s: 900
+wall_guard_s: 600
+steps:
+  - name: link stats
+    wait_until: {{one_way_latency_s: {{ge: {LIGHT_TIME_S - 1:g}}}}}
+    timeout_s: 30
+  - name: LOITER at 240 s
+    command: MAV_CMD_SAILPLANE_SET_MODE
+    params: [LOITER]
+    at: 240
+    id: loiter
+    wait: false
+  - name: GLIDE at 260 s
+    command: MAV_CMD_SAILPLANE_SET_MODE
+    params: [GLIDE]
+    at: 260
+    id: glide
+    wait: false
+  - name: nothing back before two light times
+    check_never: {{any: [{{command.loiter: executed}}, {{command.glide: executed}}]}}
+    window_s: {2 * LIGHT_TIME_S:g}
+  - name: both executed
+    wait_until: {{command.loiter: executed, command.glide: executed}}
+    timeout_s: 400
+  - name: GLIDE seen on the ground
+    wait_until: {{mode: GLIDE}}
+    timeout_s: 300
+"""
+WALL_BOUND_S = 300.0  # a guard; the real check is sim time running ahead of wall time
+
+
+def _scenario(tmp_path: Path) -> Path:
+    """relay.toml with a 3-min light time (its airframe path made absolute)."""
+    text = SCENARIO.read_text()
+    assert "light_time_s = 750.0" in text and 'airframe = "../airframes/' in text
+    text = text.replace("light_time_s = 750.0", f"light_time_s = {LIGHT_TIME_S}")
+    text = text.replace('airframe = "../airframes/', f'airframe = "{SCENARIO.parent.parent / "airframes"}/')
+    path = tmp_path / "relay_3min.toml"
+    path.write_text(text)
+    return path
 
 
 @pytest.mark.timeout(int(WALL_BOUND_S) + 60)
 def test_relay_sequence_time_tagged_commands_execute_once_in_order_in_sim_time(tmp_path):
     d = dialect()
     wall0 = time.monotonic()
-    out = subprocess.run([sys.executable, "-m", "gcs", "run", str(SEQUENCE), "--report", str(tmp_path / "report"),
-                          "--runs-dir", str(tmp_path / "runs")], cwd=tmp_path, capture_output=True, text=True,
+    sequence = tmp_path / "relay_3min.yaml"
+    sequence.write_text(SEQUENCE)
+    out = subprocess.run([sys.executable, "-m", "gcs", "run", str(sequence), "--scenario", str(_scenario(tmp_path)),
+                          "--report", str(tmp_path / "report"), "--runs-dir", str(tmp_path / "runs")], cwd=tmp_path, capture_output=True, text=True,
                          timeout=WALL_BOUND_S + 30)
     wall_s = time.monotonic() - wall0
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-3000:]
@@ -42,9 +90,9 @@ def test_relay_sequence_time_tagged_commands_execute_once_in_order_in_sim_time(t
     assert [c["state"] for c in cmds] == ["executed", "executed"]
     assert [c["params"][0] for c in cmds] == [d.SAILPLANE_MODE_LOITER, d.SAILPLANE_MODE_GLIDE]
     assert [c["executions"] for c in cmds] == [1, 1]
-    assert [c["vehicle_execute_at_s"] for c in cmds] == pytest.approx([780.0, 800.0], abs=0.05)
-    for c in cmds:  # nothing can come back before two light times (750 s each way)
-        assert c["times_s"]["executed"] > c["vehicle_execute_at_s"] + 750.0
+    assert [c["vehicle_execute_at_s"] for c in cmds] == pytest.approx([240.0, 260.0], abs=0.05)
+    for c in cmds:  # nothing can come back before a light time after execution
+        assert c["times_s"]["executed"] > c["vehicle_execute_at_s"] + LIGHT_TIME_S
 
     # the vehicle's statuses as they crossed the bridge: one execution time per seq, in order
     run_dir = next((tmp_path / "runs").iterdir())
@@ -65,6 +113,8 @@ def test_relay_sequence_time_tagged_commands_execute_once_in_order_in_sim_time(t
 
     # the waits ran in sim time: far more sim than wall time
     sim_s = report["sim_end_s"] - report["sim_start_s"]
-    assert sim_s > 1550.0
+    assert sim_s > 2 * LIGHT_TIME_S + 100.0
     assert wall_s < WALL_BOUND_S, f"{sim_s:.0f} s sim took {wall_s:.0f} s wall"
-    assert report["wall_s"] < sim_s / 3
+    # a wait on the wall clock would take at least its sim seconds of wall time (a speed figure
+    # is the benchmark's job, not this test's: a loaded machine runs slower)
+    assert report["wall_s"] < sim_s
