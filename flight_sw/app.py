@@ -25,7 +25,9 @@ from flight_sw.model import AirframeModel
 from flight_sw.modes import MAV_RESULT, ModeManager
 from flight_sw.params import ParamStore, all_params
 from flight_sw.radio import RadioLink
-from flight_sw.types import AirData, Estimate, ImuSample, Mode, NavFix, SensorSample, SurfaceCommand, Telemetry
+from flight_sw.events import EventLog
+from flight_sw.types import (UPDATED_ALL, AirData, Estimate, ImuSample, Mode, NavFix, SensorSample, SurfaceCommand,
+                             Telemetry)
 from protocols.framing import Framer, pack
 from protocols.link import Link
 from protocols.mavlink import dialect
@@ -36,13 +38,18 @@ _DEG7 = math.pi / 180.0 * 1e-7
 
 
 def decode_sensor(msg, nav: NavFix | None) -> SensorSample:
-    """HIL_SENSOR (SI via the PX4 units: hPa, degC) into a SensorSample."""
+    """HIL_SENSOR (SI via the PX4 units: hPa, degC) into a SensorSample.
+
+    ``fields_updated`` is carried over (contract C2): a cleared bit group means no new
+    sample of that device this step, whatever its fields hold.
+    """
     t = msg.time_usec
     return SensorSample(
         imu=ImuSample(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)),
         air=AirData(t, msg.abs_pressure * 100.0, msg.diff_pressure * 100.0,
                     msg.temperature + 273.15, msg.pressure_alt),
         nav=nav,
+        fields_updated=int(msg.fields_updated) & UPDATED_ALL,
     )
 
 
@@ -107,7 +114,9 @@ class FlightSoftware:
         self.model = AirframeModel.from_params(self.params)
         self._glide_model: AirframeModel | None = None
         self._glide_factors = (0.0, 1.0, 1.0)
-        self.estimator = Estimator(self.params)
+        #: events of every component, drained by the radio
+        self.events = EventLog()
+        self.estimator = Estimator(self.params, self.events)
         self.controller = AttitudeController(self.params)
         self.mission = MissionStore(self.params)
         self.modes = ModeManager(self.params, self.mission, self._glide_speed,

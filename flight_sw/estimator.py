@@ -78,8 +78,12 @@ import math
 import numpy as np
 
 from flight_sw.est_gradient import WindGradientEstimator
+from flight_sw.events import EventLog
+from flight_sw.health import SensorHealth
+from flight_sw.model import glenn_density_kg_m3
 from flight_sw.params import Param, ParamStore
-from flight_sw.types import Estimate, SensorSample
+from flight_sw.types import (UPDATED_ACCEL, UPDATED_BARO, UPDATED_DIFF_PRESSURE, UPDATED_GYRO, Estimate,
+                             SensorFault, SensorSample)
 from protocols.attitude import euler_from_quat, quat_from_euler
 
 __all__ = ["PARAMS", "Estimator", "R_CO2_J_KG_K", "N_STATES"]
@@ -133,6 +137,14 @@ PARAMS = (
     Param("EST_GRAD_FF_SD", 0.004, "1/s", 0.0, 1.0,
           "the wind follows the estimated gradient with altitude once its 1-sigma is below this (0: never)"),
     Param("EST_ERATE_TAU", 1.0, "s", 0.05, 30.0, "energy-rate filter time constant"),
+    Param("EST_BARO_SD", 10.0, "m", 0.1, 1000.0,
+          "barometric altitude 1-sigma, fused only while dead reckoning (no nav fix)"),
+    Param("EST_COAST_GYR", 0.05, "rad/s/rtHz", 1e-4, 10.0,
+          "attitude process noise density while the gyro is failed (attitude coasting)"),
+    Param("EST_COAST_ACC", 0.5, "m/s^2/rtHz", 1e-3, 100.0,
+          "velocity process noise density while the accelerometer is failed (steady-flight model)"),
+    Param("EST_RHO_TAU", 60.0, "s", 1.0, 3600.0,
+          "tracking time of measured / model density, used for the density while the baro is failed"),
     Param("ENV_G", 3.72, "m/s^2", 0.1, 30.0, "planet gravity (flight software's belief)"),
     Param("ENV_R_PLANET", 3_389_500.0, "m", 1.0e5, 1.0e8, "planet radius for the nav frame"),
 )
@@ -175,14 +187,20 @@ class Estimator:
     Parameters
     ----------
     params : ParamStore
-        Must hold :data:`PARAMS`; ``AF_MASS`` is used when present. Changes are picked up
-        at once (``on_change``).
+        Must hold :data:`PARAMS`; ``AF_MASS`` is used when present, the health monitor's
+        ``HM_*`` (:data:`flight_sw.health.PARAMS`) when declared. Changes are picked up at
+        once (``on_change``).
+    events : EventLog, optional
+        Where the sensor-health monitor reports faults and recoveries.
     """
 
-    def __init__(self, params: ParamStore) -> None:
+    def __init__(self, params: ParamStore, events: EventLog | None = None) -> None:
         self.params = params
         self.counters = {"bad_imu": 0, "bad_air": 0, "bad_nav": 0, "nav_rejected": 0,
-                         "stale_stamp": 0, "time_gap": 0, "nav_fused": 0, "air_fused": 0}
+                         "stale_stamp": 0, "time_gap": 0, "nav_fused": 0, "air_fused": 0,
+                         "baro_fused": 0}
+        #: the sensor-health monitor (read its ``faults``/``history``; the estimate carries the faults)
+        self.health = SensorHealth(params, events)
         self._grad = WindGradientEstimator(1.0, 120.0, 5.0, 0.05)
         self._load_params()
         params.on_change(lambda _name, _value: self._load_params())
@@ -215,6 +233,10 @@ class Estimator:
         self._align_tilt = p["EST_ALIGN_SD"]
         self._align_yaw = p["EST_ALIGN_YAW"]
         self._erate_w = 1.0 / p["EST_ERATE_TAU"]
+        self._r_baro = p["EST_BARO_SD"] ** 2
+        self._q_gyro_coast = p["EST_COAST_GYR"] ** 2
+        self._q_acc_coast = p["EST_COAST_ACC"] ** 2
+        self._rho_tau = p["EST_RHO_TAU"]
 
     def reset(self) -> None:
         """Forget everything (a new flight)."""
@@ -242,6 +264,14 @@ class Estimator:
         self._p_static = 0.0
         self._pressure_alt = 0.0
         self._air_good = False
+        self._acc_nq = 0
+        self._rho_ratio: float | None = None  # measured / Glenn-model density
+        self._tas_bad = False
+        self._nav_rejects = 0
+        self._nav_reject_y: tuple[float, float, float] | None = None
+        self._faults = SensorFault.NONE
+        self._q_faults = SensorFault.NONE  # the faults the process-noise diagonal is for
+        self.health.reset()
         self._aligned = False
         self._sig: _Sigmas | None = None  # cached until P changes
         self._reset_accumulators()
@@ -257,6 +287,7 @@ class Estimator:
         self._acc_q = 0.0
         self._acc_rho = 0.0
         self._acc_n = 0
+        self._acc_nq = 0
 
     def origin(self) -> tuple[float, float, float] | None:
         """Navigation origin (lat [rad], lon [rad], alt [m]) of the first fix, or None."""
@@ -292,39 +323,44 @@ class Estimator:
         self._last_t_us = t_us
 
         imu = sample.imu
-        try:
-            g0, g1, g2 = imu.gyro_body_rad_s
-            a0, a1, a2 = imu.accel_body_m_s2
-            # chained bounds also reject NaN and inf
-            lg, la = _GYRO_MAX_RAD_S, _ACCEL_MAX_M_S2
-            good = (-lg < g0 < lg and -lg < g1 < lg and -lg < g2 < lg
-                    and -la < a0 < la and -la < a1 < la and -la < a2 < la)
-        except (TypeError, ValueError):
-            good = False
-        if good:
-            gyro = (float(g0), float(g1), float(g2))
-            acc = (float(a0), float(a1), float(a2))
-            if not self._imu_good:
-                self._gyro, self._acc, self._imu_good = gyro, acc, True
-        else:
+        health = self.health
+        faults = self._faults  # as judged at the end of the previous step
+        updated = sample.fields_updated
+        gyro_in, acc_in = health.imu(t_us, dt, updated, imu.gyro_body_rad_s, imu.accel_body_m_s2)
+        if (gyro_in is None and updated & UPDATED_GYRO) or (acc_in is None and updated & UPDATED_ACCEL):
             self.counters["bad_imu"] += 1
-            gyro, acc = self._gyro, self._acc
-        self._read_air(sample)
+        if gyro_in is not None and acc_in is not None and not self._imu_good:
+            self._gyro, self._acc, self._imu_good = gyro_in, acc_in, True
+        # a missing or rejected sample: the last good one (no new sample, contract C2)
+        gyro = gyro_in if gyro_in is not None else self._gyro
+        acc = acc_in if acc_in is not None else self._acc
+        if faults & SensorFault.GYRO:
+            gyro = self.gyro_bias_rad_s           # coast: no measured rotation
+        if faults & SensorFault.ACCEL:
+            acc = self._steady_specific_force()
+        self._read_air(sample, t_us, dt, faults)
 
         if self._initialised and dt > 0.0:
             self._propagate(dt, gyro, acc)
         self._gyro, self._acc = gyro, acc
 
         nav = sample.nav
-        fix = self._read_nav(nav) if nav is not None else None
+        fix = None
+        if nav is not None:
+            fix = self._read_nav(nav)
+            if not health.nav_fix(t_us, fix):
+                fix = None
         if self._initialised:
             if fix is not None or self._acc_T >= self._cov_period - 1e-9:
                 air = self._acc_n > 0 and self._acc_T >= self._cov_period - 1e-9
                 self._propagate_covariance()
                 if fix is not None:
-                    self._fuse_nav(fix, t_us)
+                    health.nav_gated(self._fuse_nav(fix, t_us))
                 if air:
-                    self._fuse_air()
+                    self._fuse_air(faults)
+                    baro_alt = health.baro_altitude_m
+                    if baro_alt is not None and not faults & SensorFault.BARO and not self._nav_valid(t_us):
+                        self._fuse_baro(baro_alt)
                 self._reset_accumulators()
             self._grad_t += dt
             if self._grad_t >= self._grad_period - 1e-9:
@@ -334,31 +370,75 @@ class Estimator:
         elif fix is not None and self._imu_good:
             self._initialise(fix, t_us)
 
+        self._faults = health.end_step(
+            t_us, dt, self._bg, self._ba, -self._p[2] if self._initialised else None,
+            self._nav_valid(t_us), self._tas_bad)
         est = self._estimate(t_us, dt)
         self._last_est = est
         return est
 
+    def _nav_valid(self, t_us: int) -> bool:
+        return self._last_nav_us is not None and t_us - self._last_nav_us <= self._nav_tmo_us
+
+    def _steady_specific_force(self) -> tuple[float, float, float]:
+        """Specific force of steady flight at the estimated attitude (accelerometer failed).
+
+        The air force balances gravity along the body x axis (``g sin(theta)``) and holds
+        the flight path in a coordinated turn (``-g cos(theta) / cos(phi)``, no side force).
+        """
+        R = self._R
+        g = self._g
+        sin_theta = -R[6]
+        cos_theta_cos_phi = R[8]
+        cos_phi = cos_theta_cos_phi / max(math.sqrt(max(1.0 - sin_theta * sin_theta, 0.0)), 1e-3)
+        cos_phi = max(cos_phi, 0.3)   # at most ~3.3 g
+        return (g * sin_theta + self._ba[0], self._ba[1],
+                -g * math.sqrt(max(1.0 - sin_theta * sin_theta, 0.0)) / cos_phi + self._ba[2])
+
     # -- input checks ---------------------------------------------------------------------
-    def _read_air(self, sample: SensorSample) -> None:
+    def _read_air(self, sample: SensorSample, t_us: int, dt: float, faults: SensorFault) -> None:
+        """Density, pressure altitude and dynamic pressure from the samples the monitor passes.
+
+        A failed barometer is replaced by the Glenn model density at the estimated altitude
+        scaled by the measured/model ratio tracked while it was healthy (``EST_RHO_TAU``);
+        a missing or rejected pitot sample leaves the dynamic pressure held and unfused.
+        """
         air = sample.air
-        try:
-            p, dp, t_k = float(air.abs_pressure_pa), float(air.diff_pressure_pa), float(air.temperature_k)
-            ok = 1.0 < p < 2.0e5 and 50.0 < t_k < 500.0 and -1.0e5 < dp < 1.0e5
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            self.counters["bad_air"] += 1
-            return
-        self._p_static = p
-        self._rho = p / (R_CO2_J_KG_K * t_k)
-        self._dp = dp if dp > 0.0 else 0.0
-        pa = air.pressure_alt_m
-        if isinstance(pa, (int, float)) and -1.0e5 < pa < 1.0e6:
-            self._pressure_alt = float(pa)
-        self._air_good = True
-        self._acc_q += self._dp
-        self._acc_rho += self._rho
-        self._acc_n += 1
+        baro_ok, pitot_ok = self.health.air(t_us, dt, sample.fields_updated, air.abs_pressure_pa,
+                                            air.diff_pressure_pa, air.temperature_k, air.pressure_alt_m)
+        updated = sample.fields_updated
+        bad = ((not baro_ok and updated & UPDATED_BARO == UPDATED_BARO)
+               + (not pitot_ok and updated & UPDATED_DIFF_PRESSURE == UPDATED_DIFF_PRESSURE))
+        if bad:
+            self.counters["bad_air"] += bad
+        baro_failed = bool(faults & SensorFault.BARO)
+        if baro_ok and not baro_failed:
+            p, t_k = float(air.abs_pressure_pa), float(air.temperature_k)
+            self._p_static = p
+            self._rho = p / (R_CO2_J_KG_K * t_k)
+            self._pressure_alt = float(air.pressure_alt_m)
+            self._air_good = True
+            if self._initialised and dt > 0.0:
+                ratio = self._rho / glenn_density_kg_m3(-self._p[2])
+                r0 = self._rho_ratio
+                k = min(dt / self._rho_tau, 1.0)
+                self._rho_ratio = ratio if r0 is None else r0 + k * (ratio - r0)
+        elif baro_failed and self._initialised:
+            self._rho = glenn_density_kg_m3(-self._p[2]) * (self._rho_ratio or 1.0)
+        if pitot_ok and not faults & SensorFault.AIRSPEED:
+            dp = float(air.diff_pressure_pa)
+            self._dp = dp if dp > 0.0 else 0.0
+            self._air_good = True
+            self._acc_q += self._dp
+            self._acc_nq += 1
+        elif pitot_ok:
+            # a failed pitot's samples are still compared (its innovation decides recovery)
+            dp = float(air.diff_pressure_pa)
+            self._acc_q += dp if dp > 0.0 else 0.0
+            self._acc_nq += 1
+        if self._air_good:
+            self._acc_rho += self._rho
+            self._acc_n += 1
 
     def _read_nav(self, nav):
         try:
@@ -495,8 +575,11 @@ class Estimator:
             c * 0.0, c * -dvd, c * dve, c * dvd, c * 0.0, c * -dvn, c * -dve, c * dvn, c * 0.0,
             c * r0, c * r1, c * r2, c * r3, c * r4, c * r5, c * r6, c * r7, c * r8)
         P = F @ self._P @ F.T
-        if T != self._q_diag_T:
-            qg, qa = self._q_gyro * T, self._q_acc * T
+        faults = self._faults & (SensorFault.GYRO | SensorFault.ACCEL)
+        if T != self._q_diag_T or faults != self._q_faults:
+            self._q_faults = faults
+            qg = (self._q_gyro_coast if faults & SensorFault.GYRO else self._q_gyro) * T
+            qa = (self._q_acc_coast if faults & SensorFault.ACCEL else self._q_acc) * T
             qp, qbg, qba, qw = qa * T * T / 3.0, self._q_bg * T, self._q_ba * T, self._q_wind * T
             self._q_diag_T = T
             self._q_diag = np.array((qg, qg, qg, qa, qa, qa, qp, qp, qp, qbg, qbg, qbg, qba, qba, qba, qw, qw))
@@ -518,7 +601,13 @@ class Estimator:
         w[0] += dx[15]
         w[1] += dx[16]
 
-    def _fuse_nav(self, fix, t_us: int) -> None:
+    def _fuse_nav(self, fix, t_us: int) -> bool:
+        """Fuse one fix; returns True when it fell outside the gate.
+
+        After ``_NAV_FORCE_ACCEPT`` gated fixes in a row whose position innovations agree
+        with each other (a jump of the fix or of the dead-reckoned position, not scattered
+        garbage) the next one is accepted: the estimate re-acquires the fix.
+        """
         n, e, d, vn, ve, vd = fix
         p, v = self._p, self._v
         y = np.array((n - p[0], e - p[1], d - p[2], vn - v[0], ve - v[1], vd - v[2]))
@@ -533,12 +622,23 @@ class Estimator:
         S[4, 4] += self._r_vel
         S[5, 5] += self._r_vel
         gate = self._nav_gate
-        if np.any(np.abs(y) > gate * np.sqrt(np.diag(S))):
+        sd = np.sqrt(np.diag(S))
+        gated = bool(np.any(np.abs(y) > gate * sd))
+        if gated:
             self.counters["nav_rejected"] += 1
-            self._nav_rejects = getattr(self, "_nav_rejects", 0) + 1
+            y_pos = (float(y[0]), float(y[1]), float(y[2]))
+            last = self._nav_reject_y
+            # consistent with the previous gated fix: within 4 sigma of two fix errors per axis
+            tol = 4.0 * math.sqrt(2.0 * self._r_pos)
+            if last is not None and all(abs(a - b) < tol for a, b in zip(y_pos, last)):
+                self._nav_rejects += 1
+            else:
+                self._nav_rejects = 1
+            self._nav_reject_y = y_pos
             if self._nav_rejects < _NAV_FORCE_ACCEPT:
-                return
+                return True
         self._nav_rejects = 0
+        self._nav_reject_y = None
         K = np.linalg.solve(S, PHt.T).T
         dx = K @ y
         P = P - K @ PHt.T
@@ -547,36 +647,65 @@ class Estimator:
         self._inject(dx.tolist())
         self._last_nav_us = t_us
         self.counters["nav_fused"] += 1
+        return gated
 
-    def _fuse_air(self) -> None:
+    def _fuse_baro(self, alt_m: float) -> None:
+        """Barometric altitude (nav datum, :attr:`SensorHealth.baro_altitude_m`) on ``dp_z``.
+
+        Used only while dead reckoning; 5-sigma gate."""
+        P = self._P
+        y = -alt_m - self._p[2]
+        s = float(P[8, 8]) + self._r_baro
+        if y * y > 25.0 * s:
+            return
+        k = P[:, 8] / s
+        P = P - np.outer(k, P[8, :])
+        self._P = 0.5 * (P + P.T)
+        self._sig = None
+        self._inject((k * y).tolist())
+        self.counters["baro_fused"] += 1
+
+    def _fuse_air(self, faults: SensorFault) -> None:
         """Airspeed ``|v - w|`` and zero sideslip ``(R^T (v - w))_y`` as one 2-row update.
 
-        Each row has its own 6-sigma gate; a gated row is dropped from the update.
+        Each row has its own 6-sigma gate; a gated row is dropped from the update. The
+        pitot airspeed is compared with ``|v - w|`` for the health monitor whenever samples
+        came (``HM_TAS_GATE`` or 3 sigma); a failed pitot's row is not fused, and the
+        sideslip row then scales with ``|v - w|``.
         """
         rho = self._acc_rho / self._acc_n
         if rho <= 0.0:
             return
-        va_meas = math.sqrt(2.0 * (self._acc_q / self._acc_n) / rho)
-        if va_meas < self._tas_min:
-            return
         v, w, R = self._v, self._w, self._R
         an, ae, ad = v[0] - w[0], v[1] - w[1], v[2]
         va = math.sqrt(an * an + ae * ae + ad * ad)
-        if va < 1.0:
-            return
+        P = self._P
+        nq = self._acc_nq
+        va_meas = math.sqrt(2.0 * (self._acc_q / nq) / rho) if nq else None
+        pitot = va_meas is not None and not faults & SensorFault.AIRSPEED
         H = self._H_air
         r0, r1, r2 = R[1], R[4], R[7]          # body y axis in NED
-        # row 0: d|v - w| / d(dv, dw); row 1: d(R^T (v - w))_y / d(dtheta, dv, dw)
-        H[_H_AIR_NONZERO] = (an / va, ae / va, ad / va, -an / va, -ae / va,
-                             r1 * ad - r2 * ae, r2 * an - r0 * ad, r0 * ae - r1 * an, r0, r1, r2, -r0, -r1)
-        y0 = va_meas - va
+        if va >= 1.0:
+            # row 0: d|v - w| / d(dv, dw); row 1: d(R^T (v - w))_y / d(dtheta, dv, dw)
+            H[_H_AIR_NONZERO] = (an / va, ae / va, ad / va, -an / va, -ae / va,
+                                 r1 * ad - r2 * ae, r2 * an - r0 * ad, r0 * ae - r1 * an, r0, r1, r2, -r0, -r1)
+            PHt = P @ H.T
+            S00, S01, _, S11 = (H @ PHt).ravel().tolist()
+            s00 = S00 + self._r_tas
+        if va_meas is not None:
+            if va >= 1.0 and va > self._tas_min and self._aligned:
+                y0 = va_meas - va
+                gate = self.health.tas_gate_m_s
+                self._tas_bad = y0 * y0 > max(gate * gate, 9.0 * s00)
+            else:
+                self._tas_bad = False
+        va_ref = va_meas if pitot else va
+        if va_ref is None or va_ref < self._tas_min or va < 1.0:
+            return
+        y0 = va_meas - va if pitot else 0.0   # type: ignore[operator]
         y1 = -(r0 * an + r1 * ae + r2 * ad)
-        P = self._P
-        PHt = P @ H.T
-        S00, S01, _, S11 = (H @ PHt).ravel().tolist()
-        s00 = S00 + self._r_tas
-        s11 = S11 + self._beta_var * va_meas * va_meas
-        use0 = y0 * y0 < 36.0 * s00
+        s11 = S11 + self._beta_var * va_ref * va_ref
+        use0 = pitot and y0 * y0 < 36.0 * s00
         use1 = y1 * y1 < 36.0 * s11
         if use0 and use1:
             s01 = S01
@@ -608,7 +737,7 @@ class Estimator:
         (8 % low in soaring cycles of a 0.023 1/s shear)."""
         wn, we = self._w
         rho = self._rho
-        if rho > 0.0 and self._dp > 0.0:
+        if rho > 0.0 and self._dp > 0.0 and not self._faults & SensorFault.AIRSPEED:
             va_meas = math.sqrt(2.0 * self._dp / rho)
             v = self._v
             an, ae, ad = v[0] - wn, v[1] - we, v[2]
@@ -632,7 +761,16 @@ class Estimator:
         gyro, acc = self._gyro, self._acc
         rho = self._rho
         dp = self._dp
-        va = math.sqrt(2.0 * dp / rho) if rho > 0.0 else 0.0
+        faults = self._faults
+        synthetic = bool(faults & SensorFault.AIRSPEED) and self._initialised
+        if synthetic:
+            # the pitot failed: airspeed from the ground velocity and the wind estimate
+            v, w = self._v, self._w
+            an, ae, ad = v[0] - w[0], v[1] - w[1], v[2]
+            va = math.sqrt(an * an + ae * ae + ad * ad)
+            dp = 0.5 * rho * va * va
+        else:
+            va = math.sqrt(2.0 * dp / rho) if rho > 0.0 else 0.0
         load = -(acc[2] - ba[2]) / g
         m = self._mass
         if self._initialised:
@@ -651,7 +789,7 @@ class Estimator:
                 wind_gradient_sigma_per_s=self.params["EST_GRAD_SD0"], load_factor=load,
                 attitude_sigma_rad=(math.pi, math.pi, math.pi), position_sigma_m=1e6,
                 velocity_sigma_m_s=1e3, wind_sigma_m_s=100.0, total_energy_j=energy,
-                energy_rate_w=self._e_rate, aligned=False, nav_valid=False)
+                energy_rate_w=self._e_rate, aligned=False, nav_valid=False, sensor_faults=faults)
         q = self._q
         eul = euler_from_quat(*q)
         if self._sig is None:
@@ -660,7 +798,7 @@ class Estimator:
         assert self._origin is not None  # the first fix sets it before it initialises the filter
         lat0, lon0, _ = self._origin
         p, v, w = self._p, self._v, self._w
-        nav_valid = self._last_nav_us is not None and t_us - self._last_nav_us <= self._nav_tmo_us
+        nav_valid = self._nav_valid(t_us)
         return Estimate(
             time_us=t_us, quat=q, euler_rad=eul,
             rates_body_rad_s=(gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2]),
@@ -675,7 +813,8 @@ class Estimator:
             attitude_sigma_rad=(s_roll, s_pitch, s_yaw),
             position_sigma_m=s_pos, velocity_sigma_m_s=s_vel, wind_sigma_m_s=s_wind,
             total_energy_j=energy, energy_rate_w=self._e_rate,
-            aligned=self._aligned, nav_valid=nav_valid)
+            aligned=self._aligned, nav_valid=nav_valid, sensor_faults=faults,
+            airspeed_synthetic=synthetic)
 
     def _sigmas(self, yaw: float) -> _Sigmas:
         """Roll/pitch/yaw, position, velocity and wind 1-sigma from P (when P changed).

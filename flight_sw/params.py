@@ -126,10 +126,11 @@ class ParamStore:
 
 def all_params() -> list[Param]:
     """Every declared parameter of the flight software, in protocol index order."""
-    from flight_sw import command_queue, control, estimator, guidance, mission, model, modes, radio
+    from flight_sw import command_queue, control, estimator, guidance, health, mission, model, modes, radio
     from flight_sw.soaring import onboard, planner
 
     out: list[Param] = []
-    for module in (model, estimator, control, guidance, modes, onboard, planner, mission, radio, command_queue):
+    for module in (model, estimator, health, control, guidance, modes, onboard, planner, mission, radio,
+                   command_queue):
         out.extend(getattr(module, "PARAMS", ()))
     return out

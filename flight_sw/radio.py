@@ -113,7 +113,7 @@ from typing import Any, Protocol
 from flight_sw.command_queue import CommandQueue, CommandStatus, State
 from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
 from flight_sw.params import Param, ParamError, ParamStore
-from flight_sw.types import Mode, Telemetry
+from flight_sw.types import Mode, SensorFault, Telemetry
 from protocols.mavlink import dialect
 from protocols.signing import signature_ok
 
@@ -137,6 +137,14 @@ PARAMS = (
 )
 
 _d = dialect()
+# SYS_STATUS onboard_control_sensors_health bit of each device the health monitor judges
+_SENSOR_HEALTH_BITS = (
+    (SensorFault.GYRO, _d.MAV_SYS_STATUS_SENSOR_3D_GYRO),
+    (SensorFault.ACCEL, _d.MAV_SYS_STATUS_SENSOR_3D_ACCEL),
+    (SensorFault.BARO, _d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE),
+    (SensorFault.AIRSPEED, _d.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE),
+    (SensorFault.NAV, _d.MAV_SYS_STATUS_SENSOR_GPS),
+)
 
 #: Fastest stream a SET_MESSAGE_INTERVAL may ask for (1 kHz); faster is DENIED.
 MIN_INTERVAL_US = 1000
@@ -863,6 +871,11 @@ class RadioLink:
             health &= ~s.MAV_SYS_STATUS_AHRS
         if est is None or not est.nav_valid:
             health &= ~(s.MAV_SYS_STATUS_SENSOR_GPS | s.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+        if est is not None and est.sensor_faults:
+            # the sensor-health monitor's verdict (flight_sw.health): a failed device's bit
+            for fault, bit in _SENSOR_HEALTH_BITS:
+                if est.sensor_faults & fault:
+                    health &= ~bit
         errors = min(self.link.stats.rx_bad, 0xFFFF)
         # No battery model on the wire: voltage UINT16_MAX, current and remaining -1 (unknown).
         return _d.MAVLink_sys_status_message(present, present, health, 0, 0xFFFF, -1, -1, 0, errors, 0, 0, 0, 0)

@@ -8,7 +8,7 @@ reach into each other. Time is the HIL stamp in microseconds of simulation time
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 
 __all__ = [
     "AirData",
@@ -19,10 +19,34 @@ __all__ = [
     "Mode",
     "NavFix",
     "SensorSample",
+    "SensorFault",
     "SurfaceCommand",
+    "UPDATED_ACCEL",
+    "UPDATED_ALL",
+    "UPDATED_BARO",
+    "UPDATED_DIFF_PRESSURE",
+    "UPDATED_GYRO",
 ]
 
 Vec3 = tuple[float, float, float]
+
+# HIL_SENSOR fields_updated bit groups (contract C2): a cleared group = no new sample
+UPDATED_ACCEL = 0x7
+UPDATED_GYRO = 0x38
+UPDATED_BARO = 0x1A00          # abs_pressure | pressure_alt | temperature
+UPDATED_DIFF_PRESSURE = 0x400
+UPDATED_ALL = UPDATED_ACCEL | UPDATED_GYRO | UPDATED_BARO | UPDATED_DIFF_PRESSURE
+
+
+class SensorFault(IntFlag):
+    """Devices the sensor-health monitor (:mod:`flight_sw.health`) holds unhealthy."""
+
+    NONE = 0
+    GYRO = 1
+    ACCEL = 2
+    BARO = 4
+    AIRSPEED = 8
+    NAV = 16
 
 
 class Mode(IntEnum):
@@ -65,11 +89,16 @@ class NavFix:
 
 @dataclass(frozen=True)
 class SensorSample:
-    """Everything one HIL step delivers (nav is None between fixes)."""
+    """Everything one HIL step delivers (nav is None between fixes).
+
+    ``fields_updated``: the HIL_SENSOR bit groups (``UPDATED_*``) carrying a new sample this
+    step; the values of a cleared group are not a measurement.
+    """
 
     imu: ImuSample
     air: AirData
     nav: NavFix | None = None
+    fields_updated: int = UPDATED_ALL
 
     @property
     def time_us(self) -> int:
@@ -104,6 +133,8 @@ class Estimate:
     energy_rate_w: float = 0.0
     aligned: bool = False  # attitude filter initialised
     nav_valid: bool = False  # position/velocity from a fix within the timeout
+    sensor_faults: SensorFault = SensorFault.NONE  # devices held unhealthy (flight_sw.health)
+    airspeed_synthetic: bool = False  # airspeed_m_s and dynamic_pressure_pa from |v - wind|, not the pitot
 
 
 @dataclass(frozen=True)

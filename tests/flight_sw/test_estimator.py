@@ -323,9 +323,13 @@ def test_bad_samples_are_counted_and_do_not_crash(deploy):
     assert c["stale_stamp"] == 1
     assert math.dist(e.pos_ned_m, clean.pos_ned_m) < 2.0
     assert abs(wrap(e.euler_rad[2] - clean.euler_rad[2])) < math.radians(1.0)
-    # a negative pitot reading is clamped, not rooted
+    # a pitot reading 60 Pa below the last (HM_DP_JUMP) is rejected: the airspeed is held
     s = deploy.samples[7500]
     e = est.update(replace(s, air=replace(s.air, diff_pressure_pa=-0.3)))
+    assert e.airspeed_m_s == pytest.approx(clean.airspeed_m_s, abs=2.0) and c["bad_air"] == 4
+    # a negative pitot reading is clamped, not rooted
+    s = deploy.samples[0]
+    e = Estimator(ParamStore(PARAMS)).update(replace(s, air=replace(s.air, diff_pressure_pa=-0.3)))
     assert e.airspeed_m_s == 0.0 and e.dynamic_pressure_pa == 0.0
 
 
