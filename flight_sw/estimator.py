@@ -97,6 +97,8 @@ _ACCEL_MAX_M_S2 = 160.0
 _DT_MAX_S = 0.1               # longer stamp gaps are propagated as this (and counted)
 #: roll, pitch, yaw [rad], position [m], velocity [m/s], wind [m/s] 1-sigma
 _Sigmas = tuple[float, float, float, float, float, float]
+_F_GYRO, _F_ACCEL, _F_BARO, _F_AIRSPEED = (int(SensorFault.GYRO), int(SensorFault.ACCEL), int(SensorFault.BARO),
+                                           int(SensorFault.AIRSPEED))
 _NAV_FORCE_ACCEPT = 5         # consecutive gated fixes after which the next is accepted
 # (rows, cols) of the air-data Jacobian's non-zero entries, in _fuse_air's order
 _H_AIR_NONZERO = (np.array((0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1)),
@@ -269,8 +271,10 @@ class Estimator:
         self._tas_bad = False
         self._nav_rejects = 0
         self._nav_reject_y: tuple[float, float, float] | None = None
-        self._faults = SensorFault.NONE
-        self._q_faults = SensorFault.NONE  # the faults the process-noise diagonal is for
+        # attitude [rad] and velocity [m/s] corrections injected by the measurements this step
+        self._corr = [0.0] * 6
+        self._faults = 0        # SensorFault bits as judged at the end of the last step
+        self._q_faults = 0      # the IMU faults the process-noise diagonal is for
         self.health.reset()
         self._aligned = False
         self._sig: _Sigmas | None = None  # cached until P changes
@@ -326,17 +330,24 @@ class Estimator:
         health = self.health
         faults = self._faults  # as judged at the end of the previous step
         updated = sample.fields_updated
-        gyro_in, acc_in = health.imu(t_us, dt, updated, imu.gyro_body_rad_s, imu.accel_body_m_s2)
-        if (gyro_in is None and updated & UPDATED_GYRO) or (acc_in is None and updated & UPDATED_ACCEL):
+        gyro_ok, acc_ok = health.imu(t_us, dt, updated, imu.gyro_body_rad_s, imu.accel_body_m_s2)
+        gyro_in = acc_in = None
+        if gyro_ok:
+            g = imu.gyro_body_rad_s
+            gyro_in = (float(g[0]), float(g[1]), float(g[2]))
+        if acc_ok:
+            a = imu.accel_body_m_s2
+            acc_in = (float(a[0]), float(a[1]), float(a[2]))
+        if (not gyro_ok and updated & UPDATED_GYRO) or (not acc_ok and updated & UPDATED_ACCEL):
             self.counters["bad_imu"] += 1
         if gyro_in is not None and acc_in is not None and not self._imu_good:
             self._gyro, self._acc, self._imu_good = gyro_in, acc_in, True
         # a missing or rejected sample: the last good one (no new sample, contract C2)
         gyro = gyro_in if gyro_in is not None else self._gyro
         acc = acc_in if acc_in is not None else self._acc
-        if faults & SensorFault.GYRO:
+        if faults & _F_GYRO:
             gyro = self.gyro_bias_rad_s           # coast: no measured rotation
-        if faults & SensorFault.ACCEL:
+        if faults & _F_ACCEL:
             acc = self._steady_specific_force()
         self._read_air(sample, t_us, dt, faults)
 
@@ -359,7 +370,7 @@ class Estimator:
                 if air:
                     self._fuse_air(faults)
                     baro_alt = health.baro_altitude_m
-                    if baro_alt is not None and not faults & SensorFault.BARO and not self._nav_valid(t_us):
+                    if baro_alt is not None and not faults & _F_BARO and not self._nav_valid(t_us):
                         self._fuse_baro(baro_alt)
                 self._reset_accumulators()
             self._grad_t += dt
@@ -370,9 +381,11 @@ class Estimator:
         elif fix is not None and self._imu_good:
             self._initialise(fix, t_us)
 
+        corr = self._corr
         self._faults = health.end_step(
-            t_us, dt, self._bg, self._ba, -self._p[2] if self._initialised else None,
-            self._nav_valid(t_us), self._tas_bad)
+            t_us, dt, self._bg, self._ba, corr if self._aligned else None,
+            -self._p[2] if self._initialised else None, self._nav_valid(t_us), self._tas_bad)
+        corr[0] = corr[1] = corr[2] = corr[3] = corr[4] = corr[5] = 0.0
         est = self._estimate(t_us, dt)
         self._last_est = est
         return est
@@ -396,7 +409,7 @@ class Estimator:
                 -g * math.sqrt(max(1.0 - sin_theta * sin_theta, 0.0)) / cos_phi + self._ba[2])
 
     # -- input checks ---------------------------------------------------------------------
-    def _read_air(self, sample: SensorSample, t_us: int, dt: float, faults: SensorFault) -> None:
+    def _read_air(self, sample: SensorSample, t_us: int, dt: float, faults: int) -> None:
         """Density, pressure altitude and dynamic pressure from the samples the monitor passes.
 
         A failed barometer is replaced by the Glenn model density at the estimated altitude
@@ -411,7 +424,7 @@ class Estimator:
                + (not pitot_ok and updated & UPDATED_DIFF_PRESSURE == UPDATED_DIFF_PRESSURE))
         if bad:
             self.counters["bad_air"] += bad
-        baro_failed = bool(faults & SensorFault.BARO)
+        baro_failed = bool(faults & _F_BARO)
         if baro_ok and not baro_failed:
             p, t_k = float(air.abs_pressure_pa), float(air.temperature_k)
             self._p_static = p
@@ -425,7 +438,7 @@ class Estimator:
                 self._rho_ratio = ratio if r0 is None else r0 + k * (ratio - r0)
         elif baro_failed and self._initialised:
             self._rho = glenn_density_kg_m3(-self._p[2]) * (self._rho_ratio or 1.0)
-        if pitot_ok and not faults & SensorFault.AIRSPEED:
+        if pitot_ok and not faults & _F_AIRSPEED:
             dp = float(air.diff_pressure_pa)
             self._dp = dp if dp > 0.0 else 0.0
             self._air_good = True
@@ -575,11 +588,11 @@ class Estimator:
             c * 0.0, c * -dvd, c * dve, c * dvd, c * 0.0, c * -dvn, c * -dve, c * dvn, c * 0.0,
             c * r0, c * r1, c * r2, c * r3, c * r4, c * r5, c * r6, c * r7, c * r8)
         P = F @ self._P @ F.T
-        faults = self._faults & (SensorFault.GYRO | SensorFault.ACCEL)
+        faults = self._faults & (_F_GYRO | _F_ACCEL)
         if T != self._q_diag_T or faults != self._q_faults:
             self._q_faults = faults
-            qg = (self._q_gyro_coast if faults & SensorFault.GYRO else self._q_gyro) * T
-            qa = (self._q_acc_coast if faults & SensorFault.ACCEL else self._q_acc) * T
+            qg = (self._q_gyro_coast if faults & _F_GYRO else self._q_gyro) * T
+            qa = (self._q_acc_coast if faults & _F_ACCEL else self._q_acc) * T
             qp, qbg, qba, qw = qa * T * T / 3.0, self._q_bg * T, self._q_ba * T, self._q_wind * T
             self._q_diag_T = T
             self._q_diag = np.array((qg, qg, qg, qa, qa, qa, qp, qp, qp, qbg, qbg, qbg, qba, qba, qba, qw, qw))
@@ -589,6 +602,13 @@ class Estimator:
 
     # -- measurement updates --------------------------------------------------------------
     def _inject(self, dx) -> None:
+        c = self._corr
+        c[0] += dx[0]
+        c[1] += dx[1]
+        c[2] += dx[2]
+        c[3] += dx[3]
+        c[4] += dx[4]
+        c[5] += dx[5]
         dq = _quat_from_rotvec(dx[0], dx[1], dx[2])
         self._q = _quat_normalise(_quat_mul(dq, self._q))
         self._R = _rot(self._q)
@@ -601,12 +621,12 @@ class Estimator:
         w[0] += dx[15]
         w[1] += dx[16]
 
-    def _fuse_nav(self, fix, t_us: int) -> bool:
+    def _fuse_nav(self, fix, t_us: int, force: bool = False) -> bool:
         """Fuse one fix; returns True when it fell outside the gate.
 
         After ``_NAV_FORCE_ACCEPT`` gated fixes in a row whose position innovations agree
         with each other (a jump of the fix or of the dead-reckoned position, not scattered
-        garbage) the next one is accepted: the estimate re-acquires the fix.
+        garbage) the next one resets the position to the fix: the estimate re-acquires it.
         """
         n, e, d, vn, ve, vd = fix
         p, v = self._p, self._v
@@ -624,7 +644,7 @@ class Estimator:
         gate = self._nav_gate
         sd = np.sqrt(np.diag(S))
         gated = bool(np.any(np.abs(y) > gate * sd))
-        if gated:
+        if gated and not force:
             self.counters["nav_rejected"] += 1
             y_pos = (float(y[0]), float(y[1]), float(y[2]))
             last = self._nav_reject_y
@@ -637,6 +657,26 @@ class Estimator:
             self._nav_reject_y = y_pos
             if self._nav_rejects < _NAV_FORCE_ACCEPT:
                 return True
+            # re-acquire: the position is reset to the fix (its covariance to the fix's,
+            # uncorrelated), then the fix is fused as usual. A jump of the position alone
+            # (velocity within its gate) is no evidence about the IMU; a velocity that
+            # disagreed too says the prediction diverged, and its corrections stay evidence
+            if not bool(np.any(np.abs(y[3:6]) > gate * sd[3:6])):
+                self.health.settle(t_us)
+            self._p = [n, e, d]
+            P = P.copy()
+            P[6:9, :] = 0.0
+            P[:, 6:9] = 0.0
+            P[6, 6] = P[7, 7] = P[8, 8] = self._r_pos
+            self._P = P
+            self._sig = None
+            self._nav_rejects = 0
+            self._nav_reject_y = None
+            self._last_nav_us = t_us
+            self._fuse_nav(fix, t_us, force=True)
+            return True
+        elif not self._nav_valid(t_us):
+            self.health.settle(t_us)   # the first fix after dead reckoning
         self._nav_rejects = 0
         self._nav_reject_y = None
         K = np.linalg.solve(S, PHt.T).T
@@ -665,7 +705,7 @@ class Estimator:
         self._inject((k * y).tolist())
         self.counters["baro_fused"] += 1
 
-    def _fuse_air(self, faults: SensorFault) -> None:
+    def _fuse_air(self, faults: int) -> None:
         """Airspeed ``|v - w|`` and zero sideslip ``(R^T (v - w))_y`` as one 2-row update.
 
         Each row has its own 6-sigma gate; a gated row is dropped from the update. The
@@ -682,7 +722,7 @@ class Estimator:
         P = self._P
         nq = self._acc_nq
         va_meas = math.sqrt(2.0 * (self._acc_q / nq) / rho) if nq else None
-        pitot = va_meas is not None and not faults & SensorFault.AIRSPEED
+        pitot = va_meas is not None and not faults & _F_AIRSPEED
         H = self._H_air
         r0, r1, r2 = R[1], R[4], R[7]          # body y axis in NED
         if va >= 1.0:
@@ -737,7 +777,7 @@ class Estimator:
         (8 % low in soaring cycles of a 0.023 1/s shear)."""
         wn, we = self._w
         rho = self._rho
-        if rho > 0.0 and self._dp > 0.0 and not self._faults & SensorFault.AIRSPEED:
+        if rho > 0.0 and self._dp > 0.0 and not self._faults & _F_AIRSPEED:
             va_meas = math.sqrt(2.0 * self._dp / rho)
             v = self._v
             an, ae, ad = v[0] - wn, v[1] - we, v[2]
@@ -761,8 +801,8 @@ class Estimator:
         gyro, acc = self._gyro, self._acc
         rho = self._rho
         dp = self._dp
-        faults = self._faults
-        synthetic = bool(faults & SensorFault.AIRSPEED) and self._initialised
+        faults = self.health.faults
+        synthetic = bool(self._faults & _F_AIRSPEED) and self._initialised
         if synthetic:
             # the pitot failed: airspeed from the ground velocity and the wind estimate
             v, w = self._v, self._w

@@ -31,7 +31,9 @@ stamps), each with its own evidence accumulator:
     have (``HM_GYR_BMAX``, ``HM_ACC_BMAX``: a wrong IMU shows up as a bias the filter
     must invent to match the nav fixes). Disagreement for ``HM_INNOV_S`` declares it.
 
-A faulty device recovers when every check has passed for ``HM_RECOVER_S`` (hysteresis).
+A faulty device recovers when every check has passed for ``HM_RECOVER_S`` (hysteresis),
+except a gyro or accelerometer found wrong by its innovation: once it is no longer used
+nothing can show it right again, so that fault holds for the flight.
 Each transition emits an event (block 0x03, contract C3) into the :class:`EventLog`
 given to the constructor; :attr:`SensorHealth.faults` is the set of unhealthy devices,
 which the estimator copies into :attr:`flight_sw.types.Estimate.sensor_faults`.
@@ -57,6 +59,7 @@ __all__ = ["EVENTS", "KINDS", "PARAMS", "SensorHealth"]
 #: what check fired (the ``kind`` argument of the fault events)
 KINDS = ("range", "stale", "stuck", "innovation")
 _RANGE, _STALE, _STUCK, _INNOV = 0, 1, 2, 3
+_IMU = int(SensorFault.GYRO | SensorFault.ACCEL)
 
 _GYRO_MAX_RAD_S = 35.0       # 2000 deg/s full scale
 _ACCEL_MAX_M_S2 = 160.0      # 16 g full scale
@@ -85,6 +88,14 @@ PARAMS = (
           "estimated gyro bias beyond this (any axis): gyro innovation fault"),
     Param("HM_ACC_BMAX", 0.6, "m/s^2", 1e-3, 10.0,
           "estimated accelerometer bias beyond this (any axis): accel innovation fault"),
+    Param("HM_CORR_TAU", 5.0, "s", 0.1, 600.0,
+          "averaging time of the attitude and velocity corrections the measurements make"),
+    Param("HM_SETTLE_S", 15.0, "s", 0.0, 600.0,
+          "after a nav re-acquisition or IMU coasting, the corrections are no IMU evidence for this long"),
+    Param("HM_GYR_CORR", 0.02, "rad/s", 1e-4, 10.0,
+          "mean attitude correction rate beyond this: gyro innovation fault"),
+    Param("HM_ACC_CORR", 0.25, "m/s^2", 1e-3, 100.0,
+          "mean velocity correction rate beyond this: accel innovation fault"),
     Param("HM_BARO_TAU", 1.0, "s", 0.01, 60.0, "low-pass of barometric and estimated altitude for the baro check"),
     Param("HM_BARO_OFS_TAU", 30.0, "s", 1.0, 3600.0, "tracking time of the baro-minus-nav altitude offset"),
     Param("HM_BARO_GATE", 60.0, "m", 1.0, 5000.0, "baro altitude innovation beyond this: baro innovation"),
@@ -131,13 +142,16 @@ class _Device:
 
     __slots__ = ("flag", "fault_def", "ok_def", "evidence", "thresholds", "faulted", "kind",
                  "last_bad_us", "active", "last_new_us", "rate", "same_since_us", "last_value",
-                 "range_bad", "stale_bad", "stuck_bad")
+                 "range_bad", "stale_bad", "stuck_bad", "latch_innovation")
 
     def __init__(self, flag: SensorFault, fault: str, ok: str) -> None:
         self.flag = flag
         self.fault_def = _BY_NAME[fault]
         self.ok_def = _BY_NAME[ok]
         self.thresholds = (0.0, 0.0, 0.0, 0.0)
+        # an IMU found wrong by its innovation is not used again, so nothing can show it
+        # healthy: its innovation fault holds for the flight
+        self.latch_innovation = flag in (SensorFault.GYRO, SensorFault.ACCEL)
         self.reset()
 
     def reset(self) -> None:
@@ -205,6 +219,10 @@ class SensorHealth:
         self.tas_gate_m_s = v("HM_TAS_GATE")
         self.nav_gate_n = int(v("HM_NAV_GATE_N"))
         self._recover_us = v("HM_RECOVER_S") * 1e6
+        self._corr_tau = v("HM_CORR_TAU")
+        self._settle_us = v("HM_SETTLE_S") * 1e6
+        self._gyr_corr2 = v("HM_GYR_CORR") ** 2
+        self._acc_corr2 = v("HM_ACC_CORR") ** 2
         rng, innov = v("HM_RANGE_S"), v("HM_INNOV_S")
         for dev in self._devices:
             # stale and stuck are judged on their own durations, the nav fix on counts
@@ -215,139 +233,141 @@ class SensorHealth:
         for dev in self._devices:
             dev.reset()
         self.faults = SensorFault.NONE
+        #: :attr:`faults` as a plain int (IntFlag arithmetic is slow on the per-step path)
+        self.fault_bits = 0
         self._nav_same = 0
         self._nav_bad = 0
         self._nav_gated = 0
         self._baro_lp: float | None = None
         self._alt_lp: float | None = None
         self._baro_ofs: float | None = None
+        self._corr_rate = [0.0] * 6
+        self._corr_T = 0.0
+        self._gyr_corr_bad = self._acc_corr_bad = False
+        self._settle_until_us = 0
         #: low-passed baro altitude minus the tracked offset [m] (nav datum), None until known
         self.baro_altitude_m: float | None = None
 
     # -- per-sample checks (each returns whether the sample may be used) ---------------------
-    def _freshness(self, dev: _Device, t_us: int, dt: float, new: bool) -> bool:
-        """Stale check; updates the device's new-sample rate. True when stale."""
-        k = dt / self._rate_tau
-        k = k if k < 1.0 else 1.0
+    def _freshness(self, dev: _Device, t_us: int, k: float, new: bool) -> bool:
+        """Stale check with ``k = dt / HM_RATE_TAU``; updates the new-sample rate. True: stale."""
         if new:
             dev.last_new_us = t_us
-            dev.rate += k * (1.0 - dev.rate)
-            return dev.rate < self._rate_min
+            rate = dev.rate
+            if rate < 1.0:
+                rate += k * (1.0 - rate)
+                dev.rate = rate
+                return rate < self._rate_min
+            return False
         if dev.last_new_us is None:
             dev.last_new_us = t_us
         dev.rate -= k * dev.rate
         return t_us - dev.last_new_us > self._stale_us or dev.rate < self._rate_min
 
-    def _stuck(self, dev: _Device, t_us: int, value: object) -> bool:
-        if value == dev.last_value:
-            since = dev.same_since_us
-            return since is not None and t_us - since >= self._stuck_us
-        dev.last_value = value
-        dev.same_since_us = t_us
-        return False
+    def _vector(self, dev: _Device, t_us: int, value, full_scale: float, jump: float) -> bool:
+        """Range, jump and stuck checks of a new 3-axis sample; True when it may be used.
 
-    def imu(self, t_us: int, dt: float, updated: int, gyro, accel) -> tuple[Vec3 | None, Vec3 | None]:
-        """Check one IMU sample; returns the (gyro, accel) samples usable this step, as floats.
-
-        None: no new sample, or one rejected (range, jump, stuck).
+        Sets ``dev.range_bad`` / ``dev.stuck_bad``; the sample becomes the reference of the
+        next jump and stuck checks (None after an unreadable one).
         """
+        last = dev.last_value
+        try:
+            x, y, z = value
+            # chained bounds also reject NaN
+            in_range = ok = (-full_scale < x < full_scale and -full_scale < y < full_scale
+                             and -full_scale < z < full_scale)
+            if ok and last is not None:
+                px, py, pz = cast(Vec3, last)
+                ok = -jump < x - px < jump and -jump < y - py < jump and -jump < z - pz < jump
+        except (TypeError, ValueError):
+            dev.last_value = None
+            dev.range_bad, dev.stuck_bad = True, False
+            return False
+        if value == last:   # bit-identical to the previous sample
+            since = dev.same_since_us
+            stuck = since is not None and t_us - since >= self._stuck_us
+        else:
+            # the next jump is measured from this sample when it was in range
+            dev.last_value = value if in_range else None
+            dev.same_since_us = t_us
+            stuck = False
+        dev.range_bad, dev.stuck_bad = not ok, stuck
+        return ok and not stuck
+
+    def _scalar(self, dev: _Device, t_us: int, value, lo: float, hi: float, jump: float) -> bool:
+        """:meth:`_vector` for one value in ``(lo, hi)``."""
+        last = dev.last_value
+        try:
+            in_range = ok = lo < value < hi
+            if ok and last is not None:
+                ok = -jump < value - last < jump
+        except TypeError:
+            dev.last_value = None
+            dev.range_bad, dev.stuck_bad = True, False
+            return False
+        if value == last:
+            since = dev.same_since_us
+            stuck = since is not None and t_us - since >= self._stuck_us
+        else:
+            # the next jump is measured from this sample when it was in range
+            dev.last_value = value if in_range else None
+            dev.same_since_us = t_us
+            stuck = False
+        dev.range_bad, dev.stuck_bad = not ok, stuck
+        return ok and not stuck
+
+    def imu(self, t_us: int, dt: float, updated: int, gyro, accel) -> tuple[bool, bool]:
+        """Check one IMU sample; returns whether (gyro, accel) may be used this step.
+
+        False: no new sample (its ``fields_updated`` bits cleared), or one rejected (out of
+        range, a jump, stuck).
+        """
+        k = dt / self._rate_tau
+        k = k if k < 1.0 else 1.0
+        g_dev, a_dev = self.gyro, self.accel
         g_new = updated & UPDATED_GYRO == UPDATED_GYRO
         a_new = updated & UPDATED_ACCEL == UPDATED_ACCEL
-        g_ok = a_ok = False
-        g_range = a_range = g_stuck = a_stuck = False
-        gyro_dev, accel_dev = self.gyro, self.accel
-        if g_new:
-            try:
-                g0, g1, g2 = float(gyro[0]), float(gyro[1]), float(gyro[2])
-                lg = _GYRO_MAX_RAD_S
-                g_ok = -lg < g0 < lg and -lg < g1 < lg and -lg < g2 < lg  # also rejects NaN
-            except (TypeError, ValueError, IndexError):
-                g_ok = False
-            if g_ok:
-                last = gyro_dev.last_value
-                if last is not None:
-                    j = self._gyr_jump
-                    p0, p1, p2 = cast(Vec3, last)
-                    g_ok = -j < g0 - p0 < j and -j < g1 - p1 < j and -j < g2 - p2 < j
-                g_stuck = self._stuck(gyro_dev, t_us, (g0, g1, g2))
-                g_ok = g_ok and not g_stuck
-            else:
-                gyro_dev.last_value = None
-            g_range = not g_ok and not g_stuck
-        if a_new:
-            try:
-                a0, a1, a2 = float(accel[0]), float(accel[1]), float(accel[2])
-                la = _ACCEL_MAX_M_S2
-                a_ok = -la < a0 < la and -la < a1 < la and -la < a2 < la
-            except (TypeError, ValueError, IndexError):
-                a_ok = False
-            if a_ok:
-                last = accel_dev.last_value
-                if last is not None:
-                    j = self._acc_jump
-                    p0, p1, p2 = cast(Vec3, last)
-                    a_ok = -j < a0 - p0 < j and -j < a1 - p1 < j and -j < a2 - p2 < j
-                a_stuck = self._stuck(accel_dev, t_us, (a0, a1, a2))
-                a_ok = a_ok and not a_stuck
-            else:
-                accel_dev.last_value = None
-            a_range = not a_ok and not a_stuck
-        gyro_dev.range_bad, gyro_dev.stuck_bad = g_range, g_stuck
-        gyro_dev.stale_bad = self._freshness(gyro_dev, t_us, dt, g_new)
-        accel_dev.range_bad, accel_dev.stuck_bad = a_range, a_stuck
-        accel_dev.stale_bad = self._freshness(accel_dev, t_us, dt, a_new)
-        return (g0, g1, g2) if g_ok else None, (a0, a1, a2) if a_ok else None
+        g_ok = g_new and self._vector(g_dev, t_us, gyro, _GYRO_MAX_RAD_S, self._gyr_jump)
+        a_ok = a_new and self._vector(a_dev, t_us, accel, _ACCEL_MAX_M_S2, self._acc_jump)
+        if not g_new:
+            g_dev.range_bad = g_dev.stuck_bad = False
+        if not a_new:
+            a_dev.range_bad = a_dev.stuck_bad = False
+        g_dev.stale_bad = self._freshness(g_dev, t_us, k, g_new)
+        a_dev.stale_bad = self._freshness(a_dev, t_us, k, a_new)
+        return g_ok, a_ok
 
     def air(self, t_us: int, dt: float, updated: int, p_pa, dp_pa, t_k, alt_m) -> tuple[bool, bool]:
-        """Check one air-data sample; returns (baro usable, pitot usable) for this step.
+        """Check one air-data sample; returns whether (baro, pitot) may be used this step.
 
-        Baro = static pressure, temperature and pressure altitude (one bit group).
+        Baro = static pressure, temperature and pressure altitude (one bit group); the
+        pressure is range/jump/stuck checked, temperature and altitude range checked.
         """
+        k = dt / self._rate_tau
+        k = k if k < 1.0 else 1.0
+        baro, pitot = self.baro, self.airspeed
         b_new = updated & UPDATED_BARO == UPDATED_BARO
         d_new = updated & UPDATED_DIFF_PRESSURE == UPDATED_DIFF_PRESSURE
-        b_ok = d_ok = b_stuck = d_stuck = False
-        b_range = d_range = False
-        baro, pitot = self.baro, self.airspeed
+        b_ok = False
         if b_new:
+            b_ok = self._scalar(baro, t_us, p_pa, _P_MIN_PA, _P_MAX_PA, self._baro_jump)
             try:
-                p, tk, alt = float(p_pa), float(t_k), float(alt_m)
-                b_ok = (_P_MIN_PA < p < _P_MAX_PA and _T_MIN_K < tk < _T_MAX_K
-                        and -1.0e5 < alt < 1.0e6)
-            except (TypeError, ValueError):
-                b_ok = False
-            if b_ok:
-                last = baro.last_value
-                if last is not None:
-                    b_ok = -self._baro_jump < p - last < self._baro_jump  # type: ignore[operator]
-                b_stuck = self._stuck(baro, t_us, p)
-                b_ok = b_ok and not b_stuck
-                if b_ok:
-                    k = dt / self._baro_tau
-                    k = k if k < 1.0 else 1.0
-                    lp = self._baro_lp
-                    self._baro_lp = alt if lp is None else lp + k * (alt - lp)
-            else:
-                baro.last_value = None
-            b_range = not b_ok and not b_stuck
-        if d_new:
-            try:
-                dp = float(dp_pa)
-                d_ok = -_DP_MAX_PA < dp < _DP_MAX_PA
-            except (TypeError, ValueError):
-                d_ok = False
-            if d_ok:
-                last = pitot.last_value
-                if last is not None:
-                    d_ok = -self._dp_jump < dp - last < self._dp_jump  # type: ignore[operator]
-                d_stuck = self._stuck(pitot, t_us, dp)
-                d_ok = d_ok and not d_stuck
-            else:
-                pitot.last_value = None
-            d_range = not d_ok and not d_stuck
-        baro.range_bad, baro.stuck_bad = b_range, b_stuck
-        baro.stale_bad = self._freshness(baro, t_us, dt, b_new)
-        pitot.range_bad, pitot.stuck_bad = d_range, d_stuck
-        pitot.stale_bad = self._freshness(pitot, t_us, dt, d_new)
+                others = _T_MIN_K < t_k < _T_MAX_K and -1.0e5 < alt_m < 1.0e6
+            except TypeError:
+                others = False
+            if not others:
+                b_ok, baro.range_bad = False, True
+            elif b_ok:
+                lp = self._baro_lp
+                kb = dt / self._baro_tau
+                self._baro_lp = alt_m if lp is None else lp + (kb if kb < 1.0 else 1.0) * (alt_m - lp)
+        else:
+            baro.range_bad = baro.stuck_bad = False
+        d_ok = d_new and self._scalar(pitot, t_us, dp_pa, -_DP_MAX_PA, _DP_MAX_PA, self._dp_jump)
+        if not d_new:
+            pitot.range_bad = pitot.stuck_bad = False
+        baro.stale_bad = self._freshness(baro, t_us, k, b_new)
+        pitot.stale_bad = self._freshness(pitot, t_us, k, d_new)
         return b_ok, d_ok
 
     def nav_fix(self, t_us: int, fix) -> bool:
@@ -375,24 +395,59 @@ class SensorHealth:
         """The estimator's verdict on a fused fix: outside its innovation gate or not."""
         self._nav_gated = self._nav_gated + 1 if gated else 0
 
+    def settle(self, t_us: int) -> None:
+        """The estimate was reset to a fix (re-acquired after dead reckoning, or a jump
+        accepted) or coasted on a failed IMU: its corrections say nothing about the IMU
+        for ``HM_SETTLE_S``."""
+        self._settle_until_us = t_us + int(self._settle_us)
+        self._corr_rate = [0.0] * 6
+        self._corr_T = 0.0
+        self._gyr_corr_bad = self._acc_corr_bad = False
+
     # -- checks against the estimator, once per step after the fusion ----------------------
-    def end_step(self, t_us: int, dt: float, gyro_bias, accel_bias, alt_est_m: float | None,
-                 nav_valid: bool, tas_bad: bool) -> SensorFault:
-        """Innovation checks, then every device's verdict for this step; returns :attr:`faults`.
+    def end_step(self, t_us: int, dt: float, gyro_bias, accel_bias, corrections,
+                 alt_est_m: float | None, nav_valid: bool, tas_bad: bool) -> int:
+        """Innovation checks, then every device's verdict; returns :attr:`fault_bits`.
 
         Call once per step after :meth:`imu`, :meth:`air` (and :meth:`nav_fix` when a fix
         came) and the estimator's fusion. ``alt_est_m`` is the estimator's altitude (None
         before it initialised); ``tas_bad`` whether the last pitot airspeed disagreed with
-        ``|v - wind|``.
+        ``|v - wind|``; ``corrections`` the attitude [rad] and velocity [m/s] corrections
+        the measurements injected this step (6 floats; None while not aligned).
         """
         b = self._gyr_bmax
         g_innov = not (-b < gyro_bias[0] < b and -b < gyro_bias[1] < b and -b < gyro_bias[2] < b)
         b = self._acc_bmax
         a_innov = not (-b < accel_bias[0] < b and -b < accel_bias[1] < b and -b < accel_bias[2] < b)
+        if self.fault_bits & _IMU:
+            self.settle(t_us)   # coasting on a failed IMU: the corrections are no IMU evidence
+        elif corrections is not None and t_us >= self._settle_until_us:
+            # low-passed correction rates (a wrong gyro/accel needs steady corrections),
+            # updated when a measurement was fused, over the time since the last one
+            T = self._corr_T + dt
+            self._corr_T = T
+            if (corrections[0] != 0.0 or corrections[3] != 0.0) and T > 0.0:
+                k = T / self._corr_tau
+                k = k if k < 1.0 else 1.0
+                r = self._corr_rate
+                inv = 1.0 / T
+                for i in range(6):
+                    r[i] += k * (corrections[i] * inv - r[i])
+                self._corr_T = 0.0
+                self._gyr_corr_bad = r[0] * r[0] + r[1] * r[1] + r[2] * r[2] > self._gyr_corr2
+                self._acc_corr_bad = r[3] * r[3] + r[4] * r[4] + r[5] * r[5] > self._acc_corr2
+            g_innov = g_innov or self._gyr_corr_bad
+            a_innov = a_innov or self._acc_corr_bad
         judge = self._judge
-        judge(self.gyro, t_us, dt, g_innov)
-        judge(self.accel, t_us, dt, a_innov)
-        judge(self.airspeed, t_us, dt, tas_bad)
+        dev = self.gyro
+        if g_innov or dev.active or dev.range_bad or dev.stale_bad or dev.stuck_bad:
+            judge(dev, t_us, dt, g_innov)
+        dev = self.accel
+        if a_innov or dev.active or dev.range_bad or dev.stale_bad or dev.stuck_bad:
+            judge(dev, t_us, dt, a_innov)
+        dev = self.airspeed
+        if tas_bad or dev.active or dev.range_bad or dev.stale_bad or dev.stuck_bad:
+            judge(dev, t_us, dt, tas_bad)
         baro_innov = False
         lp = self._baro_lp
         if alt_est_m is not None and lp is not None:
@@ -406,27 +461,29 @@ class SensorHealth:
                 if nav_valid:
                     self._baro_ofs = ofs = lp - alt_lp
             elif nav_valid:
-                innov = lp - alt_lp - ofs
-                baro_innov = not (-self.baro_gate_m < innov < self.baro_gate_m)
+                d_alt = lp - alt_lp - ofs
+                baro_innov = not (-self.baro_gate_m < d_alt < self.baro_gate_m)
                 if not (baro_innov or self.baro.faulted):
-                    self._baro_ofs = ofs = ofs + dt / self._baro_ofs_tau * innov
+                    self._baro_ofs = ofs = ofs + dt / self._baro_ofs_tau * d_alt
             self.baro_altitude_m = None if ofs is None or self.baro.faulted else lp - ofs
-        judge(self.baro, t_us, dt, baro_innov)
+        dev = self.baro
+        if baro_innov or dev.active or dev.range_bad or dev.stale_bad or dev.stuck_bad:
+            judge(dev, t_us, dt, baro_innov)
         nav = self.nav
         if nav.last_new_us is None:
             nav.last_new_us = t_us
         nav.range_bad = self._nav_bad >= self._nav_bad_n
         nav.stale_bad = t_us - nav.last_new_us > self._nav_stale_us
         nav.stuck_bad = self._nav_same >= self._nav_bad_n
-        judge(nav, t_us, dt, self._nav_gated >= self.nav_gate_n)
-        return self.faults
+        innov = self._nav_gated >= self.nav_gate_n
+        if innov or nav.active or nav.range_bad or nav.stale_bad or nav.stuck_bad:
+            judge(nav, t_us, dt, innov)
+        return self.fault_bits
 
     # -- the verdict ----------------------------------------------------------------------
     def _judge(self, dev: _Device, t_us: int, dt: float, innov_bad: bool) -> None:
         """Accumulate evidence; declare a fault or a recovery (one event each)."""
         range_bad, stale_bad, stuck_bad = dev.range_bad, dev.stale_bad, dev.stuck_bad
-        if not (range_bad or stale_bad or stuck_bad or innov_bad or dev.active):
-            return
         ev = dev.evidence
         leak = self._leak * dt
         fired = -1
@@ -447,10 +504,13 @@ class SensorHealth:
             if fired >= 0:
                 dev.faulted, dev.kind, active = True, KINDS[fired], True
                 self.faults |= dev.flag
+                self.fault_bits = int(self.faults)
                 self._report(dev.fault_def, t_us, dev.kind)
-        elif t_us - dev.last_bad_us >= self._recover_us:
+        elif t_us - dev.last_bad_us >= self._recover_us and not (
+                dev.latch_innovation and dev.kind == "innovation"):
             dev.faulted, dev.kind = False, ""
             self.faults &= ~dev.flag
+            self.fault_bits = int(self.faults)
             self._report(dev.ok_def, t_us, "")
             active = any(e > 0.0 for e in ev)
         dev.active = active
