@@ -10,7 +10,8 @@ stamps), each with its own evidence accumulator:
     (the estimator holds the last good one); the device is declared faulty when bad
     samples accumulate ``HM_RANGE_S`` of evidence (a leaky sum: bad samples add their
     step, good ones take ``HM_LEAK`` times their step away, so a few stray samples never
-    add up, while 50 % garbage does).
+    add up, while 50 % garbage does). The nav fix: ``HM_NAV_BAD_N`` unreadable or
+    out-of-range fixes in a row.
 ``stale``
     No new sample (HIL_SENSOR ``fields_updated`` bits cleared, contract C2; for the nav
     fix: no usable HIL_GPS) for ``HM_STALE_S`` (nav: ``HM_NAV_STALE_S``), or new samples
@@ -28,8 +29,11 @@ stamps), each with its own evidence accumulator:
     over ``HM_BARO_OFS_TAU``), pitot airspeed vs ``|v - wind|``, the nav fix vs the
     dead-reckoned position (``HM_NAV_GATE_N`` fixes in a row outside the estimator's gate),
     and for the IMU the estimated gyro / accelerometer bias beyond what the device can
-    have (``HM_GYR_BMAX``, ``HM_ACC_BMAX``: a wrong IMU shows up as a bias the filter
-    must invent to match the nav fixes). Disagreement for ``HM_INNOV_S`` declares it.
+    have (``HM_GYR_BMAX``, ``HM_ACC_BMAX``) or a steady attitude / velocity correction by
+    the measurements (``HM_GYR_CORR``, ``HM_ACC_CORR``, averaged over ``HM_CORR_TAU``): a
+    wrong IMU needs the nav fixes to pull the estimate back all the time. Counted only
+    while nav fixes are fused and not for ``HM_SETTLE_S`` after a re-acquisition or IMU
+    coasting. Disagreement for ``HM_INNOV_S`` declares the fault.
 
 A faulty device recovers when every check has passed for ``HM_RECOVER_S`` (hysteresis),
 except a gyro or accelerometer found wrong by its innovation: once it is no longer used
@@ -419,8 +423,10 @@ class SensorHealth:
         g_innov = not (-b < gyro_bias[0] < b and -b < gyro_bias[1] < b and -b < gyro_bias[2] < b)
         b = self._acc_bmax
         a_innov = not (-b < accel_bias[0] < b and -b < accel_bias[1] < b and -b < accel_bias[2] < b)
-        if self.fault_bits & _IMU:
-            self.settle(t_us)   # coasting on a failed IMU: the corrections are no IMU evidence
+        if self.fault_bits & _IMU or not nav_valid:
+            # coasting on a failed IMU, or dead reckoning (no fix to measure the IMU against):
+            # the corrections are no IMU evidence
+            self.settle(t_us)
         elif corrections is not None and t_us >= self._settle_until_us:
             # low-passed correction rates (a wrong gyro/accel needs steady corrections),
             # updated when a measurement was fused, over the time since the last one
