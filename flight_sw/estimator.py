@@ -99,6 +99,7 @@ _DT_MAX_S = 0.1               # longer stamp gaps are propagated as this (and co
 _Sigmas = tuple[float, float, float, float, float, float]
 _F_GYRO, _F_ACCEL, _F_BARO, _F_AIRSPEED = (int(SensorFault.GYRO), int(SensorFault.ACCEL), int(SensorFault.BARO),
                                            int(SensorFault.AIRSPEED))
+_DEAD_RECKONING = 1 << 8    # beside the fault bits in the process-noise cache key
 _NAV_FORCE_ACCEPT = 5         # consecutive gated fixes after which the next is accepted
 # (rows, cols) of the air-data Jacobian's non-zero entries, in _fuse_air's order
 _H_AIR_NONZERO = (np.array((0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1)),
@@ -145,6 +146,9 @@ PARAMS = (
           "attitude process noise density while the gyro is failed (attitude coasting)"),
     Param("EST_COAST_ACC", 0.5, "m/s^2/rtHz", 1e-3, 100.0,
           "velocity process noise density while the accelerometer is failed (steady-flight model)"),
+    Param("EST_DR_ACC_PSD", 0.1, "m^2/s^3", 0.0, 100.0,
+          "extra velocity process noise while dead reckoning (no nav fix): wind and heading drift the "
+          "filter cannot see, so that the position sigma stays honest"),
     Param("EST_RHO_TAU", 60.0, "s", 1.0, 3600.0,
           "tracking time of measured / model density, used for the density while the baro is failed"),
     Param("ENV_G", 3.72, "m/s^2", 0.1, 30.0, "planet gravity (flight software's belief)"),
@@ -239,6 +243,7 @@ class Estimator:
         self._q_gyro_coast = p["EST_COAST_GYR"] ** 2
         self._q_acc_coast = p["EST_COAST_ACC"] ** 2
         self._rho_tau = p["EST_RHO_TAU"]
+        self._q_dr = p["EST_DR_ACC_PSD"]
 
     def reset(self) -> None:
         """Forget everything (a new flight)."""
@@ -589,10 +594,14 @@ class Estimator:
             c * r0, c * r1, c * r2, c * r3, c * r4, c * r5, c * r6, c * r7, c * r8)
         P = F @ self._P @ F.T
         faults = self._faults & (_F_GYRO | _F_ACCEL)
+        if self._last_t_us is not None and not self._nav_valid(self._last_t_us):
+            faults |= _DEAD_RECKONING
         if T != self._q_diag_T or faults != self._q_faults:
             self._q_faults = faults
             qg = (self._q_gyro_coast if faults & _F_GYRO else self._q_gyro) * T
             qa = (self._q_acc_coast if faults & _F_ACCEL else self._q_acc) * T
+            if faults & _DEAD_RECKONING:
+                qa += self._q_dr * T
             qp, qbg, qba, qw = qa * T * T / 3.0, self._q_bg * T, self._q_ba * T, self._q_wind * T
             self._q_diag_T = T
             self._q_diag = np.array((qg, qg, qg, qa, qa, qa, qp, qp, qp, qbg, qbg, qbg, qba, qba, qba, qw, qw))

@@ -109,3 +109,5 @@ def test_loiter_holds_its_circle_after_one_lap():
     dist = np.hypot(np.array(r.north_m)[sel] - cn, np.array(r.east_m)[sel] - ce)
     assert np.all(np.abs(dist - circle.radius_m) <= 30.0)  # measured 12 m
     assert cl.max_load_factor <= 2.0
+    # 420 s of healthy sensors (release, pull-out, glide, loiter in turbulence): no health alarm
+    assert cl.fsw.estimator.health.history == [] and not cl.fsw.estimate.sensor_faults

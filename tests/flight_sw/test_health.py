@@ -4,8 +4,8 @@ One closed-loop ``deploy`` flight (plant + flight software through real MAVLink 
 flown once per module to 90 s and its decoded SensorSamples recorded with the truth. The
 failures of :mod:`support.fault_streams` are applied from ``ONSET_S`` (aligned, gliding)
 to a copy of an estimator replayed to that point, open loop: detection, delay, events,
-recovery and the degraded estimate are asserted against the truth. The closed-loop test
-at the end flies on through a failed pitot and a lost nav fix.
+recovery and the degraded estimate are asserted against the truth. The plant's own
+failures, closed loop, are in test_health_plant_faults.py.
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ class Flight:
             self.samples.append(sample)
             return step(sample)
 
-        cl.fsw.step = recording_step  # type: ignore[method-assign]
+        cl.fsw.step = recording_step
         cl.run(until_s)
         self.record = cl.record
         self.params = cl.fsw.params.snapshot()
@@ -295,56 +295,3 @@ def test_monitor_cost_per_step(flight):
 
 def test_kinds_are_the_contract_kinds():
     assert KINDS == ("range", "stale", "stuck", "innovation")
-
-
-# -- closed loop: fly on through the failures ---------------------------------------------------
-def test_closed_loop_survives_a_failed_pitot_and_a_lost_nav_fix():
-    """deploy: the pitot fails for good at 60 s (fields_updated cleared on the wire); the nav
-    fix is lost 100-220 s (no HIL_GPS) and returns. Truth: no ground contact, bank and load
-    within limits; the failures are detected within their delays and the fix re-acquired."""
-    cl = ClosedLoop("deploy")
-    fsw = cl.fsw
-    on_hil = fsw.on_hil_messages
-    pitot_at, nav_lost, nav_back = 60.0, 100.0, 220.0
-
-    def faulty(msgs):
-        t = cl.time_s
-        out = []
-        for m in msgs:
-            if m.get_type() == "HIL_GPS" and nav_lost <= t < nav_back:
-                continue
-            if m.get_type() == "HIL_SENSOR" and t >= pitot_at:
-                m.fields_updated &= ~UPDATED_DIFF_PRESSURE
-                m.diff_pressure = 0.0
-            out.append(m)
-        return on_hil(out)
-
-    fsw.on_hil_messages = faulty  # type: ignore[method-assign]
-    worst = {"bank": 0.0, "synthetic": True, "sigma_before_back": 0.0}
-
-    def watch(c):
-        t = c.time_s
-        if t > 30.0:
-            worst["bank"] = max(worst["bank"], abs(c.record.roll_rad[-1]))
-        est = c.fsw.estimate
-        if t > pitot_at + 1.0:
-            worst["synthetic"] = worst["synthetic"] and est.airspeed_synthetic
-        if nav_back - 0.01 < t < nav_back:
-            worst["sigma_before_back"] = est.position_sigma_m
-            n, e = c.plant.state[0], c.plant.state[1]
-            worst["error_before_back"] = math.hypot(est.pos_ned_m[0] - n, est.pos_ned_m[1] - e)
-
-    cl.run(240.0, hook=watch)
-    assert cl.plant.ended is None and cl.time_s == pytest.approx(240.0)
-    assert min(cl.record.altitude_m) > 500.0
-    assert worst["bank"] < math.radians(50.0) and cl.max_load_factor < 3.0
-    first = fsw.events.first_us
-    assert 0.0 <= first["EST_AIRSPEED_FAULT"] * 1e-6 - pitot_at <= HM["HM_STALE_S"] + STEP_S
-    assert 0.0 <= first["EST_NAV_LOST"] * 1e-6 - nav_lost <= HM["HM_NAV_STALE_S"] + STEP_S
-    assert first["EST_NAV_OK"] * 1e-6 - nav_back <= HM["HM_RECOVER_S"] + FIX_S + STEP_S
-    assert worst["synthetic"]
-    # dead reckoning for 120 s: the error stays inside its reported uncertainty
-    assert worst["error_before_back"] < 3.0 * worst["sigma_before_back"]
-    assert set(fsw.events.counts) == {"EST_AIRSPEED_FAULT", "EST_NAV_LOST", "EST_NAV_OK"}
-    e = fsw.estimate
-    assert e.nav_valid and e.sensor_faults == SensorFault.AIRSPEED

@@ -17,7 +17,7 @@ from flight_sw import radio as radio_mod
 from flight_sw.mission import MissionStore
 from flight_sw.params import Param, ParamStore
 from flight_sw.radio import RadioLink
-from flight_sw.types import Estimate, Mode, Telemetry
+from flight_sw.types import Estimate, Mode, SensorFault, Telemetry
 from protocols.link import open_link
 from protocols.mavlink import dialect
 
@@ -515,3 +515,20 @@ def test_do_set_standard_mode_sets_the_mode_that_fits_and_fails_otherwise(rig):
     assert ack.result == d.MAV_RESULT_FAILED  # the spec's answer to a standard mode not supported
     assert len(rig.vehicle.calls) == calls  # never reached the vehicle
     assert "standard mode 1 not supported" in " ".join(texts(msgs))
+
+
+def test_sys_status_clears_the_health_bit_of_each_failed_device(rig):
+    """The health monitor's verdict (Estimate.sensor_faults): present and enabled as ever,
+    the failed devices' health bits cleared, the others kept."""
+    from dataclasses import replace
+
+    healthy = rig.vehicle.telemetry()
+    faults = SensorFault.AIRSPEED | SensorFault.BARO
+    rig.vehicle.telemetry = lambda: replace(healthy, estimate=replace(healthy.estimate, sensor_faults=faults))
+    s = rig.wait("SYS_STATUS")
+    present = s.onboard_control_sensors_present
+    assert s.onboard_control_sensors_enabled == present
+    for bit in (d.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE, d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE):
+        assert present & bit and not s.onboard_control_sensors_health & bit
+    for bit in (d.MAV_SYS_STATUS_SENSOR_3D_GYRO, d.MAV_SYS_STATUS_SENSOR_3D_ACCEL, d.MAV_SYS_STATUS_SENSOR_GPS):
+        assert s.onboard_control_sensors_health & bit

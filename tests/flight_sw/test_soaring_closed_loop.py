@@ -80,6 +80,8 @@ def test_ten_soaring_cycles_gain_energy_within_load_and_bank_limits():
     assert cl.fsw.estimate.wind_gradient_per_s == pytest.approx(0.023, rel=0.08)
     # and it said why it engaged
     assert any(mode == "SOAR" and "planned gain" in why for _, mode, why in watch.modes)
+    # ten dynamic-soaring cycles (2 g pull-ups, steep banks) on healthy sensors: no health alarm
+    assert cl.fsw.estimator.health.history == []
 
 
 @pytest.mark.timeout(300)
