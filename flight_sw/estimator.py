@@ -373,6 +373,8 @@ class Estimator:
                 if fix is not None:
                     health.nav_gated(self._fuse_nav(fix, t_us))
                 if air:
+                    if not faults & _F_BARO:
+                        self._track_density()
                     self._fuse_air(faults)
                     baro_alt = health.baro_altitude_m
                     if baro_alt is not None and not faults & _F_BARO and not self._nav_valid(t_us):
@@ -394,6 +396,14 @@ class Estimator:
         est = self._estimate(t_us, dt)
         self._last_est = est
         return est
+
+    def _track_density(self) -> None:
+        """Measured / Glenn-model density at the estimated altitude, low-passed over
+        ``EST_RHO_TAU`` (at the covariance rate): the density while the baro is failed."""
+        ratio = (self._acc_rho / self._acc_n) / glenn_density_kg_m3(-self._p[2])
+        r0 = self._rho_ratio
+        k = min(self._acc_T / self._rho_tau, 1.0)
+        self._rho_ratio = ratio if r0 is None else r0 + k * (ratio - r0)
 
     def _nav_valid(self, t_us: int) -> bool:
         return self._last_nav_us is not None and t_us - self._last_nav_us <= self._nav_tmo_us
@@ -436,11 +446,6 @@ class Estimator:
             self._rho = p / (R_CO2_J_KG_K * t_k)
             self._pressure_alt = float(air.pressure_alt_m)
             self._air_good = True
-            if self._initialised and dt > 0.0:
-                ratio = self._rho / glenn_density_kg_m3(-self._p[2])
-                r0 = self._rho_ratio
-                k = min(dt / self._rho_tau, 1.0)
-                self._rho_ratio = ratio if r0 is None else r0 + k * (ratio - r0)
         elif baro_failed and self._initialised:
             self._rho = glenn_density_kg_m3(-self._p[2]) * (self._rho_ratio or 1.0)
         if pitot_ok and not faults & _F_AIRSPEED:
