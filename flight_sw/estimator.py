@@ -47,7 +47,21 @@ plane ``n = (lat - lat0) R``, ``e = (lon - lon0) R cos(lat0)``, ``R = ENV_R_PLAN
 ``pos_ned_m[2] = -alt_m`` (down from the altitude datum, so ``h = -z`` as in the paper).
 
 Air data: ``rho = p / (R_CO2 T)``, ``q = max(dp, 0)``, ``Va = sqrt(2 q / rho)`` from the
-current sample. Altitude comes from the nav-fix-aided INS (a Mars barometer is ~9 m/Pa).
+current sample. Altitude comes from the nav-fix-aided INS (a Mars barometer is ~9 m/Pa);
+while dead reckoning (no nav fix) the barometric altitude, offset to the nav datum by the
+health monitor, is fused on the vertical position (``EST_BARO_SD``).
+
+Sensor health (:mod:`flight_sw.health`, :attr:`Estimator.health`): every sample passes the
+monitor first (HIL_SENSOR ``fields_updated``: a cleared group is no new sample, the last
+good value is held). Degraded modes, per failed device: gyro - attitude coasts (no measured
+rotation, attitude process noise ``EST_COAST_GYR``), corrected only by the nav fix and
+sideslip (not survivable for long); accelerometer - the steady-flight specific force at
+the estimated attitude (``EST_COAST_ACC``); barometer - density from the Glenn model scaled
+by the ratio tracked while healthy (``EST_RHO_TAU``), no baro altitude; pitot - not fused,
+``airspeed_m_s`` / ``dynamic_pressure_pa`` from ``|v - wind|`` (``airspeed_synthetic``);
+nav fix - dead reckoning on IMU, airspeed, wind estimate and baro, the position covariance
+growing (plus ``EST_DR_ACC_PSD`` for the drift the filter cannot see), re-acquired when
+fixes return (a consistent jump resets the position to the fix).
 
 Wind gradient: :class:`flight_sw.est_gradient.WindGradientEstimator` fed at
 ``EST_GRAD_RATE`` with the EKF altitude and wind.
@@ -60,7 +74,10 @@ bad air data are held, bad fixes ignored, stamps that do not advance return the 
 estimate; every case is counted in :attr:`Estimator.counters`. Never raises on data.
 
 Cost (2-vCPU VM, ``test_cost_per_update``): ~24-28 us per update on average, estimator
-alone; 33-48 us when interleaved with the plant in one process (cache). Every step: nominal
+alone; 33-48 us when interleaved with the plant in one process (cache). The health monitor
+adds ~5.5 us of its own per step (``test_monitor_cost_per_step``); the estimator with it
+measured 45 us against 32 us before it on the same recorded samples (2026-12-18, a loaded
+machine, load average ~2.5). Every step: nominal
 propagation and the Estimate; every 5th: covariance (two 17x17 products) and the 2-row
 air-data update; every 50th: the 6-row nav update.
 
