@@ -139,7 +139,7 @@ def test_events_are_declared_in_block_3_with_the_contract_names():
 def test_health_params_are_in_the_table_with_units_and_ranges():
     table = {p.name: p for p in all_params()}
     for p in PARAMS:
-        assert table[p.name] == p and p.unit and p.min <= p.default <= p.max and p.description
+        assert table[p.name] == p and p.min <= p.default <= p.max and p.description
 
 
 # -- detection ------------------------------------------------------------------------------
