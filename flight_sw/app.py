@@ -26,8 +26,8 @@ from flight_sw.modes import MAV_RESULT, ModeManager
 from flight_sw.params import ParamStore, all_params
 from flight_sw.radio import RadioLink
 from flight_sw.events import EventLog
-from flight_sw.types import (UPDATED_ALL, AirData, Estimate, ImuSample, Mode, NavFix, SensorSample, SurfaceCommand,
-                             Telemetry)
+from flight_sw.types import (UPDATED_ALL, AirData, Estimate, ImuSample, Mode, NavFix, SensorFault, SensorSample,
+                             SurfaceCommand, Telemetry)
 from protocols.framing import Framer, pack
 from protocols.link import Link
 from protocols.mavlink import dialect
@@ -114,6 +114,8 @@ class FlightSoftware:
         self.model = AirframeModel.from_params(self.params)
         self._glide_model: AirframeModel | None = None
         self._glide_factors = (0.0, 1.0, 1.0)
+        self._trim_model: AirframeModel | None = None
+        self._trim_command = SurfaceCommand()
         #: events of every component, drained by the radio
         self.events = EventLog()
         self.estimator = Estimator(self.params, self.events)
@@ -142,6 +144,15 @@ class FlightSoftware:
             self._glide_model, self._glide_factors = m, (2.0 * m.weight_n * cos_gamma, m.wing_area_m2, cl)
         num, area, cl = self._glide_factors
         return math.sqrt(num / (max(density_kg_m3, 1e-4) * area * cl))
+
+    def _gyro_failed_command(self, density_kg_m3: float) -> SurfaceCommand:
+        """Open loop: neutral aileron and rudder, the elevator of the best-glide trim."""
+        m = self.model
+        if self._trim_model is not m:  # once per airframe model; the trim barely moves with density
+            trim = m.best_glide(max(density_kg_m3, 1e-3))
+            _, pitch, _ = m.surfaces_to_command(0.0, trim.elevator_rad, 0.0)
+            self._trim_model, self._trim_command = m, SurfaceCommand(0.0, pitch, 0.0)
+        return self._trim_command
 
     def _param_changed(self, name: str, value: float) -> None:
         if name.startswith("AF_"):
@@ -261,6 +272,11 @@ class FlightSoftware:
         boot_us = stamp if self.modes.boot_us is None else self.modes.boot_us  # modes.step() has set it
         if self.modes.mode is Mode.DEPLOY and (stamp - boot_us) * 1e-6 < self.params["DEP_CTRL_S"]:
             cmd = SurfaceCommand()
+            self.controller.reset()
+        elif est.sensor_faults & SensorFault.GYRO:
+            # no measured rotation: the attitude only coasts, and a controller on it diverges;
+            # the airframe's own stability flies, wings level at the best-glide elevator trim
+            cmd = self._gyro_failed_command(est.density_kg_m3)
             self.controller.reset()
         else:
             cmd = self.controller.update(est, sp, dt_s)

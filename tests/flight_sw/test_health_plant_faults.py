@@ -167,3 +167,17 @@ def test_pitot_failed_is_flown_on_a_synthetic_airspeed(at_onset):
     late = [va for t, va in zip(cl.record.time_s, cl.record.airspeed_m_s) if t > 100.0]
     assert min(late) > 30.0
     assert set(cl.fsw.events.counts) == {"EST_AIRSPEED_FAULT"}
+
+
+def test_gyro_off_flies_open_loop_at_the_glide_trim(at_onset):
+    """No rotation measurement: the controller is off, aileron and rudder neutral, the
+    elevator at the best-glide trim; the airframe's own stability flies. It buys minutes,
+    not a flight: the spiral mode builds up (measured: bank 47 deg by 200 s after the
+    failure, 88 deg and 3.4 g by 540 s, not asserted here)."""
+    cl = continued(at_onset, "gyro", "off")
+    cl.run(ONSET_S + 120.0)
+    assert cl.plant.ended is None and "EST_GYRO_FAULT" in cl.fsw.events.counts
+    cmd = cl.fsw.command_out
+    assert cmd.roll == 0.0 and cmd.yaw == 0.0 and -1.0 < cmd.pitch < 1.0
+    late = [i for i, t in enumerate(cl.record.time_s) if t > ONSET_S]
+    assert min(cl.record.altitude_m[i] for i in late) > cl.record.altitude_m[late[0]] - 400.0
