@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from flight_sw import command_queue, control, estimator, guidance, mission, model, modes, params, persist, radio
+from flight_sw import command_queue, control, estimator, guidance, health, mission, model, modes, params, persist, radio
 from flight_sw.control import AttitudeController
 from flight_sw.estimator import Estimator
 from flight_sw.events import EventDef, EventLog, check_catalogue
@@ -43,7 +43,8 @@ from flight_sw.modes import MAV_RESULT, ModeManager
 from flight_sw.params import Param, ParamStore
 from flight_sw.radio import RadioLink
 from flight_sw.soaring import onboard, planner
-from flight_sw.types import AirData, Estimate, ImuSample, Mode, NavFix, SensorSample, SurfaceCommand, Telemetry
+from flight_sw.types import (UPDATED_ALL, AirData, Estimate, ImuSample, Mode, NavFix, SensorFault, SensorSample,
+                             SurfaceCommand, Telemetry)
 from protocols.framing import Framer, pack
 from protocols.link import Link
 from protocols.mavlink import dialect
@@ -54,10 +55,10 @@ if TYPE_CHECKING:
 __all__ = ["ActuatorEncoder", "FlightSoftware", "HilStats", "all_events", "all_params", "decode_sensor", "decode_nav"]
 
 #: Modules whose ``PARAMS`` make the parameter table, in protocol index order.
-PARAM_MODULES = (model, estimator, control, guidance, modes, onboard, planner, mission, radio, command_queue, persist)
+PARAM_MODULES = (model, estimator, health, control, guidance, modes, onboard, planner, mission, radio, command_queue, persist)
 #: Modules whose ``EVENTS`` make the event catalogue (block 0x01 radio and commands, 0x02 modes,
 #: 0x03 estimator and sensor health, 0x04 mission, 0x05 soaring, 0x06 parameters, 0x07 persistence).
-EVENT_MODULES = (radio, command_queue, modes, estimator, mission, onboard, params, persist)
+EVENT_MODULES = (radio, command_queue, modes, estimator, health, mission, onboard, params, persist)
 
 
 def all_params() -> list[Param]:
@@ -77,13 +78,18 @@ _DEG7 = math.pi / 180.0 * 1e-7
 
 
 def decode_sensor(msg, nav: NavFix | None) -> SensorSample:
-    """HIL_SENSOR (SI via the PX4 units: hPa, degC) into a SensorSample."""
+    """HIL_SENSOR (SI via the PX4 units: hPa, degC) into a SensorSample.
+
+    ``fields_updated`` is carried over (contract C2): a cleared bit group means no new
+    sample of that device this step, whatever its fields hold.
+    """
     t = msg.time_usec
     return SensorSample(
         imu=ImuSample(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)),
         air=AirData(t, msg.abs_pressure * 100.0, msg.diff_pressure * 100.0,
                     msg.temperature + 273.15, msg.pressure_alt),
         nav=nav,
+        fields_updated=int(msg.fields_updated) & UPDATED_ALL,
     )
 
 
@@ -145,11 +151,14 @@ class FlightSoftware:
     def __init__(self, params: ParamStore | None = None, radio_link: Link | None = None, *,
                  signing_key: bytes | None = None) -> None:
         self.params = params or ParamStore(all_params())
-        self.events = EventLog()
         self.model = AirframeModel.from_params(self.params)
         self._glide_model: AirframeModel | None = None
         self._glide_factors = (0.0, 1.0, 1.0)
-        self.estimator = Estimator(self.params)
+        self._trim_model: AirframeModel | None = None
+        self._trim_command = SurfaceCommand()
+        #: events of every component, drained by the radio
+        self.events = EventLog()
+        self.estimator = Estimator(self.params, self.events)
         self.controller = AttitudeController(self.params)
         self.mission = MissionStore(self.params)
         self.modes = ModeManager(self.params, self.mission, self._glide_speed,
@@ -185,6 +194,15 @@ class FlightSoftware:
             self._glide_model, self._glide_factors = m, (2.0 * m.weight_n * cos_gamma, m.wing_area_m2, cl)
         num, area, cl = self._glide_factors
         return math.sqrt(num / (max(density_kg_m3, 1e-4) * area * cl))
+
+    def _gyro_failed_command(self, density_kg_m3: float) -> SurfaceCommand:
+        """Open loop: neutral aileron and rudder, the elevator of the best-glide trim."""
+        m = self.model
+        if self._trim_model is not m:  # once per airframe model; the trim barely moves with density
+            trim = m.best_glide(max(density_kg_m3, 1e-3))
+            _, pitch, _ = m.surfaces_to_command(0.0, trim.elevator_rad, 0.0)
+            self._trim_model, self._trim_command = m, SurfaceCommand(0.0, pitch, 0.0)
+        return self._trim_command
 
     def _param_changed(self, name: str, value: float) -> None:
         if name.startswith("AF_"):
@@ -398,6 +416,11 @@ class FlightSoftware:
         boot_us = stamp if self.modes.boot_us is None else self.modes.boot_us  # modes.step() has set it
         if self.modes.mode is Mode.DEPLOY and (stamp - boot_us) * 1e-6 < self.params["DEP_CTRL_S"]:
             cmd = SurfaceCommand()
+            self.controller.reset()
+        elif est.sensor_faults & SensorFault.GYRO:
+            # no measured rotation: the attitude only coasts, and a controller on it diverges;
+            # the airframe's own stability flies, wings level at the best-glide elevator trim
+            cmd = self._gyro_failed_command(est.density_kg_m3)
             self.controller.reset()
         else:
             cmd = self.controller.update(est, sp, dt_s)
