@@ -19,7 +19,7 @@ __all__ = ["main"]
 
 # the commands of ``python -m flight_sw`` (flight_sw/__main__.py COMMANDS: this package may
 # not import it; a test checks that the two agree); any other first argument means ``run``
-FSW_COMMANDS = ("run", "design", "plan", "bench-plan", "params")
+FSW_COMMANDS = ("run", "design", "plan", "bench-plan", "params", "events")
 
 BENCHMARKS = {
     # name -> the program that measures it
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("fsw", add_help=False,
                    help="run the flight software (connects to the plant's HIL port); "
                         "'fsw design --json': control design margins; 'fsw params': parameter table; "
-                        "'fsw plan': plan a soaring cycle; 'fsw bench-plan': planner solve times")
+                        "'fsw events': event catalogue; 'fsw plan': plan a soaring cycle; 'fsw bench-plan': planner solve times")
     sub.add_parser("up", add_help=False,
                    help="start plant, flight software and ground bridge; console; runs/<timestamp>/")
     sub.add_parser("demo", add_help=False,

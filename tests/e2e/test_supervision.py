@@ -71,6 +71,19 @@ class Launched:
             f"no line starting {prefix!r}: {self.lines[-20:]} {self.stderr_so_far()}")
         return line
 
+    def wait_sim_time(self, min_s: float, timeout_s: float = 180.0) -> str:
+        """The first console line ``t=   T s ...`` with T > min_s (the first one can be at 0.0 s:
+        the plant's first clock sample is its step 0)."""
+        def past(l: str) -> bool:
+            return l.startswith("t=") and float(l[2:].split()[0]) > min_s
+
+        with self._cond:
+            ok = self._cond.wait_for(lambda: any(past(l) or l == "<eof>" for l in self.lines), timeout_s)
+            line = next((l for l in self.lines if past(l) or l == "<eof>"), None)
+        assert ok and line is not None and line != "<eof>", (
+            f"no console line past {min_s} s: {self.lines[-20:]} {self.stderr_so_far()}")
+        return line
+
     def stderr_so_far(self) -> str:
         return "" if self.proc.poll() is None else (self.proc.stderr.read() if self.proc.stderr else "")
 
@@ -119,7 +132,7 @@ def test_a_child_killed_fails_the_run_naming_it_and_the_others_are_stopped(tmp_p
     up = launch_up(tmp_path)
     pids: dict[str, int] = {}
     try:
-        up.wait_line("t=")  # all three ready and telemetry flowing: sim time has advanced
+        up.wait_sim_time(0.0)  # all three ready and telemetry flowing: sim time has advanced
         pids = up.children()
         assert set(pids) == set(CHILDREN)
         os.kill(pids[victim], signal.SIGKILL)
