@@ -83,6 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("run", add_help=False,
                    help="run a command sequence (YAML) against the stack (launched, or --connect); "
                         "report with plots; exit 0 only if every check passed")
+    sub.add_parser("faults", add_help=False,
+                   help="run a fault matrix (YAML: cases of faults and checks, product and Monte Carlo "
+                        "generators) on local processes (--jobs N) or a Dask cluster (--dask ADDRESS); "
+                        "verdict table, faults.json, HTML report; exit 0 only if every verdict is as expected")
     sub.add_parser("plan", add_help=False,
                    help="plan a dynamic-soaring cycle with the onboard planner "
                         "(--gradient B | --min-gradient, --json, --plot DIR)")
@@ -90,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         return _exec(["-m", "flight_sw", "plan", *argv[1:]], prog="sailplane plan")
     if argv and argv[0] == "run":
         return _exec(["-m", "gcs.sequence", *argv[1:]])
+    if argv and argv[0] == "faults":
+        return _exec(["-m", "gcs.faults", *argv[1:]])
     if argv and argv[0] == "sitl":
         return _exec(["-m", "sitl", "run", *argv[1:]], prog="sailplane sitl")
     if argv and argv[0] == "fsw":

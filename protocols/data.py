@@ -1,5 +1,5 @@
 """Where the shipped data files are: the MAVLink dialect and the example scenarios,
-airframes and sequences.
+airframes, sequences and fault matrices.
 
 Every process finds them here, through :mod:`importlib.resources`, so that a checkout,
 an editable install and a wheel installed anywhere resolve the same names:
@@ -37,8 +37,9 @@ __all__ = [
 
 EXAMPLES_PACKAGE = "sailplane_examples"
 #: kind of example -> file suffix (the folder under ``examples/`` has the kind's name)
-EXAMPLE_KINDS = {"scenarios": ".toml", "airframes": ".toml", "sequences": ".yaml"}
-_KIND_SINGULAR = {"scenarios": "scenario", "airframes": "airframe", "sequences": "sequence"}
+EXAMPLE_KINDS = {"scenarios": ".toml", "airframes": ".toml", "sequences": ".yaml", "faults": ".yaml"}
+_KIND_SINGULAR = {"scenarios": "scenario", "airframes": "airframe", "sequences": "sequence",
+                  "faults": "fault matrix"}
 
 
 class UnknownExample(LookupError):
@@ -108,12 +109,12 @@ def dialect_xml() -> Path:
 
 
 def examples_dir() -> Path:
-    """The folder holding ``scenarios/``, ``airframes/`` and ``sequences/``."""
+    """The folder holding ``scenarios/``, ``airframes/``, ``sequences/`` and ``faults/``."""
     return _directory(EXAMPLES_PACKAGE)
 
 
 def example_dir(kind: str) -> Path:
-    """The folder of one kind of example (``"scenarios"``, ``"airframes"``, ``"sequences"``)."""
+    """The folder of one kind of example (``"scenarios"``, ``"airframes"``, ``"sequences"``, ``"faults"``)."""
     if kind not in EXAMPLE_KINDS:
         raise ValueError(f"kind must be one of {', '.join(EXAMPLE_KINDS)}, got {kind!r}")
     return examples_dir() / kind
@@ -130,7 +131,7 @@ def resolve_example(kind: str, name_or_path: str | Path) -> Path:
 
     Parameters
     ----------
-    kind : {"scenarios", "airframes", "sequences"}
+    kind : {"scenarios", "airframes", "sequences", "faults"}
     name_or_path : str or Path
         A path (it has a slash or a suffix: ``./s``, ``runs/x/s.toml``, ``s.toml``) is
         returned unchanged and unchecked: the loader reports a missing or

@@ -1,0 +1,56 @@
+# The fault campaign that `make test` runs (tests/gcs/test_faults_e2e.py): short cases of the
+# default matrix (examples/faults/default.yaml). Run: sailplane faults ci --jobs 2
+name: ci
+seed: 1
+defaults:
+  scenario: interactive          # the cruise glide, deployed, 1.8 km over Gale crater
+  wall_guard_s: 300              # wall seconds per wait: only a guard against a dead stack
+  limits: {min_altitude_m: 500, max_load_factor: 3.0, max_bank_deg: 60}
+cases:
+  - name: baseline
+    description: no latency, no loss; a time-tagged LOITER executes once at its sim time
+    seed: 5
+    duration_s: 60
+    steps:
+      - name: GLIDE
+        wait_until: {mode: GLIDE}
+        timeout_s: 30
+      - name: LOITER at 30 s
+        command: MAV_CMD_SAILPLANE_SET_MODE
+        params: [LOITER]
+        at: 30
+        expect: executed
+        timeout_s: 25
+      - name: in LOITER
+        wait_until: {mode: LOITER}
+        timeout_s: 5
+      - check_never: {in_contact: false}
+        window_s: 10
+  - name: light60-loss30
+    description: one minute of light time each way, 30 % bursty loss both ways (Gilbert-Elliott)
+    seed: 5
+    duration_s: 150
+    link:
+      light_time_s: 60
+      p_good_bad: 0.3             # per frame: mean bad burst 1/0.3 = 3.3 frames
+      p_bad_good: 0.3
+      loss_bad: 0.6               # half the frames in bursts, 60 % of those lost: 30 %
+    steps:
+      - name: LOITER at 70 s                 # sent at once: it reaches the vehicle after 60 s
+        command: MAV_CMD_SAILPLANE_SET_MODE
+        params: [LOITER]
+        at: 70
+        id: loiter
+        wait: false
+      - name: telemetry after a light time
+        wait_until: {altitude_m: {gt: 1000}}
+        timeout_s: 70
+      - name: nothing back before two light times
+        check_never: {command.loiter: executed}
+        window_s: 55
+      - name: executed, acknowledged in telemetry
+        wait_until: {command.loiter: executed}
+        timeout_s: 60
+      - name: LOITER seen on the ground
+        wait_until: {mode: LOITER}
+        timeout_s: 15

@@ -1,0 +1,95 @@
+"""Where cases run: parallel local processes (``--jobs N``) or a Dask cluster (``--dask ADDRESS``).
+
+Both executors call the same function, :func:`run_case_process`, which runs one case as
+``python -m gcs.faults.case`` in a process of its own (its stack's processes are its
+children) and returns its result dict. Results come back ordered by case, not by completion;
+``on_result`` is called as each completes (the progress bar).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+__all__ = ["run_case_process", "run_dask", "run_local"]
+
+CaseFn = Callable[[dict, str], dict]
+
+
+def run_case_process(case: dict, run_dir: str) -> dict:
+    """One case in its own ``python -m gcs.faults.case`` process; its result (never raises:
+    a process that dies or prints no result gives a result whose ``error`` says so)."""
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", suffix=".json", dir=run_dir, delete=False) as f:
+        json.dump(case, f)
+        case_file = f.name
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    with open(Path(run_dir) / "case.log", "w") as log:
+        proc = subprocess.run([sys.executable, "-m", "gcs.faults.case", case_file, run_dir],
+                              stdout=subprocess.PIPE, stderr=log, text=True, env=env)
+    os.unlink(case_file)
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith("{"):
+            try:
+                result = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(result, dict) and result.get("case") == case["name"]:
+                return result
+    reason = f"the case process exited with status {proc.returncode} and no result (log: {run_dir}/case.log)"
+    return {"case": case["name"], "index": case["index"], "expect": case.get("expect", "pass"), "run_dir": run_dir,
+            "drawn": case.get("drawn", {}), "faults": case.get("faults", []), "error": reason, "figures": {}, "series": {}, "verdict": "fail",
+            "reasons": [reason], "matches": case.get("expect", "pass") == "fail", "sim_s": None, "wall_s": None}
+
+
+def _dirs(cases: list[dict], runs_dir: Path) -> list[str]:
+    width = len(str(len(cases)))
+    return [str((runs_dir / f"{c['index']:0{width}d}-{c['name']}").resolve()) for c in cases]
+
+
+def run_local(cases: list[dict], runs_dir: Path, jobs: int, on_result: Callable[[dict], None] | None = None,
+              case_fn: CaseFn = run_case_process) -> list[dict]:
+    """Up to ``jobs`` cases at a time on this machine."""
+    dirs = _dirs(cases, runs_dir)
+    results: dict[int, dict] = {}
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        futures = {pool.submit(case_fn, c, d): i for i, (c, d) in enumerate(zip(cases, dirs))}
+        for fut in as_completed(futures):
+            res = fut.result()
+            results[futures[fut]] = res
+            if on_result is not None:
+                on_result(res)
+    return [results[i] for i in range(len(cases))]
+
+
+def run_dask(cases: list[dict], runs_dir: Path, address: Any, on_result: Callable[[dict], None] | None = None,
+             case_fn: CaseFn = run_case_process) -> list[dict]:
+    """Every case submitted to the Dask cluster at ``address`` (a scheduler address, or a
+    ``distributed.Client``/``LocalCluster``); the workers need this package installed and the
+    run folder writable (a shared file system for a cluster of several machines)."""
+    from distributed import Client, as_completed as dask_completed
+
+    client = address if isinstance(address, Client) else Client(address)
+    try:
+        dirs = _dirs(cases, runs_dir)
+        futures = [client.submit(case_fn, c, d, pure=False, key=f"sailplane-case-{c['index']}-{os.getpid()}-{id(c)}")
+                   for c, d in zip(cases, dirs)]
+        index = {f.key: i for i, f in enumerate(futures)}
+        results: dict[int, dict] = {}
+        for fut in dask_completed(futures):
+            res = fut.result()
+            results[index[fut.key]] = res
+            if on_result is not None:
+                on_result(res)
+        return [results[i] for i in range(len(cases))]
+    finally:
+        if client is not address:
+            client.close()
