@@ -56,8 +56,9 @@ def _dirs(cases: list[dict], runs_dir: Path) -> list[str]:
 
 
 def run_local(cases: list[dict], runs_dir: Path, jobs: int, on_result: Callable[[dict], None] | None = None,
-              case_fn: CaseFn = run_case_process) -> list[dict]:
-    """Up to ``jobs`` cases at a time on this machine."""
+              case_fn: CaseFn | None = None) -> list[dict]:
+    """Up to ``jobs`` cases at a time on this machine (``case_fn``: :func:`run_case_process`)."""
+    case_fn = case_fn or run_case_process
     dirs = _dirs(cases, runs_dir)
     results: dict[int, dict] = {}
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
@@ -71,12 +72,13 @@ def run_local(cases: list[dict], runs_dir: Path, jobs: int, on_result: Callable[
 
 
 def run_dask(cases: list[dict], runs_dir: Path, address: Any, on_result: Callable[[dict], None] | None = None,
-             case_fn: CaseFn = run_case_process) -> list[dict]:
+             case_fn: CaseFn | None = None) -> list[dict]:
     """Every case submitted to the Dask cluster at ``address`` (a scheduler address, or a
     ``distributed.Client``/``LocalCluster``); the workers need this package installed and the
     run folder writable (a shared file system for a cluster of several machines)."""
     from distributed import Client, as_completed as dask_completed
 
+    case_fn = case_fn or run_case_process
     client = address if isinstance(address, Client) else Client(address)
     try:
         dirs = _dirs(cases, runs_dir)
