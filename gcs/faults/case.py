@@ -108,34 +108,36 @@ def scenario_toml(case: dict) -> str:
 
 # -- faults as sequence steps ------------------------------------------------------------------
 
-def sequence_steps(case: dict) -> tuple[list, list[str]]:
-    """The faults as steps (scheduled ahead at the plant: they pass at "scheduled"; a restart
-    waits for its sim time), then the case's steps; and what this stack lacks to run them
-    (an empty list when everything is supported)."""
+def sequence_steps(case: dict) -> tuple[list, list[dict], list[str]]:
+    """The case's faults as sequence steps placed before its steps, the link faults the case
+    schedules at the plant itself, and what this stack lacks to run them (empty: nothing).
+
+    Device failures are ``sensor_fault`` steps with ``at`` and ``wait: false`` (they pass once
+    the plant has scheduled them; they take effect at their sim time); restarts are
+    ``restart`` steps in the order of their ``at`` (each waits for its sim time). A link step
+    with ``at`` waits until it is applied, which would hold the case's own steps back, so link
+    faults are sent with ``station.set_link(at_s=...)`` before the steps run and their
+    acknowledgements are checked at the end."""
     from gcs.sequence import schema
 
     missing: list[str] = []
     steps: list = []
+    links: list[dict] = []
     for f in case.get("faults", []):
         at = f["at"]
         name = f.get("name")
         if "link" in f:
             if "at" not in schema.LinkStep.model_fields:
-                missing.append("link steps with 'at' (C5)")
-            step: dict = {"link": dict(f["link"]), "at": at}
-            if "wait" in schema.LinkStep.model_fields:
-                step["wait"] = False
-            else:
-                step["timeout_s"] = at + 30.0  # without 'wait', it waits for "applied" at 'at'
-        elif "sensor_fault" in f:
+                missing.append("link changes with 'at' (C1)")
+            links.append(f)
+            continue
+        if "sensor_fault" in f:
             if "sensor_fault" not in schema.STEP_KINDS:
                 missing.append("sensor_fault steps (C5)")
             sf = f["sensor_fault"]
-            step = {"sensor_fault": {"unit": sf["unit"], "type": sf["type"], "at": at,
-                                     **({"params": sf["params"]} if sf.get("params") else {})},
-                    "wait": False}
-            if sf.get("instance"):
-                step["sensor_fault"]["instance"] = sf["instance"]
+            step: dict = {"sensor_fault": {"unit": sf["unit"], "type": sf["type"], "at": at,
+                                           **({"params": sf["params"]} if sf.get("params") else {})},
+                          "wait": False}
         else:
             if "restart" not in schema.STEP_KINDS:
                 missing.append("restart steps (C4)")
@@ -144,8 +146,8 @@ def sequence_steps(case: dict) -> tuple[list, list[str]]:
             step["name"] = name
         steps.append(step)
     # scheduled faults first (they do not block), restarts in the order of their sim times
-    steps.sort(key=lambda s: ("restart" in s, s.get("at", 0.0)))
-    return steps + list(case["steps"]), missing
+    steps.sort(key=lambda s: ("restart" in s, s.get("at") or s.get("sensor_fault", {}).get("at", 0.0)))
+    return steps + list(case["steps"]), links, missing
 
 
 # -- the tlog ----------------------------------------------------------------------------------
@@ -273,8 +275,8 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
     wall0 = time.monotonic()
     result: dict[str, Any] = {"case": case["name"], "index": case["index"], "expect": case.get("expect", "pass"),
                               "run_dir": str(run_dir), "drawn": case.get("drawn", {}), "faults": case.get("faults", []),
-                              "error": None}
-    steps, missing = sequence_steps(case)
+                              "require_detection": case.get("require_detection", True), "error": None}
+    steps, link_faults, missing = sequence_steps(case)
     if missing:
         result["error"] = f"{UNAVAILABLE}: this stack has no {', '.join(dict.fromkeys(missing))}"
         return _finish(result, None, {}, case, wall0)
@@ -291,6 +293,7 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
         return _finish(result, None, {}, case, wall0)
     stack = station = truth = None
     report = None
+    link_records: list = []
     collected: dict[str, Any] = {}
     try:
         endpoints: list[str] = []
@@ -305,6 +308,7 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
         station.use_bridge(stack)
         guard = float(case.get("wall_guard_s") or 600.0)
         station.wait_until(lambda s: s.sim_time_us > 0, None, wall_guard_s=guard)
+        link_records = [(f, station.set_link(at_s=f["at"], **f["link"])) for f in link_faults]
         kwargs: dict[str, Any] = {"wall_guard_s": guard}
         if "harness" in inspect.signature(run_sequence).parameters:
             kwargs["harness"] = stack
@@ -313,6 +317,11 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
             result["ended_during_sequence"] = True  # the case's duration_s ended before its steps did
         # the counters are read at the case's end in sim time, whatever the wall timing of the steps
         _wait_end(stack, station)
+        for f, rec in link_records:
+            if rec.state != "applied":
+                result["error"] = (f"link fault at {f['at']:g} s {f['link']}: {rec.state}"
+                                   + (f": {rec.reason}" if rec.reason else " (no acknowledgement from the plant)"))
+                break
         collected = _collect_station(station)
     except (ProcessError, StationError) as exc:
         result["error"] = str(exc)
@@ -584,6 +593,11 @@ def verdict(result: dict) -> tuple[str, list[str]]:
     cm = fig.get("commands") or {}
     if cm.get("executed_twice"):
         why.append(f"{cm['executed_twice']} command(s) executed twice")
+    if result.get("require_detection", True):
+        for row in fig.get("sensor_faults") or []:
+            if row.get("detected") is not True:
+                what = "unavailable (no events on the ground)" if row.get("detected") == UNAVAILABLE else "missed"
+                why.append(f"{row['unit']} {row['type']} at {row['at_s']:g} s: {row['event']} {what}")
     pr = fig.get("process") or {}
     if pr.get("failed"):
         why.append(f"process failure: {pr.get('reason')}")

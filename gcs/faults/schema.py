@@ -166,7 +166,6 @@ class SensorFault(_Model):
     unit: Annotated[Literal["gyro", "accel", "baro", "airspeed", "nav"], BeforeValidator(_unit)]
     type: Annotated[Literal["ok", "off", "stuck", "garbage", "wrong", "slow", "delayed", "intermittent"],
                     BeforeValidator(_type)]
-    instance: Annotated[int, Field(ge=0, le=255)] = 0
     params: Annotated[Union[dict[str, float], None], BeforeValidator(_numbers)] = None
 
 
@@ -219,6 +218,10 @@ class CaseFields(_Model):
         lambda v: v if v is None or isinstance(v, list) else _raise(_Problem(f"must be a list, got {_r(v)}")))] = None
     expect: Annotated[Union[Literal["pass", "fail"], None], BeforeValidator(_one_of("pass", "fail"))] = None
     limits: Union[Limits, None] = None
+    #: every injected device failure (other than ``ok``) must be reported by its EST_* event
+    require_detection: Annotated[Union[bool, None], BeforeValidator(
+        lambda v: v if v is None or isinstance(v, bool) else _raise(_Problem(f"must be true or false, got {_r(v)}")))] \
+        = None
     wall_guard_s: OptPositive = None
 
 
@@ -290,6 +293,7 @@ class CaseSpec:
     fsw_params: dict = field(default_factory=dict)
     limits: dict = field(default_factory=dict)
     wall_guard_s: float = DEFAULT_WALL_GUARD_S
+    require_detection: bool = True
     description: str | None = None
     drawn: dict = field(default_factory=dict)       # generator values: axis or Monte Carlo field -> value
 
@@ -524,6 +528,7 @@ class Matrix:
                         expect=c.expect or "pass", seed=c.seed, duration_s=c.duration_s, overrides=overrides,
                         fsw_params=dict(c.fsw_params or {}), limits=(c.limits or Limits()).model_dump(),
                         wall_guard_s=c.wall_guard_s or DEFAULT_WALL_GUARD_S, description=c.description,
+                        require_detection=True if c.require_detection is None else c.require_detection,
                         drawn=drawn)
 
 

@@ -41,8 +41,8 @@ def expand(tmp_path: Path, text: str, seed: int | None = None) -> list:
      r"^m.yaml: case 1 \(a\): field 'faults\[0\].sensor_fault.unit': must be one of gyro, accel, baro, airspeed, nav"),
     ("cases: [{name: a, scenario: interactive, steps: [{wait: 5}], faults: [{at: 3, sensor_fault: {unit: gyro, "
      "type: off, colour: red}}]}]",
-     r"^m.yaml: case 1 \(a\): field 'faults\[0\].sensor_fault.colour': unknown field \(allowed: instance, params, "
-     r"type, unit\)$"),
+     r"^m.yaml: case 1 \(a\): field 'faults\[0\].sensor_fault.colour': unknown field \(allowed: params, type, "
+     r"unit\)$"),
     ("cases: [{name: a, scenario: interactive, steps: [{wait: 5}], faults: [{at: 3}]}]",
      r"^m.yaml: case 1 \(a\): .*field 'faults\[0\]': no fault kind: give exactly one of link, sensor_fault, restart$"),
     ("cases: [{name: a, scenario: interactive, steps: [{wait_until: {mode: GLIDE}, timeout_s: 0}]}]",
@@ -141,13 +141,13 @@ def test_the_derived_scenario_lays_the_case_over_its_scenario(tmp_path):
 def test_faults_become_steps_scheduled_ahead_and_restarts_in_order():
     case = {"steps": [{"wait": 5}], "faults": [
         {"at": 30.0, "restart": "flight_sw", "signal": "KILL"},
-        {"at": 20.0, "sensor_fault": {"unit": "baro", "type": "stuck", "instance": 0}},
+        {"at": 20.0, "sensor_fault": {"unit": "baro", "type": "stuck"}},
         {"at": 10.0, "link": {"loss_bad": 1.0}}]}
-    steps, _missing = sequence_steps(case)
-    assert [next(k for k in s if k in ("link", "sensor_fault", "restart", "wait")) for s in steps] == \
-        ["link", "sensor_fault", "restart", "wait"]
-    assert steps[1]["sensor_fault"] == {"unit": "baro", "type": "stuck", "at": 20.0} and steps[1]["wait"] is False
-    assert steps[2] == {"restart": "flight_sw", "at": 30.0, "signal": "KILL"}
+    steps, links, missing = sequence_steps(case)
+    assert missing == []
+    assert steps == [{"sensor_fault": {"unit": "baro", "type": "stuck", "at": 20.0}, "wait": False},
+                     {"restart": "flight_sw", "at": 30.0, "signal": "KILL"}, {"wait": 5}]
+    assert links == [{"at": 10.0, "link": {"loss_bad": 1.0}}]  # sent with set_link(at_s=) before the steps
 
 
 def _result(name: str, index: int, expect: str = "pass", **fig) -> dict:
