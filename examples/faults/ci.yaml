@@ -54,3 +54,35 @@ cases:
       - name: LOITER seen on the ground
         wait_until: {mode: LOITER}
         timeout_s: 15
+  - name: baro-stuck
+    description: the barometer freezes at 20 s; the flight software must report it (EST_BARO_FAULT) and fly on
+    seed: 5
+    duration_s: 60
+    faults: [{at: 20, sensor_fault: {unit: baro, type: stuck}}]
+    steps:
+      - name: GLIDE
+        wait_until: {mode: GLIDE}
+        timeout_s: 30
+      - name: through the failure
+        wait: 30
+      - name: still gliding
+        check: {mode: GLIDE}
+  - name: restart-kill
+    description: SIGKILL at 30 s; the LOITER accepted before it executes once, at 40 s, after the restart
+    seed: 5
+    duration_s: 60
+    faults: [{at: 30, restart: flight_sw, signal: KILL}]
+    steps:
+      - name: LOITER at 40 s
+        command: MAV_CMD_SAILPLANE_SET_MODE
+        params: [LOITER]
+        at: 40
+        id: loiter
+        expect: received
+        timeout_s: 10
+      - name: executed once
+        wait_until: {command.loiter: executed}
+        timeout_s: 20
+      - name: LOITER after the restart
+        wait_until: {mode: LOITER}
+        timeout_s: 5

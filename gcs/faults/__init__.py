@@ -48,6 +48,10 @@ Matrix file (YAML)
             sensors.baro.noise_pa: {choice: [1.0, 2.0]}       # or integers: [lo, hi]
           case: {...}
 
+Top-level keys starting with ``x-`` are ignored: they hold YAML anchors that cases refer to
+(``x-steps: &glide [...]`` then ``steps: *glide``, or ``{<<: *case, name: ...}``). Axis
+``labels`` (one per value) name the cases instead of the values.
+
 A field an axis or a draw sets is ``seed``, ``duration_s``, ``scenario``, ``expect`` or a
 dotted path into ``link``, ``airframe_scale``, ``wind``, ``sensors``, ``initial`` or
 ``fsw_params``. Monte Carlo draws come from ``numpy.random.default_rng([campaign seed, entry

@@ -139,6 +139,8 @@ def _unit(v: Any) -> Any:
 
 
 def _type(v: Any) -> Any:
+    if v is False:  # YAML 1.1 reads a bare ``off`` as false
+        return "off"
     if isinstance(v, str) and v.startswith("FAILURE_TYPE_") and v[13:].lower() in SENSOR_TYPES:
         return v[13:].lower()
     if v not in SENSOR_TYPES:
@@ -247,8 +249,11 @@ class Distribution(_Model):
 
 
 class Axis(_Model):
+    """One axis: the case field it sets, its values, and optional labels for the case names."""
+
     field: Annotated[str, BeforeValidator(_non_empty_str)]
     values: Annotated[list[Any], Field(min_length=1)]
+    labels: Union[list[Union[str, int, float]], None] = None
 
 
 class Product(_Model):
@@ -354,6 +359,8 @@ class Matrix:
             doc = {"cases": doc}
         if not isinstance(doc, Mapping):
             raise MatrixError(f"{self.where}: must be a mapping with 'cases' (or a list of cases), got {_r(doc)}")
+        # top-level ``x-...`` keys hold YAML anchors for the cases to refer to (``<<: *steps``)
+        doc = {k: v for k, v in doc.items() if not (isinstance(k, str) and k.startswith("x-"))}
         try:
             head = MatrixFile.model_validate(dict(doc))
         except ValidationError as exc:
@@ -432,9 +439,15 @@ class Matrix:
 
     def _product(self, gen: Product, base: dict, where: str) -> list[tuple[str, dict, dict]]:
         labels = list(gen.axes)
+        for label, axis in gen.axes.items():
+            if axis.labels is not None and len(axis.labels) != len(axis.values):
+                raise MatrixError(f"{self.where}: {where}: field 'axes.{label}.labels': must have one label per "
+                                  f"value ({len(axis.values)}), got {len(axis.labels)}")
         out = []
         prefix = base.get("name") or "case"
-        for values in itertools.product(*(gen.axes[k].values for k in labels)):
+        named = [list(zip(gen.axes[k].values, gen.axes[k].labels or gen.axes[k].values)) for k in labels]
+        for combo in itertools.product(*named):
+            values = [v for v, _ in combo]
             doc = copy.deepcopy(base)
             drawn = {}
             for label, value in zip(labels, values):
@@ -443,7 +456,7 @@ class Matrix:
                 except _Problem as p:
                     raise MatrixError(f"{self.where}: {where}: field 'axes.{label}.field': {p.problem}") from None
                 drawn[gen.axes[label].field] = value
-            fmt = {label: _label(v) for label, v in zip(labels, values)}
+            fmt = {label: _label(shown) for label, (_, shown) in zip(labels, combo)}
             if gen.name:
                 try:
                     doc["name"] = gen.name.format(**fmt)
