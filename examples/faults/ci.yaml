@@ -10,73 +10,73 @@ cases:
   - name: baseline
     description: no latency, no loss; a time-tagged LOITER executes once at its sim time
     seed: 5
-    duration_s: 60
+    duration_s: 40
     steps:
       - name: GLIDE
         wait_until: {mode: GLIDE}
-        timeout_s: 30
-      - name: LOITER at 30 s
+        timeout_s: 15
+      - name: LOITER at 20 s
         command: MAV_CMD_SAILPLANE_SET_MODE
         params: [LOITER]
-        at: 30
+        at: 20
         expect: executed
-        timeout_s: 25
+        timeout_s: 15
       - name: in LOITER
         wait_until: {mode: LOITER}
         timeout_s: 5
       - check_never: {in_contact: false}
         window_s: 10
-  - name: light60-loss30
-    description: one minute of light time each way, 30 % bursty loss both ways (Gilbert-Elliott)
+  - name: light30-loss30
+    description: 30 s of light time each way, 30 % bursty loss both ways (Gilbert-Elliott)
     seed: 5
-    duration_s: 150
+    duration_s: 100
     link:
-      light_time_s: 60
+      light_time_s: 30
       p_good_bad: 0.3             # per frame: mean bad burst 1/0.3 = 3.3 frames
       p_bad_good: 0.3
       loss_bad: 0.6               # half the frames in bursts, 60 % of those lost: 30 %
     steps:
-      - name: LOITER at 70 s                 # sent at once: it reaches the vehicle after 60 s
+      - name: LOITER at 40 s                 # sent at once: it reaches the vehicle after 30 s
         command: MAV_CMD_SAILPLANE_SET_MODE
         params: [LOITER]
-        at: 70
+        at: 40
         id: loiter
         wait: false
       - name: telemetry after a light time
         wait_until: {altitude_m: {gt: 1000}}
-        timeout_s: 70
+        timeout_s: 40
       - name: nothing back before two light times
         check_never: {command.loiter: executed}
-        window_s: 55
+        window_s: 35
       - name: executed, acknowledged in telemetry
         wait_until: {command.loiter: executed}
-        timeout_s: 60
+        timeout_s: 40
       - name: LOITER seen on the ground
         wait_until: {mode: LOITER}
-        timeout_s: 15
+        timeout_s: 10
   - name: baro-stuck
-    description: the barometer freezes at 20 s; the flight software must report it (EST_BARO_FAULT) and fly on
+    description: the barometer freezes at 15 s; the flight software must report it (EST_BARO_FAULT) and fly on
     seed: 5
-    duration_s: 60
-    faults: [{at: 20, sensor_fault: {unit: baro, type: stuck}}]
+    duration_s: 45
+    faults: [{at: 15, sensor_fault: {unit: baro, type: stuck}}]
     steps:
       - name: GLIDE
         wait_until: {mode: GLIDE}
-        timeout_s: 30
+        timeout_s: 15
       - name: through the failure
-        wait: 30
+        wait: 25
       - name: still gliding
         check: {mode: GLIDE}
   - name: restart-kill
-    description: SIGKILL at 30 s; the LOITER accepted before it executes once, at 40 s, after the restart
+    description: SIGKILL at 20 s; the LOITER accepted before it executes once, at 28 s, after the restart
     seed: 5
-    duration_s: 60
-    faults: [{at: 30, restart: flight_sw, signal: KILL}]
+    duration_s: 45
+    faults: [{at: 20, restart: flight_sw, signal: KILL}]
     steps:
-      - name: LOITER at 40 s
+      - name: LOITER at 28 s
         command: MAV_CMD_SAILPLANE_SET_MODE
         params: [LOITER]
-        at: 40
+        at: 28
         id: loiter
         expect: received
         timeout_s: 10

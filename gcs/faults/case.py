@@ -548,7 +548,7 @@ def _detections(case: dict, collected: dict, fsw: dict) -> list[dict]:
                     and r.get("state") == "applied"), None) if records else None
         applied_us = rec.get("ack_time_us") if rec else None
         row: dict[str, Any] = {"unit": sf["unit"], "type": sf["type"], "at_s": f["at"], "event": want,
-                               "applied_s": None if applied_us is None else applied_us * 1e-6}
+                               "applied_s": None if applied_us is None else round(applied_us * 1e-6, 6)}
         if events is None:
             row.update(detected=UNAVAILABLE, delay_s=UNAVAILABLE)
         else:

@@ -243,3 +243,28 @@ def test_the_schema_describes_cases_generators_and_steps():
     assert {"faults", "steps", "link", "airframe_scale", "expect"} <= set(case["properties"])
     assert case["additionalProperties"] is False
     assert {"Product", "MonteCarlo"} <= set(schema["$defs"])
+
+
+def test_detection_is_the_first_matching_event_after_the_failure_took_effect():
+    from gcs.faults.case import _detections
+
+    case = {"faults": [{"at": 20.0, "sensor_fault": {"unit": "baro", "type": "stuck"}},
+                       {"at": 30.0, "sensor_fault": {"unit": "nav", "type": "off"}},
+                       {"at": 40.0, "sensor_fault": {"unit": "baro", "type": "ok"}}]}  # a recovery: not scored
+    records = [{"unit": "baro", "type": "stuck", "state": "applied", "ack_time_us": 20_004_000},
+               {"unit": "nav", "type": "off", "state": "applied", "ack_time_us": 30_000_000}]
+    events = [{"name": "EST_BARO_FAULT", "time_us": 12_000_000, "args": {"kind": "range"}},  # before: not it
+              {"name": "EST_BARO_FAULT", "time_us": 21_504_000, "args": {"kind": "stuck"}},
+              {"name": "EST_GYRO_FAULT", "time_us": 31_000_000, "args": {}}]
+    rows = _detections(case, {"events": events, "faults": records}, {"events": {"EST_BARO_FAULT": 2}})
+    assert [(r["unit"], r["detected"], r["delay_s"]) for r in rows] == [("baro", True, 1.5), ("nav", False, None)]
+    assert rows[0]["kind"] == "stuck" and rows[0]["applied_s"] == 20.004 and rows[0]["onboard_count"] == 2
+    assert rows[1]["event"] == "EST_NAV_LOST" and rows[1]["onboard_count"] == 0
+    # without the ground's event decoding the figure is unavailable, and the case cannot pass on it
+    (row,) = _detections({"faults": case["faults"][:1]}, {"events": None, "faults": records}, {})
+    assert row["detected"] == "unavailable" and row["onboard_count"] == "unavailable"
+    r = {"error": None, "sequence": {"passed": True, "steps": []}, "require_detection": True,
+         "figures": {"survived": {"survived": True}, "sensor_faults": [row]}}
+    assert verdict(r) == ("fail", ["baro stuck at 20 s: EST_BARO_FAULT unavailable (no events on the ground)"])
+    r["figures"]["sensor_faults"] = rows[1:]
+    assert verdict(r)[1] == ["nav off at 30 s: EST_NAV_LOST missed"]

@@ -1,0 +1,112 @@
+"""``sailplane faults examples/faults/ci.yaml``: passes under ``--jobs 2`` and gives the same
+verdicts and figures on a local Dask cluster of two worker processes. Each executor runs the
+matrix once (module fixtures); the tests read the two reports."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from gcs.faults import cli as faults_cli
+from gcs.faults.report import COLUMNS, deterministic_figures
+from protocols.data import resolve_example
+
+CI = resolve_example("faults", "ci")
+#: figures that depend on how many frames the ground put on the uplink, and when (the plant
+#: reads radio/up at the step it is serving when they arrive: wall timing): equal to within this
+FRAME_TOLERANCE = 0.02
+WALL_TIMED = ("frames", "link_drops")
+
+
+def _ground_events() -> bool:
+    import gcs.station
+
+    return hasattr(gcs.station, "EventRecord")  # C3: the station decodes SAILPLANE_EVENT
+
+
+def _run(tmp_path_factory, name: str, *extra: str) -> tuple[int, dict]:
+    base = tmp_path_factory.mktemp(name)
+    code = faults_cli.main([str(CI), "--runs-dir", str(base / "runs"), "--report", str(base / "report"), *extra])
+    return code, json.loads((base / "report" / "faults.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def jobs_run(tmp_path_factory):
+    return _run(tmp_path_factory, "jobs", "--jobs", "2")
+
+
+@pytest.fixture(scope="module")
+def dask_run(tmp_path_factory):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        return _run(tmp_path_factory, "dask", "--dask", cluster.scheduler_address)
+
+
+def _expected_misses() -> set[str]:
+    """Cases that cannot pass on this stack: detection needs the ground's event decoding."""
+    return set() if _ground_events() else {"baro-stuck"}
+
+
+def test_ci_matrix_passes_under_two_local_jobs(jobs_run):
+    code, doc = jobs_run
+    misses = {c["case"] for c in doc["cases"] if not c["matches"]}
+    assert misses == _expected_misses(), [(c["case"], c["reasons"]) for c in doc["cases"] if not c["matches"]]
+    assert code == (0 if not misses else 1)
+    by = {c["case"]: c for c in doc["cases"]}
+    assert [c["case"] for c in doc["cases"]] == ["baseline", "light30-loss30", "baro-stuck", "restart-kill"]
+    # the figures behind the verdicts
+    base = by["baseline"]["figures"]
+    assert base["survived"]["survived"] and base["commands"]["executed"] == 1
+    assert base["frames"]["delivered_by_radio"] == base["frames"]["received_by_station"] > 0
+    lossy = by["light30-loss30"]["figures"]
+    assert lossy["link_drops"]["down"]["loss"] > 0 and lossy["link_drops"]["up"]["loss"] > 0
+    restart = by["restart-kill"]["figures"]["commands"]
+    assert restart["executed"] == 1 and restart["executed_twice"] == 0
+    assert restart["vehicle_log"] == {"executed": 1, "refused": 0}  # the vehicle's commands.jsonl
+    assert set(by["restart-kill"]["figures"]["mode_time_s"]) >= {"GLIDE", "LOITER"}
+    baro = by["baro-stuck"]["figures"]["sensor_faults"]
+    assert [(r["unit"], r["type"], r["applied_s"]) for r in baro] == [("baro", "stuck", 15.0)]
+    if _ground_events():
+        assert baro[0]["detected"] is True and 0 <= baro[0]["delay_s"] < 10.0
+    else:
+        assert baro[0]["detected"] == "unavailable"
+    assert doc["table"] and len(doc["table"][0]) == len(COLUMNS)
+
+
+def test_a_dask_cluster_gives_the_same_verdicts_and_figures(jobs_run, dask_run):
+    (code_a, a), (code_b, b) = jobs_run, dask_run
+    assert code_a == code_b
+    assert [c["case"] for c in a["cases"]] == [c["case"] for c in b["cases"]]
+    for x, y in zip(a["cases"], b["cases"]):
+        fx, fy = deterministic_figures(x), deterministic_figures(y)
+        for key in WALL_TIMED:
+            gx, gy = fx["figures"].pop(key, None), fy["figures"].pop(key, None)
+            _close(gx, gy, f"{x['case']}.{key}")
+        assert fx == fy, x["case"]
+    # the same table, but for the columns of the wall-timed figures
+    keep = [i for i, c in enumerate(COLUMNS) if c not in ("frames gen/dlv/rcv", "drops down/up")]
+    assert [[r[i] for i in keep] for r in a["table"]] == [[r[i] for i in keep] for r in b["table"]]
+
+
+def _close(x, y, where: str) -> None:
+    if isinstance(x, dict) and isinstance(y, dict):
+        assert set(x) == set(y), where
+        for k in x:
+            _close(x[k], y[k], f"{where}.{k}")
+    elif isinstance(x, (int, float)) and isinstance(y, (int, float)) and not isinstance(x, bool):
+        assert abs(x - y) <= max(2, FRAME_TOLERANCE * max(abs(x), abs(y))), (where, x, y)
+    else:
+        assert x == y, where
+
+
+def test_the_runs_leave_a_report_with_a_plot_per_case(jobs_run, tmp_path_factory):
+    _code, doc = jobs_run
+    report = Path(doc["runs_dir"]).parent.parent / "report"
+    html = (report / "index.html").read_text()
+    for c in doc["cases"]:
+        assert (report / f"case-{c['index']}.png").is_file() and f"id='{c['case']}'" in html
+        run = Path(c["run_dir"])
+        assert (run / "scenario.toml").is_file() and (run / "summary.json").is_file()
