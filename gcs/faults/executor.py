@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run_case_process", "run_dask", "run_local"]
+__all__ = ["failed_result", "run_case_process", "run_dask", "run_local"]
 
 CaseFn = Callable[[dict, str], dict]
 
@@ -44,10 +44,23 @@ def run_case_process(case: dict, run_dir: str) -> dict:
                 continue
             if isinstance(result, dict) and result.get("case") == case["name"]:
                 return result
-    reason = f"the case process exited with status {proc.returncode} and no result (log: {run_dir}/case.log)"
+    return failed_result(case, run_dir, f"the case process exited with status {proc.returncode} and no result "
+                                        f"(log: {run_dir}/case.log)")
+
+
+def failed_result(case: dict, run_dir: str, reason: str) -> dict:
+    """The result of a case that produced none (its process died, the executor lost it)."""
     return {"case": case["name"], "index": case["index"], "expect": case.get("expect", "pass"), "run_dir": run_dir,
-            "drawn": case.get("drawn", {}), "faults": case.get("faults", []), "error": reason, "figures": {}, "series": {}, "verdict": "fail",
-            "reasons": [reason], "matches": case.get("expect", "pass") == "fail", "sim_s": None, "wall_s": None}
+            "drawn": case.get("drawn", {}), "faults": case.get("faults", []), "error": reason, "figures": {},
+            "series": {}, "verdict": "fail", "reasons": [reason], "matches": case.get("expect", "pass") == "fail",
+            "sim_s": None, "wall_s": None}
+
+
+def _outcome(fut: Any, case: dict, run_dir: str) -> dict:
+    try:
+        return fut.result()
+    except Exception as exc:  # an executor's failure is that case's, not the campaign's
+        return failed_result(case, run_dir, f"the executor lost the case: {type(exc).__name__}: {exc}")
 
 
 def _dirs(cases: list[dict], runs_dir: Path) -> list[str]:
@@ -64,8 +77,9 @@ def run_local(cases: list[dict], runs_dir: Path, jobs: int, on_result: Callable[
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         futures = {pool.submit(case_fn, c, d): i for i, (c, d) in enumerate(zip(cases, dirs))}
         for fut in as_completed(futures):
-            res = fut.result()
-            results[futures[fut]] = res
+            i = futures[fut]
+            res = _outcome(fut, cases[i], dirs[i])
+            results[i] = res
             if on_result is not None:
                 on_result(res)
     return [results[i] for i in range(len(cases))]
@@ -87,8 +101,9 @@ def run_dask(cases: list[dict], runs_dir: Path, address: Any, on_result: Callabl
         index = {f.key: i for i, f in enumerate(futures)}
         results: dict[int, dict] = {}
         for fut in dask_completed(futures):
-            res = fut.result()
-            results[index[fut.key]] = res
+            i = index[fut.key]
+            res = _outcome(fut, cases[i], dirs[i])
+            results[i] = res
             if on_result is not None:
                 on_result(res)
         return [results[i] for i in range(len(cases))]

@@ -268,3 +268,16 @@ def test_detection_is_the_first_matching_event_after_the_failure_took_effect():
     assert verdict(r) == ("fail", ["baro stuck at 20 s: EST_BARO_FAULT unavailable (no events on the ground)"])
     r["figures"]["sensor_faults"] = rows[1:]
     assert verdict(r)[1] == ["nav off at 30 s: EST_NAV_LOST missed"]
+
+
+def test_a_case_whose_runner_raises_fails_that_case_only(tmp_path):
+    def flaky(case: dict, run_dir: str) -> dict:
+        if case["name"] == "b":
+            raise OSError("worker lost")
+        return fake_case(case, run_dir)
+
+    cases = [c.as_dict() for c in Matrix({"cases": [
+        {"name": n, "scenario": "interactive", "steps": [{"wait": 1}]} for n in ("a", "b", "c")]}).expand()]
+    out = executor.run_local(cases, tmp_path, 2, case_fn=flaky)
+    assert [(r["case"], r["verdict"]) for r in out] == [("a", "pass"), ("b", "fail"), ("c", "pass")]
+    assert out[1]["reasons"] == ["the executor lost the case: OSError: worker lost"] and not out[1]["matches"]
