@@ -54,7 +54,7 @@ cases:
   - name: light3min
     duration_s: 450
     link: {light_time_s: 180}
-    steps: &lightsteps180
+    steps:
       - {name: LOITER at 190 s, command: MAV_CMD_SAILPLANE_SET_MODE, params: [LOITER], at: 190, id: loiter, wait: false}
       - {name: nothing back before two light times, check_never: {command.loiter: executed}, window_s: 360}
       - {name: executed, wait_until: {command.loiter: executed}, timeout_s: 60}
