@@ -241,7 +241,7 @@ def set_link(station: GroundStation, changes: Mapping[str, Any], timeout_s: floa
                            wall_guard_s=wall_guard_s)
     what = _fmt(dict(changes)) + ("" if at_s is None else f" at {at_s:g} s")
     if rec.state == "applied":
-        when = getattr(rec, "ack_time_us", None)
+        when = getattr(rec, "ack_time_us", None) if at_s is not None else None
         return _result(station, step, name, "link", t0, True, f"{what}: applied by the plant"
                        + ("" if when is None else f" at t={when / 1e6:.3f} s"))
     if rec.state == "rejected":
@@ -282,7 +282,9 @@ def sensor_fault(station: GroundStation, unit: str, type: str, *, at_s: float | 
 class Harness(Protocol):
     """What a restart step needs of the launched stack (:class:`gcs.up.Stack` provides it)."""
 
-    def restart_flight_software(self, sig: Any = ...) -> dict:
+    def restart_flight_software(self, sig: Any = ..., *, sim_time_s: float | None = None) -> dict:
+        """Kill the flight software with ``sig``, start it again, wait until it is ready; its
+        record (``old_pid``, ``pid``, ``old_signal`` ...). ``sim_time_s``: when it was killed."""
         ...
 
 
@@ -323,7 +325,7 @@ def restart(station: GroundStation, harness: Harness | None, process: str = "fli
                                + timeout_s, wall_guard_s=wall_guard_s)
         kill_s = _now_s(station)
     try:
-        info = harness.restart_flight_software(sig)
+        info = harness.restart_flight_software(sig, sim_time_s=kill_s)
         error = None
     except Exception as exc:  # the restart's failure is this step's (and, from the Stack, the run's)
         info, error = {}, f"{type(exc).__name__}: {exc}" if not str(exc).startswith(process) else str(exc)
