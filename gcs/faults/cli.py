@@ -53,8 +53,11 @@ def main(argv: list[str] | None = None) -> int:
         prog="sailplane faults",
         description="run a fault matrix (each case an independent, seeded, supervised stack); "
                     "exit 0 only if every case's verdict is its expectation, 2 for an invalid matrix")
+    from protocols.data import example_names
+
     parser.add_argument("matrix", nargs="?", default="default",
-                        help="a matrix YAML file, or the name of a shipped one (default: default; ci)")
+                        help="a matrix YAML file, or the name of a shipped one "
+                             f"({', '.join(example_names('faults'))}; default: default)")
     parser.add_argument("--jobs", type=int, default=1, metavar="N", help="cases run in parallel on this machine")
     parser.add_argument("--dask", default=None, metavar="ADDRESS",
                         help="submit the cases to this Dask scheduler (e.g. tcp://10.0.0.5:8786) instead")
