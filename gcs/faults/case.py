@@ -372,16 +372,16 @@ def _collect_station(station: Any) -> dict:
         d = rec.as_dict()
         d["executions"] = len(getattr(rec, "executed_times", ()) or ())
         out["commands"].append(d)
-    events = _attr_list(station, "events", "event_list", "received_events")
+    events = _attr_list(station, "events")  # C3: the station's received events (i10-events)
     if events is not None:
-        out["events"] = [{"name": _get(e, "name"), "id": _get(e, "id", "event_id"),
-                          "time_us": _get(e, "time_us", "onboard_time_us"), "args": _get(e, "args")}
+        out["events"] = [{"name": _get(e, "name"), "id": _get(e, "id"), "time_us": _get(e, "time_us"),
+                          "args": _get(e, "args")}
                          for e in events]
-    faults = _attr_list(station, "fault_requests", "faults")
+    faults = _attr_list(station, "fault_requests")  # C5: FaultRecords
     if faults is not None:
-        out["faults"] = [{"unit": _get(f, "unit"), "type": _get(f, "type", "fault_type"),
-                          "state": _get(f, "state"), "ack_time_us": _get(f, "ack_time_us", "applied_us"),
-                          "at_s": _get(f, "at_s"), "reason": _get(f, "reason")} for f in faults]
+        out["faults"] = [{"unit": _get(f, "unit"), "type": _get(f, "type"), "state": _get(f, "state"),
+                          "ack_time_us": _get(f, "ack_time_us"), "at_s": _get(f, "at_s"), "reason": _get(f, "reason")}
+                         for f in faults]
     hist = station.history.samples
     step = max(1, len(hist) // MAX_POINTS)
     out["history"] = hist[::step]
