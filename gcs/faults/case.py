@@ -584,7 +584,8 @@ def verdict(result: dict) -> tuple[str, list[str]]:
     elif not seq["passed"]:
         bad = next((s for s in seq["steps"] if s["status"] == "fail"), None)
         why.append(f"step {bad['step']} ({bad['name']}) failed: {bad['detail']}" if bad else "the sequence failed")
-        if result.get("ended_during_sequence"):
+        ended = ((result.get("figures") or {}).get("survived") or {}).get("ended")
+        if result.get("ended_during_sequence") and not ended:  # (a crash is said below, with its time)
             why.append("the plant reached the case's duration_s before the last step: lengthen duration_s")
     fig = result.get("figures") or {}
     sv = fig.get("survived") or {}
