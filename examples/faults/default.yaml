@@ -105,18 +105,26 @@ cases:
     link: {light_time_s: 60, bit_error_rate: 1.0e-4}
     steps: *loiter60
 
-  # -- the relay pass schedule over a whole sol (MRO passes at 03:00 and 15:00 local, 8 min each,
-  #    12.5 min light time), soaring in the shear: a command for the 15:00 pass, executed once
+  # -- the relay pass schedule over a whole sol (MRO passes at 03:00 and 15:00 local, 8 min each),
+  #    soaring in the shear. Light time 1 s here (latency has its own cases above) so that the
+  #    soaring command reaches the vehicle in the first pass; MODE_LOSS_S = 0: between passes the
+  #    vehicle soars on alone instead of falling back to SAFE. A command for the 15:00 pass
+  #    executes once; the vehicle is still soaring at the end of the sol.
   - name: relay-sol
     scenario: soar_shear
     duration_s: 88775
+    limits: {min_altitude_m: 5, max_load_factor: 2.5, max_bank_deg: 75}
+    fsw_params: {MODE_LOSS_S: 0}
     link:
       profile: relay
       start_local_time_h: 2.9
-      light_time_s: 750
+      light_time_s: 1
       store_forward_s: 60
       up: {store_forward_s: 0}
     steps:
+      - {name: first pass, wait_until: {in_contact: true, mode: GLIDE}, timeout_s: 300}
+      - {name: soaring command, command: MAV_CMD_SAILPLANE_DYNAMIC_SOARING, params: [1, 0.01, 30, 8000, .nan, 0],
+         expect: executed, timeout_s: 300}
       - {name: SOAR at 45000 s, command: MAV_CMD_SAILPLANE_SET_MODE, params: [SOAR], at: 45000, id: soar,
          wait: false}
       - {name: out of contact after the first pass, wait_until: {in_contact: false}, timeout_s: 900}
@@ -124,14 +132,19 @@ cases:
       - {name: still soaring at the end of the sol, wait_until: {mode: SOAR, sim_time_s: {ge: 88000}},
          timeout_s: 43000}
 
-  # -- the link lost for 2 h (DTE windows 16:30-17:00 and 19:00-24:00 local): the vehicle flies
-  #    alone; a command sent in the blackout executes when the link returns
+  # -- the link lost for 2 h (DTE windows 16:30-17:00 and 19:00-24:00 local, 60 s light time):
+  #    the vehicle soars alone (MODE_LOSS_S = 0: no SAFE fallback); a command sent in the
+  #    blackout executes when the link returns
   - name: blackout-2h
     scenario: soar_shear
     duration_s: 10500
+    limits: {min_altitude_m: 5, max_load_factor: 2.5, max_bank_deg: 75}
+    fsw_params: {MODE_LOSS_S: 0}
     link: {profile: dte, start_local_time_h: 16.5, windows_h: [[16.5, 17.0], [19.0, 24.0]], light_time_s: 60}
     steps:
-      - {name: telemetry, wait_until: {altitude_m: {gt: 100}}, timeout_s: 120}
+      - {name: telemetry, wait_until: {mode: GLIDE}, timeout_s: 120}
+      - {name: soaring command, command: MAV_CMD_SAILPLANE_DYNAMIC_SOARING, params: [1, 0.01, 30, 8000, .nan, 0],
+         expect: executed, timeout_s: 200}
       - {name: link lost at 17:00, wait_until: {in_contact: false}, timeout_s: 2000}
       - {name: SOAR sent in the blackout, command: MAV_CMD_SAILPLANE_SET_MODE, params: [SOAR], id: soar,
          wait: false}
