@@ -47,7 +47,21 @@ plane ``n = (lat - lat0) R``, ``e = (lon - lon0) R cos(lat0)``, ``R = ENV_R_PLAN
 ``pos_ned_m[2] = -alt_m`` (down from the altitude datum, so ``h = -z`` as in the paper).
 
 Air data: ``rho = p / (R_CO2 T)``, ``q = max(dp, 0)``, ``Va = sqrt(2 q / rho)`` from the
-current sample. Altitude comes from the nav-fix-aided INS (a Mars barometer is ~9 m/Pa).
+current sample. Altitude comes from the nav-fix-aided INS (a Mars barometer is ~9 m/Pa);
+while dead reckoning (no nav fix) the barometric altitude, offset to the nav datum by the
+health monitor, is fused on the vertical position (``EST_BARO_SD``).
+
+Sensor health (:mod:`flight_sw.health`, :attr:`Estimator.health`): every sample passes the
+monitor first (HIL_SENSOR ``fields_updated``: a cleared group is no new sample, the last
+good value is held). Degraded modes, per failed device: gyro - attitude coasts (no measured
+rotation, attitude process noise ``EST_COAST_GYR``), corrected only by the nav fix and
+sideslip (not survivable for long); accelerometer - the steady-flight specific force at
+the estimated attitude (``EST_COAST_ACC``); barometer - density from the Glenn model scaled
+by the ratio tracked while healthy (``EST_RHO_TAU``), no baro altitude; pitot - not fused,
+``airspeed_m_s`` / ``dynamic_pressure_pa`` from ``|v - wind|`` (``airspeed_synthetic``);
+nav fix - dead reckoning on IMU, airspeed, wind estimate and baro, the position covariance
+growing (plus ``EST_DR_ACC_PSD`` for the drift the filter cannot see), re-acquired when
+fixes return (a consistent jump resets the position to the fix).
 
 Wind gradient: :class:`flight_sw.est_gradient.WindGradientEstimator` fed at
 ``EST_GRAD_RATE`` with the EKF altitude and wind.
@@ -60,7 +74,10 @@ bad air data are held, bad fixes ignored, stamps that do not advance return the 
 estimate; every case is counted in :attr:`Estimator.counters`. Never raises on data.
 
 Cost (2-vCPU VM, ``test_cost_per_update``): ~24-28 us per update on average, estimator
-alone; 33-48 us when interleaved with the plant in one process (cache). Every step: nominal
+alone; 33-48 us when interleaved with the plant in one process (cache). The health monitor
+adds ~5.5 us of its own per step (``test_monitor_cost_per_step``); the estimator with it
+measured 45 us against 32 us before it on the same recorded samples (2026-12-18, a loaded
+machine, load average ~2.5). Every step: nominal
 propagation and the Estimate; every 5th: covariance (two 17x17 products) and the 2-row
 air-data update; every 50th: the 6-row nav update.
 
@@ -99,6 +116,7 @@ _DT_MAX_S = 0.1               # longer stamp gaps are propagated as this (and co
 _Sigmas = tuple[float, float, float, float, float, float]
 _F_GYRO, _F_ACCEL, _F_BARO, _F_AIRSPEED = (int(SensorFault.GYRO), int(SensorFault.ACCEL), int(SensorFault.BARO),
                                            int(SensorFault.AIRSPEED))
+_DEAD_RECKONING = 1 << 8    # beside the fault bits in the process-noise cache key
 _NAV_FORCE_ACCEPT = 5         # consecutive gated fixes after which the next is accepted
 # (rows, cols) of the air-data Jacobian's non-zero entries, in _fuse_air's order
 _H_AIR_NONZERO = (np.array((0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1)),
@@ -145,6 +163,9 @@ PARAMS = (
           "attitude process noise density while the gyro is failed (attitude coasting)"),
     Param("EST_COAST_ACC", 0.5, "m/s^2/rtHz", 1e-3, 100.0,
           "velocity process noise density while the accelerometer is failed (steady-flight model)"),
+    Param("EST_DR_ACC_PSD", 0.1, "m^2/s^3", 0.0, 100.0,
+          "extra velocity process noise while dead reckoning (no nav fix): wind and heading drift the "
+          "filter cannot see, so that the position sigma stays honest"),
     Param("EST_RHO_TAU", 60.0, "s", 1.0, 3600.0,
           "tracking time of measured / model density, used for the density while the baro is failed"),
     Param("ENV_G", 3.72, "m/s^2", 0.1, 30.0, "planet gravity (flight software's belief)"),
@@ -239,6 +260,7 @@ class Estimator:
         self._q_gyro_coast = p["EST_COAST_GYR"] ** 2
         self._q_acc_coast = p["EST_COAST_ACC"] ** 2
         self._rho_tau = p["EST_RHO_TAU"]
+        self._q_dr = p["EST_DR_ACC_PSD"]
 
     def reset(self) -> None:
         """Forget everything (a new flight)."""
@@ -368,6 +390,8 @@ class Estimator:
                 if fix is not None:
                     health.nav_gated(self._fuse_nav(fix, t_us))
                 if air:
+                    if not faults & _F_BARO:
+                        self._track_density()
                     self._fuse_air(faults)
                     baro_alt = health.baro_altitude_m
                     if baro_alt is not None and not faults & _F_BARO and not self._nav_valid(t_us):
@@ -389,6 +413,14 @@ class Estimator:
         est = self._estimate(t_us, dt)
         self._last_est = est
         return est
+
+    def _track_density(self) -> None:
+        """Measured / Glenn-model density at the estimated altitude, low-passed over
+        ``EST_RHO_TAU`` (at the covariance rate): the density while the baro is failed."""
+        ratio = (self._acc_rho / self._acc_n) / glenn_density_kg_m3(-self._p[2])
+        r0 = self._rho_ratio
+        k = min(self._acc_T / self._rho_tau, 1.0)
+        self._rho_ratio = ratio if r0 is None else r0 + k * (ratio - r0)
 
     def _nav_valid(self, t_us: int) -> bool:
         return self._last_nav_us is not None and t_us - self._last_nav_us <= self._nav_tmo_us
@@ -431,11 +463,6 @@ class Estimator:
             self._rho = p / (R_CO2_J_KG_K * t_k)
             self._pressure_alt = float(air.pressure_alt_m)
             self._air_good = True
-            if self._initialised and dt > 0.0:
-                ratio = self._rho / glenn_density_kg_m3(-self._p[2])
-                r0 = self._rho_ratio
-                k = min(dt / self._rho_tau, 1.0)
-                self._rho_ratio = ratio if r0 is None else r0 + k * (ratio - r0)
         elif baro_failed and self._initialised:
             self._rho = glenn_density_kg_m3(-self._p[2]) * (self._rho_ratio or 1.0)
         if pitot_ok and not faults & _F_AIRSPEED:
@@ -589,10 +616,14 @@ class Estimator:
             c * r0, c * r1, c * r2, c * r3, c * r4, c * r5, c * r6, c * r7, c * r8)
         P = F @ self._P @ F.T
         faults = self._faults & (_F_GYRO | _F_ACCEL)
+        if self._last_t_us is not None and not self._nav_valid(self._last_t_us):
+            faults |= _DEAD_RECKONING
         if T != self._q_diag_T or faults != self._q_faults:
             self._q_faults = faults
             qg = (self._q_gyro_coast if faults & _F_GYRO else self._q_gyro) * T
             qa = (self._q_acc_coast if faults & _F_ACCEL else self._q_acc) * T
+            if faults & _DEAD_RECKONING:
+                qa += self._q_dr * T
             qp, qbg, qba, qw = qa * T * T / 3.0, self._q_bg * T, self._q_ba * T, self._q_wind * T
             self._q_diag_T = T
             self._q_diag = np.array((qg, qg, qg, qa, qa, qa, qp, qp, qp, qbg, qbg, qbg, qba, qba, qba, qw, qw))
