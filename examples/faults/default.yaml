@@ -7,7 +7,6 @@ seed: 1                          # campaign seed: the Monte Carlo draws (--seed 
 defaults:
   scenario: interactive          # the cruise glide, deployed, 1.8 km over Gale crater
   seed: 5
-  wall_guard_s: 900              # wall seconds per wait: only a guard against a dead stack
   limits: {min_altitude_m: 300, max_load_factor: 3.0, max_bank_deg: 60}
 
 # steps shared by several cases (YAML anchors)

@@ -32,7 +32,7 @@ Matrix file (YAML)
         steps: [...]              # sequence steps, exactly as in `sailplane run` files
         expect: pass              # pass (default) or fail
         limits: {...}             # survival limits (truth), see below
-        wall_guard_s: 300         # wall seconds per wait (a guard against a dead stack)
+        wall_guard_s: 300         # optional: wall seconds per wait (default: none; a stalled clock ends a wait)
       - product:                  # a case per combination of the axes (the first varies slowest)
           name: "lt{lt}-loss{loss}"            # optional str.format template of the axis labels
           axes:

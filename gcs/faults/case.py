@@ -306,7 +306,9 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
         truth = _TruthRecorder(stack.zenoh, stack.vehicle_id, _period(case))
         station.start()
         station.use_bridge(stack)
-        guard = float(case.get("wall_guard_s") or 600.0)
+        # wall seconds per wait: the case's, else none (a stalled sim clock still ends a wait,
+        # gcs.station.STALL_WALL_S): a long case's waits take long in wall time when the plant is slow
+        guard = case.get("wall_guard_s")
         station.wait_until(lambda s: s.sim_time_us > 0, None, wall_guard_s=guard)
         link_records = [(f, station.set_link(at_s=f["at"], **f["link"])) for f in link_faults]
         kwargs: dict[str, Any] = {"wall_guard_s": guard}

@@ -50,7 +50,6 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.=+-]*$")
 DEFAULT_MIN_ALTITUDE_M = 50.0   # m above the datum: below it the vehicle is taken as lost
 DEFAULT_MAX_LOAD_FACTOR = 4.0   # the airframe's structural limit is above the cycle's ~3 g
 DEFAULT_MAX_BANK_DEG = 75.0     # the flight software's bank limit plus a margin for overshoot
-DEFAULT_WALL_GUARD_S = 600.0    # wall seconds per wait (a guard against a dead stack, not a model timer)
 
 
 class MatrixError(ValueError):
@@ -297,7 +296,8 @@ class CaseSpec:
     overrides: dict = field(default_factory=dict)   # table -> mapping, deep-merged into the scenario
     fsw_params: dict = field(default_factory=dict)
     limits: dict = field(default_factory=dict)
-    wall_guard_s: float = DEFAULT_WALL_GUARD_S
+    #: wall seconds per wait, or None: then only the station's stalled-clock guard (a dead stack) applies
+    wall_guard_s: float | None = None
     require_detection: bool = True
     description: str | None = None
     drawn: dict = field(default_factory=dict)       # generator values: axis or Monte Carlo field -> value
@@ -540,7 +540,7 @@ class Matrix:
         return CaseSpec(index=index, name=c.name, scenario=scenario, steps=list(c.steps), faults=faults,
                         expect=c.expect or "pass", seed=c.seed, duration_s=c.duration_s, overrides=overrides,
                         fsw_params=dict(c.fsw_params or {}), limits=(c.limits or Limits()).model_dump(),
-                        wall_guard_s=c.wall_guard_s or DEFAULT_WALL_GUARD_S, description=c.description,
+                        wall_guard_s=c.wall_guard_s, description=c.description,
                         require_detection=True if c.require_detection is None else c.require_detection,
                         drawn=drawn)
 
