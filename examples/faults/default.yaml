@@ -151,7 +151,11 @@ cases:
       - {name: executed when the link returns, wait_until: {command.soar: executed}, timeout_s: 900}
 
   # -- each device failure at 30 s: detected (EST_* event on the ground), survived
-  - {<<: *sensor, name: gyro-off, faults: [{at: 30, sensor_fault: {unit: gyro, type: off}}]}
+  # A dead gyro on the single IMU is not survivable (docs/faults.md): the flight software reports
+  # it (EST_GYRO_FAULT, CRITICAL) and holds the glide trim, and the spiral mode takes the vehicle.
+  - {<<: *sensor, name: gyro-off, expect: fail,
+     description: 'the gyro dies at 30 s: detected and reported, but not survivable with one IMU',
+     faults: [{at: 30, sensor_fault: {unit: gyro, type: off}}]}
   - {<<: *sensor, name: gyro-stuck, faults: [{at: 30, sensor_fault: {unit: gyro, type: stuck}}]}
   - {<<: *sensor, name: accel-garbage, faults: [{at: 30, sensor_fault: {unit: accel, type: garbage}}]}
   - {<<: *sensor, name: accel-stuck, faults: [{at: 30, sensor_fault: {unit: accel, type: stuck}}]}
