@@ -25,12 +25,12 @@ demo: $(STAMP)
 typecheck: $(STAMP)
 	$(PY) -m mypy
 
-# The suite; tests marked slow (none at present: for runs of many minutes) run only in test-all.
+# The suite; tests marked slow (the ten-cycle soaring flight; make test flies four) run only in test-all.
 test: typecheck
-	$(PY) -m pytest -n 2 -m "not slow" tests
+	$(PY) -m pytest -n 2 --dist loadgroup -m "not slow" tests
 
 test-all: typecheck
-	$(PY) -m pytest -n 2 tests
+	$(PY) -m pytest -n 2 --dist loadgroup tests
 
 bench: $(STAMP)
 	$(VENV)/bin/sailplane bench plant --json

@@ -33,6 +33,9 @@ from sitl.plant import ControlInput, Plant
 from sitl.scenario import SCENARIO_DIR, load_scenario
 from sitl.sensors import ImuParams, NavFixParams
 
+#: one xdist worker runs this file: its module fixtures (recorded flights, stacks) are built once
+pytestmark = pytest.mark.xdist_group(__name__)
+
 AIRFRAME = SCENARIO_DIR.parent / "airframes" / "mars_sailplane.toml"
 
 

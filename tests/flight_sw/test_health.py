@@ -26,6 +26,9 @@ from flight_sw.types import UPDATED_ALL, UPDATED_DIFF_PRESSURE, SensorFault
 from support import fault_streams as fs
 from support.closed_loop import ClosedLoop
 
+#: one xdist worker runs this file: its module fixtures (recorded flights, stacks) are built once
+pytestmark = pytest.mark.xdist_group(__name__)
+
 ONSET_S = 60.0
 STEP_S = 0.004
 HM = {p.name: p.default for p in PARAMS}

@@ -23,6 +23,9 @@ from flight_sw.types import SensorFault
 from sitl.faults import make_fault
 from support.closed_loop import ClosedLoop
 
+#: one xdist worker runs this file: its module fixtures (recorded flights, stacks) are built once
+pytestmark = pytest.mark.xdist_group(__name__)
+
 ONSET_S = 60.0
 NAV_BACK_S = 260.0
 STEP_S = 0.004

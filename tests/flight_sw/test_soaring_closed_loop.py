@@ -56,7 +56,8 @@ class Watch:
 
 
 @pytest.mark.timeout(600)
-def test_ten_soaring_cycles_gain_energy_within_load_and_bank_limits():
+@pytest.mark.parametrize("cycles", [4, pytest.param(10, marks=pytest.mark.slow)])  # ten: make test-all
+def test_soaring_cycles_gain_energy_within_load_and_bank_limits(cycles):
     cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0})
     cl.run(20.0)
     assert cl.fsw.modes.mode is Mode.GLIDE
@@ -65,12 +66,12 @@ def test_ten_soaring_cycles_gain_energy_within_load_and_bank_limits():
     assert result == 0 and "armed" in text
     watch = Watch()
     soaring = cl.fsw.modes.soaring
-    cl.run(1400.0, hook=lambda c: watch(c) or len(watch.cycle_end_energy) >= 11)
+    cl.run(1400.0, hook=lambda c: watch(c) or len(watch.cycle_end_energy) >= cycles + 1)
     assert watch.engaged_energy is not None, watch.modes
     assert cl.fsw.modes.mode is Mode.SOAR, watch.modes
     # the first "cycle" is the part from the entry point (the top) to the first bottom
     full = watch.cycle_end_energy[1:]
-    assert len(full) >= 10, (watch.cycle_end_energy, watch.modes)
+    assert len(full) >= cycles, (watch.cycle_end_energy, watch.modes)
     assert min(full) >= watch.engaged_energy, (watch.engaged_energy, full)
     assert watch.max_load_factor <= 2.0
     assert watch.max_bank_deg <= 60.0
@@ -80,7 +81,7 @@ def test_ten_soaring_cycles_gain_energy_within_load_and_bank_limits():
     assert cl.fsw.estimate.wind_gradient_per_s == pytest.approx(0.023, rel=0.08)
     # and it said why it engaged
     assert any(mode == "SOAR" and "planned gain" in why for _, mode, why in watch.modes)
-    # ten dynamic-soaring cycles (2 g pull-ups, steep banks) on healthy sensors: no health alarm
+    # the dynamic-soaring cycles (2 g pull-ups, steep banks) on healthy sensors: no health alarm
     assert cl.fsw.estimator.health.history == []
 
 

@@ -1,6 +1,7 @@
 """``sailplane faults examples/faults/ci.yaml``: passes under ``--jobs 2`` and gives the same
-verdicts and figures on a local Dask cluster of two worker processes. Each executor runs the
-matrix once (module fixtures); the tests read the two reports."""
+verdicts and figures on a local Dask cluster of two worker processes. ``--jobs 2`` runs the
+whole matrix once and the cluster two of its cases (``DASK_CASES``: the suite's time budget),
+in module fixtures; the tests read the reports."""
 
 from __future__ import annotations
 
@@ -13,6 +14,9 @@ from gcs.faults import cli as faults_cli
 from gcs.faults.report import COLUMNS, deterministic_figures
 from protocols.data import resolve_example
 
+#: one xdist worker runs this file: its module fixtures (recorded flights, stacks) are built once
+pytestmark = pytest.mark.xdist_group(__name__)
+
 CI = resolve_example("faults", "ci")
 #: figures that depend on how many frames the ground put on the uplink, and when (the plant
 #: reads radio/up at the step it is serving when they arrive: wall timing): equal to within this
@@ -20,10 +24,8 @@ FRAME_TOLERANCE = 0.02
 WALL_TIMED = ("frames", "link_drops")
 
 
-def _ground_events() -> bool:
-    import gcs.station
-
-    return hasattr(gcs.station, "EventRecord")  # C3: the station decodes SAILPLANE_EVENT
+#: the cases the Dask cluster runs: a time-tagged command, and a device failure with its detection delay
+DASK_CASES = ("baseline", "baro-stuck")
 
 
 def _run(tmp_path_factory, name: str, *extra: str) -> tuple[int, dict]:
@@ -42,19 +44,15 @@ def dask_run(tmp_path_factory):
     from distributed import LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        return _run(tmp_path_factory, "dask", "--dask", cluster.scheduler_address)
-
-
-def _expected_misses() -> set[str]:
-    """Cases that cannot pass on this stack: detection needs the ground's event decoding."""
-    return set() if _ground_events() else {"baro-stuck"}
+        return _run(tmp_path_factory, "dask", "--dask", cluster.scheduler_address,
+                    *sum((["--case", c] for c in DASK_CASES), []))
 
 
 def test_ci_matrix_passes_under_two_local_jobs(jobs_run):
     code, doc = jobs_run
     misses = {c["case"] for c in doc["cases"] if not c["matches"]}
-    assert misses == _expected_misses(), [(c["case"], c["reasons"]) for c in doc["cases"] if not c["matches"]]
-    assert code == (0 if not misses else 1)
+    assert not misses, [(c["case"], c["reasons"]) for c in doc["cases"] if not c["matches"]]
+    assert code == 0
     by = {c["case"]: c for c in doc["cases"]}
     assert [c["case"] for c in doc["cases"]] == ["baseline", "light30-loss30", "baro-stuck", "restart-kill"]
     # the figures behind the verdicts
@@ -69,26 +67,25 @@ def test_ci_matrix_passes_under_two_local_jobs(jobs_run):
     assert set(by["restart-kill"]["figures"]["mode_time_s"]) >= {"GLIDE", "LOITER"}
     baro = by["baro-stuck"]["figures"]["sensor_faults"]
     assert [(r["unit"], r["type"], r["applied_s"]) for r in baro] == [("baro", "stuck", 15.0)]
-    if _ground_events():
-        assert baro[0]["detected"] is True and 0 <= baro[0]["delay_s"] < 10.0
-    else:
-        assert baro[0]["detected"] == "unavailable"
+    assert baro[0]["detected"] is True and 0 <= baro[0]["delay_s"] < 10.0
     assert doc["table"] and len(doc["table"][0]) == len(COLUMNS)
 
 
 def test_a_dask_cluster_gives_the_same_verdicts_and_figures(jobs_run, dask_run):
     (code_a, a), (code_b, b) = jobs_run, dask_run
-    assert code_a == code_b
-    assert [c["case"] for c in a["cases"]] == [c["case"] for c in b["cases"]]
-    for x, y in zip(a["cases"], b["cases"]):
+    assert code_a == code_b == 0
+    assert [c["case"] for c in b["cases"]] == list(DASK_CASES)
+    a_cases = [c for c in a["cases"] if c["case"] in DASK_CASES]
+    for x, y in zip(a_cases, b["cases"], strict=True):
         fx, fy = deterministic_figures(x), deterministic_figures(y)
         for key in WALL_TIMED:
             gx, gy = fx["figures"].pop(key, None), fy["figures"].pop(key, None)
             _close(gx, gy, f"{x['case']}.{key}")
         assert fx == fy, x["case"]
     # the same table, but for the columns of the wall-timed figures
-    keep = [i for i, c in enumerate(COLUMNS) if c not in ("frames gen/dlv/rcv", "drops down/up")]
-    assert [[r[i] for i in keep] for r in a["table"]] == [[r[i] for i in keep] for r in b["table"]]
+    keep = [i for i, c in enumerate(COLUMNS) if c not in ("#", "frames gen/dlv/rcv", "drops down/up")]
+    rows_a = [r for r, c in zip(a["table"], a["cases"]) if c["case"] in DASK_CASES]
+    assert [[r[i] for i in keep] for r in rows_a] == [[r[i] for i in keep] for r in b["table"]]
 
 
 def _close(x, y, where: str) -> None:

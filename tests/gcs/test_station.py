@@ -14,6 +14,9 @@ from gcs.up import Stack
 from protocols.mavlink import dialect
 from protocols.zenoh_net import free_tcp_endpoint
 
+#: one xdist worker runs this file: its module fixtures (recorded flights, stacks) are built once
+pytestmark = pytest.mark.xdist_group(__name__)
+
 d = dialect()
 WALL = 60.0  # wall guard of every wait: only a dead stack hits it
 
