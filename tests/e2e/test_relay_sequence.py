@@ -1,8 +1,8 @@
 """Deep-space commanding over the orbiter relay, the whole stack: 180 s one-way light time, passes.
 
 The shipped relay scenario with its light time cut from 12.5 min to 3 min (the suite's time
-budget; the 12.5-min sequence ``examples/sequences/relay_latency.yaml`` runs in the fault
-campaign's default matrix) and a sequence of the same shape as ``relay_latency.yaml``: two
+budget; 12.5 min of light time is the ``light12.5min`` case of the default fault matrix,
+``examples/faults/default.yaml``) and a sequence of the same shape as ``relay_latency.yaml``: two
 time-tagged SET_MODE commands (LOITER at 240 s, GLIDE at 260 s of sim time) go up at once,
 through the orbiter during its 03:00 pass; each must execute exactly once and in order —
 from the station's CommandRecords and from the vehicle's own SAILPLANE_COMMAND_STATUS frames
