@@ -23,19 +23,16 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from gcs.sequence.predicates import _Problem, _is_number, _r
-from gcs.sequence.schema import Sequence, SequenceError, _first_problem
+from gcs.sequence.schema import Sequence, SequenceError, _first_problem, _non_empty_str, _positive
 from protocols.data import UnreadableFile, read_text
+from protocols.faults import FAULT_TYPES, FAULT_UNITS, fault_type, fault_unit
 
 __all__ = ["CaseSpec", "FAULT_KINDS", "Matrix", "MatrixError", "SENSOR_TYPES", "SENSOR_UNITS", "json_schema",
            "load_matrix"]
 
-#: C1: device names (MAVLink FAILURE_UNIT_SENSOR_*; the full enum names are accepted too)
-SENSOR_UNITS = ("gyro", "accel", "baro", "airspeed", "nav")
-_UNIT_ENUM = {"gyro": "FAILURE_UNIT_SENSOR_GYRO", "accel": "FAILURE_UNIT_SENSOR_ACCEL",
-              "baro": "FAILURE_UNIT_SENSOR_BARO", "airspeed": "FAILURE_UNIT_SENSOR_AIRSPEED",
-              "nav": "FAILURE_UNIT_SENSOR_GPS"}
-#: C1: failure kinds (MAVLink FAILURE_TYPE_*)
-SENSOR_TYPES = ("ok", "off", "stuck", "garbage", "wrong", "slow", "delayed", "intermittent")
+#: device names and failure kinds (MAVLink FAILURE_UNIT_SENSOR_*, FAILURE_TYPE_*: protocols.faults)
+SENSOR_UNITS = tuple(FAULT_UNITS)
+SENSOR_TYPES = tuple(FAULT_TYPES)
 FAULT_KINDS = ("link", "sensor_fault", "restart")
 #: C3: the event that reports a device's failure (its recovery: the name with _OK)
 DETECTION_EVENT = {"gyro": "EST_GYRO_FAULT", "accel": "EST_ACCEL_FAULT", "baro": "EST_BARO_FAULT",
@@ -57,14 +54,6 @@ class MatrixError(ValueError):
 
     def __init__(self, message: str) -> None:
         super().__init__(message.replace("\r", " ").replace("\n", " "))
-
-
-def _positive(v: Any) -> Any:
-    if v is None:
-        return v
-    if not _is_number(v) or not v > 0:
-        raise _Problem(f"must be > 0, got {_r(v)}")
-    return float(v)
 
 
 def _sim_time(v: Any) -> Any:
@@ -92,12 +81,6 @@ def _case_name(v: Any) -> Any:
 def _text(v: Any) -> Any:
     if v is not None and not isinstance(v, str):
         raise _Problem(f"must be text, got {_r(v)}")
-    return v
-
-
-def _non_empty_str(v: Any) -> Any:
-    if v is not None and not (isinstance(v, str) and v.strip()):
-        raise _Problem(f"must be a non-empty string, got {_r(v)}")
     return v
 
 
@@ -129,22 +112,19 @@ def _one_of(*choices: str) -> Any:
 
 
 def _unit(v: Any) -> Any:
-    full = {e: u for u, e in _UNIT_ENUM.items()}
-    if isinstance(v, str) and v in full:
-        return full[v]
-    if v not in SENSOR_UNITS:
-        raise _Problem(f"must be one of {', '.join(SENSOR_UNITS)} (or FAILURE_UNIT_SENSOR_*), got {_r(v)}")
-    return v
+    try:
+        return fault_unit(v)
+    except ValueError as exc:
+        raise _Problem(f"{exc}".replace(repr(v), _r(v))) from None
 
 
 def _type(v: Any) -> Any:
     if v is False:  # YAML 1.1 reads a bare ``off`` as false
         return "off"
-    if isinstance(v, str) and v.startswith("FAILURE_TYPE_") and v[13:].lower() in SENSOR_TYPES:
-        return v[13:].lower()
-    if v not in SENSOR_TYPES:
-        raise _Problem(f"must be one of {', '.join(SENSOR_TYPES)} (or FAILURE_TYPE_*), got {_r(v)}")
-    return v
+    try:
+        return fault_type(v)
+    except ValueError as exc:
+        raise _Problem(f"{exc}".replace(repr(v), _r(v))) from None
 
 
 def _raise(exc: Exception) -> Any:
