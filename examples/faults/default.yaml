@@ -152,8 +152,9 @@ cases:
 
   # -- each device failure at 30 s: detected (EST_* event on the ground), survived
   # A dead gyro on the single IMU is not survivable (docs/faults.md): the flight software reports
-  # it (EST_GYRO_FAULT, CRITICAL) and holds the glide trim, and the spiral mode takes the vehicle.
-  - {<<: *sensor, name: gyro-off, expect: fail,
+  # it (EST_GYRO_FAULT, CRITICAL) and holds the glide trim, and the spiral mode builds up over
+  # minutes (the bank passes the 60 deg limit); flown for 600 s to show it.
+  - {<<: *sensor, name: gyro-off, expect: fail, duration_s: 600,
      description: 'the gyro dies at 30 s: detected and reported, but not survivable with one IMU',
      faults: [{at: 30, sensor_fault: {unit: gyro, type: off}}]}
   - {<<: *sensor, name: gyro-stuck, faults: [{at: 30, sensor_fault: {unit: gyro, type: stuck}}]}
