@@ -23,8 +23,8 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from gcs.sequence.predicates import _Problem, _is_number, _r
-from gcs.sequence.schema import Sequence, SequenceError, _first_problem, _non_empty_str, _positive
-from protocols.data import UnreadableFile, read_text
+from gcs.sequence.schema import (Sequence, SequenceError, _first_problem, _non_empty_str, _positive,
+                                 load_yaml_file)
 from protocols.faults import FAULT_TYPES, FAULT_UNITS, fault_type, fault_unit
 
 __all__ = ["CaseSpec", "FAULT_KINDS", "Matrix", "MatrixError", "SENSOR_TYPES", "SENSOR_UNITS", "json_schema",
@@ -541,24 +541,8 @@ def _model_at(exc: ValidationError) -> type[BaseModel]:
 
 def load_matrix(path: str | Path) -> Matrix:
     """Load and validate a matrix file (cases are checked as they are expanded)."""
-    import yaml
-
     path = Path(path)
-    where = path.name or str(path)
-    try:
-        text = read_text(path)
-    except UnreadableFile as exc:
-        raise MatrixError(f"{where}: {exc.problem}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).strip().splitlines()[0]
-        raise MatrixError(f"{where}: not valid YAML: {at}{problem}") from None
-    except (RecursionError, ValueError, OverflowError) as exc:
-        raise MatrixError(f"{where}: not valid YAML: {type(exc).__name__}: {exc}") from None
-    return Matrix(doc, str(path))
+    return Matrix(load_yaml_file(path, MatrixError), str(path))
 
 
 def json_schema() -> dict:

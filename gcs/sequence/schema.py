@@ -37,6 +37,27 @@ COMMAND_STATES = ("queued", "radiated", "received", "executed", "refused", "expi
 FINAL_STATES = ("executed", "refused", "expired", "rejected_stale")
 
 
+def load_yaml_file(path: Path, error: Callable[[str], Exception]) -> Any:
+    """The YAML document of a file; ``error(message)`` raised with a one-line message naming the
+    file (and line and column) when it cannot be read or is not YAML."""
+    import yaml
+
+    where = path.name or str(path)
+    try:
+        text = read_text(path)
+    except UnreadableFile as exc:
+        raise error(f"{where}: {exc.problem}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).strip().splitlines()[0]
+        raise error(f"{where}: not valid YAML: {at}{problem}") from None
+    except (RecursionError, ValueError, OverflowError) as exc:  # deep nesting; a YAML int too big for a date
+        raise error(f"{where}: not valid YAML: {type(exc).__name__}: {exc}") from None
+
+
 class SequenceError(ValueError):
     """A sequence file or step that does not validate; the one-line message names file, step and field."""
 
@@ -577,23 +598,9 @@ class Sequence:
     @classmethod
     def from_yaml(cls, path: str | Path) -> Sequence:
         """Load and validate a sequence file; every problem is a one-line :class:`SequenceError`."""
-        import yaml
-
         path = Path(path)
         where = path.name or str(path)
-        try:
-            text = read_text(path)
-        except UnreadableFile as exc:
-            raise SequenceError(f"{where}: {exc.problem}") from None
-        try:
-            doc = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            at = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
-            problem = getattr(exc, "problem", None) or str(exc).strip().splitlines()[0]
-            raise SequenceError(f"{where}: not valid YAML: {at}{problem}") from None
-        except (RecursionError, ValueError, OverflowError) as exc:  # deep nesting; a YAML int too big for a date
-            raise SequenceError(f"{where}: not valid YAML: {type(exc).__name__}: {exc}") from None
+        doc = load_yaml_file(path, SequenceError)
         if isinstance(doc, list):
             doc = {"steps": doc}
         if not isinstance(doc, dict):
