@@ -83,6 +83,7 @@ from protocols import strict_json
 from protocols.framing import STX_V2, frame_length, split_frames
 from protocols.link import parse_address
 from protocols.mavlink import FrameParser, new_mav
+from protocols.ground_sync import FRAME, SyncTagError, decode_up_tag
 from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Keys, close_quietly, decode_clock,
                                  session_config)
 
@@ -145,6 +146,9 @@ class BridgeStats:
     up_bad: int = 0
     up_bad_bytes: int = 0
     up_publish_errors: int = 0
+    #: Frames another ground peer put on radio/up tagged for ground sync (a synced station,
+    #: protocols.ground_sync): logged as uplink, not forwarded (they reach the plant directly).
+    up_synced_frames: int = 0
     #: sim/clock samples received, bad ones, latest simulation time (µs; None before the first).
     clock_samples: int = 0
     clock_bad: int = 0
@@ -291,6 +295,8 @@ class GroundBridge:
                 self.keys.radio_up, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
             self._subs.append(self._session.declare_subscriber(self.keys.sim_clock, self._on_clock))
             self._subs.append(self._session.declare_subscriber(self.keys.radio_down, self._make_downlink()))
+            if self._tlog is not None:
+                self._subs.append(self._session.declare_subscriber(self.keys.radio_up, self._on_synced_up))
             self._thread = threading.Thread(target=self._uplink_loop, name="bridge-uplink", daemon=True)
             self._thread.start()
         except BaseException:
@@ -392,6 +398,28 @@ class GroundBridge:
         stamp = _STAMP.pack(t | link)
         self._tlog.write(stamp + frames[0] if len(frames) == 1 else b"".join(stamp + f for f in frames))
         st.tlog_frames += len(frames)
+
+    def _on_synced_up(self, sample: Any) -> None:
+        """radio/up from a synced station (a FRAME attachment): into the tlog as uplink. Untagged
+        samples (this bridge's own, any other peer's) and other kinds are not frames to log here."""
+        att = sample.attachment
+        if att is None:
+            return
+        try:
+            kind, _t = decode_up_tag(att)
+        except SyncTagError:
+            return
+        if kind != FRAME:
+            return
+        data = sample.payload.to_bytes()
+        with self._down_lock:
+            try:
+                frames = split_frames(data) or []
+                if frames:
+                    self.stats.up_synced_frames += len(frames)
+                    self._log(frames, LINK_UP)
+            except ValueError:  # the tlog was closed: the bridge is stopping
+                pass
 
     def _make_downlink(self) -> Any:
         """The radio/down callback, with everything it touches bound to locals."""

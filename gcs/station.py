@@ -64,6 +64,7 @@ gcs never imports sitl or flight_sw.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -78,10 +79,12 @@ from typing import Any, Callable, Iterable
 import zenoh
 
 from protocols.events import SEVERITIES, catalogue, decode_args
+from protocols.ground_sync import FAULT_SET, HOLD, LINK_SET
 from protocols.link import Link, open_link
-from protocols.mavlink import dialect
+from protocols.mavlink import FrameParser, dialect, new_mav
 from protocols.signing import sign_outgoing
 from gcs.ground import GroundState, LinkState, Reading, TruthState
+from gcs.ground_sync import PlantStream, TaggedUplink
 from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
                                  decode_link_stats, decode_sim_held, decode_truth, encode_fault_set, encode_link_set,
                                  encode_sim_hold, fault_type, fault_unit, session_config)
@@ -90,6 +93,15 @@ __all__ = ["CommandRecord", "EventRecord", "FaultRecord", "History", "HoldRecord
            "Station", "StationError", "mode_name", "resolve_command"]
 
 _d = dialect()
+
+
+class _Payload:
+    """A sample's payload as the Zenoh callbacks read it (``sample.payload``)."""
+
+    __slots__ = ("payload",)
+
+    def __init__(self, payload: bytes) -> None:
+        self.payload = payload
 
 #: The station's MAVLink ids (a GCS).
 STATION_SYSTEM = 255
@@ -382,11 +394,19 @@ class Station:
         Sim seconds between the station's GCS HEARTBEATs (the vehicle's link-loss monitor).
     mass_kg : float
         For total energy when no SOARING_STATUS has arrived.
+    ground_sync_s : float or None
+        Ground sync (:mod:`protocols.ground_sync`, the plant's ``[hil] ground_sync``): the
+        station's turnaround in sim seconds (> the plant's ``sim/clock`` period). The station then
+        talks to the radio on Zenoh itself (no bridge socket), handles the plant's samples in
+        the plant's order, tags everything it sends for its logical time plus the turnaround,
+        and grants the plant its next steps; with :meth:`consumer` a sequence's waits pace it.
+        None (the default): the bridge socket, on the wall timing of the ground's threads.
     """
 
     def __init__(self, zenoh_endpoint: str, vehicle_id: str = "sp1", *, resend_s: float = 5.0,
                  max_sends: int = 10, heartbeat_s: float = 1.0, history_period_s: float = 1.0,
-                 mass_kg: float = DEFAULT_MASS_KG, signing_key: bytes | None = None) -> None:
+                 mass_kg: float = DEFAULT_MASS_KG, signing_key: bytes | None = None,
+                 ground_sync_s: float | None = None) -> None:
         self.keys = Keys(vehicle_id)
         self.vehicle_id = vehicle_id
         self.zenoh_endpoint = zenoh_endpoint
@@ -452,6 +472,17 @@ class Station:
         self._last_event_ms = 0
         self._event_awaiting_text: EventRecord | None = None  # the vehicle sends its STATUSTEXT next
         self._event_chunks: list[str] = []
+        # ground sync (None: off): the plant's stream, the tagged uplink, versions and the consumer
+        if ground_sync_s is not None and not (math.isfinite(ground_sync_s) and ground_sync_s > 0):
+            raise StationError(f"ground_sync_s must be > 0 sim seconds, got {ground_sync_s!r}")
+        self._sync_us = None if ground_sync_s is None else int(round(ground_sync_s * 1e6))
+        self._sync_stream: PlantStream | None = None
+        self._sync_up: TaggedUplink | None = None
+        self._sync_mav: Any = None
+        self._sync_parser: Any = None
+        self._version = 0  # sync: plant samples handled that a sequence's wait may react to
+        self._consumer: int | None = None  # sync: the thread whose waits pace the station
+        self._parked = -1  # sync: the version that thread last waited at
 
     # -- lifecycle ----------------------------------------------------------------------
 
@@ -463,6 +494,9 @@ class Station:
         self._started = True
         try:
             self._session = zenoh.open(self._zconfig)
+            if self._sync_us is not None:
+                self._start_sync()
+                return self
             self._subs = [
                 self._session.declare_subscriber(self.keys.sim_clock, self._on_clock),
                 self._session.declare_subscriber(self.keys.link_stats, self._on_stats),
@@ -481,11 +515,106 @@ class Station:
             raise
         return self
 
+    def _start_sync(self) -> None:
+        """Ground sync: the plant's tagged keys into one ordered stream, radio/up tagged (in start())."""
+        session, keys = self._session, self.keys
+        self._sync_stream = stream = PlantStream()
+        self._subs = [session.declare_subscriber(key, stream.callback(name)) for name, key in (
+            ("clock", keys.sim_clock), ("down", keys.radio_down), ("stats", keys.link_stats),
+            ("link_ack", keys.link_ack), ("fault_ack", keys.fault_ack), ("held", keys.sim_held))]
+        self._subs.append(session.declare_subscriber(keys.sim_truth, self._on_truth))
+        pub = session.declare_publisher(keys.radio_up, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._set_pub = self._fault_pub = self._hold_pub = pub  # requests go up the same stream
+        assert self._sync_us is not None
+        self._sync_up = TaggedUplink(pub, self._sync_us, lambda: self._sim_us or 0)
+        self._sync_mav = new_mav(STATION_SYSTEM, STATION_COMPONENT)
+        self._sync_mav.file = self._sync_up
+        if self.signing_key is not None:
+            sign_outgoing(self._sync_mav, self.signing_key)
+        self._sync_parser = FrameParser(new_mav(STATION_SYSTEM, STATION_COMPONENT))
+        self._thread = threading.Thread(target=self._run_synced, name="station-sync", daemon=True)
+        self._thread.start()
+
+    @property
+    def ground_sync(self) -> bool:
+        return self._sync_us is not None
+
+    @contextlib.contextmanager
+    def consumer(self) -> Any:
+        """Ground sync: while in this context, the calling thread's waits pace the station.
+
+        After each plant sample a wait may react to (``sim/clock``, an answer to a request), the
+        station goes on only once this thread waits again (or leaves the context), so whatever
+        it sends in between is tagged with that sample's time. Without ground sync: nothing.
+        """
+        me = threading.get_ident()
+        with self._cond:
+            if self._consumer not in (None, me):
+                raise StationError("another thread already paces this station")
+            previous, self._consumer = self._consumer, me
+        try:
+            yield self
+        finally:
+            with self._cond:
+                self._consumer = previous
+                self._cond.notify_all()
+
+    def sync_counters(self) -> dict | None:
+        """Ground sync's counters (None without it): the plant stream's, what went up by kind,
+        the last grant (µs)."""
+        stream, up = self._sync_stream, self._sync_up
+        if stream is None or up is None:
+            return None
+        return {**stream.counters(), "sent": dict(up.sent), "last_grant_us": up.last_grant_us,
+                "turnaround_s": (self._sync_us or 0) * 1e-6}
+
+    def _park(self, version: int) -> None:
+        """The consumer thread waits, having seen ``version`` (caller holds the lock)."""
+        if self._consumer == threading.get_ident() and version > self._parked:
+            self._parked = version
+            self._cond.notify_all()
+
+    def _run_synced(self) -> None:
+        """Ground sync: handle the plant's samples in its order; grant after each clock sample."""
+        stream, up = self._sync_stream, self._sync_up
+        assert stream is not None and up is not None
+        handlers: dict[str, Callable[[Any], None]] = {
+            "clock": self._on_clock, "stats": self._on_stats, "link_ack": self._on_link_ack,
+            "fault_ack": self._on_fault_ack, "held": self._on_sim_held, "down": self._on_down}
+        while not self._stop.is_set():
+            item = stream.next(0.1)
+            if item is None:
+                continue
+            name, payload, t_us = item
+            with self._cond:
+                if self._closed:
+                    break
+                if self._sim_us is None or t_us > self._sim_us:
+                    self._sim_us = t_us
+                handlers[name](_Payload(payload))
+                if name in ("down", "stats"):
+                    continue  # a wait reacts at the next clock sample
+                if name == "clock":
+                    self._timers()
+                self._version += 1
+                self._cond.notify_all()
+                while self._consumer is not None and self._parked < self._version and not self._closed:
+                    self._cond.wait(0.5)
+                if name == "clock":
+                    up.grant(t_us)
+
+    def _on_down(self, sample: Any) -> None:
+        """Ground sync: one radio/down frame (caller holds the lock, ``_sim_us`` its delivery time)."""
+        for msg in self._sync_parser.feed_datagram(sample.payload):
+            self._handle(msg)
+
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         self._stop.set()
+        if self._sync_stream is not None:
+            self._sync_stream.close()
         if self._thread is not None:
             self._thread.join(5.0)
         close_quietly(*self._subs, self._set_pub, self._fault_pub, self._hold_pub, self._session)
@@ -520,7 +649,10 @@ class Station:
             old.close()
 
     def use_bridge(self, stack: Any) -> None:
-        """:meth:`use_bridge_port` from a :class:`gcs.up.Stack` whose bridge serves this station."""
+        """:meth:`use_bridge_port` from a :class:`gcs.up.Stack` whose bridge serves this station
+        (with ground sync nothing: the station is on Zenoh itself)."""
+        if self._sync_us is not None:
+            return
         ready = stack.bridge.last_event("ready") if stack.bridge is not None else None
         self.bridge_endpoints = [ep["address"] for ep in (ready or {}).get("endpoints", [])
                                  if isinstance(ep, dict) and isinstance(ep.get("address"), str)]
@@ -595,6 +727,7 @@ class Station:
         deadline = time.monotonic() + wait_stats_s
         with self._cond:
             while self._link_stats is None and not self._closed and time.monotonic() < deadline:
+                self._park(self._version)
                 self._cond.wait(0.1)
             s = self._link_stats
         if s is None:
@@ -768,10 +901,15 @@ class Station:
                 rec.times["radiated"] = now
 
     def _send(self, msg: Any) -> bool:
-        """Send to the bridge; False if there is nowhere to send yet."""
+        """Send to the bridge (ground sync: to radio/up, tagged); False if there is nowhere to send yet."""
         with self._link_lock:
             if self._closed:
                 return False
+            if self._sync_mav is not None:
+                if self._sim_us is None:
+                    return False  # no plant time yet to tag it with
+                self._sync_mav.send(msg)
+                return True
             link = self._uplink if self._uplink is not None else self._link
             if not link.connected():
                 return False
@@ -898,15 +1036,19 @@ class Station:
         is simply sent again."""
         if pub is None or self._closed:
             return
-        pub.put(rec.payload)
+        if self._sync_up is not None:
+            kind = LINK_SET if isinstance(rec, LinkRecord) else FAULT_SET if isinstance(rec, FaultRecord) else HOLD
+            self._sync_up.put(kind, rec.payload)
+        else:
+            pub.put(rec.payload)
         rec.sends += 1
         rec.last_send_us = self._sim_us or 0
         rec.last_send_wall = time.monotonic()
 
     def _resend_due(self, rec: _Request, now: int) -> bool:
         """An unanswered request is due again: ``resend_s`` of sim time, or (plant held) of wall time."""
-        if rec.answered or rec.sends >= self.max_sends or rec.last_send_us is None:
-            return False
+        if rec.answered or rec.sends >= self.max_sends or rec.last_send_us is None or self._sync_up is not None:
+            return False  # (ground sync: radio/up is one ordered, reliable stream)
         if now - rec.last_send_us >= self.resend_us or rec.last_send_us > now:
             return True
         return self._held and rec.last_send_wall is not None \
@@ -941,6 +1083,7 @@ class Station:
         span_us = None if timeout_sim_s is None else int(timeout_sim_s * 1e6)
         end: int | None = None  # from the first clock sample: before it, no sim time has passed
         while True:
+            version = self._version  # ground sync: the state the predicate sees (the station waits for us)
             if predicate(self):
                 return True
             with self._cond:
@@ -959,6 +1102,7 @@ class Station:
                                        f"reachable on {self.zenoh_endpoint}")
                 if self._closed:
                     raise StationError(f"{_what}: station closed")
+                self._park(version)
                 self._cond.wait(0.05)
 
     # -- background -----------------------------------------------------------------------------
@@ -990,7 +1134,7 @@ class Station:
                                       or self._next_hb_us - now > self.heartbeat_us):
             if self._send(_d.MAVLink_heartbeat_message(_d.MAV_TYPE_GCS, _d.MAV_AUTOPILOT_INVALID, 0, 0,
                                                        _d.MAV_STATE_ACTIVE, 3)):
-                self._next_hb_us = now + self.heartbeat_us
+                self._next_hb_us = now - now % self.heartbeat_us + self.heartbeat_us
         for rec in self.commands:
             if rec.state == "queued":
                 self._radiate(rec)

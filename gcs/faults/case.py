@@ -99,6 +99,8 @@ def scenario_toml(case: dict) -> str:
         doc["duration_s"] = float(case["duration_s"])
     for table, values in (case.get("overrides") or {}).items():
         doc[table] = _merge(doc.get(table, {}), values)
+    if case.get("ground_sync_s"):
+        doc.setdefault("hil", {})["ground_sync"] = True  # the station's grants pace the plant
     if case.get("fsw_params"):
         fsw = doc.setdefault("flight_software", {})
         fsw["params"] = _merge(fsw.get("params", {}), dict(case["fsw_params"]))
@@ -298,23 +300,28 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
     try:
         endpoints: list[str] = []
         stack = Stack(run_dir, str(scenario), case.get("duration_s"), False, endpoints)
-        station = Station(stack.zenoh)
-        endpoints.append(f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
+        sync_s = case.get("ground_sync_s")
+        station = Station(stack.zenoh, ground_sync_s=sync_s)
+        if not sync_s:  # under ground sync the station is on Zenoh itself
+            endpoints.append(f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
         st = station
         # a failure, or the plant reaching the case's end, ends every wait of the sequence at once
         stack.start(sim_time_s=lambda: st.sim_time_s, on_end=lambda _failure: st.close())
         truth = _TruthRecorder(stack.zenoh, stack.vehicle_id, _period(case))
-        station.start()
-        station.use_bridge(stack)
-        # wall seconds per wait: the case's, else none (a stalled sim clock still ends a wait,
-        # gcs.station.STALL_WALL_S): a long case's waits take long in wall time when the plant is slow
-        guard = case.get("wall_guard_s")
-        station.wait_until(lambda s: s.sim_time_us > 0, None, wall_guard_s=guard)
-        link_records = [(f, station.set_link(at_s=f["at"], **f["link"])) for f in link_faults]
-        kwargs: dict[str, Any] = {"wall_guard_s": guard}
-        if "harness" in inspect.signature(run_sequence).parameters:
-            kwargs["harness"] = stack
-        report = run_sequence(seq, station, **kwargs)
+        # ground sync: from the first step to the last of the sequence this thread's waits pace
+        # the station, and the station's grants the plant: what is sent, and when, is the seed's
+        with station.consumer():
+            station.start()
+            station.use_bridge(stack)
+            # wall seconds per wait: the case's, else none (a stalled sim clock still ends a wait,
+            # gcs.station.STALL_WALL_S): a long case's waits take long in wall time when the plant is slow
+            guard = case.get("wall_guard_s")
+            station.wait_until(lambda s: s.sim_time_us > 0, None, wall_guard_s=guard)
+            link_records = [(f, station.set_link(at_s=f["at"], **f["link"])) for f in link_faults]
+            kwargs: dict[str, Any] = {"wall_guard_s": guard}
+            if "harness" in inspect.signature(run_sequence).parameters:
+                kwargs["harness"] = stack
+            report = run_sequence(seq, station, **kwargs)
         if stack.end_of_run and not report.passed:
             result["ended_during_sequence"] = True  # the case's duration_s ended before its steps did
         # the counters are read at the case's end in sim time, whatever the wall timing of the steps
@@ -370,6 +377,8 @@ def _wait_end(stack: Any, station: Any) -> None:
 
 def _collect_station(station: Any) -> dict:
     out: dict[str, Any] = {"commands": [], "events": None, "faults": None, "rx_frames": station.rx_frames}
+    sync = getattr(station, "sync_counters", None)
+    out["ground_sync"] = sync() if callable(sync) else None
     for rec in list(station.commands):
         d = rec.as_dict()
         d["executions"] = len(getattr(rec, "executed_times", ()) or ())
@@ -462,6 +471,18 @@ def figures(case: dict, summary: dict | None, collected: dict, run_dir: Path) ->
         "received_by_bridge": bridge.get("down_frames", UNAVAILABLE),
         "received_by_station": collected.get("rx_frames", UNAVAILABLE),
     }
+
+    # ground sync: exact only if no plant sample was lost to the station and no ground item
+    # reached the plant after its time (protocols.ground_sync)
+    station_sync = collected.get("ground_sync")
+    plant_sync = plant.get("ground_sync") if plant else None
+    if case.get("ground_sync_s"):
+        gaps = (station_sync or {}).get("gaps", UNAVAILABLE)
+        late = (plant_sync or {}).get("late", UNAVAILABLE)
+        out["ground_sync"] = {"turnaround_s": case["ground_sync_s"], "station_gaps": gaps, "plant_late": late,
+                              "exact": gaps == 0 and late == 0}
+    else:
+        out["ground_sync"] = {"turnaround_s": None, "exact": False}
 
     # commands
     cmds = collected.get("commands") or []

@@ -47,6 +47,8 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.=+-]*$")
 DEFAULT_MIN_ALTITUDE_M = 50.0   # m above the datum: below it the vehicle is taken as lost
 DEFAULT_MAX_LOAD_FACTOR = 4.0   # the airframe's structural limit is above the cycle's ~3 g
 DEFAULT_MAX_BANK_DEG = 75.0     # the flight software's bank limit plus a margin for overshoot
+#: s of sim time: the ground's turnaround under ground sync (> the plant's sim/clock period, 20 ms)
+DEFAULT_GROUND_SYNC_S = 0.1
 
 
 class MatrixError(ValueError):
@@ -204,6 +206,9 @@ class CaseFields(_Model):
         lambda v: v if v is None or isinstance(v, bool) else _raise(_Problem(f"must be true or false, got {_r(v)}")))] \
         = None
     wall_guard_s: OptPositive = None
+    #: the station's turnaround under ground sync (protocols.ground_sync), sim seconds; false: off
+    ground_sync_s: Annotated[Union[Annotated[float, Field(gt=0)], Literal[False], None], BeforeValidator(
+        lambda v: v if v is None or v is False else _positive(v))] = None
 
 
 class Distribution(_Model):
@@ -278,6 +283,8 @@ class CaseSpec:
     limits: dict = field(default_factory=dict)
     #: wall seconds per wait, or None: then only the station's stalled-clock guard (a dead stack) applies
     wall_guard_s: float | None = None
+    #: ground sync's turnaround (s), or None: off (the ground on the wall timing of its threads)
+    ground_sync_s: float | None = DEFAULT_GROUND_SYNC_S
     require_detection: bool = True
     description: str | None = None
     drawn: dict = field(default_factory=dict)       # generator values: axis or Monte Carlo field -> value
@@ -521,6 +528,8 @@ class Matrix:
                         expect=c.expect or "pass", seed=c.seed, duration_s=c.duration_s, overrides=overrides,
                         fsw_params=dict(c.fsw_params or {}), limits=(c.limits or Limits()).model_dump(),
                         wall_guard_s=c.wall_guard_s, description=c.description,
+                        ground_sync_s=(DEFAULT_GROUND_SYNC_S if c.ground_sync_s is None
+                                       else None if c.ground_sync_s is False else c.ground_sync_s),
                         require_detection=True if c.require_detection is None else c.require_detection,
                         drawn=drawn)
 
