@@ -92,7 +92,7 @@ class FakePlant:
 
     def until_grant(self, timeout_s: float = 10.0) -> tuple[int, list]:
         """Items up to and including the next grant: (grant time, [(kind, t) before it])."""
-        items = []
+        items: list = []
         while True:
             kind, t, _payload = self.up.get(timeout=timeout_s)
             if kind == GRANT:
