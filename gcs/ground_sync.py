@@ -141,10 +141,11 @@ class TaggedUplink:
     def write(self, data: bytes) -> None:
         self.put(FRAME, bytes(data))
 
-    def grant(self, t_us: int) -> None:
-        """Let the plant step below ``t_us + turnaround`` (the station has handled everything to ``t_us``)."""
+    def grant(self, t_us: int, *, again: bool = False) -> None:
+        """Let the plant step below ``t_us + turnaround`` (the station has handled everything to
+        ``t_us``); a grant not above the last is published only ``again`` (a repeat)."""
         g = t_us + self.turnaround_us
-        if self.last_grant_us is not None and g <= self.last_grant_us:
+        if self.last_grant_us is not None and g < self.last_grant_us or (g == self.last_grant_us and not again):
             return
         self._pub.put(b"", attachment=encode_up_tag(GRANT, g))
         self.last_grant_us = g

@@ -581,6 +581,7 @@ class Station:
         handlers: dict[str, Callable[[Any], None]] = {
             "clock": self._on_clock, "stats": self._on_stats, "link_ack": self._on_link_ack,
             "fault_ack": self._on_fault_ack, "held": self._on_sim_held, "down": self._on_down}
+        last_clock_us = -1
         while not self._stop.is_set():
             item = stream.next(0.1)
             if item is None:
@@ -591,10 +592,18 @@ class Station:
                     break
                 if self._sim_us is None or t_us > self._sim_us:
                     self._sim_us = t_us
+                if name == "clock" and t_us <= last_clock_us:
+                    # the plant repeating its latest clock sample while it waits at its gate (or
+                    # is held): the grant again, in case it was lost (it may have gone out before
+                    # Zenoh's route to the plant existed); nothing new for a wait
+                    self._clock_wall = time.monotonic()
+                    up.grant(last_clock_us, again=True)
+                    continue
                 handlers[name](_Payload(payload))
                 if name in ("down", "stats"):
                     continue  # a wait reacts at the next clock sample
                 if name == "clock":
+                    last_clock_us = t_us
                     self._timers()
                 self._version += 1
                 self._cond.notify_all()
@@ -1092,18 +1101,27 @@ class Station:
                     end = now + span_us
                 if end is not None and now is not None and now >= end:
                     return False
-                wall = time.monotonic()
-                if wall_guard_s is not None and wall - wall0 > wall_guard_s:
-                    raise StationError(f"{_what}: wall guard of {wall_guard_s:g} s hit at sim time "
-                                       f"{(now or 0) * 1e-6:.1f} s: is the stack alive?")
-                if wall - max(self._clock_wall, wall0) > STALL_WALL_S:
-                    raise StationError(f"{_what}: sim/clock has not advanced for {STALL_WALL_S:g} s of wall "
-                                       f"time (last {(now or 0) * 1e-6:.1f} s): the plant stopped or is not "
-                                       f"reachable on {self.zenoh_endpoint}")
-                if self._closed:
-                    raise StationError(f"{_what}: station closed")
-                self._park(version)
-                self._cond.wait(0.05)
+                consumer = self._consumer == threading.get_ident()
+                while True:
+                    wall = time.monotonic()
+                    if wall_guard_s is not None and wall - wall0 > wall_guard_s:
+                        raise StationError(f"{_what}: wall guard of {wall_guard_s:g} s hit at sim time "
+                                           f"{(now or 0) * 1e-6:.1f} s: is the stack alive?")
+                    if wall - max(self._clock_wall, wall0) > STALL_WALL_S:
+                        raise StationError(f"{_what}: sim/clock has not advanced for {STALL_WALL_S:g} s of "
+                                           f"wall time (last {(now or 0) * 1e-6:.1f} s): the plant stopped or "
+                                           f"is not reachable on {self.zenoh_endpoint}")
+                    if self._closed:
+                        raise StationError(f"{_what}: station closed")
+                    if not consumer:
+                        self._cond.wait(0.05)
+                        break
+                    # ground sync: look again only at the next version (the station then waits
+                    # for us); between versions it is still handling the samples that lead to it
+                    self._park(version)
+                    if self._version != version:
+                        break
+                    self._cond.wait(0.05)
 
     # -- background -----------------------------------------------------------------------------
 

@@ -36,6 +36,8 @@ MAX_POINTS = 2000
 #: wall seconds the sim clock may stand still after the sequence before the case is given up
 END_STALL_WALL_S = 60.0
 UNAVAILABLE = "unavailable"
+#: the plant's sim/clock rate when a scenario does not set [hil] clock_rate_hz (sitl.scenario's default)
+DEFAULT_CLOCK_RATE_HZ = 50.0
 #: truth extremes count from this plant sample time (µs) on: our sim/truth subscriber attaches
 #: while the first steps run, so samples before it would depend on the wall timing of start-up
 #: (the plant's own max load factor covers every step)
@@ -100,7 +102,12 @@ def scenario_toml(case: dict) -> str:
     for table, values in (case.get("overrides") or {}).items():
         doc[table] = _merge(doc.get(table, {}), values)
     if case.get("ground_sync_s"):
-        doc.setdefault("hil", {})["ground_sync"] = True  # the station's grants pace the plant
+        hil = doc.setdefault("hil", {})
+        hil["ground_sync"] = True  # the station's grants pace the plant
+        rate = hil.get("clock_rate_hz", DEFAULT_CLOCK_RATE_HZ)
+        if not isinstance(rate, (int, float)) or rate <= 0 or case["ground_sync_s"] < 1.0 / rate:
+            raise ValueError(f"ground_sync_s {case['ground_sync_s']:g} s must be at least the plant's sim/clock "
+                             f"period (hil.clock_rate_hz {rate!r}): the station grants on its clock samples")
     if case.get("fsw_params"):
         fsw = doc.setdefault("flight_software", {})
         fsw["params"] = _merge(fsw.get("params", {}), dict(case["fsw_params"]))

@@ -18,14 +18,10 @@ from protocols.data import resolve_example
 pytestmark = pytest.mark.xdist_group(__name__)
 
 CI = resolve_example("faults", "ci")
-#: figures that depend on how many frames the ground put on the uplink, and when (the plant
-#: reads radio/up at the step it is serving when they arrive: wall timing): equal to within this
-FRAME_TOLERANCE = 0.02
-WALL_TIMED = ("frames", "link_drops")
-
-
-#: the cases the Dask cluster runs: a time-tagged command, and a device failure with its detection delay
-DASK_CASES = ("baseline", "baro-stuck")
+#: the cases the Dask cluster runs: a time-tagged command over a lossy link both ways (what the
+#: ground sends, and when, decides which frames the link loses), and a device failure with its
+#: detection delay
+DASK_CASES = ("light30-loss30", "baro-stuck")
 
 
 def _run(tmp_path_factory, name: str, *extra: str) -> tuple[int, dict]:
@@ -78,25 +74,12 @@ def test_a_dask_cluster_gives_the_same_verdicts_and_figures(jobs_run, dask_run):
     a_cases = [c for c in a["cases"] if c["case"] in DASK_CASES]
     for x, y in zip(a_cases, b["cases"], strict=True):
         fx, fy = deterministic_figures(x), deterministic_figures(y)
-        for key in WALL_TIMED:
-            gx, gy = fx["figures"].pop(key, None), fy["figures"].pop(key, None)
-            _close(gx, gy, f"{x['case']}.{key}")
+        assert fx["figures"]["ground_sync"]["exact"] is True, fx["figures"]["ground_sync"]
         assert fx == fy, x["case"]
-    # the same table, but for the columns of the wall-timed figures
-    keep = [i for i, c in enumerate(COLUMNS) if c not in ("#", "frames gen/dlv/rcv", "drops down/up")]
+    # the same table, but for the case's number in the matrix
+    keep = [i for i, c in enumerate(COLUMNS) if c != "#"]
     rows_a = [r for r, c in zip(a["table"], a["cases"]) if c["case"] in DASK_CASES]
     assert [[r[i] for i in keep] for r in rows_a] == [[r[i] for i in keep] for r in b["table"]]
-
-
-def _close(x, y, where: str) -> None:
-    if isinstance(x, dict) and isinstance(y, dict):
-        assert set(x) == set(y), where
-        for k in x:
-            _close(x[k], y[k], f"{where}.{k}")
-    elif isinstance(x, (int, float)) and isinstance(y, (int, float)) and not isinstance(x, bool):
-        assert abs(x - y) <= max(2, FRAME_TOLERANCE * max(abs(x), abs(y))), (where, x, y)
-    else:
-        assert x == y, where
 
 
 def test_the_runs_leave_a_report_with_a_plot_per_case(jobs_run, tmp_path_factory):
