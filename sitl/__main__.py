@@ -57,6 +57,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError("--duration", "", f"must be in (0, {MAX_DURATION_S:g}] s, got {args.duration}")
     if not 0.0 <= args.spin_us <= 1e6:
         raise ConfigError("--spin-us", "", f"must be in [0, 1e6] us, got {args.spin_us}")
+    if scenario.hil.ground_sync and (args.no_zenoh or not args.radio):
+        raise ConfigError(scenario.source, "hil.ground_sync",
+                          "ground sync needs Zenoh and the radio emulator (--radio): the grants arrive on radio/up")
     plant = Plant(scenario)
     session = None
     zenoh_listen: list[str] = []

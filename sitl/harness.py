@@ -21,6 +21,12 @@ resumed. No sim time passes while held, and nothing here waits on the wall clock
 the server repeats the ``held`` answer every ``resend_idle_s`` of wall time (:meth:`keepalive`)
 so the ground can tell a held plant from a dead one.
 
+The same requests also come from a synchronised ground on ``radio/up``, tagged with their sim
+time: the radio bridge hands each to :meth:`offer_fault_set` / :meth:`offer_hold` at the step
+of its tag, before this channel is polled at that step. Every answer on ``fault/ack`` and
+``sim/held`` is published through the plant's :class:`sitl.ground_sync.PlantStream`, tagged
+with the sim time it is made at (a keepalive: the held time).
+
 A repeated request id is answered again with its latest answer and never applied twice.
 Zenoh callbacks only append to deques (thread-safe); everything else runs in the caller's
 thread, on simulation time. Without a Zenoh session the same requests can be made in process
@@ -36,6 +42,7 @@ from protocols.zenoh_net import (FaultAck, FaultSet, HarnessRequestError, Keys, 
                                  decode_fault_set, decode_sim_hold, encode_fault_ack, encode_fault_set,
                                  encode_sim_held, encode_sim_hold)
 from sitl.faults import FaultError, FaultInjector, make_fault
+from sitl.ground_sync import PlantStream
 
 __all__ = ["Harness"]
 
@@ -53,10 +60,14 @@ class Harness:
     zenoh_session : zenoh.Session or None
         Without one, only the in-process requests work.
     vehicle_id : str
+    stream : PlantStream or None
+        The plant's numbered publications (a new one if None).
     """
 
-    def __init__(self, faults: FaultInjector, *, zenoh_session: Any = None, vehicle_id: str = "sp1") -> None:
+    def __init__(self, faults: FaultInjector, *, zenoh_session: Any = None, vehicle_id: str = "sp1",
+                 stream: PlantStream | None = None) -> None:
         self.faults = faults
+        self.stream = stream if stream is not None else PlantStream()
         self._fault_inbox: deque = deque()
         self._hold_inbox: deque = deque()
         self._subs: list = []
@@ -95,7 +106,15 @@ class Harness:
         if self.faults.next_us <= now_us:
             self.faults.activate_due(now_us)
         if self.faults.undrained:
-            self._ack_applied()
+            self._ack_applied(now_us)
+
+    def offer_fault_set(self, payload: bytes) -> None:
+        """A ``fault/set`` payload to handle at the next :meth:`poll` (a tagged ``radio/up`` item)."""
+        self._fault_inbox.append(payload)
+
+    def offer_hold(self, payload: bytes) -> None:
+        """A ``sim/hold`` payload to handle at the next :meth:`poll` (a tagged ``radio/up`` item)."""
+        self._hold_inbox.append(payload)
 
     def hold_due(self, now_us: int) -> bool:
         """True if a scheduled hold is due at ``now_us``: it is then in force (answered ``held``)."""
@@ -107,7 +126,7 @@ class Harness:
         self.held_id, self.held_since_us = rid, now_us
         self.holds += 1
         self.hold_log.append({"id": rid, "held_s": now_us / 1e6, "resumed_s": None})
-        self._answer_hold(SimHeld(rid, "held", None, now_us))
+        self._answer_hold(SimHeld(rid, "held", None, now_us), now_us)
         return True
 
     @property
@@ -121,8 +140,8 @@ class Harness:
 
     def keepalive(self) -> None:
         """Repeat the hold's ``held`` answer (while held: the plant is alive, sim time stands)."""
-        if self.held_id is not None and self.held_id in self._hold_acks:
-            self._publish_held(self._hold_acks[self.held_id])
+        if self.held_id is not None and self.held_id in self._hold_acks and self.held_since_us is not None:
+            self._publish_held(self._hold_acks[self.held_id], self.held_since_us)
 
     # -- fault/set --------------------------------------------------------------------------
     def _handle_fault_set(self, payload: bytes, now_us: int) -> FaultAck:
@@ -131,7 +150,7 @@ class Harness:
             req: FaultSet = decode_fault_set(payload)
             rid, unit, type_ = req.request_id, req.unit, req.type
             if rid in self._fault_acks:  # a repeat (the sender did not hear the answer): answer again
-                return self._publish_fault_ack(self._fault_acks[rid])
+                return self._publish_fault_ack(self._fault_acks[rid], now_us)
             if req.instance != 0:
                 raise FaultError(f"instance {req.instance}: the vehicle has one {req.unit} (instance 0)")
             fault = make_fault(req.unit, req.type, req.params)
@@ -141,30 +160,31 @@ class Harness:
             reason = str(exc) if isinstance(exc, HarnessRequestError) else f"fault/set: {exc}"
             self.faults_rejected += 1
             self.last_fault_error = reason
-            return self._fault_answer(FaultAck(rid, "rejected", reason, int(now_us), unit, type_))
+            return self._fault_answer(FaultAck(rid, "rejected", reason, int(now_us), unit, type_), now_us)
         at_us = now_us if req.at_s is None else max(now_us, round(req.at_s * 1e6))
         self.faults.schedule(fault, at_us, tag=rid)
         if at_us > now_us:
-            return self._fault_answer(FaultAck(rid, "scheduled", None, int(now_us), unit, type_))
+            return self._fault_answer(FaultAck(rid, "scheduled", None, int(now_us), unit, type_), now_us)
         self.faults.activate_due(now_us)
-        return next(a for a in self._ack_applied() if a.request_id == rid)
+        return next(a for a in self._ack_applied(now_us) if a.request_id == rid)
 
-    def _ack_applied(self) -> list[FaultAck]:
-        return [self._fault_answer(FaultAck(tag, "applied", None, int(t_us), fault.unit, fault.type))
+    def _ack_applied(self, now_us: int) -> list[FaultAck]:
+        return [self._fault_answer(FaultAck(tag, "applied", None, int(t_us), fault.unit, fault.type), now_us)
                 for tag, fault, t_us in self.faults.drain_applied()]
 
-    def _fault_answer(self, ack: FaultAck) -> FaultAck:
+    def _fault_answer(self, ack: FaultAck, now_us: int) -> FaultAck:
         self.last_fault_ack = ack
         if ack.request_id is not None:
             self._fault_acks[ack.request_id] = ack
             self._fault_acks.move_to_end(ack.request_id)
             while len(self._fault_acks) > ACKS_KEPT:
                 self._fault_acks.popitem(last=False)
-        return self._publish_fault_ack(ack)
+        return self._publish_fault_ack(ack, now_us)
 
-    def _publish_fault_ack(self, ack: FaultAck) -> FaultAck:
+    def _publish_fault_ack(self, ack: FaultAck, now_us: int) -> FaultAck:
+        """Publish ``ack``, tagged with ``now_us``: the sim time the answer is made at."""
         if self._fault_pub is not None:
-            self._fault_pub.put(encode_fault_ack(ack))
+            self.stream.put(self._fault_pub, encode_fault_ack(ack), now_us)
         return ack
 
     def request_fault(self, unit: str, type: str, now_us: int, *, at_s: float | None = None,
@@ -180,43 +200,44 @@ class Harness:
             rid = req.request_id
         except HarnessRequestError as exc:
             self.holds_rejected += 1
-            return self._answer_hold(SimHeld(exc.request_id, "rejected", str(exc), int(now_us)))
+            return self._answer_hold(SimHeld(exc.request_id, "rejected", str(exc), int(now_us)), now_us)
         if rid in self._hold_acks:
-            return self._publish_held(self._hold_acks[rid])
+            return self._publish_held(self._hold_acks[rid], now_us)
         if req.resume:
             if self.held_id is not None:
                 self.resumes += 1
                 self.hold_log[-1]["resumed_s"] = now_us / 1e6
                 self.held_id = self.held_since_us = None
-                return self._answer_hold(SimHeld(rid, "resumed", None, int(now_us)))
+                return self._answer_hold(SimHeld(rid, "resumed", None, int(now_us)), now_us)
             if self._holds:
                 cancelled = ", ".join(h[1] for h in self._holds)
                 self._holds.clear()
                 return self._answer_hold(SimHeld(rid, "resumed", f"cancelled the scheduled hold {cancelled}",
-                                                 int(now_us)))
+                                                 int(now_us)), now_us)
             self.holds_rejected += 1
             return self._answer_hold(SimHeld(rid, "rejected", "sim/hold: resume: the plant is not held",
-                                             int(now_us)))
+                                             int(now_us)), now_us)
         at_us = now_us if req.at_s is None else max(now_us, round(req.at_s * 1e6))
         if self.held_id is not None and at_us <= now_us:
             self.holds_rejected += 1
             return self._answer_hold(SimHeld(rid, "rejected", f"sim/hold: already held by {self.held_id}",
-                                             int(now_us)))
+                                             int(now_us)), now_us)
         self._holds.append((at_us, rid))
         self._holds.sort()
-        return self._answer_hold(SimHeld(rid, "scheduled", None, int(now_us)))
+        return self._answer_hold(SimHeld(rid, "scheduled", None, int(now_us)), now_us)
 
-    def _answer_hold(self, held: SimHeld) -> SimHeld:
+    def _answer_hold(self, held: SimHeld, now_us: int) -> SimHeld:
         if held.request_id is not None:
             self._hold_acks[held.request_id] = held
             self._hold_acks.move_to_end(held.request_id)
             while len(self._hold_acks) > ACKS_KEPT:
                 self._hold_acks.popitem(last=False)
-        return self._publish_held(held)
+        return self._publish_held(held, now_us)
 
-    def _publish_held(self, held: SimHeld) -> SimHeld:
+    def _publish_held(self, held: SimHeld, now_us: int) -> SimHeld:
+        """Publish ``held``, tagged with ``now_us``: the sim time the answer is made at."""
         if self._held_pub is not None:
-            self._held_pub.put(encode_sim_held(held))
+            self.stream.put(self._held_pub, encode_sim_held(held), now_us)
         return held
 
     def request_hold(self, now_us: int, *, at_s: float | None = None, resume: bool = False,

@@ -3,8 +3,10 @@
 The plant listens (TCP 127.0.0.1:4560 by default; UDP or a serial device also work), and
 for each step ``t_k``:
 
+0. publishes ``sim/clock`` on Zenoh when due (its own sim-time rate); with ground sync,
+   waits at the gate (below);
 1. sends ``HIL_SENSOR`` stamped ``time_usec = t_k`` (and ``HIL_GPS`` when a navigation fix
-   is due), publishes ``sim/clock`` and ``sim/truth`` on Zenoh at their own sim-time rates;
+   is due), publishes ``sim/truth`` on Zenoh at its own sim-time rate;
 2. waits for ``HIL_ACTUATOR_CONTROLS`` carrying the same stamp. Frames with another stamp,
    frames of other types and bytes that do not parse are counted and ignored;
 3. applies the controls and integrates to ``t_k+1``.
@@ -29,6 +31,17 @@ On resume it samples and sends step ``t_k``'s frame: a client connected during t
 picks up exactly that step. Messages received while held are counted (``held_messages``)
 and dropped.
 
+Ground sync (scenario ``[hil] ground_sync``; :mod:`protocols.ground_sync`): every sample the
+plant publishes on ``sim/clock``, ``radio/down``, ``link/stats``, ``link/ack``, ``fault/ack``
+and ``sim/held`` carries ``(seq, t_us)``, one sequence over the plant's run
+(:class:`sitl.ground_sync.PlantStream`, always on). In sync mode step ``t_k`` runs only once the
+ground has granted a time above ``t_k`` (``GRANT`` on ``radio/up``). While waiting at that gate
+the server serves the HIL link (reconnections; messages are counted, ``gate_messages``, and
+dropped) and every ``resend_idle_s`` of wall time publishes the ``sim/clock`` sample of ``t_k``
+again (a new ``seq``: a ground that subscribed late still gets a first clock sample). The waits
+and their wall time are counted (``gate_waits``, ``gate_wall_s``). The order within a step is:
+clock, gate, ``radio.poll``, ``harness.poll``, hold check, sample, send, await controls.
+
 Real-time mode paces each step to the wall clock and applies the latest controls received
 without waiting (non-lockstep HIL, for real hardware).
 """
@@ -44,6 +57,8 @@ from protocols.link import Link
 from protocols.mavlink import dialect, new_mav
 from protocols.strict_json import finite_or_none
 from protocols.zenoh_net import Keys, encode_clock
+from sitl.config import ConfigError
+from sitl.ground_sync import GroundSync, PlantStream
 from sitl.harness import Harness
 from sitl.plant import ALL_FIELDS_UPDATED, ControlInput, Plant, SensorFrame, Truth
 
@@ -57,7 +72,8 @@ HIL_COMPONENT_ID = 51  # the simulator; the autopilot is component 1
 #: each frame sends its own :attr:`SensorFrame.fields_updated`. xmag..zmag are always 0.
 FIELDS_UPDATED = ALL_FIELDS_UPDATED
 
-#: Wall seconds one poll of the HIL link waits while held (transport polling, not a model timeout).
+#: Wall seconds one poll of the HIL link waits while held, and one wait for a grant at the
+#: ground-sync gate lasts at most (transport polling, not a model timeout).
 HOLD_POLL_S = 0.02
 _MG_M_S2 = 9.80665e-3  # one milli-g (Earth g) in m/s^2, the unit of HIL_STATE_QUATERNION acc
 _RHO_SEA_LEVEL_EARTH = 1.225  # equivalent airspeed reference density, kg/m^3
@@ -86,7 +102,14 @@ class HilStats:
     held_messages: int = 0
     first_controls_step: int = -1  # the step at which the first valid answer arrived
     truth_published: int = 0
+    #: sim/clock samples published, the gate's repeats included
     clock_published: int = 0
+    #: ground sync: steps that waited at the gate for a grant, the wall time spent there,
+    #: the sim/clock repeats made while waiting, the HIL messages dropped while waiting
+    gate_waits: int = 0
+    gate_wall_s: float = 0.0
+    gate_clock_resends: int = 0
+    gate_messages: int = 0
     extra: dict = field(default_factory=dict)
 
 
@@ -179,16 +202,36 @@ def encode_truth_frame(mav, plant: Plant, truth: Truth) -> bytes:
 
 
 class HilServer:
-    """Runs a :class:`Plant` against one HIL client over a :class:`protocols.link.Link`."""
+    """Runs a :class:`Plant` against one HIL client over a :class:`protocols.link.Link`.
+
+    The plant's :class:`PlantStream` and :class:`GroundSync` are the radio's (``radio.stream``,
+    ``radio.sync``) when there is a radio, else new ones; a harness made here shares the stream,
+    and the radio hands its tagged fault and hold requests to the harness.
+    Raises ConfigError for ``[hil] ground_sync`` with ``realtime`` or without a radio.
+    """
 
     def __init__(self, plant: Plant, link: Link, *, zenoh_session=None, vehicle_id: str = "sp1",
                  realtime: bool = False, resend_idle_s: float = 1.0, spin_s: float = 0.001,
                  radio=None, harness: Harness | None = None) -> None:
         self.plant = plant
         self.radio = radio
+        self.ground_sync = plant.scenario.hil.ground_sync
+        if self.ground_sync and realtime:
+            raise ConfigError(plant.scenario.source, "hil.ground_sync",
+                              "ground sync steps on the ground's grants: it cannot run in real-time mode")
+        if self.ground_sync and radio is None:
+            raise ConfigError(plant.scenario.source, "hil.ground_sync",
+                              "ground sync needs the radio emulator (--radio): the grants arrive on radio/up")
+        self.stream: PlantStream = radio.stream if radio is not None else (
+            harness.stream if harness is not None else PlantStream())
+        self.sync: GroundSync = radio.sync if radio is not None else GroundSync()
         if harness is None and zenoh_session is not None:
-            harness = Harness(plant.faults, zenoh_session=zenoh_session, vehicle_id=vehicle_id)
+            harness = Harness(plant.faults, zenoh_session=zenoh_session, vehicle_id=vehicle_id, stream=self.stream)
+        if harness is not None and harness.stream is not self.stream:
+            raise ValueError("the harness and the radio must share one PlantStream (one seq per plant run)")
         self.harness = harness
+        if radio is not None:
+            radio.harness = harness
         self.link = link
         if not realtime:
             link.spin_s = spin_s  # lockstep: busy-poll briefly for the answer (see Link)
@@ -208,11 +251,13 @@ class HilServer:
         self._frame: bytes = b""
 
     # -- the loop -------------------------------------------------------------------------
-    def _publish(self, step: int) -> None:
-        plant = self.plant
-        if self._clock_pub is not None and step % self._clock_every == 0:
-            self._clock_pub.put(encode_clock(plant.time_us))
+    def _publish_clock(self, now_us: int) -> None:
+        if self._clock_pub is not None:
+            self.stream.put(self._clock_pub, encode_clock(now_us), now_us)
             self.stats.clock_published += 1
+
+    def _publish_truth(self, step: int) -> None:
+        plant = self.plant
         if self._truth_pub is not None and step % self._truth_every == 0:
             self._truth_pub.put(encode_truth_frame(self._truth_mav, plant, plant.truth()))
             self.stats.truth_published += 1
@@ -275,7 +320,12 @@ class HilServer:
         wall0 = self._wall0
         radio_poll = self.radio.poll if self.radio is not None else None
         harness = self.harness
+        sync = self.sync if self.ground_sync else None
         while plant.ended is None and plant.time_us < end_us and (max_steps is None or step < max_steps):
+            if step % self._clock_every == 0:
+                self._publish_clock(plant.time_us)
+            if sync is not None and not sync.granted(plant.time_us):
+                self._gate(plant.time_us)
             if radio_poll is not None:
                 radio_poll(plant.time_us)
             if harness is not None:
@@ -289,7 +339,7 @@ class HilServer:
             self.stats.nav_fixes_sent += frame.nav is not None
             if frame.fields_updated != ALL_FIELDS_UPDATED:
                 self.stats.frames_degraded += 1
-            self._publish(step)
+            self._publish_truth(step)
             if self.realtime:
                 delay = wall0 + plant.time_us * 1e-6 - time.monotonic()
                 if delay > 0:
@@ -310,6 +360,29 @@ class HilServer:
                 self._wall_first, self._sim_first = time.monotonic(), plant.time_us * 1e-6
         return self.summary()
 
+    def _gate(self, now_us: int) -> None:
+        """Wait until the ground grants a time above ``now_us`` (ground sync), serving the HIL link.
+
+        Waits on the grant (woken by it) at most :data:`HOLD_POLL_S` at a time; every
+        ``resend_idle_s`` of wall time publishes the ``sim/clock`` sample of ``now_us`` again.
+        """
+        link, stats, sync = self.link, self.stats, self.sync
+        stats.gate_waits += 1
+        wall0 = last_clock = time.monotonic()
+        spin_s, link.spin_s = link.spin_s, 0.0  # nothing to answer while waiting: no busy-polling
+        try:
+            while not sync.wait_granted(now_us, HOLD_POLL_S):
+                # reading the link serves its reconnections (TCP: the newest client wins)
+                stats.gate_messages += len(link.recv(0.0))
+                wall = time.monotonic()
+                if wall - last_clock >= self.resend_idle_s:
+                    self._publish_clock(now_us)
+                    stats.gate_clock_resends += 1
+                    last_clock = wall
+        finally:
+            link.spin_s = spin_s
+        stats.gate_wall_s += time.monotonic() - wall0
+
     def _hold(self, now_us: int) -> float:
         """Hold the lockstep at ``now_us`` until the harness resumes it; returns the wall seconds held.
 
@@ -319,9 +392,7 @@ class HilServer:
         harness, link, stats = self.harness, self.link, self.stats
         assert harness is not None
         stats.holds += 1
-        if self._clock_pub is not None:  # the ground's clock shows the held step exactly
-            self._clock_pub.put(encode_clock(now_us))
-            self.stats.clock_published += 1
+        self._publish_clock(now_us)  # the ground's clock shows the held step exactly
         radio_poll = self.radio.poll if self.radio is not None else None
         wall0 = last_keepalive = time.monotonic()
         spin_s, link.spin_s = link.spin_s, 0.0  # nothing to answer quickly while held: no busy-polling
@@ -374,7 +445,15 @@ class HilServer:
         if self.radio is not None:
             summary["radio"] = self.radio.snapshot(plant.time_us)
         summary["faults"] = self.harness.snapshot() if self.harness is not None else plant.faults.snapshot()
+        summary["ground_sync"] = self.ground_sync_snapshot()
         return summary
+
+    def ground_sync_snapshot(self) -> dict:
+        """Ground sync's counters: on/off, publications, grants, tagged items, the gate."""
+        stats = self.stats
+        return {"enabled": self.ground_sync, "published": self.stream.seq, **self.sync.snapshot(),
+                "gate_waits": stats.gate_waits, "gate_wall_s": stats.gate_wall_s,
+                "gate_clock_resends": stats.gate_clock_resends}
 
 
 def _every(rate_hz: float, step_hz: float) -> int:

@@ -5,19 +5,30 @@ simulation time (``poll(now_us)``). Each poll:
 
 1. reads the flight software's radio socket (only when its fd is readable): each MAVLink
    frame is offered to the downlink at ``now_us``;
-2. offers every sample that arrived on Zenoh ``radio/up`` (one frame's bytes each) to the
-   uplink at ``now_us``, and handles the ``link/set`` requests that arrived, answering each
+2. handles the ground-sync items (:mod:`sitl.ground_sync`) that are due: each ``radio/up``
+   sample tagged ``FRAME``, ``LINK_SET``, ``FAULT_SET`` or ``HOLD`` with ``t_us <= now_us``,
+   in arrival order (a ``HOLD`` at once while the plant is held): a frame is offered to the
+   uplink, a link change is handled as a ``link/set`` payload (below), a fault or hold request
+   goes to the harness's inbox (:class:`sitl.harness.Harness`, polled after the radio at the
+   same step). An item first seen after its ``t_us`` is handled at once and counted ``late``;
+3. offers every sample without an attachment that arrived on Zenoh ``radio/up`` (one frame's
+   bytes each: the bridge, MAVSDK, QGroundControl) to the uplink at ``now_us``, and handles the ``link/set`` requests that arrived, answering each
    on ``link/ack``: applied at ``now_us``, or, with a future ``at_s``, ``scheduled`` now and
    ``applied`` at the first poll at or after ``at_s`` (validated both times: against the link
    now, and against the link as it is then); a bad request is ``rejected`` with the reason;
-3. publishes on ``radio/down`` each frame the downlink delivers (one frame per sample)
+4. publishes on ``radio/down`` each frame the downlink delivers (one frame per sample)
    and writes each frame the uplink delivers to the radio socket (as is: a corrupted frame
    is written corrupted and the flight software's CRC rejects it);
-4. publishes ``link/stats`` at ``stats_rate_hz`` of simulation time.
+5. publishes ``link/stats`` at ``stats_rate_hz`` of simulation time.
+
+Every publication (``radio/down``, ``link/stats``, ``link/ack``) goes through the plant's
+:class:`sitl.ground_sync.PlantStream`, tagged with its sim time: for a downlink frame the
+``now_us`` of the poll that delivered it. ``radio/down`` blocks rather than drops under
+congestion (a synchronised ground waits for every ``seq``).
 
 With nothing to do a poll costs one ``epoll`` with zero timeout and a few comparisons.
-Zenoh callbacks only append to deques (thread-safe); everything else runs in the caller's
-thread, on simulation time.
+Zenoh callbacks only append to deques (thread-safe) and raise the ground-sync grant;
+everything else runs in the caller's thread, on simulation time.
 """
 
 from __future__ import annotations
@@ -26,10 +37,14 @@ import select
 from collections import OrderedDict, deque
 from typing import Any
 
+import zenoh
+
+from protocols.ground_sync import FAULT_SET, FRAME, HOLD, LINK_SET
 from protocols.link import Link
 from protocols.zenoh_net import (Keys, LinkAck, LinkSet, LinkSetError, close_quietly, decode_link_set,
                                  encode_link_ack, encode_link_set, encode_link_stats)
 from sitl.config import ConfigError, Section
+from sitl.ground_sync import KIND_NAMES, GroundSync, PlantStream
 from sitl.link_emulator import LinkEmulator, LinkParams, merge_changes, parse_link
 
 __all__ = ["RadioBridge"]
@@ -51,11 +66,23 @@ class RadioBridge:
         Without one, delivered downlink frames are only counted.
     seed : int
         The scenario seed (used unless ``[link] seed`` is set).
+    stream : PlantStream or None
+        The plant's numbered publications (a new one if None; the HIL server and the harness
+        share this bridge's).
+    sync : GroundSync or None
+        The tagged ``radio/up`` samples and the grant (a new one if None; the HIL server's gate
+        reads this bridge's).
     """
 
     def __init__(self, params: LinkParams, link: Link, *, zenoh_session: Any = None,
-                 vehicle_id: str = "sp1", seed: int = 0) -> None:
+                 vehicle_id: str = "sp1", seed: int = 0, stream: PlantStream | None = None,
+                 sync: GroundSync | None = None) -> None:
         self.params = params
+        self.stream = stream if stream is not None else PlantStream()
+        self.sync = sync if sync is not None else GroundSync()
+        #: where FAULT_SET and HOLD items go (:class:`sitl.harness.Harness`; set by the HIL server)
+        self.harness: Any = None
+        self._waiting_min_us: int | None = None  # earliest t_us in sync.waiting
         self.emulator = LinkEmulator(params, seed=seed)
         self.link = link
         self._epoll = select.epoll()
@@ -80,13 +107,22 @@ class RadioBridge:
         self._next_stats_us = 0
         if zenoh_session is not None:
             keys = Keys(vehicle_id)
-            self._down_pub = zenoh_session.declare_publisher(keys.radio_down)
+            self._down_pub = zenoh_session.declare_publisher(keys.radio_down,
+                                                             congestion_control=zenoh.CongestionControl.BLOCK)
             self._stats_pub = zenoh_session.declare_publisher(keys.link_stats)
             self._ack_pub = zenoh_session.declare_publisher(keys.link_ack)
             self._subs.append(zenoh_session.declare_subscriber(
-                keys.radio_up, lambda s: self._up_inbox.append(s.payload.to_bytes())))
+                keys.radio_up, self._on_radio_up))
             self._subs.append(zenoh_session.declare_subscriber(
                 keys.link_set, lambda s: self._set_inbox.append(s.payload.to_bytes())))
+
+    def _on_radio_up(self, sample: Any) -> None:
+        """Zenoh callback: a tagged sample to the ground-sync demux, an untagged one to the inbox."""
+        payload = sample.payload.to_bytes()
+        if sample.attachment is None:
+            self._up_inbox.append(payload)
+        else:
+            self.sync.on_tagged(sample.attachment, payload)
 
     # -- the per-step hook -----------------------------------------------------------------
     def poll(self, now_us: int) -> None:
@@ -95,6 +131,10 @@ class RadioBridge:
             down = emu.down
             for msg in self.link.recv(0.0):
                 down.offer(bytes(msg.get_msgbuf()), now_us)
+        sync = self.sync
+        if sync.pending or (self._waiting_min_us is not None and (
+                self._waiting_min_us <= now_us or (self.harness is not None and self.harness.held))):
+            self._handle_tagged(now_us)
         if self._set_inbox:
             while self._set_inbox:
                 self._apply_change(self._set_inbox.popleft(), now_us)
@@ -105,11 +145,12 @@ class RadioBridge:
             up, inbox = emu.up, self._up_inbox
             while inbox:
                 up.offer(inbox.popleft(), now_us)
+                sync.untagged += 1
         if now_us >= emu.down.next_us:
             pub = self._down_pub
             for frame in emu.down.deliver(now_us):
                 if pub is not None:
-                    pub.put(frame)
+                    self.stream.put(pub, frame, now_us)
                     self.down_published += 1
         if now_us >= emu.up.next_us:
             for frame in emu.up.deliver(now_us):
@@ -119,6 +160,40 @@ class RadioBridge:
             self._next_stats_us = now_us - now_us % self._stats_every_us + self._stats_every_us
             self.publish_stats(now_us)
 
+    def _handle_tagged(self, now_us: int) -> None:
+        """Handle the ground-sync items due at ``now_us`` (sim time), in arrival order."""
+        sync = self.sync
+        waiting, pending = sync.waiting, sync.pending
+        while pending:  # first seen now
+            item = pending.popleft()
+            if item[1] < now_us:
+                sync.late += 1
+            waiting.append(item)
+        held = self.harness is not None and self.harness.held
+        keep = []
+        for item in waiting:
+            kind, t_us, payload = item
+            if t_us <= now_us or (held and kind == HOLD):
+                self._handle_item(kind, payload, now_us)
+            else:
+                keep.append(item)
+        sync.waiting = keep
+        self._waiting_min_us = min((t for _, t, _ in keep), default=None)
+
+    def _handle_item(self, kind: bytes, payload: bytes, now_us: int) -> None:
+        sync = self.sync
+        sync.handled[KIND_NAMES[kind]] += 1
+        if kind == FRAME:
+            self.emulator.up.offer(payload, now_us)
+        elif kind == LINK_SET:
+            self._apply_change(payload, now_us)
+        elif self.harness is None:
+            sync.unrouted += 1
+        elif kind == FAULT_SET:
+            self.harness.offer_fault_set(payload)
+        else:
+            self.harness.offer_hold(payload)
+
     # -- link parameter changes ------------------------------------------------------------
     def _apply_change(self, payload: bytes, now_us: int) -> LinkAck:
         """Handle one ``link/set`` payload at ``now_us``: apply, schedule or reject it."""
@@ -127,7 +202,7 @@ class RadioBridge:
         except LinkSetError as exc:
             return self._reject(exc.request_id, str(exc), now_us)
         if request.request_id in self._acks:  # a repeat (the sender did not hear the answer): answer again
-            return self._publish_ack(self._acks[request.request_id])
+            return self._publish_ack(self._acks[request.request_id], now_us)
         at_us = now_us if request.at_s is None else max(now_us, round(request.at_s * 1e6))
         if at_us <= now_us:
             return self._apply_request(request, now_us)
@@ -138,7 +213,7 @@ class RadioBridge:
         self._scheduled.append((at_us, self._arrivals, request))
         self._arrivals += 1
         self._scheduled.sort(key=lambda e: (e[0], e[1]))
-        return self._answer(LinkAck(request.request_id, "scheduled", None, int(now_us)))
+        return self._answer(LinkAck(request.request_id, "scheduled", None, int(now_us)), now_us)
 
     def _validated(self, request: LinkSet) -> LinkParams:
         """The link parameters with ``request``'s changes merged in; ConfigError if they are invalid."""
@@ -156,29 +231,30 @@ class RadioBridge:
         self.last_change = {"time_us": int(now_us), "id": request.request_id, "changes": request.changes}
         self.last_change_error = None
         self._stats_every_us = round(1e6 / params.stats_rate_hz) if params.stats_rate_hz > 0 else None
-        ack = self._answer(LinkAck(request.request_id, "applied", None, int(now_us)))
+        ack = self._answer(LinkAck(request.request_id, "applied", None, int(now_us)), now_us)
         self.publish_stats(now_us)  # the new parameters' statistics right away
         return ack
 
     def _reject(self, request_id: str | None, reason: str, now_us: int) -> LinkAck:
         self.changes_rejected += 1
         self.last_change_error = reason
-        ack = self._answer(LinkAck(request_id, "rejected", reason, int(now_us)))
+        ack = self._answer(LinkAck(request_id, "rejected", reason, int(now_us)), now_us)
         self.publish_stats(now_us)
         return ack
 
-    def _answer(self, ack: LinkAck) -> LinkAck:
+    def _answer(self, ack: LinkAck, now_us: int) -> LinkAck:
         self.last_ack = ack
         if ack.request_id is not None:
             self._acks[ack.request_id] = ack
             self._acks.move_to_end(ack.request_id)
             while len(self._acks) > ACKS_KEPT:
                 self._acks.popitem(last=False)
-        return self._publish_ack(ack)
+        return self._publish_ack(ack, now_us)
 
-    def _publish_ack(self, ack: LinkAck) -> LinkAck:
+    def _publish_ack(self, ack: LinkAck, now_us: int) -> LinkAck:
+        """Publish ``ack``, tagged with ``now_us``: the sim time the answer is made at."""
         if self._ack_pub is not None:
-            self._ack_pub.put(encode_link_ack(ack))
+            self.stream.put(self._ack_pub, encode_link_ack(ack), now_us)
         return ack
 
     def apply_changes(self, changes: dict, now_us: int, request_id: str | None = None,
@@ -198,7 +274,7 @@ class RadioBridge:
 
     def publish_stats(self, now_us: int) -> None:
         if self._stats_pub is not None:
-            self._stats_pub.put(encode_link_stats(self.snapshot(now_us)))
+            self.stream.put(self._stats_pub, encode_link_stats(self.snapshot(now_us)), now_us)
             self.stats_published += 1
 
     def close(self) -> None:

@@ -125,11 +125,27 @@ class InitialState:
 
 @dataclass(frozen=True)
 class HilParams:
-    """HIL link: step rate and the Zenoh publication rates (all in simulation time)."""
+    """``[hil]``: the HIL link's step rate, the Zenoh publication rates (simulation time) and ground sync.
+
+    Fields
+    ------
+    rate_hz : float
+        Lockstep steps per simulated second, in [10, 2000], dividing 1e6 us evenly (250).
+    truth_rate_hz, clock_rate_hz : float
+        ``sim/truth`` and ``sim/clock`` publications per simulated second, in [0, 2000]
+        (0 = never; 50 each).
+    ground_sync : bool
+        Ground sync (:mod:`protocols.ground_sync`, :mod:`sitl.ground_sync`): the plant runs
+        the step at time ``t`` only once the ground has granted a time above ``t`` on
+        ``radio/up``, and handles each tagged ground item at the step of its tag, so a run
+        with a synchronised ground station is deterministic for a seed (false). Lockstep
+        only: refused together with real-time mode; needs the radio emulator and Zenoh.
+    """
 
     rate_hz: float = 250.0
     truth_rate_hz: float = 50.0
     clock_rate_hz: float = 50.0
+    ground_sync: bool = False
 
     @property
     def dt_s(self) -> float:
@@ -145,10 +161,13 @@ class HilParams:
             rate_hz=sec.number("rate_hz", 250.0, min=10.0, max=2000.0),
             truth_rate_hz=sec.number("truth_rate_hz", 50.0, min=0.0, max=2000.0),
             clock_rate_hz=sec.number("clock_rate_hz", 50.0, min=0.0, max=2000.0),
+            ground_sync=sec.boolean("ground_sync", False),
         )
         sec.finish()
         if 1e6 / h.rate_hz != round(1e6 / h.rate_hz):
             raise sec.error("rate_hz", "must divide 1e6 us evenly (the step is a whole number of us)")
+        if h.ground_sync and h.clock_rate_hz <= 0:
+            raise sec.error("ground_sync", "needs sim/clock (clock_rate_hz > 0): the ground grants on its samples")
         return h
 
 

@@ -78,7 +78,8 @@ class FakeSession:
         self.callbacks: dict[str, object] = {}
 
     def declare_publisher(self, key):
-        return SimpleNamespace(put=lambda payload: self.published.append((key, payload)), undeclare=lambda: None)
+        return SimpleNamespace(put=lambda payload, attachment=None: self.published.append((key, payload)),
+                               undeclare=lambda: None)
 
     def declare_subscriber(self, key, callback):
         self.callbacks[key] = callback
