@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import queue
 import threading
+import time
 from types import SimpleNamespace
 from typing import Callable
 
@@ -278,10 +279,13 @@ def test_a_tagged_frame_reaches_the_radio_socket_at_its_step_and_an_untagged_one
     s.bus.up(FRAME, 37 * DT_US, _frame(1))
     s.bus.up(FRAME, 37 * DT_US + 1, _frame(2))  # between steps: the first step at or after it
     s.bus.deliver(KEYS.radio_up, _frame(3))     # no attachment: offered at the first poll, t = 0
+    for n in (4, 5, 6):
+        s.bus.up(FRAME, 50 * DT_US, _frame(n))  # one step: in arrival order
     s.run(60)
-    assert s.ground_frames() == [(0, 3), (37 * DT_US, 1), (38 * DT_US, 2)]
+    assert s.ground_frames() == [(0, 3), (37 * DT_US, 1), (38 * DT_US, 2), (50 * DT_US, 4), (50 * DT_US, 5),
+                                 (50 * DT_US, 6)]
     gs = s.summary["ground_sync"]
-    assert gs["handled"]["frame"] == 2 and gs["untagged"] == 1 and gs["late"] == 0 and gs["waiting"] == 0
+    assert gs["handled"]["frame"] == 5 and gs["untagged"] == 1 and gs["late"] == 0 and gs["waiting"] == 0
 
 
 def test_tagged_link_and_fault_changes_take_effect_at_their_sim_time(stacks):
@@ -341,12 +345,14 @@ def test_late_items_and_bad_tags_are_counted_and_the_plant_keeps_running(stacks)
 class ThreadedGround:
     """A scripted synchronised ground in its own thread: handles the plant's samples in seq order.
 
-    At each sim/clock sample of time t it sends the script's frames for t, tagged t + horizon,
-    then grants t + horizon (the contract's order: items before the grant that covers them).
+    At each sim/clock sample of time t it takes ``work_wall_s`` of wall time (a station on a busy
+    executor: far slower than the plant's steps, so an ungated plant would run past its tags),
+    sends the script's frames for t, tagged t + horizon, then grants t + horizon (the contract's
+    order: items before the grant that covers them).
     """
 
-    def __init__(self, bus: Bus, horizon_us: int, script: dict[int, int]) -> None:
-        self.bus, self.horizon_us, self.script = bus, horizon_us, script
+    def __init__(self, bus: Bus, horizon_us: int, script: dict[int, int], work_wall_s: float = 0.002) -> None:
+        self.bus, self.horizon_us, self.script, self.work_wall_s = bus, horizon_us, script, work_wall_s
         self.samples: queue.Queue = queue.Queue()
         bus.on_put = lambda key, payload, att: self.samples.put((key, att)) if att is not None else None
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -362,6 +368,7 @@ class ThreadedGround:
             assert seq == expected
             expected += 1
             if key == KEYS.sim_clock:
+                time.sleep(self.work_wall_s)  # the ground's processing time, not a synchronisation
                 if t_us in self.script:
                     self.bus.up(FRAME, t_us + self.horizon_us, _frame(self.script[t_us]))
                 self.bus.up(GRANT, t_us + self.horizon_us)
