@@ -23,7 +23,7 @@ from sitl.hil import HilServer
 from sitl.link_emulator import LinkParams
 from sitl.plant import ALL_FIELDS_UPDATED, Plant
 from sitl.radio import RadioBridge
-from sitl.scenario import load_scenario
+from sitl.scenario import SCENARIO_DIR, load_scenario
 
 DT_US = 4000        # deploy: 250 Hz
 CLOCK_EVERY = 5     # 50 Hz sim/clock
@@ -269,6 +269,20 @@ def test_ground_sync_is_refused_in_real_time_mode_and_without_a_radio():
             HilServer(Plant(scenario), link)
     finally:
         link.close()
+
+
+def test_the_plant_command_refuses_ground_sync_without_zenoh_and_the_radio(tmp_path, monkeypatch, capsys):
+    import signal
+
+    from sitl.__main__ import main
+    text = (SCENARIO_DIR / "deploy.toml").read_text().replace("[hil]", "[hil]\nground_sync = true")
+    text = text.replace('airframe = "../airframes/', f'airframe = "{SCENARIO_DIR.parent}/airframes/')
+    path = tmp_path / "sync.toml"
+    path.write_text(text)
+    assert load_scenario(path).hil.ground_sync
+    monkeypatch.setattr(signal, "signal", lambda *_: None)  # main's SIGTERM handler is the process's
+    assert main(["run", "--scenario", str(path), "--no-zenoh", "--hil", "udp:127.0.0.1:0"]) == 2
+    assert f"{path}: hil.ground_sync: ground sync needs Zenoh and the radio emulator" in capsys.readouterr().err
 
 
 # -- tagged items at their sim time ----------------------------------------------------------------

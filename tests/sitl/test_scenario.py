@@ -69,6 +69,8 @@ airspeed_m_s = 50.0
     (BASE.replace("airspeed_m_s = 50.0", "airspeed_ms = 50.0"), "initial.airspeed_m_s", "is required"),
     (BASE + "[initial.extra]\n", "initial.extra", "unknown field"),
     (BASE + "[hil]\nrate_hz = 300.0\n", "hil.rate_hz", "divide"),
+    (BASE + "[hil]\nground_sync = 1\n", "hil.ground_sync", "must be true or false"),
+    (BASE + "[hil]\nground_sync = true\nclock_rate_hz = 0.0\n", "hil.ground_sync", "needs sim/clock"),
     (BASE + "[sensors.imu]\ngrade = \"military\"\n", "sensors.imu.grade", "must be one of"),
     ("duration_s = [", "", "not valid TOML"),
 ])
