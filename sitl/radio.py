@@ -12,10 +12,11 @@ simulation time (``poll(now_us)``). Each poll:
    goes to the harness's inbox (:class:`sitl.harness.Harness`, polled after the radio at the
    same step). An item first seen after its ``t_us`` is handled at once and counted ``late``;
 3. offers every sample without an attachment that arrived on Zenoh ``radio/up`` (one frame's
-   bytes each: the bridge, MAVSDK, QGroundControl) to the uplink at ``now_us``, and handles the ``link/set`` requests that arrived, answering each
-   on ``link/ack``: applied at ``now_us``, or, with a future ``at_s``, ``scheduled`` now and
-   ``applied`` at the first poll at or after ``at_s`` (validated both times: against the link
-   now, and against the link as it is then); a bad request is ``rejected`` with the reason;
+   bytes each: the bridge, MAVSDK, QGroundControl) to the uplink at ``now_us``, and handles
+   the ``link/set`` requests that arrived, answering each on ``link/ack``: applied at
+   ``now_us``, or, with a future ``at_s``, ``scheduled`` now and ``applied`` at the first poll
+   at or after ``at_s`` (validated both times: against the link now, and against the link as
+   it is then); a bad request is ``rejected`` with the reason;
 4. publishes on ``radio/down`` each frame the downlink delivers (one frame per sample)
    and writes each frame the uplink delivers to the radio socket (as is: a corrupted frame
    is written corrupted and the flight software's CRC rejects it);

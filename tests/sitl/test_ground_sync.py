@@ -99,7 +99,9 @@ class Fsw:
         mav = self.hil.mav
         while not self._stop.is_set():
             for m in self.hil.recv(0.05):
-                if m.get_msgId() != self.d.MAVLINK_MSG_ID_HIL_SENSOR or (self.stamps and m.time_usec == self.stamps[-1]):
+                if m.get_msgId() != self.d.MAVLINK_MSG_ID_HIL_SENSOR:
+                    continue
+                if self.stamps and m.time_usec == self.stamps[-1]:  # a re-sent frame
                     continue
                 t = m.time_usec
                 self.radio_rx += [(t, r) for r in self.radio.recv(0.0)]
@@ -156,7 +158,8 @@ class Stack:
 
     def ground_frames(self) -> list[tuple[int, int]]:
         """(stamp at which the flight software read it, n) of each ground HEARTBEAT that reached its radio."""
-        return [(t, m.custom_mode) for t, m in self.fsw.radio_rx if m.get_msgId() == self.fsw.d.MAVLINK_MSG_ID_HEARTBEAT]
+        heartbeat = self.fsw.d.MAVLINK_MSG_ID_HEARTBEAT
+        return [(t, m.custom_mode) for t, m in self.fsw.radio_rx if m.get_msgId() == heartbeat]
 
     def close(self) -> None:
         self.fsw.close()
