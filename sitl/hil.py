@@ -418,7 +418,8 @@ class HilServer:
             self.harness.close()
 
     def summary(self) -> dict:
-        """The ``finished`` report: times, speed, how the flight ended, counters."""
+        """The ``finished`` report: times, speed, how the flight ended, counters (``stats``, ``radio``,
+        ``faults``, ``ground_sync``: :meth:`ground_sync_snapshot`)."""
         plant = self.plant
         self.stats.bad_frames = self.link.stats.rx_bad
         self.stats.client_connects = self.link.stats.connects
