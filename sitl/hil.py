@@ -249,9 +249,11 @@ class HilServer:
         self._truth_every = _every(hil.truth_rate_hz, hil.rate_hz)
         self._clock_every = _every(hil.clock_rate_hz, hil.rate_hz)
         self._frame: bytes = b""
+        self._last_clock_us = 0  # the time of the latest sim/clock sample published
 
     # -- the loop -------------------------------------------------------------------------
     def _publish_clock(self, now_us: int) -> None:
+        self._last_clock_us = now_us
         if self._clock_pub is not None:
             self.stream.put(self._clock_pub, encode_clock(now_us), now_us)
             self.stats.clock_published += 1
@@ -364,7 +366,9 @@ class HilServer:
         """Wait until the ground grants a time above ``now_us`` (ground sync), serving the HIL link.
 
         Waits on the grant (woken by it) at most :data:`HOLD_POLL_S` at a time; every
-        ``resend_idle_s`` of wall time publishes the ``sim/clock`` sample of ``now_us`` again.
+        ``resend_idle_s`` of wall time publishes the latest ``sim/clock`` sample again (its time,
+        not ``now_us``: a repeat made on the wall clock must tell the ground nothing new, or what
+        the ground does would depend on wall timing; it repeats its grant, which may have been lost).
         """
         link, stats, sync = self.link, self.stats, self.sync
         stats.gate_waits += 1
@@ -376,7 +380,7 @@ class HilServer:
                 stats.gate_messages += len(link.recv(0.0))
                 wall = time.monotonic()
                 if wall - last_clock >= self.resend_idle_s:
-                    self._publish_clock(now_us)
+                    self._publish_clock(self._last_clock_us)
                     stats.gate_clock_resends += 1
                     last_clock = wall
         finally:
