@@ -251,8 +251,12 @@ def test_without_a_grant_the_plant_stays_at_zero_and_repeats_its_clock_then_stop
     assert s.fsw.stamps == [k * DT_US for k in range(10)] and s.server.stats.steps == 10
     s.bus.up(GRANT, 5 * DT_US)  # lower than the latest: changes nothing
     s.bus.up(GRANT, 10 * DT_US + 1)  # step 10 only
-    s.bus.wait_for(lambda: [t for _, (_, t) in s.bus.on(KEYS.sim_clock)].count(11 * DT_US) >= 1)
-    assert s.fsw.stamps[-1] == 10 * DT_US
+    s.bus.wait_for(lambda: s.server.stats.steps == 11)
+    repeats = [t for _, (_, t) in s.bus.on(KEYS.sim_clock)].count(10 * DT_US)
+    # waiting at step 11 (no clock due), the plant repeats its latest clock sample, 10: a
+    # repeat on the wall clock tells the ground nothing new
+    s.bus.wait_for(lambda: [t for _, (_, t) in s.bus.on(KEYS.sim_clock)].count(10 * DT_US) > repeats)
+    assert s.fsw.stamps[-1] == 10 * DT_US and 11 * DT_US not in [t for _, (_, t) in s.bus.on(KEYS.sim_clock)]
     s.bus.up(GRANT, 1 << 40)
     summary = s.join()
     gs = summary["ground_sync"]
