@@ -2,8 +2,10 @@
 
 Both executors call the same function, :func:`run_case_process`, which runs one case as
 ``python -m gcs.faults.case`` in a process of its own (its stack's processes are its
-children) and returns its result dict. Results come back ordered by case, not by completion;
-``on_result`` is called as each completes (the progress bar).
+children) and returns its result dict. Cases start longest first (by ``duration_s``: a
+campaign's wall time is then close to the larger of its longest case and its total over the
+workers, instead of a long case starting last); results come back ordered by case, not by
+completion; ``on_result`` is called as each completes (the progress bar).
 """
 
 from __future__ import annotations
@@ -63,6 +65,11 @@ def _outcome(fut: Any, case: dict, run_dir: str) -> dict:
         return failed_result(case, run_dir, f"the executor lost the case: {type(exc).__name__}: {exc}")
 
 
+def _longest_first(cases: list[dict]) -> list[int]:
+    """Case positions by decreasing sim duration (matrix order among equals)."""
+    return sorted(range(len(cases)), key=lambda i: -(cases[i].get("duration_s") or 0.0))
+
+
 def _dirs(cases: list[dict], runs_dir: Path) -> list[str]:
     width = len(str(len(cases)))
     return [str((runs_dir / f"{c['index']:0{width}d}-{c['name']}").resolve()) for c in cases]
@@ -75,7 +82,7 @@ def run_local(cases: list[dict], runs_dir: Path, jobs: int, on_result: Callable[
     dirs = _dirs(cases, runs_dir)
     results: dict[int, dict] = {}
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = {pool.submit(case_fn, c, d): i for i, (c, d) in enumerate(zip(cases, dirs))}
+        futures = {pool.submit(case_fn, cases[i], dirs[i]): i for i in _longest_first(cases)}
         for fut in as_completed(futures):
             i = futures[fut]
             res = _outcome(fut, cases[i], dirs[i])
@@ -96,8 +103,10 @@ def run_dask(cases: list[dict], runs_dir: Path, address: Any, on_result: Callabl
     client = address if isinstance(address, Client) else Client(address)
     try:
         dirs = _dirs(cases, runs_dir)
-        futures = [client.submit(case_fn, c, d, pure=False, key=f"sailplane-case-{c['index']}-{os.getpid()}-{id(c)}")
-                   for c, d in zip(cases, dirs)]
+        rank = {i: len(cases) - r for r, i in enumerate(_longest_first(cases))}  # Dask runs high priority first
+        futures = [client.submit(case_fn, c, d, pure=False, priority=rank[i],
+                                 key=f"sailplane-case-{c['index']}-{os.getpid()}-{id(c)}")
+                   for i, (c, d) in enumerate(zip(cases, dirs))]
         index = {f.key: i for i, f in enumerate(futures)}
         results: dict[int, dict] = {}
         for fut in dask_completed(futures):

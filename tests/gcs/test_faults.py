@@ -281,3 +281,18 @@ def test_a_case_whose_runner_raises_fails_that_case_only(tmp_path):
     out = executor.run_local(cases, tmp_path, 2, case_fn=flaky)
     assert [(r["case"], r["verdict"]) for r in out] == [("a", "pass"), ("b", "fail"), ("c", "pass")]
     assert out[1]["reasons"] == ["the executor lost the case: OSError: worker lost"] and not out[1]["matches"]
+
+
+def test_local_jobs_start_the_longest_cases_first_and_report_in_case_order(tmp_path):
+    started = []
+
+    def record(case: dict, run_dir: str) -> dict:
+        started.append(case["name"])
+        return fake_case(case, run_dir)
+
+    cases = [c.as_dict() for c in Matrix({"cases": [
+        {"name": n, "scenario": "interactive", "duration_s": d, "steps": [{"wait": 1}]}
+        for n, d in (("short", 10), ("long", 500), ("mid", 50), ("mid2", 50))]}).expand()]
+    out = executor.run_local(cases, tmp_path, 1, case_fn=record)
+    assert started == ["long", "mid", "mid2", "short"]
+    assert [r["case"] for r in out] == ["short", "long", "mid", "mid2"]
