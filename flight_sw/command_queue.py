@@ -16,53 +16,81 @@ Public surface
 ``PARAMS``
     ``CMDQ_SIZE`` (time-tagged commands waiting), ``CMDQ_LATE_S`` (lateness tolerance),
     ``CMDQ_HORIZON_S`` (furthest time tag), ``CMDQ_HIST`` (seqs remembered),
+    ``CMDQ_SEQ_AHEAD`` (largest forward jump of a sender's seq),
     ``CMDQ_STAT_HZ`` / ``CMDQ_STAT_N`` (status repetition, used by the radio).
 :class:`CommandQueue`
-    ``receive(...)`` and ``poll(now_us)`` return the :class:`CommandStatus` changes to
-    downlink; ``status(seq)``, ``recent(n)``, ``pending``, ``last_executed_seq``,
-    ``finish(command, result, now_us)`` for a command that answered IN_PROGRESS,
-    ``stats`` (:class:`QueueStats`).
+    ``receive(..., sender=)`` and ``poll(now_us)`` return the :class:`CommandStatus` changes
+    to downlink; ``status(seq, sender=None)``, ``recent(n)``, ``pending``,
+    ``last_executed_seq``, ``window(sender)``, ``finish(command, result, now_us)`` for a
+    command that answered IN_PROGRESS, ``stats`` (:class:`QueueStats`).
+:func:`sender_key`
+    ``(sysid, compid)`` of the frame's MAVLink header -> the ``sender`` key.
 :class:`State`, :class:`Reason`, :class:`TimeReference`
     Mirrors of the dialect enums ``SAILPLANE_COMMAND_STATE``, ``SAILPLANE_COMMAND_REASON``,
     ``SAILPLANE_TIME_REFERENCE``.
 
 Semantics
 ---------
-- A seq seen before is never executed again; its current status is reported again (a
-  repeated status is harmless, a repeated execution is not). A repeat whose content
-  differs from the first is also counted in ``stats.seq_conflicts``.
+- Seqs are per sender: a command is identified by ``(sender, seq)``, where ``sender`` is the
+  MAVLink source (system id, component id) of its frame. Each sender has its own sequence
+  window; nothing one sender sends changes what another sender's seqs get, so a frame
+  from anyone but the station — signed or not — cannot make the station's commands
+  unacceptable. (Without a signing key the sender id can be forged; what a frame forging
+  the station's own id can do is limited by ``CMDQ_SEQ_AHEAD``, below. With a key the radio
+  drops every unsigned frame before it gets here.)
+- A ``(sender, seq)`` seen before is never executed again; its current status is reported
+  again (a repeated status is harmless, a repeated execution is not). A repeat whose
+  content differs from the first is also counted in ``stats.seq_conflicts``.
+- The window of a sender (:meth:`CommandQueue.window`): ``floor``, the highest of its seqs
+  forgotten from the history, and ``top``, the highest of its seqs stored. A seq at or below
+  the floor is REJECTED_STALE (reason STALE_SEQ): the vehicle cannot tell whether it ran
+  (at-most-once wins). A seq more than ``CMDQ_SEQ_AHEAD`` above the top is REFUSED (reason
+  SEQ_AHEAD) and leaves no trace: it is not stored, so it can neither execute later nor
+  ever become a floor; the station sends the command again under a seq in the window.
+  A sender's first seq opens its window wherever it is. Nothing else moves a window:
+  seqs between floor and top are accepted in any order (a station's repeats and its
+  commands may arrive out of order).
+- History is bounded (``CMDQ_HIST`` records in all). When full, a finished record is
+  forgotten from the sender holding the most records, its lowest seq first. So the floor
+  of a sender only ever rises to one of its own seqs, through them in order, and stays
+  below every seq of it still remembered: a station whose seqs increase never meets its
+  floor, however much others send (a flood only forgets the flooder's own history).
 - Execution time: ``time_reference`` ABSOLUTE_SIM_TIME: ``execute_at_usec`` is sim time;
   RELATIVE_TO_RECEIPT: receipt time + ``execute_at_usec``; 0 means on receipt either way.
 - At receipt: a time more than ``CMDQ_LATE_S`` in the past → EXPIRED (reason LATE); more
   than ``CMDQ_HORIZON_S`` ahead → REFUSED (TOO_FAR_AHEAD); an unknown time reference →
   REFUSED (BAD_TIME_REFERENCE); a future command when ``CMDQ_SIZE`` are already waiting →
   REFUSED (QUEUE_FULL, result TEMPORARILY_REJECTED: the station may send it again later
-  under a new seq). Otherwise RECEIVED.
+  under a new seq). Otherwise RECEIVED. Every refusal is counted in
+  ``stats.refused_by_reason`` by reason name (``stats.stale`` / ``stats.ahead`` as well).
 - ``poll(now_us)`` executes every RECEIVED command whose time has come, in order of
-  (execution time, seq), through the executor given to the constructor — the radio passes
-  the very path COMMAND_LONG uses, so a command behaves the same either way. One that
-  came due more than ``CMDQ_LATE_S`` ago (the poll was late) is EXPIRED instead. The
-  executor's MAV_RESULT decides: ACCEPTED / IN_PROGRESS → EXECUTED, anything else (e.g.
-  UNSUPPORTED for an unknown command) → REFUSED with reason VEHICLE. An executor that
-  raises → REFUSED, FAILED, INTERNAL_ERROR; nothing raises out of this module.
-- History is bounded (``CMDQ_HIST`` seqs, oldest finished evicted first). To keep
-  at-most-once after eviction, a seq not above the highest evicted seq is REJECTED_STALE
-  (the station's seqs must increase; it must persist its counter across restarts).
+  (execution time, seq, sender), through the executor given to the constructor — the
+  radio passes the very path COMMAND_LONG uses, so a command behaves the same either way.
+  One that came due more than ``CMDQ_LATE_S`` ago (the poll was late) is EXPIRED instead.
+  The executor's MAV_RESULT decides: ACCEPTED / IN_PROGRESS → EXECUTED, anything else
+  (e.g. UNSUPPORTED for an unknown command) → REFUSED with reason VEHICLE. An executor
+  that raises → REFUSED, FAILED, INTERNAL_ERROR; nothing raises out of this module.
 - Simulation time going backwards (a new run) is not special-cased: schedules stay as
   they are, i.e. ``RadioLink`` users start a new queue with a new run.
+- Seqs are compared as plain integers (no wrap at 2**32): the station's time-based seq
+  base is below 2**31, so wrapping is decades away.
 - Restarts (:mod:`flight_sw.persist`): ``export_state()`` is everything that decides what
-  a seq gets (every remembered record, waiting or finished, the change order, the highest
-  evicted seq, ``last_executed_seq``, the counters) as JSON-ready data;
+  a seq gets (every remembered record, waiting or finished, the change order, every
+  sender's window, ``last_executed_seq``, the counters) as JSON-ready data;
   ``restore_state(data)`` rebuilds the queue from it in a new process, so a seq answered
-  before the restart is answered from the history after it, and a waiting command
-  executes once, at its time. ``pause()`` / ``resume(now_us)``: while paused (a restarted
-  vehicle whose estimator is not initialised yet) ``poll`` executes nothing; a command
-  that came due meanwhile runs at the resume, its lateness counted from then.
-  ``on_change(rec)``, when set, is called each time a
-  record's state changed and the record is stored, before the caller sends its status.
+  before the restart is answered from the history after it, a forgotten one is still
+  stale, and a waiting command executes once, at its time. ``pause()`` /
+  ``resume(now_us)``: while paused (a restarted vehicle whose estimator is not
+  initialised yet) ``poll`` executes nothing; a command that came due meanwhile runs at the
+  resume, its lateness counted from then. ``on_change(rec)``, when set, is called each time
+  a stored record's state changed, before the caller sends its status (a SEQ_AHEAD refusal
+  is not stored and not passed).
 
-Not done: MAVLink 2 signing of SAILPLANE_COMMAND. Frames are accepted unsigned; the
-design's "signed bundles" remain open (no key handling exists).
+Memory: ``CMDQ_HIST`` records, plus a window (three integers) per sender that ever had a
+record forgotten — at most 65,536 (8-bit system id x 8-bit component id).
+
+Not done: ``CMDQ_SIZE`` is shared by all senders, so someone else's time-tagged commands can
+keep the station's refused with QUEUE_FULL (TEMPORARILY_REJECTED) until theirs have run.
 """
 
 from __future__ import annotations
@@ -78,7 +106,8 @@ from typing import Any
 from flight_sw.params import Param
 from protocols.mavlink import dialect
 
-__all__ = ["PARAMS", "CommandQueue", "CommandStatus", "QueueStats", "Reason", "State", "TimeReference"]
+__all__ = ["PARAMS", "CommandQueue", "CommandStatus", "QueueStats", "Reason", "State", "TimeReference", "Window",
+           "sender_key"]
 
 PARAMS = (
     Param("CMDQ_SIZE", 32, "", 1, 1024,
@@ -89,7 +118,13 @@ PARAMS = (
     Param("CMDQ_HORIZON_S", 2.592e6, "s", 1.0, 3.0e7,
           "Furthest time tag accepted ahead of now (default 30 days); later ones are REFUSED."),
     Param("CMDQ_HIST", 256, "", 8, 4096,
-          "Deep-space command seqs remembered (dedupe window and status history).", integer=True),
+          "Deep-space command records remembered, all senders together (dedupe and status history).",
+          integer=True),
+    # 2**26 s of the station's time-based seq base is ~2 years between station processes; the
+    # value to stop is a wild seq such as 0xFFFFFFFE (2.6e9 above today's base).
+    Param("CMDQ_SEQ_AHEAD", 67_108_864, "", 1, 2_147_483_647,
+          "Largest jump of a sender's seq above the highest it has had stored; a seq further ahead is "
+          "REFUSED (SEQ_AHEAD) without a trace.", integer=True),
     Param("CMDQ_STAT_HZ", 0.5, "Hz", 0.0, 50.0,
           "Rate at which recent SAILPLANE_COMMAND_STATUS are repeated, one per tick (0: only on change)."),
     Param("CMDQ_STAT_N", 8, "", 0, 64,
@@ -98,6 +133,11 @@ PARAMS = (
 
 _d = dialect()
 NO_SEQ = 0xFFFFFFFF  # last_executed_seq before anything executed (the XML's invalid value)
+
+
+def sender_key(system_id: int, component_id: int) -> int:
+    """The ``sender`` of a frame from MAVLink ``(system_id, component_id)``."""
+    return ((int(system_id) & 0xFF) << 8) | (int(component_id) & 0xFF)
 
 
 class TimeReference(IntEnum):
@@ -123,6 +163,7 @@ class Reason(IntEnum):
     BAD_TIME_REFERENCE = _d.SAILPLANE_COMMAND_REASON_BAD_TIME_REFERENCE
     STALE_SEQ = _d.SAILPLANE_COMMAND_REASON_STALE_SEQ
     INTERNAL_ERROR = _d.SAILPLANE_COMMAND_REASON_INTERNAL_ERROR
+    SEQ_AHEAD = _d.SAILPLANE_COMMAND_REASON_SEQ_AHEAD
 
 
 _ACCEPTED = _d.MAV_RESULT_ACCEPTED
@@ -149,10 +190,24 @@ class CommandStatus:
     reason: Reason = Reason.NONE
     text: str = ""
     changed_us: int = 0  # sim time the current state was entered
+    sender: int = 0  # sender_key(sysid, compid) of the frame that brought it
 
     @property
     def finished(self) -> bool:
         return self.state != State.RECEIVED and self.result != _IN_PROGRESS
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return self.sender, self.seq
+
+
+@dataclass(slots=True)
+class Window:
+    """One sender's sequence window (see the module docstring)."""
+
+    floor: int | None = None  # highest of its seqs forgotten from the history: at or below is stale
+    top: int | None = None  # highest of its seqs stored
+    held: int = 0  # its records in the history
 
 
 @dataclass(slots=True)
@@ -163,12 +218,17 @@ class QueueStats:
     accepted: int = 0  # new seqs that became RECEIVED
     duplicates: int = 0  # repeats of a known seq (not executed again)
     seq_conflicts: int = 0  # repeats with other content than the first
-    stale: int = 0  # seq below the history window: REJECTED_STALE
+    stale: int = 0  # seq at or below its sender's floor: REJECTED_STALE
     executed: int = 0  # EXECUTED (ACCEPTED or IN_PROGRESS)
     expired: int = 0
     refused_by_reason: dict[str, int] = field(default_factory=dict)
     results: dict[int, int] = field(default_factory=dict)  # MAV_RESULT of executions
     evicted: int = 0  # finished records dropped from the bounded history
+    ahead: int = 0  # seq more than CMDQ_SEQ_AHEAD above its sender's top: REFUSED, not stored
+
+
+_STAT_FIELDS = ("received", "accepted", "duplicates", "seq_conflicts", "stale", "executed", "expired", "evicted",
+                "ahead")
 
 
 class CommandQueue:
@@ -188,10 +248,10 @@ class CommandQueue:
         self.execute = execute
         self.stats = QueueStats()
         self.last_executed_seq = NO_SEQ
-        self._records: OrderedDict[int, CommandStatus] = OrderedDict()  # seq -> status, insertion order
-        self._heap: list[tuple[int, int]] = []  # (execute_at_us, seq) of RECEIVED commands
-        self._changes: OrderedDict[int, None] = OrderedDict()  # seqs by last state change, oldest first
-        self._forgotten_up_to: int | None = None  # highest evicted seq
+        self._records: OrderedDict[tuple[int, int], CommandStatus] = OrderedDict()  # (sender, seq), insertion order
+        self._heap: list[tuple[int, int, int]] = []  # (execute_at_us, seq, sender) of RECEIVED commands
+        self._changes: OrderedDict[tuple[int, int], None] = OrderedDict()  # keys by last state change, oldest first
+        self._windows: dict[int, Window] = {}  # sender -> window; only senders with records or a floor
         #: called with each record whose state changed, once stored, before its status goes out
         self.on_change: Callable[[CommandStatus], None] | None = None
         self.paused = False
@@ -209,36 +269,55 @@ class CommandQueue:
         """Commands RECEIVED and not yet executed."""
         return len(self._heap)
 
-    def status(self, seq: int) -> CommandStatus | None:
-        return self._records.get(seq)
+    def status(self, seq: int, sender: int | None = None) -> CommandStatus | None:
+        """The record of ``seq`` from ``sender``; ``None``: from any sender (the latest stored)."""
+        if sender is not None:
+            return self._records.get((sender, seq))
+        for rec in reversed(self._records.values()):
+            if rec.seq == seq:
+                return rec
+        return None
+
+    def window(self, sender: int) -> Window:
+        """A copy of ``sender``'s window (an empty one for a sender never heard from)."""
+        w = self._windows.get(sender)
+        return Window() if w is None else Window(w.floor, w.top, w.held)
 
     def recent(self, n: int) -> list[CommandStatus]:
         """The ``n`` statuses that changed most recently, oldest first."""
         if n <= 0:
             return []
-        seqs = list(self._changes)[-n:]
-        return [self._records[s] for s in seqs if s in self._records]
+        keys = list(self._changes)[-n:]
+        return [self._records[k] for k in keys if k in self._records]
 
     # -- input ------------------------------------------------------------------------
 
     def receive(self, seq: int, command: int, params: tuple[float, ...], execute_at_usec: int,
-                time_reference: int, now_us: int) -> list[CommandStatus]:
-        """A SAILPLANE_COMMAND arrived at ``now_us``; returns the statuses to send now."""
+                time_reference: int, now_us: int, sender: int = 0) -> list[CommandStatus]:
+        """A SAILPLANE_COMMAND from ``sender`` arrived at ``now_us``; returns the statuses to send now."""
         self.stats.received += 1
         params = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
-        known = self._records.get(seq)
+        seq, sender = int(seq), int(sender)
+        known = self._records.get((sender, seq))
         if known is not None:
             self.stats.duplicates += 1
             if known.command != command or not _same(known.params, params):
                 self.stats.seq_conflicts += 1
             return [known]  # report again, never execute again
-        if self._forgotten_up_to is not None and seq <= self._forgotten_up_to:
+        rec = CommandStatus(seq, command, params, now_us, now_us, sender=sender)
+        w = self._windows.get(sender)
+        if w is not None and w.floor is not None and seq <= w.floor:
             self.stats.stale += 1
-            rec = CommandStatus(seq, command, params, now_us, now_us)
             self._set(rec, State.REJECTED_STALE, _DENIED, Reason.STALE_SEQ, now_us,
-                      f"seq {seq} older than the history window (<= {self._forgotten_up_to})")
+                      f"seq {seq} older than the history window (<= {w.floor})")
             return self._store(rec)
-        rec = CommandStatus(seq, command, params, now_us, now_us)
+        ahead = int(self.param("CMDQ_SEQ_AHEAD"))
+        if w is not None and w.top is not None and seq - w.top > ahead:
+            # Not stored: a wild seq must neither run later nor become this sender's floor.
+            self.stats.ahead += 1
+            self._set(rec, State.REFUSED, _DENIED, Reason.SEQ_AHEAD, now_us,
+                      f"seq {seq} more than {ahead} above this sender's {w.top}", track=False)
+            return [rec]
         if time_reference == TimeReference.ABSOLUTE_SIM_TIME:
             at = int(execute_at_usec) if execute_at_usec else now_us
         elif time_reference == TimeReference.RELATIVE_TO_RECEIPT:
@@ -262,7 +341,7 @@ class CommandQueue:
             return self._store(rec)
         self.stats.accepted += 1
         self._set(rec, State.RECEIVED, _ACCEPTED, Reason.NONE, now_us, "")
-        heapq.heappush(self._heap, (at, seq))
+        heapq.heappush(self._heap, (at, seq, sender))
         return self._store(rec)
 
     def poll(self, now_us: int) -> list[CommandStatus]:
@@ -273,8 +352,8 @@ class CommandQueue:
         late_us = self.param("CMDQ_LATE_S") * 1e6
         resumed = self._resumed_us
         while self._heap and self._heap[0][0] <= now_us:
-            at, seq = heapq.heappop(self._heap)
-            rec = self._records.get(seq)
+            at, seq, sender = heapq.heappop(self._heap)
+            rec = self._records.get((sender, seq))
             if rec is None or rec.state != State.RECEIVED:
                 continue
             if now_us - (at if resumed is None else max(at, resumed)) > late_us:
@@ -328,20 +407,28 @@ class CommandQueue:
     # -- internals ------------------------------------------------------------------
 
     def _future_count(self, now_us: int) -> int:
-        return sum(1 for at, _ in self._heap if at > now_us)
+        return sum(1 for at, _, _ in self._heap if at > now_us)
 
-    def _set(self, rec: CommandStatus, state: State, result: int, reason: Reason, now_us: int, text: str) -> None:
+    def _set(self, rec: CommandStatus, state: State, result: int, reason: Reason, now_us: int, text: str,
+             *, track: bool = True) -> None:
         rec.state, rec.result, rec.reason, rec.text, rec.changed_us = state, result, reason, text, now_us
         if state == State.EXPIRED:
             self.stats.expired += 1
         elif state in (State.REFUSED, State.REJECTED_STALE):
             key = reason.name
             self.stats.refused_by_reason[key] = self.stats.refused_by_reason.get(key, 0) + 1
-        self._changes.pop(rec.seq, None)
-        self._changes[rec.seq] = None
+        if track:
+            self._changes.pop(rec.key, None)
+            self._changes[rec.key] = None
 
     def _store(self, rec: CommandStatus) -> list[CommandStatus]:
-        self._records[rec.seq] = rec
+        self._records[rec.key] = rec
+        w = self._windows.get(rec.sender)
+        if w is None:
+            w = self._windows[rec.sender] = Window()
+        w.held += 1
+        if w.top is None or rec.seq > w.top:
+            w.top = rec.seq
         self._evict()
         self._changed(rec)
         return [rec]
@@ -350,62 +437,75 @@ class CommandQueue:
         if self.on_change is not None:
             self.on_change(rec)
 
+    def _evict(self) -> None:
+        limit = int(self.param("CMDQ_HIST"))
+        while len(self._records) > limit:
+            # The lowest finished seq of each sender; RECEIVED / IN_PROGRESS records stay.
+            lowest: dict[int, int] = {}
+            for (sender, seq), rec in self._records.items():
+                if rec.finished and (sender not in lowest or seq < lowest[sender]):
+                    lowest[sender] = seq
+            if not lowest:
+                return
+            # From the sender holding the most: a flood forgets the flooder's own history.
+            victim = max(lowest, key=lambda s: self._windows[s].held)
+            seq = lowest[victim]
+            del self._records[(victim, seq)]
+            self._changes.pop((victim, seq), None)
+            self.stats.evicted += 1
+            w = self._windows[victim]
+            w.held -= 1
+            if w.floor is None or seq > w.floor:
+                w.floor = seq
+
     # -- restarts -------------------------------------------------------------------
 
     def export_state(self) -> dict[str, Any]:
         """The queue as JSON-ready data (see the module docstring, Restarts)."""
         return {
             "records": [[r.seq, r.command, list(r.params), r.received_us, r.execute_at_us, int(r.state),
-                         r.result, int(r.reason), r.text, r.changed_us] for r in self._records.values()],
-            "changes": list(self._changes),
-            "forgotten_up_to": self._forgotten_up_to,
+                         r.result, int(r.reason), r.text, r.changed_us, r.sender] for r in self._records.values()],
+            "changes": [list(k) for k in self._changes],
+            "windows": [[s, w.floor, w.top] for s, w in self._windows.items()],
             "last_executed_seq": self.last_executed_seq,
-            "stats": {"received": self.stats.received, "accepted": self.stats.accepted,
-                      "duplicates": self.stats.duplicates, "seq_conflicts": self.stats.seq_conflicts,
-                      "stale": self.stats.stale, "executed": self.stats.executed, "expired": self.stats.expired,
+            "stats": {**{name: getattr(self.stats, name) for name in _STAT_FIELDS},
                       "refused_by_reason": dict(self.stats.refused_by_reason),
-                      "results": {str(k): v for k, v in self.stats.results.items()},
-                      "evicted": self.stats.evicted},
+                      "results": {str(k): v for k, v in self.stats.results.items()}},
         }
 
     def restore_state(self, data: Mapping[str, Any]) -> None:
         """Replace this queue's contents by ``export_state()`` data; ValueError (queue
         unchanged) if the data is not such a state."""
         try:
-            records: OrderedDict[int, CommandStatus] = OrderedDict()
-            for seq, command, params, received, at, state, result, reason, text, changed in data["records"]:
+            records: OrderedDict[tuple[int, int], CommandStatus] = OrderedDict()
+            for seq, command, params, received, at, state, result, reason, text, changed, sender in data["records"]:
                 rec = CommandStatus(int(seq), int(command), tuple(float(p) for p in params), int(received), int(at),
-                                    State(int(state)), int(result), Reason(int(reason)), str(text), int(changed))
-                records[rec.seq] = rec
-            changes: OrderedDict[int, None] = OrderedDict((int(s), None) for s in data["changes"] if int(s) in records)
-            forgotten = data["forgotten_up_to"]
-            forgotten = None if forgotten is None else int(forgotten)
+                                    State(int(state)), int(result), Reason(int(reason)), str(text), int(changed),
+                                    int(sender))
+                records[rec.key] = rec
+            changes: OrderedDict[tuple[int, int], None] = OrderedDict()
+            for sender, seq in data["changes"]:
+                if (int(sender), int(seq)) in records:
+                    changes[(int(sender), int(seq))] = None
+            windows: dict[int, Window] = {}
+            for sender, floor, top in data["windows"]:
+                windows[int(sender)] = Window(None if floor is None else int(floor), None if top is None else int(top))
+            for rec in records.values():
+                w = windows.setdefault(rec.sender, Window())
+                w.held += 1
+                if w.top is None or rec.seq > w.top:
+                    w.top = rec.seq
             last = int(data["last_executed_seq"])
             st = data["stats"]
-            stats = QueueStats(int(st["received"]), int(st["accepted"]), int(st["duplicates"]),
-                               int(st["seq_conflicts"]), int(st["stale"]), int(st["executed"]), int(st["expired"]),
-                               {str(k): int(v) for k, v in st["refused_by_reason"].items()},
-                               {int(k): int(v) for k, v in st["results"].items()}, int(st["evicted"]))
+            stats = QueueStats(**{name: int(st[name]) for name in _STAT_FIELDS},
+                               refused_by_reason={str(k): int(v) for k, v in st["refused_by_reason"].items()},
+                               results={int(k): int(v) for k, v in st["results"].items()})
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"not a command-queue state: {type(exc).__name__}: {exc}") from None
-        self._records, self._changes, self._forgotten_up_to = records, changes, forgotten
+        self._records, self._changes, self._windows = records, changes, windows
         self.last_executed_seq, self.stats = last, stats
-        self._heap = [(r.execute_at_us, r.seq) for r in records.values() if r.state == State.RECEIVED]
+        self._heap = [(r.execute_at_us, r.seq, r.sender) for r in records.values() if r.state == State.RECEIVED]
         heapq.heapify(self._heap)
-
-    def _evict(self) -> None:
-        limit = int(self.param("CMDQ_HIST"))
-        if len(self._records) <= limit:
-            return
-        # Oldest finished first (insertion order); RECEIVED / IN_PROGRESS records stay.
-        for seq in [s for s, r in self._records.items() if r.finished]:
-            if len(self._records) <= limit:
-                break
-            del self._records[seq]
-            self._changes.pop(seq, None)
-            self.stats.evicted += 1
-            if self._forgotten_up_to is None or seq > self._forgotten_up_to:
-                self._forgotten_up_to = seq
 
 
 _DEFAULTS = {p.name: p.default for p in PARAMS}

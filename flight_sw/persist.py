@@ -18,10 +18,11 @@
     cumulative figures are also saved every ``APP_CKPT_S`` of sim time.
 ``commands.jsonl``
     The vehicle's log: one line per command that reached a final state (executed,
-    refused, expired, rejected as stale) ``{"seq", "command", "state", "time_us"}``,
+    refused, expired, rejected as stale) ``{"seq", "sender", "command", "state", "time_us"}``
+    (``sender``: :func:`flight_sw.command_queue.sender_key` of the frame's source),
     appended and flushed after ``state.json`` and before the status is sent. On resume a
     final state that ``state.json`` holds and the log lacks (a kill between the two
-    writes) is appended, and a torn last line is cut, so the log has each seq once.
+    writes) is appended, and a torn last line is cut, so the log has each (sender, seq) once.
 
 On start with a ``state.json`` the process resumes from it: parameters, mission, mode,
 commands; the estimator starts afresh and initialises from the sensors (its first nav
@@ -63,7 +64,7 @@ if TYPE_CHECKING:
 __all__ = ["EVENTS", "FORMAT", "PARAMS", "VERSION", "Persistence", "StateDir", "StateError", "write_atomic"]
 
 FORMAT = "sailplane-flight-sw-state"
-VERSION = 1
+VERSION = 2  # 2: command-queue windows per sender (i11)
 
 PARAMS = (
     Param("APP_CKPT_S", 10.0, "s", 0.0, 86400.0,
@@ -155,8 +156,8 @@ class StateDir:
                                                  separators=(",", ":"), allow_nan=True))
         self.saves += 1
 
-    def logged_seqs(self) -> set[int]:
-        """Seqs in the command log; a torn last line (a kill mid-write) is cut off first."""
+    def logged_seqs(self) -> set[tuple[int, int]]:
+        """(sender, seq) in the command log; a torn last line (a kill mid-write) is cut off first."""
         try:
             raw = self.log_path.read_bytes()
         except FileNotFoundError:
@@ -169,7 +170,8 @@ class StateDir:
         seqs = set()
         for line in raw.splitlines():
             try:
-                seqs.add(int(json.loads(line)["seq"]))
+                entry = json.loads(line)
+                seqs.add((int(entry.get("sender", 0)), int(entry["seq"])))
             except (ValueError, KeyError, TypeError):
                 continue
         return seqs
@@ -178,7 +180,7 @@ class StateDir:
         """Append one final command state and flush it to the file."""
         if self._log is None:
             self._log = open(self.log_path, "a", encoding="utf-8")
-        self._log.write(json.dumps({"seq": rec.seq, "command": rec.command, "state": rec.state.name.lower(),
+        self._log.write(json.dumps({"seq": rec.seq, "sender": rec.sender, "command": rec.command, "state": rec.state.name.lower(),
                                     "time_us": rec.changed_us}) + "\n")
         self._log.flush()
 
@@ -307,7 +309,7 @@ class Persistence:
         if fsw.radio is not None:  # a final state saved but not logged (a kill between the two writes)
             logged = self.dir.logged_seqs()
             for rec in list(fsw.radio.cmdq._records.values()):
-                if rec.state in _FINAL_STATES and rec.finished and rec.seq not in logged:
+                if rec.state in _FINAL_STATES and rec.finished and rec.key not in logged:
                     self.dir.log(rec)
         self._key = self._change_key()
 

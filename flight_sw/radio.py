@@ -64,10 +64,12 @@ for standard modes (pymavlink 2.4.50): a ground station finds them by asking.
 Deep-space commands
 -------------------
 ``SAILPLANE_COMMAND`` (dialect 42501) goes to a :class:`flight_sw.command_queue.CommandQueue`
-(``radio.cmdq``): executed at most once per ``seq``, at its time tag, through the same path
+(``radio.cmdq``): executed at most once per ``seq`` of each sender (the frame's source system
+and component, each with its own sequence window), at its time tag, through the same path
 as COMMAND_LONG (local commands here, else :meth:`Vehicle.command`), and never answered
 with COMMAND_ACK. Every state change and every repeat of a known seq sends a
-``SAILPLANE_COMMAND_STATUS`` (42502) at once; besides, one of the ``CMDQ_STAT_N`` most
+``SAILPLANE_COMMAND_STATUS`` (42502) at once, addressed to the command's sender (its
+``target_system`` / ``target_component``); besides, one of the ``CMDQ_STAT_N`` most
 recently changed statuses is sent again every 1/``CMDQ_STAT_HZ`` s of sim time, in turn,
 so a status lost on the link comes round again. A refusal's text also goes as STATUSTEXT.
 With a signing key (``--signing-key``, :mod:`protocols.signing`) a ``SAILPLANE_COMMAND``
@@ -129,7 +131,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from flight_sw.command_queue import CommandQueue, CommandStatus, State
+from flight_sw.command_queue import CommandQueue, CommandStatus, State, sender_key
 from flight_sw.events import Event, EventDef, EventLog, Severity
 from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
 from flight_sw.params import PARAM_SET_REFUSED, PARAM_UNKNOWN, Param, ParamError, ParamStore
@@ -719,7 +721,8 @@ class RadioLink:
             return
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         for status in self.cmdq.receive(msg.seq, msg.command, params, msg.execute_at_usec,
-                                        msg.time_reference, self._now_us):
+                                        msg.time_reference, self._now_us,
+                                        sender_key(msg.get_srcSystem(), msg.get_srcComponent())):
             self._send_command_status(status)
 
     def _execute_queued(self, command: int, params: tuple[float, ...], time_us: int) -> tuple[int, str]:
@@ -762,7 +765,8 @@ class RadioLink:
         self._send(_d.MAVLink_sailplane_command_status_message(
             status.changed_us, status.seq & 0xFFFFFFFF, status.command & 0xFFFF, int(status.state),
             status.result & 0xFF, int(status.reason), max(0, status.execute_at_us),
-            self.cmdq.last_executed_seq & 0xFFFFFFFF, min(self.cmdq.pending, 0xFFFF)))
+            self.cmdq.last_executed_seq & 0xFFFFFFFF, min(self.cmdq.pending, 0xFFFF),
+            (status.sender >> 8) & 0xFF, status.sender & 0xFF))
 
     def _ack(self, command: int, result: int, requester: tuple[int, int], *, text: str = "",
              progress: int = 0, count: bool = True) -> None:

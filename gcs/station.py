@@ -37,7 +37,12 @@ Deep-space commanding (:meth:`Station.send_command`): ``SAILPLANE_COMMAND`` with
 station's own increasing seq (a time-based base, nothing persisted), optionally time-tagged
 (absolute ``at_s`` or ``after_s`` relative to receipt, sim seconds), repeated with the same
 seq and content every ``resend_s`` of sim time until any ``SAILPLANE_COMMAND_STATUS`` for
-it arrives (at most ``max_sends`` times); the vehicle executes a seq once. Each
+it arrives (at most ``max_sends`` times); the vehicle executes a seq once. Seqs are per
+sender on the vehicle (:mod:`flight_sw.command_queue`): only statuses addressed to this
+station (``target_system`` / ``target_component`` = ``STATION_SYSTEM`` / ``STATION_COMPONENT``,
+or 0 from an older vehicle) count, others are counted in :attr:`Station.status_for_others`.
+A new station process needs no handshake: its time-based base is above the seqs of the
+ones before it, and within the vehicle's ``CMDQ_SEQ_AHEAD`` of them (~2 years). Each
 :class:`CommandRecord` moves queued → radiated → received → executed / refused / expired /
 rejected_stale, with the station's sim time of each transition.
 
@@ -448,6 +453,7 @@ class Station:
         self._param_types: dict[str, int] = {}
         self._param_values: dict[str, float] = {}
         self._next_seq = int(time.time()) & 0x7FFFFFFF or 1  # time-based base: increases across runs
+        self.status_for_others = 0  # SAILPLANE_COMMAND_STATUS addressed to another sender: ignored
         self.history = History(history_period_s)
         self._next_hb_us: int | None = None
         self._thread: threading.Thread | None = None
@@ -1262,6 +1268,10 @@ class Station:
             return dict(self._event_counts)
 
     def _on_command_status(self, msg: Any, now: int) -> None:
+        target = (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
+        if target[0] != 0 and target != (STATION_SYSTEM, STATION_COMPONENT):
+            self.status_for_others += 1  # seqs are per sender: another sender's seq may equal ours
+            return
         rec = self._by_seq.get(msg.seq)
         if rec is None:
             return

@@ -508,15 +508,16 @@ def figures(case: dict, summary: dict | None, collected: dict, run_dir: Path) ->
             tlog_exec.setdefault(int(msg.seq), set()).add(int(msg.time_usec))
     jsonl = _vehicle_command_log(run_dir)
     ours = {c["seq"] for c in cmds}
-    veh_exec: dict[int, int] = {}
+    veh_exec: dict[tuple[object, int], int] = {}  # (sender, seq): the vehicle's seqs are per sender
     if jsonl is not None:
         for row in jsonl:
             seq = row.get("seq")
             if isinstance(seq, int) and str(row.get("state", "")).lower() == "executed":
-                veh_exec[seq] = veh_exec.get(seq, 0) + 1
+                key = (row.get("sender", 0), seq)
+                veh_exec[key] = veh_exec.get(key, 0) + 1
     twice = sorted({c["seq"] for c in cmds if c.get("executions", 0) > 1}
                    | {s for s, t in tlog_exec.items() if len(t) > 1 and s in ours}
-                   | {s for s, k in veh_exec.items() if k > 1})
+                   | {s for (_, s), k in veh_exec.items() if k > 1})
     refused = [{"command": c["command_name"], "state": c["state"], "reason": c.get("reason"),
                 "text": c.get("text") or None}
                for c in cmds if c["state"] in ("refused", "expired", "rejected_stale")]

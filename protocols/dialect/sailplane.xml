@@ -68,7 +68,7 @@
         <description>Not executed: its execution time was further in the past than the tolerance (CMDQ_LATE_S) when it was received or came due.</description>
       </entry>
       <entry value="5" name="SAILPLANE_COMMAND_STATE_REJECTED_STALE">
-        <description>Not executed: seq is older than the onboard history window, so the vehicle cannot tell whether it ran already (at-most-once wins).</description>
+        <description>Not executed: seq is at or below the highest seq of the same sender forgotten from the onboard history window, so the vehicle cannot tell whether it ran already (at-most-once wins).</description>
       </entry>
     </enum>
     <enum name="SAILPLANE_COMMAND_REASON">
@@ -92,10 +92,13 @@
         <description>time_reference is not a SAILPLANE_TIME_REFERENCE.</description>
       </entry>
       <entry value="6" name="SAILPLANE_COMMAND_REASON_STALE_SEQ">
-        <description>seq older than the onboard history window.</description>
+        <description>seq at or below the highest seq of this sender forgotten from the onboard history window.</description>
       </entry>
       <entry value="7" name="SAILPLANE_COMMAND_REASON_INTERNAL_ERROR">
         <description>Executing the command raised inside the flight software (result MAV_RESULT_FAILED).</description>
+      </entry>
+      <entry value="8" name="SAILPLANE_COMMAND_REASON_SEQ_AHEAD">
+        <description>seq more than CMDQ_SEQ_AHEAD above the highest seq the vehicle has stored from this sender; nothing is kept (send it again under a seq in the window).</description>
       </entry>
     </enum>
     <enum name="MAV_CMD">
@@ -139,7 +142,7 @@
       <description>Deep-space command (ground to vehicle): a MAV_CMD with its seven COMMAND_LONG parameters, a station sequence number and an optional time tag. Executed at most once per seq, however often the uplink repeats it; acknowledged only in telemetry (SAILPLANE_COMMAND_STATUS, HIGH_LATENCY2), never by COMMAND_ACK, so that nothing waits for a reply across the light time.</description>
       <field type="uint8_t" name="target_system">System ID.</field>
       <field type="uint8_t" name="target_component">Component ID (0: any).</field>
-      <field type="uint32_t" name="seq">The station's command sequence number: unique per command, increasing; the uplink may repeat a command with the same seq.</field>
+      <field type="uint32_t" name="seq">The station's command sequence number: unique per command from this sender (the frame's source system and component), increasing; the uplink may repeat a command with the same seq.</field>
       <field type="uint64_t" name="execute_at_usec" units="us">When to execute, in simulation time, interpreted by time_reference; 0: on receipt.</field>
       <field type="uint8_t" name="time_reference" enum="SAILPLANE_TIME_REFERENCE">Time base of execute_at_usec.</field>
       <field type="uint16_t" name="command" enum="MAV_CMD">Command to execute, as in COMMAND_LONG.</field>
@@ -162,6 +165,9 @@
       <field type="uint64_t" name="execute_at_usec" units="us">Absolute simulation time the command is or was scheduled for (receipt time for untagged commands).</field>
       <field type="uint32_t" name="last_executed_seq" invalid="UINT32_MAX">seq of the command most recently executed onboard (any command), UINT32_MAX if none yet.</field>
       <field type="uint16_t" name="pending">Number of time-tagged commands waiting onboard.</field>
+      <extensions/>
+      <field type="uint8_t" name="target_system">System ID of the sender of the command (its SAILPLANE_COMMAND frame's source): seqs are per sender. 0: not known.</field>
+      <field type="uint8_t" name="target_component">Component ID of the sender of the command.</field>
     </message>
     <message id="42503" name="SAILPLANE_EVENT">
       <description>One occurrence of a declared flight-software event (vehicle to ground), sent at once when it happens, followed by a STATUSTEXT rendered from the event's format. The id names the event in the catalogue generated from the flight software's declarations (protocols/dialect/events.json, read by protocols.events: id -> name, severity, format); the high byte is the reporting module's block (0x01 radio and commands, 0x02 modes, 0x03 estimator and sensor health, 0x04 mission, 0x05 soaring, 0x06 parameters, 0x07 application). A gap in sequence tells the ground how many occurrences the link lost.</description>

@@ -241,3 +241,25 @@ def test_with_a_signing_key_only_signed_commands_reach_the_queue():
     finally:
         forger.close()
         rig.close()
+
+
+def test_the_jamming_frame_of_issue_11_leaves_the_next_legitimate_command_executable(rig):
+    # seq 0xFFFFFFFE, unsigned, then a few hundred others, from someone who is not the station:
+    # on the old single window this pushed every station seq into REJECTED_STALE
+    forger = open_link(f"udp:127.0.0.1:{rig.vlink.local_port}", listen=False, source_system=66, source_component=1)
+    try:
+        rig.send(1_766_620_000, d.MAV_CMD_SAILPLANE_SET_MODE, d.SAILPLANE_MODE_LOITER)  # the station, before
+        wait_received(rig, 1)
+        for seq in [0xFFFFFFFE, *range(1, 301)]:
+            forger.mav.sailplane_command_send(1, 1, seq, 0, ABS, d.MAV_CMD_DO_SET_MODE, 0, 0, 0, 0, 0, 0, 0)
+            if seq % 50 == 0:
+                wait_received(rig, 1 + seq)
+        wait_received(rig, 302)
+        rig.send(1_766_620_001, d.MAV_CMD_SAILPLANE_SET_MODE, d.SAILPLANE_MODE_MISSION)  # its next command
+        msgs = wait_received(rig, 303) + rig.run(0.1)
+        got = statuses(msgs, 1_766_620_001)
+        assert [s.state for s in got[:2]] == [State.RECEIVED, State.EXECUTED], got
+        assert (got[1].target_system, got[1].target_component) == (GCS_SYS, GCS_COMP)
+        assert rig.vehicle.mode == Mode.MISSION and rig.radio.cmdq.stats.evicted > 0
+    finally:
+        forger.close()
