@@ -11,7 +11,8 @@
   MAV_CMD values 42501-42505 of ardupilotmega are commands, another id space),
   commands 31100-31101 (above MAV_CMD_USER_5 = 31014, below MAV_CMD_CAN_FORWARD = 32000).
   The deep-space command path: SAILPLANE_COMMAND (42501) up, SAILPLANE_COMMAND_STATUS
-  (42502) down; sim time throughout; not signed (see flight_sw/command_queue.py).
+  (42502) down; sim time throughout; seqs per sender, the status names the sender
+  (flight_sw/command_queue.py); signed when the vehicle has a key (protocols/signing.py).
   SAILPLANE_EVENT (42503) down: one occurrence of a declared flight-software event; the ids
   are decoded with the catalogue protocols/dialect/events.json (protocols.events).
   The Python bindings are generated from this file by protocols.mavlink.

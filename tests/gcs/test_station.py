@@ -317,3 +317,25 @@ def test_event_keys_are_unknown_before_any_telemetry():
         assert st.state().reading("event.MODE_CHANGED") is None
     finally:
         st.close()
+
+
+def test_a_command_status_for_another_sender_is_not_taken_for_ours():
+    """The vehicle's seqs are per sender: another sender's command may carry our seq, and its
+    status (addressed to that sender) must not end our command's resends."""
+    st = Station("tcp/127.0.0.1:9")  # never started: frames are handed in directly
+    try:
+        rec = st.send_command("SAILPLANE_SET_MODE", ["LOITER"])
+
+        def status(target):
+            return d.MAVLink_sailplane_command_status_message(
+                5_000_000, rec.seq, rec.command, d.SAILPLANE_COMMAND_STATE_EXECUTED, d.MAV_RESULT_ACCEPTED,
+                0, 5_000_000, rec.seq, 0, *target)
+
+        st._handle(status((66, 1)))
+        assert rec.state == "queued" and rec.statuses == 0 and st.status_for_others == 1
+        st._handle(status((255, 190)))
+        assert rec.state == "executed" and rec.statuses == 1
+        st._handle(status((0, 0)))  # a vehicle that does not name the sender: taken
+        assert rec.statuses == 2
+    finally:
+        st.close()
