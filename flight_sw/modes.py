@@ -12,9 +12,22 @@ reference eased from the release speed down to the best-L/D speed at ``DEP_DECEL
 the energy goes into a climb at modest load factor (the controller also limits n). When
 the airspeed is within ``DEP_DONE_VA`` of the glide speed the vehicle enters GLIDE.
 
-SAFE (link loss, ``MODE_LOSS_S`` of sim time without the ground since boot or the last
-contact): keep flying, conserve energy (circle at ``SAFE_CL``, close to minimum sink
-within the stall margin), wait: the vehicle stays in SAFE until the ground commands a mode.
+SAFE (link loss beyond the contact plan): keep flying, conserve energy (circle at
+``SAFE_CL``, close to minimum sink within the stall margin), wait: the vehicle stays in SAFE
+until the ground commands a mode. A *contact* is a step on which the radio's ``link_ok``
+holds (a ground-station HEARTBEAT within ``RAD_LOSS_S``) or a mode or soaring command from
+the ground was accepted (a time-tagged one when it executes); boot counts as one. The
+contact plan is ``MODE_LINK_GAP_S``: the longest time without contact the link is expected
+to impose (light time before the first uplink frame, the blackout between relay passes or
+direct-to-Earth windows; 0 = continuous contact). The launcher derives it from the
+scenario's ``[link]`` (``gcs.up.scenario_fsw_params``), the ground may set it like any
+parameter; this module never reads a scenario. The vehicle enters SAFE (from GLIDE, LOITER,
+MISSION or SOAR) once the time since the last contact exceeds ``MODE_LINK_GAP_S +
+MODE_LOSS_S`` (:meth:`ModeManager.link_loss_limit_s`): on a relay link it keeps its mission
+between passes and falls back only when the pass the plan promised brought nothing for
+``MODE_LOSS_S`` more. ``MODE_LOSS_S = 0``: never SAFE for link loss. The rule keeps no
+state beyond ``last_contact_us``, which :meth:`~ModeManager.export_state` carries across
+restarts.
 """
 
 from __future__ import annotations
@@ -43,7 +56,11 @@ PARAMS = (
     Param("DEP_CTRL_S", 15.0, "s", 0.0, 120.0, "time from release at which the controls are active"),
     Param("DEP_DECEL", 1.0, "m/s^2", 0.1, 5.0, "airspeed reference ramp rate during the pull-out"),
     Param("DEP_DONE_VA", 3.0, "m/s", 0.5, 20.0, "pull-out complete within this of the glide speed"),
-    Param("MODE_LOSS_S", 300.0, "s", 0.0, 1e6, "link-loss time before SAFE (0 = never)"),
+    Param("MODE_LOSS_S", 300.0, "s", 0.0, 1e6,
+          "margin beyond MODE_LINK_GAP_S without ground contact before SAFE (0 = never SAFE for link loss)"),
+    Param("MODE_LINK_GAP_S", 0.0, "s", 0.0, 1e7,
+          "contact plan: longest time without ground contact the link is expected to impose, from boot "
+          "or between contacts (light time, blackouts between passes or windows; 0 = continuous contact)"),
     Param("SAFE_CL", 1.0, "", 0.3, 1.15, "lift coefficient flown in SAFE (minimum sink within stall margin)"),
     Param("GLIDE_VA_OFS", 0.0, "m/s", -10.0, 30.0, "airspeed added to the best-L/D speed in GLIDE/LOITER/MISSION"),
     Param("SOAR_VA_MIN_K", 1.05, "", 1.0, 2.0,
@@ -240,6 +257,15 @@ class ModeManager:
     def cycle_phase(self) -> float:
         return self.soaring.status.cycle_phase if self.mode is Mode.SOAR else 0.0
 
+    def link_loss_limit_s(self) -> float | None:
+        """Time without contact after which the vehicle enters SAFE: the contact plan's expected
+        gap ``MODE_LINK_GAP_S`` plus the margin ``MODE_LOSS_S``; None when ``MODE_LOSS_S`` is 0
+        (no SAFE for link loss)."""
+        margin_s = self.params["MODE_LOSS_S"]
+        if margin_s <= 0:
+            return None
+        return self.params["MODE_LINK_GAP_S"] + margin_s
+
     # -- the per-step work --------------------------------------------------------------------
     def _cruise_speed(self, est: Estimate) -> float:
         if self._airspeed_override is not None:
@@ -257,11 +283,11 @@ class ModeManager:
         self._step_us = time_us
         if link_ok:
             self.last_contact_us = time_us
-        loss_s = self.params["MODE_LOSS_S"]
-        if (loss_s > 0 and self.mode not in (Mode.DEPLOY, Mode.SAFE)
-                and (time_us - self.last_contact_us) * 1e-6 > loss_s):
+        limit_s = self.link_loss_limit_s()
+        if (limit_s is not None and self.mode not in (Mode.DEPLOY, Mode.SAFE)
+                and (time_us - self.last_contact_us) * 1e-6 > limit_s):
             self._circle = None
-            self._enter(Mode.SAFE, time_us, f"no link for {loss_s:g} s")
+            self._enter(Mode.SAFE, time_us, f"no link for {limit_s:g} s")
         if self.soaring.armed and self.mode in (Mode.GLIDE, Mode.LOITER, Mode.MISSION):
             out = self.soaring.poll_engage(est, time_us)
             if isinstance(out, AttitudeSetpoint):

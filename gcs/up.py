@@ -35,6 +35,7 @@ import argparse
 import ctypes
 import datetime as _dt
 import json
+import math
 import os
 import queue
 import signal
@@ -48,7 +49,8 @@ from typing import Any, Callable
 
 from protocols.signing import SigningError
 
-__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "exit_text", "main", "shipped_scenarios"]
+__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "contact_plan_gap_s", "exit_text", "link_fsw_params",
+           "main", "scenario_fsw_params", "shipped_scenarios"]
 
 GRACE_S = 10.0  # wall seconds a child gets to stop on SIGTERM before SIGKILL (an I/O guard)
 SETTLE_S = 0.5  # wall seconds after an unexpected exit to collect the exits it caused, so the first is named
@@ -241,10 +243,13 @@ def shipped_scenarios() -> list[str]:
 
 
 def scenario_fsw_params(scenario: str) -> list[str]:
-    """``NAME=value`` boot parameters from the scenario's ``[flight_software.params]``.
+    """``NAME=value`` boot parameters for the scenario's flight software.
 
-    Scenario names resolve as the plant resolves them (:func:`protocols.data.resolve_scenario`:
-    a bare name is a shipped example); the plant validates the file, this only reads it.
+    Derived from its ``[link]`` first (:func:`link_fsw_params`: the contact plan), then its
+    ``[flight_software.params]``, which win over anything derived. Scenario names resolve as
+    the plant resolves them (:func:`protocols.data.resolve_scenario`: a bare name is a shipped
+    example); the plant validates the file, this only reads it: what it cannot read gives
+    nothing (the plant reports the problem, naming the file and field).
     """
     import tomllib
 
@@ -254,9 +259,96 @@ def scenario_fsw_params(scenario: str) -> list[str]:
         table = tomllib.loads(read_text(resolve_scenario(scenario)))
     except (UnknownExample, UnreadableFile, ValueError, RecursionError):
         return []  # the plant reports the problem with the file, naming it
+    link = table.get("link", {})
+    derived = link_fsw_params(link) if isinstance(link, dict) else {}
     params = table.get("flight_software", {})
     params = params.get("params", {}) if isinstance(params, dict) else {}
-    return [f"{name}={value}" for name, value in params.items()] if isinstance(params, dict) else []
+    explicit = params if isinstance(params, dict) else {}
+    merged: dict[str, Any] = {**{k: v for k, v in derived.items() if k not in explicit}, **explicit}
+    return [f"{name}={value}" for name, value in merged.items()]
+
+
+# The link emulator's profile defaults this derivation needs (sitl/link_emulator.py, which gcs
+# may not import: tests/gcs/test_contact_plan.py checks these against it, and the derived gap against its
+# ContactSchedule). A sol and a Mars local hour, in seconds.
+_SOL_S = 88_775.0
+_HOUR_S = _SOL_S / 24.0
+_PROFILE_LIGHT_TIME_S = {"interactive": 0.0, "dte": 750.0, "relay": 750.0}
+_PROFILE_UP_STORE_FORWARD_S = {"interactive": 0.0, "dte": 1.0, "relay": 0.0}
+_DEFAULT_START_LOCAL_TIME_H = 12.0
+_DEFAULT_PASS_CENTERS_H = (3.0, 15.0)
+_DEFAULT_PASS_DURATION_S = 480.0
+_DEFAULT_WINDOWS_H = ((9.0, 17.0),)
+
+
+def link_fsw_params(link: dict) -> dict[str, float]:
+    """Flight-software parameters that describe a ``[link]`` table's contact plan:
+    ``MODE_LINK_GAP_S`` (:func:`contact_plan_gap_s`, whole seconds rounded up) when the plan
+    has gaps; nothing for continuous contact without delay, or for a table this cannot read
+    (the plant rejects it, naming the field)."""
+    try:
+        gap_s = contact_plan_gap_s(link)
+    except (TypeError, ValueError, KeyError, AttributeError):
+        return {}
+    return {"MODE_LINK_GAP_S": float(math.ceil(gap_s))} if gap_s > 0 else {}
+
+
+def contact_plan_gap_s(link: dict) -> float:
+    """The longest time the vehicle can go without an uplink frame under ``link`` (a ``[link]``
+    table, profile defaults for what it leaves out), the ground sending continuously from sim
+    time 0.
+
+    The larger of: the first contact (the uplink's delay, light time + store-and-forward +
+    jitter, then the next contact window if that falls outside one) and the longest blackout
+    between contact windows (relay passes, direct-to-Earth windows; windows repeat every sol,
+    overlapping ones merged). ``interactive`` is always in contact: its delay only. The
+    emulator queues the ground's frames at the far end until a window opens, so each window
+    brings contact from its start. ValueError on values this cannot use.
+    """
+    profile = str(link.get("profile", "interactive"))
+    if profile not in _PROFILE_LIGHT_TIME_S:
+        raise ValueError(f"unknown link profile {profile!r}")
+    up = link.get("up", {})
+    if not isinstance(up, dict):
+        raise ValueError("[link.up] is not a table")
+
+    def up_field(key: str, default: float) -> float:  # [link.up] over [link] over the profile
+        value = float(up.get(key, link.get(key, default)))
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{key} = {value!r}")
+        return value
+
+    light_s = float(link.get("light_time_s", _PROFILE_LIGHT_TIME_S[profile]))
+    if not (math.isfinite(light_s) and light_s >= 0):
+        raise ValueError(f"light_time_s = {light_s!r}")
+    delay_s = (light_s + up_field("store_forward_s", _PROFILE_UP_STORE_FORWARD_S[profile])
+               + up_field("jitter_s", 0.0))
+    if profile == "interactive":
+        return delay_s
+    offset_s = float(link.get("start_local_time_h", _DEFAULT_START_LOCAL_TIME_H)) * _HOUR_S
+    key = "pass_centers_h" if profile == "relay" else "windows_h"
+    hours = link.get(key, _DEFAULT_PASS_CENTERS_H if profile == "relay" else _DEFAULT_WINDOWS_H)
+    if not isinstance(hours, (list, tuple)):
+        raise ValueError(f"{key} is not a list")
+    if profile == "relay":
+        half_s = float(link.get("pass_duration_s", _DEFAULT_PASS_DURATION_S)) / 2.0
+        day = [(float(c) * _HOUR_S - half_s, float(c) * _HOUR_S + half_s) for c in hours]
+    else:
+        day = [(float(a) * _HOUR_S, (float(b) if float(b) > float(a) else float(b) + 24.0) * _HOUR_S)
+               for a, b in hours]
+    if not day or any(not (math.isfinite(a) and math.isfinite(b) and b > a) for a, b in day):
+        raise ValueError("no usable contact windows")
+    # windows in sim seconds from two sols before sim time 0 to two sols past the uplink delay
+    sols = range(-2, int(delay_s // _SOL_S) + 3)
+    merged: list[list[float]] = []
+    for a, b in sorted((a - offset_s + k * _SOL_S, b - offset_s + k * _SOL_S) for k in sols for a, b in day):
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    first_s = next(max(a, delay_s) for a, b in merged if b > delay_s)
+    blackout_s = max((a2 - b1 for (_, b1), (a2, _) in zip(merged, merged[1:])), default=0.0)
+    return max(first_s, blackout_s)
 
 
 def _signing_key(path: str | None) -> bytes | None:

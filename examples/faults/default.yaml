@@ -106,14 +106,14 @@ cases:
 
   # -- the relay pass schedule over a whole sol (MRO passes at 03:00 and 15:00 local, 8 min each),
   #    soaring in the shear. Light time 1 s here (latency has its own cases above) so that the
-  #    soaring command reaches the vehicle in the first pass; MODE_LOSS_S = 0: between passes the
-  #    vehicle soars on alone instead of falling back to SAFE. A command for the 15:00 pass
-  #    executes once; the vehicle is still soaring at the end of the sol.
+  #    soaring command reaches the vehicle in the first pass; between passes the vehicle soars on
+  #    alone: the contact plan the launcher derives from the link (MODE_LINK_GAP_S, 43,908 s
+  #    between passes) keeps it out of SAFE. A command for the 15:00 pass executes once; the
+  #    vehicle is still soaring at the end of the sol.
   - name: relay-sol
     scenario: soar_shear
     duration_s: 88775
     limits: {min_altitude_m: 5, max_load_factor: 2.5, max_bank_deg: 75}
-    fsw_params: {MODE_LOSS_S: 0}
     link:
       profile: relay
       start_local_time_h: 2.9
@@ -132,13 +132,13 @@ cases:
          timeout_s: 43000}
 
   # -- the link lost for 2 h (DTE windows 16:30-17:00 and 19:00-24:00 local, 60 s light time):
-  #    the vehicle soars alone (MODE_LOSS_S = 0: no SAFE fallback); a command sent in the
-  #    blackout executes when the link returns
+  #    the vehicle soars alone (the blackout is in the contact plan: MODE_LINK_GAP_S is the
+  #    16.5 h overnight gap of these windows, so no SAFE); a command sent in the blackout
+  #    executes when the link returns
   - name: blackout-2h
     scenario: soar_shear
     duration_s: 10500
     limits: {min_altitude_m: 5, max_load_factor: 2.5, max_bank_deg: 75}
-    fsw_params: {MODE_LOSS_S: 0}
     link: {profile: dte, start_local_time_h: 16.5, windows_h: [[16.5, 17.0], [19.0, 24.0]], light_time_s: 60}
     steps:
       - {name: telemetry, wait_until: {mode: GLIDE}, timeout_s: 120}

@@ -7,7 +7,11 @@ time-tagged SET_MODE commands (LOITER at 240 s, GLIDE at 260 s of sim time) go u
 through the orbiter during its 03:00 pass; each must execute exactly once and in order —
 from the station's CommandRecords and from the vehicle's own SAILPLANE_COMMAND_STATUS frames
 in the bridge's tlog — nothing can come back before two light times, and the sequence's
-waits run in sim time.
+waits run in sim time. After the pass (it closes at 540 s) the vehicle is out of contact and
+must keep its mode past the old 300 s link-loss limit (it used to enter SAFE at ~845 s): the
+launcher gives it the relay's contact plan (``MODE_LINK_GAP_S``, 12 Mars hours less a pass),
+so SAFE waits for a pass that brings nothing; the run goes on to 870 s of sim time to show it,
+from the flight software's own ``finished`` record (the ground hears nothing between passes).
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from support.tlog import tlog_messages
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "examples" / "scenarios" / "relay.toml"
 LIGHT_TIME_S = 180.0
+PASS_END_S = 540.0  # the 03:00 pass: 60-540 s of sim time
+PAST_OLD_SAFE_S = PASS_END_S + 5.0 + 300.0 + 25.0  # + RAD_LOSS_S + the old MODE_LOSS_S + a margin
 SEQUENCE = f"""
 name: relay_latency_3min
 duration_s: 900
@@ -56,6 +62,9 @@ steps:
   - name: GLIDE seen on the ground
     wait_until: {{mode: GLIDE}}
     timeout_s: 300
+  - name: out of contact past the old link-loss limit
+    wait_until: {{in_contact: false, sim_time_s: {{ge: {PAST_OLD_SAFE_S:g}}}}}
+    timeout_s: 600
 """
 WALL_BOUND_S = 300.0  # a guard; the real check is sim time running ahead of wall time
 
@@ -110,6 +119,15 @@ def test_relay_sequence_time_tagged_commands_execute_once_in_order_in_sim_time(t
     t_loiter, t_glide = (next(iter(executed[s])) for s in seqs)
     assert t_loiter < t_glide  # in order, on the vehicle's clock
     assert seqs[1] in last_executed  # the vehicle's last executed seq ends on the GLIDE command
+
+    # between passes the vehicle kept its mode (old rule: SAFE 300 s after the pass closed)
+    argv = json.loads((run_dir / "processes.json").read_text())["flight_sw"]["argv"]
+    assert "MODE_LINK_GAP_S=43908.0" in argv  # the contact plan, derived from the scenario's [link]
+    finished = [json.loads(line) for line in (run_dir / "flight_sw.log").read_text().splitlines()
+                if line.startswith("{") and '"finished"' in line]
+    assert len(finished) == 1, finished
+    assert report["sim_end_s"] >= PAST_OLD_SAFE_S
+    assert finished[0]["mode"] == "GLIDE" and finished[0]["mode_time_s"].get("SAFE", 0.0) == 0.0, finished[0]
 
     # the waits ran in sim time: far more sim than wall time
     sim_s = report["sim_end_s"] - report["sim_start_s"]
