@@ -84,8 +84,8 @@ from protocols.framing import STX_V2, frame_length, split_frames
 from protocols.link import parse_address
 from protocols.mavlink import FrameParser, new_mav
 from protocols.ground_sync import FRAME, SyncTagError, decode_up_tag
-from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Keys, close_quietly, decode_clock,
-                                 session_config)
+from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Credentials, Keys, close_quietly,
+                                 decode_clock, load_credentials, session_config)
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -225,6 +225,9 @@ class GroundBridge:
         tlog file to write (truncated), or None for no log.
     zenoh_listen : sequence of str
         Loopback Zenoh endpoints to listen on as well (normally none).
+    credentials : Credentials or None
+        Zenoh user/password (:func:`protocols.zenoh_net.load_credentials`) when the plant
+        requires authentication; None: none (a plant that requires it then refuses the bridge).
 
     Raises
     ------
@@ -242,13 +245,14 @@ class GroundBridge:
         endpoints: Sequence[str] = (DEFAULT_ENDPOINT,),
         tlog: str | os.PathLike | None = None,
         zenoh_listen: Sequence[str] = (),
+        credentials: Credentials | None = None,
     ) -> None:
         if isinstance(endpoints, str) or isinstance(zenoh_connect, str):
             raise ValueError("endpoints and zenoh_connect are sequences of strings")
         if not endpoints:
             raise ValueError("the bridge needs at least one endpoint")
         self.keys = Keys(vehicle_id)
-        self._config = session_config(listen=list(zenoh_listen), connect=list(zenoh_connect))
+        self._config = session_config(listen=list(zenoh_listen), connect=list(zenoh_connect), credentials=credentials)
         self.zenoh_connect = list(zenoh_connect)
         self._eps: list[_Endpoint] = []
         try:
@@ -548,6 +552,8 @@ def main(argv: list[str] | None = None) -> int:
                     '{"event": "ready", ...} once serving, {"event": "finished", "stats": ...} on exit.')
     p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
                    help=f"Zenoh endpoint of the plant (repeatable; default {DEFAULT_ZENOH_ENDPOINT}, loopback only)")
+    p.add_argument("--zenoh-auth", default=None, metavar="FILE",
+                   help="Zenoh user/password credentials file (USER:PASSWORD lines), when the plant requires it")
     p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID, help=f"vehicle id (default {DEFAULT_VEHICLE_ID})")
     p.add_argument("--endpoint", action="append", default=None, metavar="udp:HOST:PORT",
                    help=f"MAVLink UDP endpoint where a ground tool listens (repeatable; default {DEFAULT_ENDPOINT})")
@@ -563,8 +569,9 @@ def main(argv: list[str] | None = None) -> int:
             vehicle_id=args.vehicle_id,
             endpoints=args.endpoint or [DEFAULT_ENDPOINT],
             tlog=args.tlog,
+            credentials=load_credentials(args.zenoh_auth) if args.zenoh_auth else None,
         )
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError) as exc:  # CredentialsError is a ValueError
         p.error(str(exc))
     stop = threading.Event()
 

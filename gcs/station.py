@@ -85,7 +85,7 @@ from protocols.mavlink import FrameParser, dialect, new_mav
 from protocols.signing import sign_outgoing
 from gcs.ground import GroundState, LinkState, Reading, TruthState
 from gcs.ground_sync import PlantStream, TaggedUplink
-from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
+from protocols.zenoh_net import (Credentials, Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
                                  decode_link_stats, decode_sim_held, decode_truth, encode_fault_set, encode_link_set,
                                  encode_sim_hold, fault_type, fault_unit, session_config)
 
@@ -401,16 +401,19 @@ class Station:
         the plant's order, tags everything it sends for its logical time plus the turnaround,
         and grants the plant its next steps; with :meth:`consumer` a sequence's waits pace it.
         None (the default): the bridge socket, on the wall timing of the ground's threads.
+    zenoh_credentials : Credentials or None
+        Zenoh user/password (:func:`protocols.zenoh_net.load_credentials`) when the plant
+        requires authentication; None: none.
     """
 
     def __init__(self, zenoh_endpoint: str, vehicle_id: str = "sp1", *, resend_s: float = 5.0,
                  max_sends: int = 10, heartbeat_s: float = 1.0, history_period_s: float = 1.0,
                  mass_kg: float = DEFAULT_MASS_KG, signing_key: bytes | None = None,
-                 ground_sync_s: float | None = None) -> None:
+                 ground_sync_s: float | None = None, zenoh_credentials: Credentials | None = None) -> None:
         self.keys = Keys(vehicle_id)
         self.vehicle_id = vehicle_id
         self.zenoh_endpoint = zenoh_endpoint
-        self._zconfig = session_config(connect=[zenoh_endpoint])
+        self._zconfig = session_config(connect=[zenoh_endpoint], credentials=zenoh_credentials)
         self.resend_us = int(resend_s * 1e6)
         self.max_sends = int(max_sends)
         self.heartbeat_us = int(heartbeat_s * 1e6)

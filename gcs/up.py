@@ -44,11 +44,15 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from protocols.signing import SigningError
 
-__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "exit_text", "main", "shipped_scenarios"]
+if TYPE_CHECKING:
+    from protocols.zenoh_net import Credentials
+
+__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "exit_text", "main", "shipped_scenarios",
+           "zenoh_credentials"]
 
 GRACE_S = 10.0  # wall seconds a child gets to stop on SIGTERM before SIGKILL (an I/O guard)
 SETTLE_S = 0.5  # wall seconds after an unexpected exit to collect the exits it caused, so the first is named
@@ -259,6 +263,26 @@ def scenario_fsw_params(scenario: str) -> list[str]:
     return [f"{name}={value}" for name, value in params.items()] if isinstance(params, dict) else []
 
 
+def zenoh_credentials(path: str | None, *, create: bool) -> Credentials | None:
+    """The Zenoh credentials in ``path`` (``--zenoh-auth``), or None without a path.
+
+    ``create``: a launcher that starts its own plant writes a new file with a random
+    password when there is none yet (and says so on stderr); a process that attaches to a
+    running stack needs the stack's existing file. Raises
+    :class:`protocols.zenoh_net.CredentialsError` (a ValueError) naming the file otherwise.
+    """
+    from protocols.zenoh_net import create_credentials, load_credentials
+
+    if path is None:
+        return None
+    if create and not os.path.exists(path):
+        credentials = create_credentials(path)
+        print(f"zenoh credentials: created {credentials.path} (user {credentials.user!r}, mode 0600)",
+              file=sys.stderr, flush=True)
+        return credentials
+    return load_credentials(path)
+
+
 def _signing_key(path: str | None) -> bytes | None:
     """The key in ``path`` (SigningError if unusable), or None without one."""
     from protocols.signing import load_key
@@ -292,7 +316,7 @@ class Stack:
 
     def __init__(self, run_dir: Path, scenario: str, duration_s: float | None, realtime: bool,
                  endpoints: list[str], vehicle_id: str = "sp1", zenoh_endpoint: str | None = None,
-                 signing_key_file: str | None = None) -> None:
+                 signing_key_file: str | None = None, zenoh_auth_file: str | None = None) -> None:
         from protocols.zenoh_net import free_tcp_endpoint
 
         self.run_dir = run_dir
@@ -305,6 +329,8 @@ class Stack:
         self.listening: dict = {}
         self._config = (scenario, duration_s, realtime, endpoints)
         self.signing_key_file = signing_key_file  # the flight software accepts commands signed with it
+        # plant and bridge: the plant's Zenoh peer requires these credentials, the bridge presents them
+        self.zenoh_auth_file = zenoh_auth_file
         self.failure: dict | None = None
         self.end_of_run = False  # the plant ended the run at its duration
         self.ended = threading.Event()  # failure or end of run
@@ -346,6 +372,8 @@ class Stack:
         py = sys.executable
         plant_args = [py, "-m", "sitl", "run", "--scenario", scenario, "--hil", "tcp:127.0.0.1:0",
                       "--radio", "udp:127.0.0.1:0", "--zenoh-listen", self.zenoh, "--vehicle-id", vehicle_id]
+        zenoh_auth = ["--zenoh-auth", str(self.zenoh_auth_file)] if self.zenoh_auth_file else []
+        plant_args += zenoh_auth
         if duration_s is not None:
             plant_args += ["--duration", str(duration_s)]
         if realtime:
@@ -357,7 +385,7 @@ class Stack:
             radio = radio.get("address")
         if not radio:
             raise ProcessError("the plant reported no radio port")
-        self.bridge = self._start("bridge", [py, "-m", "gcs.bridge", "--zenoh-connect", self.zenoh,
+        self.bridge = self._start("bridge", [py, "-m", "gcs.bridge", "--zenoh-connect", self.zenoh, *zenoh_auth,
                                              "--vehicle-id", vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
                                              *sum((["--endpoint", e] for e in endpoints), [])])
         self.bridge.wait_event("ready", abort=self.ended)
@@ -659,6 +687,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--console-interval", type=float, default=10.0, help="sim seconds between console lines")
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="sign the station's commands and make the vehicle require it (hex key file)")
+    parser.add_argument("--zenoh-auth", default=None, metavar="FILE",
+                        help="make the plant's Zenoh peer require user/password authentication with this "
+                             "credentials file (USER:PASSWORD lines; created with a random password if missing)")
     args = parser.parse_args(argv)
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
@@ -680,15 +711,18 @@ def main(argv: list[str] | None = None) -> int:
     summary: dict = {"run_dir": str(run_dir), "scenario": args.scenario}
     error: str | None = None
     from gcs.station import Station, StationError
-    from protocols.zenoh_net import free_tcp_endpoint
+    from protocols.zenoh_net import CredentialsError, free_tcp_endpoint
 
     try:
         zenoh_endpoint = free_tcp_endpoint()
         key = _signing_key(args.signing_key)
-        station = Station(zenoh_endpoint, signing_key=key)  # the station's own connection: one more endpoint
+        credentials = zenoh_credentials(args.zenoh_auth, create=True)
+        station = Station(zenoh_endpoint, signing_key=key,  # the station's own connection: one more endpoint
+                          zenoh_credentials=credentials)
         stack = Stack(run_dir, args.scenario, args.duration, args.realtime,
                       [*(args.endpoint or ["udp:127.0.0.1:14550"]), f"udp:127.0.0.1:{station.port}"],
-                      zenoh_endpoint=zenoh_endpoint, signing_key_file=args.signing_key)
+                      zenoh_endpoint=zenoh_endpoint, signing_key_file=args.signing_key,
+                      zenoh_auth_file=credentials.path if credentials else None)
         # failures are stamped with the plant's sim/clock as the station receives it
         stack.start(sim_time_s=lambda: station.sim_time_s, on_end=lambda _failure: stop.set())
         station.start()
@@ -699,7 +733,7 @@ def main(argv: list[str] | None = None) -> int:
         console.start()
         while not stop.is_set():
             stop.wait(0.2)
-    except (ProcessError, SigningError, StationError) as exc:
+    except (ProcessError, SigningError, StationError, CredentialsError) as exc:
         error = str(exc)
     finally:
         stop.set()

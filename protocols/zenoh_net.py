@@ -6,6 +6,15 @@ nothing unless told (a default Zenoh peer listens on every interface and
 scouts the LAN: never use the defaults). One process listens, the others
 connect to it.
 
+Authentication (optional, off unless a credentials file is given): :func:`load_credentials`
+reads a Zenoh user/password dictionary file (``USER:PASSWORD`` per line, nothing else;
+:func:`create_credentials` writes one with a random password, mode 0600), and
+``session_config(..., credentials=c)`` turns on Zenoh's ``transport/auth/usrpwd``: the
+session presents the file's first line when it connects, and refuses any peer that
+connects to it without one of the file's lines. A refused peer gets no session at all: it
+can neither subscribe to nor publish on any key. Without a credentials file sessions are
+unauthenticated, as before.
+
 Key expressions (:class:`Keys`), ``<id>`` being the vehicle id:
 
 ==============================  ====================================================
@@ -91,6 +100,7 @@ from __future__ import annotations
 
 import ipaddress
 import math
+import os
 import re
 import socket
 import struct
@@ -104,6 +114,10 @@ from protocols.mavlink import FrameParser, dialect, new_mav
 
 __all__ = [
     "close_quietly",
+    "create_credentials",
+    "Credentials",
+    "CredentialsError",
+    "load_credentials",
     "DEFAULT_HIL_ADDRESS",
     "DEFAULT_RADIO_ADDRESS",
     "DEFAULT_VEHICLE_ID",
@@ -238,7 +252,105 @@ def check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
-def session_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+class CredentialsError(ValueError):
+    """A Zenoh credentials file that cannot be used (missing, unreadable, badly formed, or
+    readable by other users); the message names the file and what is wrong."""
+
+
+#: Characters of a user name or password: no ``:`` (Zenoh's separator), no whitespace, no
+#: comment character (Zenoh's reader has no comments: every line must be ``USER:PASSWORD``).
+_CREDENTIAL_RE = re.compile(r"^[A-Za-z0-9._~+/=-]+$")
+
+
+@dataclass(frozen=True, slots=True)
+class Credentials:
+    """The Zenoh user/password dictionary file of the ground network.
+
+    ``path`` (absolute) is handed to Zenoh, which reads it itself when a session opens;
+    ``user``/``password`` (the first line) are what this process presents when it connects;
+    ``users`` are every user name the file admits when a peer connects to this process.
+    """
+
+    path: str
+    user: str
+    password: str = field(repr=False)
+    users: tuple[str, ...] = ()
+
+
+def load_credentials(path: str | os.PathLike[str]) -> Credentials:
+    """Read and check a Zenoh credentials file (see the module docstring).
+
+    The format is Zenoh's own user/password dictionary, one ``USER:PASSWORD`` per line
+    (letters, digits and ``._~+/=-``; blank lines allowed, comments not: Zenoh rejects
+    them). The file must not be readable or writable by group or others (like an ssh key).
+
+    Raises
+    ------
+    CredentialsError
+        Saying which file and what is wrong.
+    """
+    import stat
+
+    p = os.path.abspath(os.fspath(path))
+    try:
+        st = os.stat(p)
+        with open(p, "rb") as f:
+            raw = f.read()
+    except OSError as exc:
+        raise CredentialsError(f"Zenoh credentials file {p}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise CredentialsError(f"Zenoh credentials file {p}: not a regular file")
+    if st.st_mode & 0o077:
+        raise CredentialsError(f"Zenoh credentials file {p}: readable or writable by other users "
+                               f"(mode {stat.S_IMODE(st.st_mode):04o}); run chmod 600 {p}")
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError:
+        raise CredentialsError(f"Zenoh credentials file {p}: not ASCII text") from None
+    entries: list[tuple[str, str]] = []
+    for number, line in enumerate(text.split("\n"), 1):
+        if not line:
+            continue
+        user, sep, password = line.partition(":")
+        if not (sep and _CREDENTIAL_RE.match(user) and _CREDENTIAL_RE.match(password)):
+            raise CredentialsError(
+                f"Zenoh credentials file {p}, line {number}: expected USER:PASSWORD (letters, digits "
+                f"and ._~+/=- only, no spaces or comments)")
+        if any(user == u for u, _ in entries):
+            raise CredentialsError(f"Zenoh credentials file {p}, line {number}: user {user!r} listed twice")
+        entries.append((user, password))
+    if not entries:
+        raise CredentialsError(f"Zenoh credentials file {p}: no USER:PASSWORD line")
+    return Credentials(p, entries[0][0], entries[0][1], tuple(u for u, _ in entries))
+
+
+def create_credentials(path: str | os.PathLike[str], user: str = "ground") -> Credentials:
+    """Write a new credentials file ``USER:RANDOM_PASSWORD`` (mode 0600, its folder created
+    0700 if missing) and return it loaded.
+
+    The password is 32 random bytes (``secrets.token_urlsafe``). Raises
+    :class:`CredentialsError` if the file already exists (never overwritten) or cannot be
+    written, or if ``user`` has characters the format does not allow.
+    """
+    import secrets
+
+    p = os.path.abspath(os.fspath(path))
+    if not _CREDENTIAL_RE.match(user):
+        raise CredentialsError(f"bad Zenoh user name {user!r}: letters, digits and ._~+/=- only")
+    try:
+        os.makedirs(os.path.dirname(p), mode=0o700, exist_ok=True)
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise CredentialsError(f"Zenoh credentials file {p} already exists (not overwritten)") from None
+    except OSError as exc:
+        raise CredentialsError(f"Zenoh credentials file {p}: {exc.strerror or exc}") from None
+    with os.fdopen(fd, "w") as f:
+        f.write(f"{user}:{secrets.token_urlsafe(32)}\n")
+    return load_credentials(p)
+
+
+def session_config(listen: Sequence[str] = (), connect: Sequence[str] = (),
+                   credentials: Credentials | None = None) -> zenoh.Config:
     """Zenoh peer configuration on loopback endpoints, with scouting off.
 
     Parameters
@@ -248,6 +360,10 @@ def session_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> z
         (explicitly: a default peer would listen on all interfaces).
     connect : sequence of str
         Endpoints to connect to (retried in the background until they answer).
+    credentials : Credentials or None
+        Require user/password authentication (:func:`load_credentials`): peers connecting
+        to this session must present one of the file's users, and this session presents the
+        file's first user when it connects. None (default): no authentication.
 
     Returns
     -------
@@ -260,6 +376,8 @@ def session_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> z
         If an endpoint is not loopback (see :func:`check_endpoint`), or a bare
         string is passed instead of a sequence.
     """
+    import json
+
     for name, value in (("listen", listen), ("connect", connect)):
         if isinstance(value, str):
             raise ValueError(f"{name} must be a sequence of endpoints, not the string {value!r}")
@@ -271,6 +389,15 @@ def session_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> z
     config.insert_json5("connect/endpoints", _json_list(connect))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
+    if credentials is not None:
+        if not isinstance(credentials, Credentials):
+            raise ValueError(f"credentials must be a Credentials (load_credentials), got {type(credentials).__name__}")
+        # Zenoh reads the dictionary itself at open; it checks the peers that connect to us,
+        # user/password is what we present to the peers we connect to (challenge-response:
+        # the password is never sent).
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials.user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials.password))
+        config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(credentials.path))
     return config
 
 

@@ -32,6 +32,9 @@ def _add_run(sub: argparse._SubParsersAction, prog: str | None) -> None:
                    help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to")
+    p.add_argument("--zenoh-auth", default=None, metavar="FILE",
+                   help="require Zenoh user/password authentication: a USER:PASSWORD credentials file "
+                        "(protocols.zenoh_net.load_credentials; default: no authentication)")
     p.add_argument("--no-zenoh", action="store_true", help="do not open a Zenoh session")
     p.add_argument("--vehicle-id", default="sp1", help="vehicle id in Zenoh key expressions")
     p.add_argument("--duration", type=float, default=None, help="sim seconds (default: scenario)")
@@ -47,7 +50,8 @@ def _add_run(sub: argparse._SubParsersAction, prog: str | None) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from protocols.link import open_link
-    from protocols.zenoh_net import DEFAULT_HIL_ADDRESS, DEFAULT_ZENOH_ENDPOINT, session_config
+    from protocols.zenoh_net import (DEFAULT_HIL_ADDRESS, DEFAULT_ZENOH_ENDPOINT, CredentialsError, load_credentials,
+                                     session_config)
     from sitl.hil import HIL_COMPONENT_ID, HIL_SYSTEM_ID, HilServer
     from sitl.plant import Plant
     from sitl.scenario import MAX_DURATION_S, load_scenario
@@ -60,6 +64,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if scenario.hil.ground_sync and (args.no_zenoh or not args.radio):
         raise ConfigError(scenario.source, "hil.ground_sync",
                           "ground sync needs Zenoh and the radio emulator (--radio): the grants arrive on radio/up")
+    credentials = None
+    if args.zenoh_auth is not None and not args.no_zenoh:
+        try:
+            credentials = load_credentials(args.zenoh_auth)
+        except CredentialsError as exc:
+            raise ConfigError("--zenoh-auth", "", str(exc)) from None
     plant = Plant(scenario)
     session = None
     zenoh_listen: list[str] = []
@@ -67,7 +77,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         import zenoh
         zenoh_listen = args.zenoh_listen if args.zenoh_listen is not None else (
             [] if args.zenoh_connect else [DEFAULT_ZENOH_ENDPOINT])
-        session = zenoh.open(session_config(listen=zenoh_listen, connect=args.zenoh_connect))
+        session = zenoh.open(session_config(listen=zenoh_listen, connect=args.zenoh_connect, credentials=credentials))
     link = open_link(args.hil or DEFAULT_HIL_ADDRESS, listen=True,
                      source_system=HIL_SYSTEM_ID, source_component=HIL_COMPONENT_ID)
     radio = radio_link = None
@@ -80,7 +90,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                             zenoh_session=session, vehicle_id=args.vehicle_id, seed=scenario.seed)
     server = HilServer(plant, link, zenoh_session=session, vehicle_id=args.vehicle_id,
                        realtime=args.realtime, spin_s=max(0.0, args.spin_us) * 1e-6, radio=radio)
-    event = {"event": "listening", "hil": _bound(link), "zenoh": zenoh_listen,
+    event = {"event": "listening", "hil": _bound(link), "zenoh": zenoh_listen, "zenoh_auth": credentials is not None,
              "scenario": scenario.name, "rate_hz": scenario.hil.rate_hz}
     if radio is not None:
         event["radio"] = _bound(radio_link)

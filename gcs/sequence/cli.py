@@ -40,6 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", default="runs", help="parent folder of the run folders")
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="sign the station's commands (and make a launched vehicle require it)")
+    parser.add_argument("--zenoh-auth", default=None, metavar="FILE",
+                        help="Zenoh user/password credentials file (USER:PASSWORD lines): a launched plant "
+                             "requires it (created with a random password if missing); with --connect, the "
+                             "running stack's file")
     parser.add_argument("--wall-guard", type=float, default=None, metavar="S",
                         help="wall-clock guard per wait (default: the sequence's)")
     args = parser.parse_args(argv)
@@ -61,12 +65,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
     from gcs.station import Station, StationError
-    from gcs.up import OPERATOR_STOP, Child, ProcessError, Stack
+    from gcs.up import OPERATOR_STOP, Child, ProcessError, Stack, zenoh_credentials
     from protocols.signing import SigningError, load_key
+    from protocols.zenoh_net import CredentialsError
 
     try:
         key = load_key(args.signing_key) if args.signing_key else None
-    except SigningError as exc:
+        credentials = zenoh_credentials(args.zenoh_auth, create=not args.connect)
+    except (SigningError, CredentialsError) as exc:
         print(f"sailplane run: {exc}", file=sys.stderr)
         return 2
 
@@ -91,14 +97,16 @@ def main(argv: list[str] | None = None) -> int:
         if args.connect:
             # Our own bridge on the running stack's Zenoh: it subscribes to the same radio/down
             # and publishes to the same radio/up, and sends to the station's port.
-            station = Station(args.connect, vehicle_id=args.vehicle_id, signing_key=key)
+            station = Station(args.connect, vehicle_id=args.vehicle_id, signing_key=key, zenoh_credentials=credentials)
 
             def bridge_exited(child: Child, station: Station = station) -> None:
                 if not stopping.is_set():  # supervised like a launched stack's: every wait ends at once
                     bridge_failure.append(child.describe_exit())
                     station.close()
 
+            zenoh_auth = ["--zenoh-auth", credentials.path] if credentials else []
             own_bridge = Child("bridge", [sys.executable, "-m", "gcs.bridge", "--zenoh-connect", args.connect,
+                                          *zenoh_auth,
                                           "--vehicle-id", args.vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
                                           "--endpoint", f"udp:127.0.0.1:{station.port}",
                                           *sum((["--endpoint", e] for e in endpoints), [])],
@@ -109,8 +117,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"attached to {args.connect}: run {run_dir}, station udp:127.0.0.1:{station.port}", flush=True)
         else:
             stack = Stack(run_dir, scenario or "interactive", args.duration or seq.duration_s, args.realtime, endpoints,
-                          vehicle_id=args.vehicle_id, signing_key_file=args.signing_key)
-            station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key)
+                          vehicle_id=args.vehicle_id, signing_key_file=args.signing_key,
+                          zenoh_auth_file=credentials.path if credentials else None)
+            station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key, zenoh_credentials=credentials)
             endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
             # supervised: a child's failure closes the station, so every wait ends at once
             stack.start(sim_time_s=lambda: station.sim_time_s,
