@@ -414,6 +414,7 @@ class Station:
         self.vehicle_id = vehicle_id
         self.zenoh_endpoint = zenoh_endpoint
         self._zconfig = session_config(connect=[zenoh_endpoint], credentials=zenoh_credentials)
+        self._zauth = zenoh_credentials is not None
         self.resend_us = int(resend_s * 1e6)
         self.max_sends = int(max_sends)
         self.heartbeat_us = int(heartbeat_s * 1e6)
@@ -1084,6 +1085,19 @@ class Station:
         self.wait_until(reached, timeout_sim_s=None, wall_guard_s=wall_guard_s, _what=f"wait_sim({seconds:g})")
         return self.sim_time_us
 
+    def _no_peer_hint(self) -> str:
+        """Why a dead-looking stack may be unreachable: no Zenoh peer at all (a plant that
+        requires credentials refuses a station without them, or with others)."""
+        try:
+            peers = len(list(self._session.info.peers_zid())) if self._session is not None else 0
+        except Exception:  # noqa: BLE001 (a closed session: the caller reports what it knows)
+            return ""
+        if peers:
+            return ""
+        why = "it refused this station's credentials" if self._zauth else \
+            "it requires credentials (--zenoh-auth) and this station has none"
+        return f" (no Zenoh peer on {self.zenoh_endpoint}: nothing listens there, or {why})"
+
     def wait_until(self, predicate: Callable[[Station], Any], timeout_sim_s: float | None, *,
                    wall_guard_s: float | None = None, _what: str = "wait_until") -> bool:
         """Evaluate ``predicate(station)`` on every update until true (True) or ``timeout_sim_s`` of
@@ -1109,11 +1123,11 @@ class Station:
                     wall = time.monotonic()
                     if wall_guard_s is not None and wall - wall0 > wall_guard_s:
                         raise StationError(f"{_what}: wall guard of {wall_guard_s:g} s hit at sim time "
-                                           f"{(now or 0) * 1e-6:.1f} s: is the stack alive?")
+                                           f"{(now or 0) * 1e-6:.1f} s: is the stack alive?{self._no_peer_hint()}")
                     if wall - max(self._clock_wall, wall0) > STALL_WALL_S:
                         raise StationError(f"{_what}: sim/clock has not advanced for {STALL_WALL_S:g} s of "
                                            f"wall time (last {(now or 0) * 1e-6:.1f} s): the plant stopped or "
-                                           f"is not reachable on {self.zenoh_endpoint}")
+                                           f"is not reachable on {self.zenoh_endpoint}{self._no_peer_hint()}")
                     if self._closed:
                         raise StationError(f"{_what}: station closed")
                     if not consumer:

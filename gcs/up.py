@@ -27,6 +27,11 @@ and its radio port takes the new process as its peer at its first datagram. Each
 is in ``processes.json`` and ``summary.json`` (``restarts``: sim time, signal, old and new
 pid); a new process that dies or never reports ready fails the run, named as a failed
 restart.
+
+``--zenoh-auth FILE`` (``Stack(zenoh_auth_file=...)``): the plant's Zenoh peer admits only
+processes presenting the credentials in FILE (:func:`protocols.zenoh_net.load_credentials`);
+the bridge and the station present them. :func:`zenoh_credentials` creates FILE with a random
+password when a launcher that starts the plant finds none.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ import zenoh
 
 from gcs.bridge import GroundBridge
 from gcs.interactive import free_udp_port
-from gcs.station import Station
+from gcs.station import Station, StationError
 from gcs.up import zenoh_credentials
 from protocols.zenoh_net import (CredentialsError, Keys, close_quietly, decode_clock, encode_clock, free_tcp_endpoint,
                                  load_credentials, session_config)
@@ -120,6 +120,8 @@ def test_the_station_presents_its_credentials(creds_file):
         plant.put(keys.sim_clock, encode_clock(2_000_000))
         assert stations[0].wait_until(lambda st: st.sim_time_us == 2_000_000, None, wall_guard_s=WALL_GUARD_S)
         assert stations[1].sim_time_us == 0  # refused: it never got a sample
+        with pytest.raises(StationError, match="requires credentials"):  # and says why it may be
+            stations[1].wait_until(lambda st: st.sim_time_us > 0, None, wall_guard_s=0.2)
     finally:
         for s in stations:
             s.close()
