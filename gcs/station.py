@@ -90,7 +90,7 @@ from protocols.mavlink import FrameParser, dialect, new_mav
 from protocols.signing import sign_outgoing
 from gcs.ground import GroundState, LinkState, Reading, TruthState
 from gcs.ground_sync import PlantStream, TaggedUplink
-from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
+from protocols.zenoh_net import (Credentials, Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
                                  decode_link_stats, decode_sim_held, decode_truth, encode_fault_set, encode_link_set,
                                  encode_sim_hold, fault_type, fault_unit, session_config)
 
@@ -406,16 +406,20 @@ class Station:
         the plant's order, tags everything it sends for its logical time plus the turnaround,
         and grants the plant its next steps; with :meth:`consumer` a sequence's waits pace it.
         None (the default): the bridge socket, on the wall timing of the ground's threads.
+    zenoh_credentials : Credentials or None
+        Zenoh user/password (:func:`protocols.zenoh_net.load_credentials`) when the plant
+        requires authentication; None: none.
     """
 
     def __init__(self, zenoh_endpoint: str, vehicle_id: str = "sp1", *, resend_s: float = 5.0,
                  max_sends: int = 10, heartbeat_s: float = 1.0, history_period_s: float = 1.0,
                  mass_kg: float = DEFAULT_MASS_KG, signing_key: bytes | None = None,
-                 ground_sync_s: float | None = None) -> None:
+                 ground_sync_s: float | None = None, zenoh_credentials: Credentials | None = None) -> None:
         self.keys = Keys(vehicle_id)
         self.vehicle_id = vehicle_id
         self.zenoh_endpoint = zenoh_endpoint
-        self._zconfig = session_config(connect=[zenoh_endpoint])
+        self._zconfig = session_config(connect=[zenoh_endpoint], credentials=zenoh_credentials)
+        self._zauth = zenoh_credentials is not None
         self.resend_us = int(resend_s * 1e6)
         self.max_sends = int(max_sends)
         self.heartbeat_us = int(heartbeat_s * 1e6)
@@ -1087,6 +1091,19 @@ class Station:
         self.wait_until(reached, timeout_sim_s=None, wall_guard_s=wall_guard_s, _what=f"wait_sim({seconds:g})")
         return self.sim_time_us
 
+    def _no_peer_hint(self) -> str:
+        """Why a dead-looking stack may be unreachable: no Zenoh peer at all (a plant that
+        requires credentials refuses a station without them, or with others)."""
+        try:
+            peers = len(list(self._session.info.peers_zid())) if self._session is not None else 0
+        except Exception:  # noqa: BLE001 (a closed session: the caller reports what it knows)
+            return ""
+        if peers:
+            return ""
+        why = "it refused this station's credentials" if self._zauth else \
+            "it requires credentials (--zenoh-auth) and this station has none"
+        return f" (no Zenoh peer on {self.zenoh_endpoint}: nothing listens there, or {why})"
+
     def wait_until(self, predicate: Callable[[Station], Any], timeout_sim_s: float | None, *,
                    wall_guard_s: float | None = None, _what: str = "wait_until") -> bool:
         """Evaluate ``predicate(station)`` on every update until true (True) or ``timeout_sim_s`` of
@@ -1112,11 +1129,11 @@ class Station:
                     wall = time.monotonic()
                     if wall_guard_s is not None and wall - wall0 > wall_guard_s:
                         raise StationError(f"{_what}: wall guard of {wall_guard_s:g} s hit at sim time "
-                                           f"{(now or 0) * 1e-6:.1f} s: is the stack alive?")
+                                           f"{(now or 0) * 1e-6:.1f} s: is the stack alive?{self._no_peer_hint()}")
                     if wall - max(self._clock_wall, wall0) > STALL_WALL_S:
                         raise StationError(f"{_what}: sim/clock has not advanced for {STALL_WALL_S:g} s of "
                                            f"wall time (last {(now or 0) * 1e-6:.1f} s): the plant stopped or "
-                                           f"is not reachable on {self.zenoh_endpoint}")
+                                           f"is not reachable on {self.zenoh_endpoint}{self._no_peer_hint()}")
                     if self._closed:
                         raise StationError(f"{_what}: station closed")
                     if not consumer:
