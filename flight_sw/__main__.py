@@ -100,6 +100,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             radio_addr = {"address": radio.address, "local_port": radio.local_port}
     print(strict_json.dumps({"event": "ready", "hil": args.hil, "radio": radio_addr,
                       "params": len(params), "signed_commands": key is not None,
+                      "signed_uplink": ("all" if int(params["RAD_SIGN_ALL"]) else "commands") if key else "none",
                       "state_dir": args.state_dir, "resuming": state is not None,
                       "restarts": persist.restarts if persist is not None else 0}), flush=True)
     encoder = ActuatorEncoder(hil.mav)
@@ -195,8 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a parameter at boot (validated against its declared range)")
     r.add_argument("--signing-key", default=None, metavar="FILE",
-                   help="accept SAILPLANE_COMMAND only with a valid MAVLink 2 signature by this key "
-                        "(64 hex digits; python -m protocols --new-key FILE)")
+                   help="accept uplink frames only with a valid, fresh MAVLink 2 signature by this key "
+                        "(every frame, or with RAD_SIGN_ALL=0 only SAILPLANE_COMMAND; a key file of "
+                        "protocols.signing: python -m protocols --new-key FILE)")
     r.add_argument("--state-dir", default=None, metavar="DIR",
                    help="persist parameters, mission, mode and the command queue in DIR and resume from "
                         "them when started again with it; DIR/commands.jsonl logs every command's outcome")

@@ -6,9 +6,9 @@ Public surface
     ``RAD_LOSS_S`` (ground heartbeat timeout), the default rate of every telemetry
     stream (``RAD_*_HZ``, 0 = off; ``MAV_CMD_SET_MESSAGE_INTERVAL`` overrides a rate
     until it is reset, interval 0, or the process restarts) and the event repetition
-    (``RAD_EVT_N``, ``RAD_EVT_HZ``).
+    (``RAD_EVT_N``, ``RAD_EVT_HZ``), ``RAD_SIGN_ALL`` (below).
 ``EVENTS``
-    What the radio reports (block 0x01): command refusals, unsigned commands dropped,
+    What the radio reports (block 0x01): command refusals, uplink frames dropped (signing),
     internal errors, link loss and return.
 :class:`Vehicle`
     What the flight-software core provides: a :class:`flight_sw.types.Telemetry`
@@ -70,17 +70,29 @@ with COMMAND_ACK. Every state change and every repeat of a known seq sends a
 ``SAILPLANE_COMMAND_STATUS`` (42502) at once; besides, one of the ``CMDQ_STAT_N`` most
 recently changed statuses is sent again every 1/``CMDQ_STAT_HZ`` s of sim time, in turn,
 so a status lost on the link comes round again. A refusal's text also goes as STATUSTEXT.
-With a signing key (``--signing-key``, :mod:`protocols.signing`) a ``SAILPLANE_COMMAND``
-must carry a valid MAVLink 2 signature; one that does not is dropped before the queue (so
-it cannot burn a seq), counted in ``stats.commands_unsigned`` and reported by STATUSTEXT
-(the first, then every 100th). The interactive protocols (COMMAND_LONG, parameters,
-missions: MAVSDK cannot sign) are not covered.
+
 HIGH_LATENCY2 carries the queue's summary in its custom fields: ``custom0`` = commands
 pending onboard (clamped to 127), ``custom1`` = low 8 bits of ``last_executed_seq``
 (two's complement int8; -1 = none yet when the seq is UINT32_MAX), ``custom2`` = low 8
 bits of the count of commands refused or expired (int8, wraps). ``failure_flags`` stays 0
 (no HL_FAILURE_FLAG applies to the queue). The ``CMDQ_*`` parameters are optional in the
 store (declared defaults otherwise).
+
+Signing
+-------
+With a signing key (``--signing-key``, :mod:`protocols.signing`) every uplink frame must
+carry a valid MAVLink 2 signature that is not a replay (:class:`protocols.signing.UplinkVerifier`:
+per (system, component, link id) a window of the newest accepted timestamps). ``RAD_SIGN_ALL``
+= 0 relaxes this for everything but ``SAILPLANE_COMMAND``: unsigned interactive protocols
+(COMMAND_LONG, parameters, missions: MAVSDK cannot sign) are then accepted, signed frames
+are still checked; the launcher allows 0 only on an ``interactive`` link and sets 1 on
+``dte`` and ``relay``. A frame that fails is dropped before anything handles it (a command
+cannot burn a seq, a forged HEARTBEAT cannot keep the link "up"), counted in
+``stats.uplink_unsigned`` / ``uplink_bad_signature`` / ``uplink_replayed`` (and
+``stats.commands_unsigned`` for SAILPLANE_COMMANDs among them), reported as the
+``UPLINK_DROPPED`` event (SAILPLANE_EVENT + STATUSTEXT: the first, then every 100th) and
+sent down in SYS_STATUS: ``errors_count1`` unsigned, ``errors_count2`` bad signature,
+``errors_count3`` replayed (saturating at 65535). Without a key nothing is checked.
 
 Parameters travel with ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``: an INT32
 parameter's bits sit in ``param_value``'s four bytes. MAVSDK uses byte-wise encoding
@@ -136,10 +148,10 @@ from flight_sw.params import PARAM_SET_REFUSED, PARAM_UNKNOWN, Param, ParamError
 from flight_sw.types import Mode, SensorFault, Telemetry
 from protocols.events import encode_args
 from protocols.mavlink import dialect
-from protocols.signing import signature_ok
+from protocols.signing import UplinkVerifier, Verdict
 
-__all__ = ["CMD_REFUSED", "CMD_UNSIGNED", "CMDQ_REFUSED", "EVENTS", "LINK_LOST", "LINK_UP", "MODES", "PARAMS",
-           "RADIO_ERROR", "STREAMS", "ModeInfo", "RadioLink", "RadioStats", "Stream", "Vehicle"]
+__all__ = ["CMD_REFUSED", "CMDQ_REFUSED", "EVENTS", "LINK_LOST", "LINK_UP", "MODES", "PARAMS",
+           "RADIO_ERROR", "STREAMS", "UPLINK_DROPPED", "ModeInfo", "RadioLink", "RadioStats", "Stream", "Vehicle"]
 
 CMD_REFUSED = EventDef(0x0101, "CMD_REFUSED", Severity.WARNING, "{text}",
                        "A COMMAND_LONG/INT was not accepted (COMMAND_ACK result other than ACCEPTED or "
@@ -147,9 +159,10 @@ CMD_REFUSED = EventDef(0x0101, "CMD_REFUSED", Severity.WARNING, "{text}",
 CMDQ_REFUSED = EventDef(0x0102, "CMDQ_REFUSED", Severity.WARNING, "cmd seq {seq}: {text}",
                         "A deep-space command was refused, expired or rejected as stale: seq, command, "
                         "state, text (why).")
-CMD_UNSIGNED = EventDef(0x0103, "CMD_UNSIGNED", Severity.WARNING, "dropped {count} commands: no valid signature",
-                        "SAILPLANE_COMMANDs without a valid signature were dropped (signing on): count so far. "
-                        "Reported for the first, then every 100th.")
+UPLINK_DROPPED = EventDef(0x0103, "UPLINK_DROPPED", Severity.WARNING, "dropped {count} uplink frames: {reason}",
+                          "Uplink frames failed the signature check (signing on) and were dropped: count so far "
+                          "(all causes), reason of the latest (unsigned, bad signature, replayed). Reported for "
+                          "the first, then every 100th; the counts by cause are in SYS_STATUS errors_count1..3.")
 RADIO_ERROR = EventDef(0x0104, "RADIO_ERROR", Severity.ERROR, "{text}",
                        "An internal error in the radio (a handler or a telemetry builder raised): text. All are "
                        "counted; reported at most once per ERROR_TEXT_INTERVAL_US of sim time.")
@@ -157,7 +170,7 @@ LINK_LOST = EventDef(0x0105, "LINK_LOST", Severity.WARNING, "ground link lost: n
                      "No ground-station HEARTBEAT within RAD_LOSS_S of sim time (told when the link returns).")
 LINK_UP = EventDef(0x0106, "LINK_UP", Severity.INFO, "ground link up",
                    "A ground-station HEARTBEAT arrived: the first one, or the first after the link was lost.")
-EVENTS = (CMD_REFUSED, CMDQ_REFUSED, CMD_UNSIGNED, RADIO_ERROR, LINK_LOST, LINK_UP)
+EVENTS = (CMD_REFUSED, CMDQ_REFUSED, UPLINK_DROPPED, RADIO_ERROR, LINK_LOST, LINK_UP)
 
 PARAMS = (
     Param("RAD_LOSS_S", 5.0, "s", 0.5, 86400.0,
@@ -178,6 +191,10 @@ PARAMS = (
           "SAILPLANE_EVENTs repeated: the most recent this many are sent again in turn (0: none), so that "
           "one lost on the link arrives later; the ground keeps the first copy of each.", integer=True),
     Param("RAD_EVT_HZ", 0.2, "Hz", 0.0, 10.0, "Rate of the SAILPLANE_EVENT repetition, in sim time (0: off)."),
+    Param("RAD_SIGN_ALL", 1, "", 0, 1,
+          "With a signing key: 1 = every uplink frame needs a valid, fresh signature; 0 = only SAILPLANE_COMMAND "
+          "(unsigned interactive protocols allowed, for MAVSDK; the launcher allows 0 on interactive links only).",
+          integer=True),
 )
 
 _d = dialect()
@@ -340,6 +357,9 @@ class RadioStats:
     command_statuses: int = 0  # SAILPLANE_COMMAND_STATUS sent on a change or a repeat of a seq
     command_status_repeats: int = 0  # ... sent again by the repetition cycle
     commands_unsigned: int = 0  # SAILPLANE_COMMAND without a valid signature (signing on): dropped
+    uplink_unsigned: int = 0  # frames without a signature where one is required (signing on): dropped
+    uplink_bad_signature: int = 0  # signed with another key or altered: dropped
+    uplink_replayed: int = 0  # a valid signature seen before (or older than the window): dropped
     events_sent: int = 0  # SAILPLANE_EVENTs sent (each with its STATUSTEXT)
     events_unsent: int = 0  # ... that the link dropped at once (no peer): counted, not repeated
     events_overflowed: int = 0  # occurrences the event log discarded before the radio drained it
@@ -378,7 +398,8 @@ class RadioLink:
                  events: EventLog | None = None) -> None:
         self.link = link
         self.events = events if events is not None else EventLog()
-        self.signing_key = signing_key  # None: deep-space commands need no signature
+        self.signing_key = signing_key  # None: nothing needs a signature
+        self._verifier = UplinkVerifier(signing_key) if signing_key is not None else None
         self.params = params
         self.vehicle = vehicle
         self.mission = mission
@@ -591,6 +612,8 @@ class RadioLink:
         if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == self.component_id:
             self.stats.unhandled += 1  # our own frames looped back
             return
+        if self._verifier is not None and not self._signature_accepted(msg, name):
+            return
         if not self._for_us(msg):
             self.stats.wrong_target += 1
             return
@@ -599,6 +622,36 @@ class RadioLink:
             self.stats.unhandled += 1
             return
         self._guard(handler, msg)
+
+    def _signature_accepted(self, msg: Any, name: str) -> bool:
+        """Signing on: False (counted, reported) if the frame must be dropped.
+
+        Signed frames are always checked (a bad or replayed one is dropped even where an
+        unsigned one would do); unsigned ones pass only for ``RAD_SIGN_ALL`` = 0 and not for
+        SAILPLANE_COMMAND.
+        """
+        assert self._verifier is not None
+        verdict = self._verifier.check(msg.get_msgbuf())
+        if verdict is Verdict.OK:
+            return True
+        if verdict is Verdict.UNSIGNED and name != "SAILPLANE_COMMAND" and not self._sign_all():
+            return True
+        st = self.stats
+        if verdict is Verdict.UNSIGNED:
+            st.uplink_unsigned += 1
+        elif verdict is Verdict.BAD_SIGNATURE:
+            st.uplink_bad_signature += 1
+        else:
+            st.uplink_replayed += 1
+        if name == "SAILPLANE_COMMAND" and verdict is not Verdict.REPLAYED:
+            st.commands_unsigned += 1  # never queued: a forged frame must not burn a seq the station has not used yet
+        n = st.uplink_unsigned + st.uplink_bad_signature + st.uplink_replayed
+        if n == 1 or n % 100 == 0:
+            self._report(UPLINK_DROPPED, count=n, reason=verdict.value)
+        return False
+
+    def _sign_all(self) -> bool:
+        return "RAD_SIGN_ALL" not in self.params or int(self.params["RAD_SIGN_ALL"]) != 0
 
     def _for_us(self, msg: Any) -> bool:
         target_system = getattr(msg, "target_system", 0)
@@ -710,13 +763,7 @@ class RadioLink:
     # -- handlers: deep-space commands --------------------------------------------------
 
     def _handle_sailplane_command(self, msg: Any) -> None:
-        if self.signing_key is not None and not signature_ok(msg.get_msgbuf(), self.signing_key):
-            # never queued: a forged frame must not burn a seq the station has not used yet
-            self.stats.commands_unsigned += 1
-            n = self.stats.commands_unsigned
-            if n == 1 or n % 100 == 0:
-                self._report(CMD_UNSIGNED, count=n)
-            return
+        # with a signing key the signature was checked in _dispatch (never queued without one)
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         for status in self.cmdq.receive(msg.seq, msg.command, params, msg.execute_at_usec,
                                         msg.time_reference, self._now_us):
@@ -992,8 +1039,12 @@ class RadioLink:
                 if est.sensor_faults & fault:
                     health &= ~bit
         errors = min(self.link.stats.rx_bad, 0xFFFF)
+        st = self.stats  # uplink frames dropped by the signature check, by cause (module docstring)
+        unsigned, bad, replayed = (min(n, 0xFFFF) for n in (st.uplink_unsigned, st.uplink_bad_signature,
+                                                            st.uplink_replayed))
         # No battery model on the wire: voltage UINT16_MAX, current and remaining -1 (unknown).
-        return _d.MAVLink_sys_status_message(present, present, health, 0, 0xFFFF, -1, -1, 0, errors, 0, 0, 0, 0)
+        return _d.MAVLink_sys_status_message(present, present, health, 0, 0xFFFF, -1, -1, 0, errors,
+                                             unsigned, bad, replayed, 0)
 
     def _estimate(self) -> Any:
         tel = self._telemetry()

@@ -31,7 +31,13 @@ MAVSDK use:
   (a transport retry).
 
 With ``signing_key`` every frame the station sends is MAVLink 2 signed
-(:mod:`protocols.signing`); a vehicle started with the same key drops unsigned commands.
+(:mod:`protocols.signing`); a vehicle started with the same key drops unsigned, wrong-key
+and replayed frames. All the station's connections (its own socket, the bridge socket, the
+ground-sync stream) share one signing state, and every frame is stamped at least at the
+wall clock (:func:`protocols.signing.refresh_timestamp`), so the vehicle's per-stream
+window accepts them in order whichever path they took, and so does it when another
+station process signs on the same stream. Every repeat of a command is packed and signed
+again (a new timestamp): the vehicle's replay check never drops a genuine repeat.
 
 Deep-space commanding (:meth:`Station.send_command`): ``SAILPLANE_COMMAND`` with the
 station's own increasing seq (a time-based base, nothing persisted), optionally time-tagged
@@ -82,7 +88,7 @@ from protocols.events import SEVERITIES, catalogue, decode_args
 from protocols.ground_sync import FAULT_SET, HOLD, LINK_SET
 from protocols.link import Link, open_link
 from protocols.mavlink import FrameParser, dialect, new_mav
-from protocols.signing import sign_outgoing
+from protocols.signing import refresh_timestamp, sign_outgoing
 from gcs.ground import GroundState, LinkState, Reading, TruthState
 from gcs.ground_sync import PlantStream, TaggedUplink
 from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
@@ -422,6 +428,7 @@ class Station:
                                source_component=STATION_COMPONENT)
         if signing_key is not None:
             sign_outgoing(self._link.mav, signing_key)
+        self._signing = self._link.mav.signing  # shared by every connection's MAVLink (one timestamp sequence)
         self._uplink: Link | None = None  # a client link to the bridge's endpoint socket, if known
         self._link_lock = threading.Lock()
         self.port: int = int(self._link.local_port or 0)
@@ -530,7 +537,7 @@ class Station:
         self._sync_mav = new_mav(STATION_SYSTEM, STATION_COMPONENT)
         self._sync_mav.file = self._sync_up
         if self.signing_key is not None:
-            sign_outgoing(self._sync_mav, self.signing_key)
+            self._sync_mav.signing = self._signing
         self._sync_parser = FrameParser(new_mav(STATION_SYSTEM, STATION_COMPONENT))
         self._thread = threading.Thread(target=self._run_synced, name="station-sync", daemon=True)
         self._thread.start()
@@ -651,7 +658,7 @@ class Station:
         link = open_link(f"udp:{host}:{int(port)}", listen=False, source_system=STATION_SYSTEM,
                          source_component=STATION_COMPONENT)
         if self.signing_key is not None:
-            sign_outgoing(link.mav, self.signing_key)
+            link.mav.signing = self._signing
         with self._link_lock:
             old, self._uplink = self._uplink, link
         if old is not None:
@@ -917,11 +924,15 @@ class Station:
             if self._sync_mav is not None:
                 if self._sim_us is None:
                     return False  # no plant time yet to tag it with
+                if self.signing_key is not None:
+                    refresh_timestamp(self._sync_mav)
                 self._sync_mav.send(msg)
                 return True
             link = self._uplink if self._uplink is not None else self._link
             if not link.connected():
                 return False
+            if self.signing_key is not None:
+                refresh_timestamp(link.mav)
             before = link.stats.tx_dropped
             link.send(msg)
             return link.stats.tx_dropped == before

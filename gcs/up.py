@@ -27,6 +27,17 @@ and its radio port takes the new process as its peer at its first datagram. Each
 is in ``processes.json`` and ``summary.json`` (``restarts``: sim time, signal, old and new
 pid); a new process that dies or never reports ready fails the run, named as a failed
 restart.
+
+Signing (:func:`provision_signing`, shared with ``sailplane run``): the uplink is signed
+by default. The key is ``--signing-key FILE`` if given, else the vehicle's own key
+(:func:`protocols.signing.provision_key`: ``$SAILPLANE_KEY_DIR``, ``$XDG_CONFIG_HOME`` or
+``~/.config`` ``/sailplane/keys/<vehicle>.key``, mode 0600, created on first use); its path
+is printed (``signing: vehicle sp1 key PATH (created)``). The station signs every frame
+with it and the flight software gets ``--signing-key``; :func:`scenario_fsw_params` sets
+``RAD_SIGN_ALL=1`` on dte/relay links (every uplink frame signed) and ``0`` on an
+interactive link only when asked (``--allow-unsigned`` or the scenario's own
+``RAD_SIGN_ALL = 0``: MAVSDK cannot sign). ``--no-signing`` runs without a key
+(interactive links only). A ``Stack`` built without ``signing_key_file`` checks nothing.
 """
 
 from __future__ import annotations
@@ -49,6 +60,7 @@ from typing import Any, Callable
 from protocols.signing import SigningError
 
 __all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "exit_text", "main", "shipped_scenarios"]
+__all__ += ["SIGNED_PROFILES", "provision_signing", "scenario_fsw_params", "scenario_link_profile"]  # signing
 
 GRACE_S = 10.0  # wall seconds a child gets to stop on SIGTERM before SIGKILL (an I/O guard)
 SETTLE_S = 0.5  # wall seconds after an unexpected exit to collect the exits it caused, so the first is named
@@ -240,30 +252,79 @@ def shipped_scenarios() -> list[str]:
     return example_names("scenarios")
 
 
-def scenario_fsw_params(scenario: str) -> list[str]:
-    """``NAME=value`` boot parameters from the scenario's ``[flight_software.params]``.
-
-    Scenario names resolve as the plant resolves them (:func:`protocols.data.resolve_scenario`:
-    a bare name is a shipped example); the plant validates the file, this only reads it.
-    """
+def _scenario_table(scenario: str) -> dict | None:
+    """The scenario file's TOML table, or None if it cannot be read (the plant reports that)."""
     import tomllib
 
     from protocols.data import UnknownExample, UnreadableFile, read_text, resolve_scenario
 
     try:
-        table = tomllib.loads(read_text(resolve_scenario(scenario)))
+        return tomllib.loads(read_text(resolve_scenario(scenario)))
     except (UnknownExample, UnreadableFile, ValueError, RecursionError):
+        return None
+
+
+def scenario_link_profile(scenario: str) -> str:
+    """The scenario's ``[link] profile`` (``interactive`` when absent, as the plant reads it)."""
+    link = (_scenario_table(scenario) or {}).get("link", {})
+    profile = link.get("profile", "interactive") if isinstance(link, dict) else "interactive"
+    return profile if isinstance(profile, str) else "interactive"
+
+
+#: Link profiles on which the vehicle must require a signature on every uplink frame.
+SIGNED_PROFILES = ("dte", "relay")
+
+
+def scenario_fsw_params(scenario: str, *, allow_unsigned: bool = False) -> list[str]:
+    """``NAME=value`` boot parameters from the scenario's ``[flight_software.params]``, then
+    those the launcher derives from its ``[link]``.
+
+    Scenario names resolve as the plant resolves them (:func:`protocols.data.resolve_scenario`:
+    a bare name is a shipped example); the plant validates the file, this only reads it.
+    Derived (later ``--param`` wins): ``RAD_SIGN_ALL=1`` on ``dte`` and ``relay`` links
+    (every uplink frame signed); ``RAD_SIGN_ALL=0`` on an interactive link with
+    ``allow_unsigned`` (MAVSDK cannot sign). A scenario or ``allow_unsigned`` that asks for
+    unsigned frames on a dte/relay link is a ProcessError.
+    """
+    table = _scenario_table(scenario)
+    if table is None:
         return []  # the plant reports the problem with the file, naming it
     params = table.get("flight_software", {})
     params = params.get("params", {}) if isinstance(params, dict) else {}
-    return [f"{name}={value}" for name, value in params.items()] if isinstance(params, dict) else []
+    out = [f"{name}={value}" for name, value in params.items()] if isinstance(params, dict) else []
+    profile = scenario_link_profile(scenario)
+    if profile in SIGNED_PROFILES:
+        asked = params.get("RAD_SIGN_ALL", 1) if isinstance(params, dict) else 1
+        if allow_unsigned or asked == 0:
+            raise ProcessError(f"scenario {scenario}: unsigned uplink frames (RAD_SIGN_ALL = 0, --allow-unsigned) "
+                               f"are allowed only on an interactive link, not on {profile!r}")
+        out.append("RAD_SIGN_ALL=1")
+    elif allow_unsigned:
+        out.append("RAD_SIGN_ALL=0")
+    return out
 
 
-def _signing_key(path: str | None) -> bytes | None:
-    """The key in ``path`` (SigningError if unusable), or None without one."""
-    from protocols.signing import load_key
+def provision_signing(vehicle_id: str, key_file: str | None, no_signing: bool,
+                      scenario: str | None) -> tuple[str | None, bytes | None, str]:
+    """The run's signing: ``(key file, key, message)``; both None with ``no_signing``.
 
-    return load_key(path) if path else None
+    An explicit ``key_file`` wins; otherwise the vehicle's default key
+    (:func:`protocols.signing.provision_key`, created on first use). ``message`` states the
+    path for the operator. ``no_signing`` for a launched ``scenario`` on a dte/relay link is a
+    SigningError (those links require signing); attached (``scenario`` None) it only makes
+    the station send unsigned.
+    """
+    from protocols.signing import provision_key
+
+    if no_signing:
+        if key_file:
+            raise SigningError("--no-signing and --signing-key exclude each other")
+        if scenario is not None and scenario_link_profile(scenario) in SIGNED_PROFILES:
+            raise SigningError(f"--no-signing: the {scenario_link_profile(scenario)} link requires signing")
+        return None, None, "signing: off (--no-signing): the station signs nothing"
+    path, key, created = provision_key(vehicle_id, key_file)
+    how = "given" if key_file else ("created" if created else "provisioned")
+    return str(path), key, f"signing: vehicle {vehicle_id} key {path} ({how})"
 
 
 @dataclass(frozen=True)
@@ -292,7 +353,7 @@ class Stack:
 
     def __init__(self, run_dir: Path, scenario: str, duration_s: float | None, realtime: bool,
                  endpoints: list[str], vehicle_id: str = "sp1", zenoh_endpoint: str | None = None,
-                 signing_key_file: str | None = None) -> None:
+                 signing_key_file: str | None = None, allow_unsigned: bool = False) -> None:
         from protocols.zenoh_net import free_tcp_endpoint
 
         self.run_dir = run_dir
@@ -304,7 +365,8 @@ class Stack:
         self.fsw: Child | None = None
         self.listening: dict = {}
         self._config = (scenario, duration_s, realtime, endpoints)
-        self.signing_key_file = signing_key_file  # the flight software accepts commands signed with it
+        self.signing_key_file = signing_key_file  # the flight software requires signatures by it (None: no checks)
+        self.allow_unsigned = allow_unsigned  # interactive links: unsigned interactive protocols (RAD_SIGN_ALL=0)
         self.failure: dict | None = None
         self.end_of_run = False  # the plant ended the run at its duration
         self.ended = threading.Event()  # failure or end of run
@@ -361,7 +423,7 @@ class Stack:
                                              "--vehicle-id", vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
                                              *sum((["--endpoint", e] for e in endpoints), [])])
         self.bridge.wait_event("ready", abort=self.ended)
-        boot = sum((["--param", p] for p in scenario_fsw_params(scenario)), [])
+        boot = sum((["--param", p] for p in scenario_fsw_params(scenario, allow_unsigned=self.allow_unsigned)), [])
         if self.signing_key_file:
             boot += ["--signing-key", str(self.signing_key_file)]
         self.fsw = self._start("flight_sw", [py, "-m", "flight_sw", "run", "--hil", listening["hil"],
@@ -645,6 +707,24 @@ def _scenario_arg(value: str) -> str:
     return value
 
 
+VEHICLE_ID = "sp1"  # the launcher's vehicle (Stack's default)
+
+
+def _signing_args(parser: argparse.ArgumentParser) -> None:
+    """``--signing-key``, ``--no-signing``, ``--allow-unsigned`` (``sailplane up`` and ``run``)."""
+    from protocols.signing import key_dir
+
+    parser.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="the uplink signing key (hex, raw or 'passphrase WORD'); default: the vehicle's "
+                             f"own key, created on first use in {key_dir()} (or $SAILPLANE_KEY_DIR)")
+    parser.add_argument("--no-signing", action="store_true",
+                        help="no key: the station signs nothing (a launched vehicle then checks nothing; "
+                             "refused on dte/relay links)")
+    parser.add_argument("--allow-unsigned", action="store_true",
+                        help="interactive links only: the vehicle accepts unsigned interactive protocols "
+                             "(MAVSDK cannot sign; RAD_SIGN_ALL=0); SAILPLANE_COMMAND still needs a signature")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sailplane up", description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="deploy", type=_scenario_arg, metavar="NAME|FILE",
@@ -657,8 +737,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="where the bridge sends the downlink (default udp:127.0.0.1:14550)")
     parser.add_argument("--runs-dir", default="runs", help="parent folder of the run folders")
     parser.add_argument("--console-interval", type=float, default=10.0, help="sim seconds between console lines")
-    parser.add_argument("--signing-key", default=None, metavar="FILE",
-                        help="sign the station's commands and make the vehicle require it (hex key file)")
+    _signing_args(parser)
     args = parser.parse_args(argv)
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
@@ -683,17 +762,20 @@ def main(argv: list[str] | None = None) -> int:
     from protocols.zenoh_net import free_tcp_endpoint
 
     try:
+        scenario_fsw_params(args.scenario, allow_unsigned=args.allow_unsigned)  # refused combinations, before any start
         zenoh_endpoint = free_tcp_endpoint()
-        key = _signing_key(args.signing_key)
+        key_file, key, signing_text = provision_signing(VEHICLE_ID, args.signing_key, args.no_signing, args.scenario)
         station = Station(zenoh_endpoint, signing_key=key)  # the station's own connection: one more endpoint
         stack = Stack(run_dir, args.scenario, args.duration, args.realtime,
                       [*(args.endpoint or ["udp:127.0.0.1:14550"]), f"udp:127.0.0.1:{station.port}"],
-                      zenoh_endpoint=zenoh_endpoint, signing_key_file=args.signing_key)
+                      zenoh_endpoint=zenoh_endpoint, signing_key_file=key_file,
+                      allow_unsigned=args.allow_unsigned)
         # failures are stamped with the plant's sim/clock as the station receives it
         stack.start(sim_time_s=lambda: station.sim_time_s, on_end=lambda _failure: stop.set())
         station.start()
         station.use_bridge(stack)
         print(f"run {run_dir}: plant {stack.listening['hil']}, zenoh {stack.zenoh}", flush=True)
+        print(signing_text, flush=True)
         console = threading.Thread(target=_console, args=(station, stop, args.console_interval, args.headless),
                                    daemon=True)
         console.start()

@@ -38,8 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--endpoint", action="append", default=[], metavar="udp:HOST:PORT",
                         help="extra bridge endpoints (QGroundControl, MAVProxy)")
     parser.add_argument("--runs-dir", default="runs", help="parent folder of the run folders")
-    parser.add_argument("--signing-key", default=None, metavar="FILE",
-                        help="sign the station's commands (and make a launched vehicle require it)")
+    from gcs.up import _signing_args
+
+    _signing_args(parser)  # --signing-key (default: the vehicle's provisioned key), --no-signing, --allow-unsigned
     parser.add_argument("--wall-guard", type=float, default=None, metavar="S",
                         help="wall-clock guard per wait (default: the sequence's)")
     args = parser.parse_args(argv)
@@ -61,20 +62,31 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
     from gcs.station import Station, StationError
-    from gcs.up import OPERATOR_STOP, Child, ProcessError, Stack
-    from protocols.signing import SigningError, load_key
+    from gcs.up import OPERATOR_STOP, Child, ProcessError, Stack, provision_signing, scenario_fsw_params
+    from protocols.signing import SigningError
 
+    launched = None if args.connect else (args.scenario or seq.scenario or "interactive")
+    if args.connect and args.allow_unsigned:
+        parser.error("--allow-unsigned sets up a launched vehicle; with --connect the running one decides")
     try:
-        key = load_key(args.signing_key) if args.signing_key else None
-    except SigningError as exc:
+        key_file, key, signing_text = provision_signing(args.vehicle_id, args.signing_key, args.no_signing, launched)
+        boot = scenario_fsw_params(launched, allow_unsigned=args.allow_unsigned) if launched else []
+    except (SigningError, ProcessError) as exc:
         print(f"sailplane run: {exc}", file=sys.stderr)
         return 2
+    if launched and key is not None and _needs_mavsdk(seq):
+        sign_all = [p.partition("=")[2] for p in boot if p.startswith("RAD_SIGN_ALL=")]  # the last one counts
+        if not sign_all or sign_all[-1] not in ("0", "0.0", "False"):
+            print(f"sailplane run: {args.sequence} uploads a mission with MAVSDK, which cannot sign: the vehicle "
+                  "would drop it; add --allow-unsigned (interactive links) or set RAD_SIGN_ALL = 0 in the "
+                  "scenario's [flight_software.params]", file=sys.stderr)
+            return 2
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
     run_dir = Path(args.runs_dir) / stamp
     run_dir.mkdir(parents=True, exist_ok=False)
     report_dir = Path(args.report) if args.report else run_dir
-    scenario = None if args.connect else (args.scenario or seq.scenario or "interactive")
+    scenario = launched
     stack = station = own_bridge = None
     bridge_failure: list[str] = []  # --connect: our own bridge died before we stopped it
     stopping = threading.Event()
@@ -107,9 +119,10 @@ def main(argv: list[str] | None = None) -> int:
             station.start()
             station.use_bridge(type("_Attached", (), {"bridge": own_bridge})())
             print(f"attached to {args.connect}: run {run_dir}, station udp:127.0.0.1:{station.port}", flush=True)
+            print(signing_text, flush=True)
         else:
             stack = Stack(run_dir, scenario or "interactive", args.duration or seq.duration_s, args.realtime, endpoints,
-                          vehicle_id=args.vehicle_id, signing_key_file=args.signing_key)
+                          vehicle_id=args.vehicle_id, signing_key_file=key_file, allow_unsigned=args.allow_unsigned)
             station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key)
             endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
             # supervised: a child's failure closes the station, so every wait ends at once
@@ -119,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             station.use_bridge(stack)  # commands can go up before the first downlink arrives
             print(f"run {run_dir}: scenario {scenario}, zenoh {stack.zenoh}, station udp:127.0.0.1:{station.port}",
                   flush=True)
+            print(signing_text, flush=True)
         # the steps' sim times count from the station's first sim/clock sample (StationError if none comes)
         station.wait_until(lambda s: s.sim_time_us > 0, None, wall_guard_s=args.wall_guard or seq.wall_guard_s)
         report = run_sequence(seq, station, wall_guard_s=args.wall_guard, mission_port=mission_port,

@@ -208,7 +208,7 @@ def test_a_vehicle_with_a_signing_key_executes_signed_commands_only(tmp_path):
     seq.write_text(COMMAND_SEQUENCE)
     up, zenoh = start_up(tmp_path, "--signing-key", str(key))
     try:
-        unsigned = sailplane_run(tmp_path, seq, "--connect", zenoh, name="unsigned", timeout_s=200)
+        unsigned = sailplane_run(tmp_path, seq, "--connect", zenoh, "--no-signing", name="unsigned", timeout_s=200)
         signed = sailplane_run(tmp_path, seq, "--connect", zenoh, "--signing-key", str(key), name="signed",
                                timeout_s=200)
     finally:
@@ -224,7 +224,7 @@ def test_a_vehicle_with_a_signing_key_executes_signed_commands_only(tmp_path):
     unsigned_msgs = unsigned.msgs
     assert all(not m._signed and m.get_msgbuf()[2] & 1 == 0
                for m in unsigned_msgs if m.get_type() == "SAILPLANE_COMMAND")
-    assert any(m.get_type() == "STATUSTEXT" and "no valid signature" in m.text for m in unsigned_msgs)
+    assert any(m.get_type() == "STATUSTEXT" and "uplink frames: unsigned" in m.text for m in unsigned_msgs)
     signed_msgs = signed.msgs
     cmds = [m for m in signed_msgs if m.get_type() == "SAILPLANE_COMMAND"]
     assert cmds and all(m.get_msgbuf()[2] & 1 for m in cmds)

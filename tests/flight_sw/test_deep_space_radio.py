@@ -21,6 +21,8 @@ from flight_sw.radio import RadioLink
 from flight_sw.types import Estimate, Mode, Telemetry
 from protocols.link import open_link
 from protocols.mavlink import dialect
+from protocols.framing import pack
+from protocols.mavlink import new_mav
 from protocols.signing import sign_outgoing
 
 d = dialect()
@@ -230,8 +232,10 @@ def test_with_a_signing_key_only_signed_commands_reach_the_queue():
         msgs += [(rig.now_us, m) for m in forger.recv(0.1)]  # the radio answers the last sender
         assert rig.radio.stats.commands_unsigned == 2 and rig.radio.cmdq.stats.received == 0
         assert not statuses(msgs) and rig.vehicle.mode == Mode.GLIDE
-        assert any("commands: no valid signature" in m.text for _, m in msgs if m.get_type() == "STATUSTEXT")
-        assert rig.radio.events.counts["CMD_UNSIGNED"] == 1  # the first, then every 100th
+        assert any("uplink frames: unsigned" in m.text for _, m in msgs if m.get_type() == "STATUSTEXT")
+        # the rig's unsigned HEARTBEAT was the first frame dropped (every frame needs a signature)
+        assert rig.radio.stats.uplink_unsigned == 2 and rig.radio.stats.uplink_bad_signature == 1
+        assert rig.radio.events.counts["UPLINK_DROPPED"] == 1  # the first, then every 100th
         # the station's signed command with that seq executes
         sign_outgoing(rig.ground.mav, key)
         rig.send(50, d.MAV_CMD_SAILPLANE_SET_MODE, d.SAILPLANE_MODE_LOITER)
@@ -240,4 +244,92 @@ def test_with_a_signing_key_only_signed_commands_reach_the_queue():
         assert [s.state for s in statuses(msgs, 50)][:2] == [State.RECEIVED, State.EXECUTED]
     finally:
         forger.close()
+        rig.close()
+
+
+# -- every uplink frame signed (dte/relay: RAD_SIGN_ALL=1, the default) ---------------------------
+
+KEY = bytes(range(32))
+
+
+def _sys_status(msgs):
+    return [m for _, m in msgs if m.get_type() == "SYS_STATUS"]
+
+
+def test_a_relay_configured_vehicle_drops_and_counts_unsigned_wrong_key_and_replayed_frames():
+    """Real frames over UDP into a radio with a key and RAD_SIGN_ALL=1 (what the launcher sets on
+    dte/relay): each kind of bad frame is dropped before any handler, counted by cause, in
+    SYS_STATUS errors_count1..3 at the ground, and reported; the station's signed frames work."""
+    rig = Rig({"RAD_ATT_HZ": 0, "RAD_POS_HZ": 0, "RAD_VFR_HZ": 0, "RAD_SIGN_ALL": 1, "RAD_EVT_HZ": 0},
+              signing_key=KEY)
+    try:
+        station = new_mav(GCS_SYS, GCS_COMP)
+        sign_outgoing(station, KEY)
+        unsigned, forger = new_mav(GCS_SYS, GCS_COMP), new_mav(GCS_SYS, GCS_COMP)
+        sign_outgoing(forger, bytes(32))
+        msgs = []
+        for _ in range(250):  # the rig's own unsigned HEARTBEAT: dropped, and the link stays down
+            msgs += rig.step()
+            if rig.radio.stats.uplink_unsigned:
+                break
+        assert rig.radio.stats.uplink_unsigned == 1 and rig.radio.stats.ground_heartbeats == 0
+        hb = d.MAVLink_heartbeat_message(d.MAV_TYPE_GCS, d.MAV_AUTOPILOT_INVALID, 0, 0, d.MAV_STATE_ACTIVE, 3)
+        param_set = d.MAVLink_param_set_message(1, 1, b"RAD_HB_HZ", 2.0, d.MAV_PARAM_TYPE_REAL32)
+        mode_cmd = d.MAVLink_command_long_message(1, 1, d.MAV_CMD_DO_SET_MODE, 0, d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                  d.SAILPLANE_MODE_SAFE, 0, 0, 0, 0, 0)
+        good_cmd = d.MAVLink_sailplane_command_message(1, 1, 60, 0, ABS, d.MAV_CMD_SAILPLANE_SET_MODE,
+                                                       d.SAILPLANE_MODE_LOITER, 0, 0, 0, 0, 0, 0)
+        signed_hb, signed_param, signed_cmd = pack(station, hb), pack(station, param_set), pack(station, good_cmd)
+        frames = [
+            pack(unsigned, param_set), pack(unsigned, mode_cmd),  # unsigned
+            pack(forger, param_set), pack(forger, mode_cmd), pack(forger, hb),  # wrong key
+            signed_hb, signed_param, signed_cmd,  # the station's: accepted once each
+            signed_param, signed_cmd, signed_hb,  # the same bytes again: replays
+        ]
+        for frame in frames:
+            rig.ground.send_bytes(frame)
+        for _ in range(250):
+            msgs += rig.step()
+            st = rig.radio.stats
+            if st.uplink_unsigned + st.uplink_bad_signature + st.uplink_replayed >= 1 + 2 + 3 + 3:
+                break
+        msgs += rig.run(1.2)  # a SYS_STATUS (RAD_SYS_HZ 1) after all of them
+        st = rig.radio.stats
+        assert (st.uplink_unsigned, st.uplink_bad_signature, st.uplink_replayed) == (3, 3, 3)
+        # accepted once each: the heartbeat, the parameter, the command; nothing forged or replayed acted
+        assert st.ground_heartbeats == 1 and st.param_sets_ok == 1 and rig.params["RAD_HB_HZ"] == 2.0
+        assert rig.radio.cmdq.stats.received == 1 and rig.vehicle.mode == Mode.LOITER
+        assert not any(c[0] == d.MAV_CMD_DO_SET_MODE for c in rig.vehicle.calls)
+        assert st.commands_unsigned == 0  # no SAILPLANE_COMMAND was unsigned or forged; its replay is a replay
+        last = _sys_status(msgs)[-1]
+        assert (last.errors_count1, last.errors_count2, last.errors_count3) == (3, 3, 3)
+        texts = [m.text for _, m in msgs if m.get_type() == "STATUSTEXT"]
+        assert rig.radio.events.counts["UPLINK_DROPPED"] == 1  # the first (the rig's heartbeat), then every 100th
+        assert "dropped 1 uplink frames: unsigned" in texts  # reported down: STATUSTEXT and SAILPLANE_EVENT
+        events = [m.event_id for _, m in msgs if m.get_type() == "SAILPLANE_EVENT"]
+        assert events.count(radio_mod.UPLINK_DROPPED.id) == 1 and radio_mod.LINK_UP.id in events  # the station's HB
+    finally:
+        rig.close()
+
+
+def test_the_interactive_setting_admits_unsigned_interactive_protocols_but_not_unsigned_commands():
+    rig = Rig({"RAD_ATT_HZ": 0, "RAD_POS_HZ": 0, "RAD_VFR_HZ": 0, "RAD_SIGN_ALL": 0}, signing_key=KEY)
+    try:
+        station, unsigned = new_mav(GCS_SYS, GCS_COMP), new_mav(GCS_SYS, GCS_COMP)
+        sign_outgoing(station, KEY)
+        param_set = d.MAVLink_param_set_message(1, 1, b"RAD_HB_HZ", 3.0, d.MAV_PARAM_TYPE_REAL32)
+        cmd = d.MAVLink_sailplane_command_message(1, 1, 70, 0, ABS, d.MAV_CMD_SAILPLANE_SET_MODE,
+                                                  d.SAILPLANE_MODE_SAFE, 0, 0, 0, 0, 0, 0)
+        signed = pack(station, d.MAVLink_param_set_message(1, 1, b"RAD_SYS_HZ", 2.0, d.MAV_PARAM_TYPE_REAL32))
+        for frame in (pack(unsigned, param_set), pack(unsigned, cmd), signed, signed):
+            rig.ground.send_bytes(frame)
+        for _ in range(250):
+            rig.step()
+            if rig.radio.stats.uplink_replayed:
+                break
+        st = rig.radio.stats
+        assert st.ground_heartbeats == 1 and rig.params["RAD_HB_HZ"] == 3.0  # unsigned: accepted (MAVSDK)
+        assert st.uplink_unsigned == 1 and st.commands_unsigned == 1 and rig.radio.cmdq.stats.received == 0
+        assert rig.params["RAD_SYS_HZ"] == 2.0 and st.uplink_replayed == 1 and st.param_sets_ok == 2
+    finally:
         rig.close()

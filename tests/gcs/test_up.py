@@ -92,3 +92,38 @@ def test_a_scenario_that_fails_validation_prints_the_plants_error(tmp_path):
     failure = summary["failure"]
     assert failure["process"] == "sitl" and failure["exit_status"] == 2 and failure["during"] == "start-up"
     assert failure["error"].startswith(f"sitl: error: {scenario}: duration_s:")
+
+
+# -- signing: what the launcher derives from the scenario's link, and the key it provisions ------
+
+def test_signing_boot_parameters_follow_the_scenario_link_profile(tmp_path):
+    from gcs.up import ProcessError, scenario_fsw_params, scenario_link_profile
+
+    assert scenario_link_profile("relay") == "relay" and scenario_link_profile("deploy") == "interactive"
+    assert scenario_fsw_params("relay")[-1] == "RAD_SIGN_ALL=1"  # every uplink frame signed
+    assert scenario_fsw_params("dte")[-1] == "RAD_SIGN_ALL=1"
+    assert "RAD_SIGN_ALL=0" in scenario_fsw_params("interactive")  # the bench scenario says so explicitly
+    assert not any(p.startswith("RAD_SIGN_ALL") for p in scenario_fsw_params("deploy"))  # the default: 1
+    assert scenario_fsw_params("deploy", allow_unsigned=True)[-1] == "RAD_SIGN_ALL=0"
+    with pytest.raises(ProcessError, match="only on an interactive link"):
+        scenario_fsw_params("relay", allow_unsigned=True)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[link]\nprofile = "dte"\n[flight_software.params]\nRAD_SIGN_ALL = 0\n')
+    with pytest.raises(ProcessError, match="not on 'dte'"):
+        scenario_fsw_params(str(bad))
+
+
+def test_the_launcher_provisions_the_vehicle_key_and_states_its_path(tmp_path, monkeypatch):
+    from gcs.up import provision_signing
+    from protocols.signing import SigningError, new_key_file
+
+    monkeypatch.setenv("SAILPLANE_KEY_DIR", str(tmp_path / "keys"))
+    path, key, text = provision_signing("sp1", None, False, "relay")
+    assert path == str(tmp_path / "keys" / "sp1.key") and key is not None and f"key {path} (created)" in text
+    assert provision_signing("sp1", None, False, "relay")[1:] == (key, f"signing: vehicle sp1 key {path} (provisioned)")
+    given = new_key_file(tmp_path / "given.key")
+    assert provision_signing("sp1", str(tmp_path / "given.key"), False, "relay")[1] == given  # explicit wins
+    assert provision_signing("sp1", None, True, "interactive")[:2] == (None, None)
+    assert provision_signing("sp1", None, True, None)[:2] == (None, None)  # attached: the station's choice
+    with pytest.raises(SigningError, match="requires signing"):
+        provision_signing("sp1", None, True, "relay")
