@@ -714,9 +714,10 @@ def _signing_args(parser: argparse.ArgumentParser) -> None:
     """``--signing-key``, ``--no-signing``, ``--allow-unsigned`` (``sailplane up`` and ``run``)."""
     from protocols.signing import key_dir
 
+    where = str(key_dir()).replace("%", "%%")  # argparse formats help with %
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="the uplink signing key (hex, raw or 'passphrase WORD'); default: the vehicle's "
-                             f"own key, created on first use in {key_dir()} (or $SAILPLANE_KEY_DIR)")
+                             f"own key, created on first use in {where} (or $SAILPLANE_KEY_DIR)")
     parser.add_argument("--no-signing", action="store_true",
                         help="no key: the station signs nothing (a launched vehicle then checks nothing; "
                              "refused on dte/relay links)")
