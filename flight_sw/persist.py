@@ -8,7 +8,9 @@
     mission (items, current item, last item reached), the mode and what it needs to fly
     on (:meth:`flight_sw.modes.ModeManager.export_state`), home (the flight's first nav fix)
     and the origin of the navigation frame its positions are in,
-    the mode the ground last commanded, the deep-space command queue with its history
+    the mode the ground last commanded, each signing stream's newest accepted timestamp
+    (:meth:`protocols.signing.UplinkVerifier.export_state`: after a restart older frames are
+    replays), the deep-space command queue with its history
     (:meth:`flight_sw.command_queue.CommandQueue.export_state`: commands accepted and not
     yet executed, and every remembered seq's outcome, so that a seq sent again after a
     restart is answered from the history and never executed twice) and the cumulative
@@ -250,6 +252,7 @@ class Persistence:
             "frame_origin": _triple_or_none(fsw.nav_frame_origin()),
             "intended_mode": getattr(radio, "_intended_mode", 0),
             "cmdq": radio.cmdq.export_state() if radio is not None else None,
+            "uplink_signing": radio.signing_state() if radio is not None else None,
             "figures": {"mode_time_us": {m.name: us for m, us in fsw.mode_time_us(now_us).items()},
                         "radio_frames_sent": self.radio_frames_sent(), "steps": self.steps()},
         }
@@ -295,6 +298,8 @@ class Persistence:
             intended = int(state["intended_mode"])
             if fsw.radio is not None and state["cmdq"] is not None:
                 fsw.radio.cmdq.restore_state(state["cmdq"])
+            if fsw.radio is not None and state.get("uplink_signing"):  # absent in states saved before it
+                fsw.radio.restore_signing_state(state["uplink_signing"])
             fsw.begin_resume(modes_state, home, frame, mode_time, int(state["saved_us"]))
         except ParamError as exc:
             raise StateError(f"{where}: parameter refused: {exc}") from None

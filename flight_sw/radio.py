@@ -92,7 +92,9 @@ cannot burn a seq, a forged HEARTBEAT cannot keep the link "up"), counted in
 ``stats.commands_unsigned`` for SAILPLANE_COMMANDs among them), reported as the
 ``UPLINK_DROPPED`` event (SAILPLANE_EVENT + STATUSTEXT: the first, then every 100th) and
 sent down in SYS_STATUS: ``errors_count1`` unsigned, ``errors_count2`` bad signature,
-``errors_count3`` replayed (saturating at 65535). Without a key nothing is checked.
+``errors_count3`` replayed (saturating at 65535). Without a key nothing is checked. The
+window's floors persist across restarts (:meth:`RadioLink.signing_state`,
+:meth:`RadioLink.restore_signing_state`, kept by :mod:`flight_sw.persist`).
 
 Parameters travel with ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``: an INT32
 parameter's bits sit in ``param_value``'s four bytes. MAVSDK uses byte-wise encoding
@@ -649,6 +651,15 @@ class RadioLink:
         if n == 1 or n % 100 == 0:
             self._report(UPLINK_DROPPED, count=n, reason=verdict.value)
         return False
+
+    def signing_state(self) -> dict[str, int] | None:
+        """The replay window's floors to persist (None without a key)."""
+        return self._verifier.export_state() if self._verifier is not None else None
+
+    def restore_signing_state(self, state: dict) -> None:
+        """Resume: frames at or below the saved timestamps are replays (ValueError if malformed)."""
+        if self._verifier is not None:
+            self._verifier.restore_state(state)
 
     def _sign_all(self) -> bool:
         return "RAD_SIGN_ALL" not in self.params or int(self.params["RAD_SIGN_ALL"]) != 0

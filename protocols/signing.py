@@ -49,10 +49,12 @@ the per-stream rule, in a form that tolerates what the link does, and drops the 
 - Deep-space commands are protected twice: ``SAILPLANE_COMMAND`` carries a sequence
   number inside the signed payload and the command queue executes each seq once.
 
-Not covered: the window lives in memory; after a flight-software restart the first frame
-of each stream is accepted whatever its timestamp (a frame recorded before the restart
-could be replayed once per stream until a newer one arrives; deep-space commands are still
-protected by their persisted seq history).
+Across restarts: :meth:`UplinkVerifier.export_state` gives each stream's newest accepted
+timestamp and :meth:`UplinkVerifier.restore_state` makes it a floor (a frame at or below it
+is a replay). The flight software keeps it in its persisted state (:mod:`flight_sw.persist`,
+saved on every change it tracks and every ``APP_CKPT_S``), so only frames accepted since the
+last save could be replayed once after a restart (deep-space commands not even then: their
+seq history is saved before any status goes out).
 
 ``python -m protocols --new-key FILE`` writes a new random key.
 """
@@ -249,6 +251,26 @@ class UplinkVerifier:
         self.window = int(window)
         self.max_streams = int(max_streams)
         self._streams: OrderedDict[tuple[int, int, int], list[int]] = OrderedDict()  # sorted timestamps
+        self._floors: dict[tuple[int, int, int], int] = {}  # restored: at or below is a replay
+
+    def export_state(self) -> dict[str, int]:
+        """``{"sysid:compid:link_id": newest accepted timestamp}`` (JSON-ready) for a restart."""
+        out = {f"{a}:{b}:{c}": v for (a, b, c), v in self._floors.items()}
+        for (a, b, c), seen in self._streams.items():
+            if seen:
+                key = f"{a}:{b}:{c}"
+                out[key] = max(out.get(key, -1), seen[-1])
+        return out
+
+    def restore_state(self, state: dict) -> None:
+        """Take :meth:`export_state`'s floors (ValueError if malformed; at most ``max_streams``)."""
+        floors: dict[tuple[int, int, int], int] = {}
+        for key, value in dict(state).items():
+            parts = tuple(int(x) for x in str(key).split(":"))
+            if len(parts) != 3 or not all(0 <= x <= 255 for x in parts) or not 0 <= int(value) < 2**48:
+                raise ValueError(f"bad signing stream state {key!r}: {value!r}")
+            floors[(parts[0], parts[1], parts[2])] = int(value)
+        self._floors = dict(sorted(floors.items(), key=lambda kv: kv[1])[-self.max_streams:])
 
     def check(self, frame: bytes | bytearray | memoryview) -> Verdict:
         buf = bytes(frame)
@@ -265,6 +287,8 @@ class UplinkVerifier:
                 self._streams.popitem(last=False)
         else:
             self._streams.move_to_end(stream)
+        if stamp <= self._floors.get(stream, -1):
+            return Verdict.REPLAYED  # accepted before the restart (or older)
         i = bisect.bisect_left(seen, stamp)
         if (i < len(seen) and seen[i] == stamp) or (len(seen) >= self.window and i == 0):
             return Verdict.REPLAYED

@@ -117,8 +117,8 @@ def flight(tmp_path, monkeypatch):
     monkeypatch.setattr(app_mod, "AttitudeController", _designed_controller)
     flights = []
 
-    def make(overrides=None):
-        flights.append(Flight(tmp_path, overrides))
+    def make(overrides=None, signing_key=None):
+        flights.append(Flight(tmp_path, overrides, signing_key))
         return flights[-1]
 
     yield make
@@ -129,7 +129,8 @@ def flight(tmp_path, monkeypatch):
 class Flight:
     """Plant + flight software (with a radio on loopback UDP and --state-dir) in one process."""
 
-    def __init__(self, state_dir, overrides=None) -> None:
+    def __init__(self, state_dir, overrides=None, signing_key=None) -> None:
+        self.signing_key = signing_key
         self.loop = ClosedLoop("interactive", overrides)
         self.boot_params = self.loop.fsw.params.snapshot()
         self.state_dir = state_dir
@@ -143,7 +144,7 @@ class Flight:
     def boot(self) -> None:
         """A new process: a new FlightSoftware on the same radio port, resuming if there is a state."""
         params = ParamStore(all_params(), {k: v for k, v in self.boot_params.items()})
-        fsw = FlightSoftware(params, self.vlink)
+        fsw = FlightSoftware(params, self.vlink, signing_key=self.signing_key)
         self.persist = Persistence(fsw, StateDir(self.state_dir))
         state = self.persist.dir.load()
         if state is not None:
@@ -266,3 +267,31 @@ def test_nothing_is_saved_in_steps_where_nothing_changed(tmp_path, flight):
     saves = f.persist.dir.saves
     f.fly(18.0)  # 2500 steps of gliding: no change
     assert f.persist.dir.saves == saves
+
+
+def test_a_signed_frame_accepted_before_a_restart_is_a_replay_after_it(tmp_path, flight):
+    """The replay window's floors are in state.json: the bytes of a PARAM_SET the vehicle took
+    before a kill, sent again after it, are dropped (RAD_SIGN_ALL=0 lets the rig's unsigned
+    heartbeats through; signed frames are checked either way)."""
+    from protocols.framing import pack
+    from protocols.mavlink import new_mav
+    from protocols.signing import sign_outgoing
+
+    key = bytes(range(32))
+    f = flight({"RAD_SIGN_ALL": 0}, signing_key=key)
+    station = new_mav(255, 190)
+    sign_outgoing(station, key)
+    first = pack(station, d.MAVLink_param_set_message(1, 1, b"GD_LOIT_RAD", 450.0, d.MAV_PARAM_TYPE_REAL32))
+    second = pack(station, d.MAVLink_param_set_message(1, 1, b"GD_LOIT_RAD", 500.0, d.MAV_PARAM_TYPE_REAL32))
+    f.fly(1.0)
+    f.ground.send_bytes(first)
+    f.ground.send_bytes(second)
+    f.fly(2.0)  # a parameter change: saved after its step, with the window's floors
+    assert f.fsw.params["GD_LOIT_RAD"] == 500.0 and f.fsw.radio.stats.param_sets_ok == 2
+    f.kill()
+    f.boot()
+    assert f.fsw.params["GD_LOIT_RAD"] == 500.0
+    f.ground.send_bytes(first)  # recorded before the restart, replayed after it
+    f.fly(3.0)
+    assert f.fsw.radio.stats.uplink_replayed == 1 and f.fsw.radio.stats.param_sets_ok == 0
+    assert f.fsw.params["GD_LOIT_RAD"] == 500.0

@@ -141,3 +141,22 @@ def test_two_senders_on_one_stream_that_keep_to_the_wall_clock_are_both_accepted
         refresh_timestamp(mav)
         verdicts.append(v.check(command_frame(mav, i)))
     assert verdicts == [Verdict.OK] * n
+
+
+def test_the_window_floors_survive_a_restart_through_export_and_restore():
+    from protocols.signing import UplinkVerifier, Verdict
+
+    tx = new_mav(255, 190)
+    sign_outgoing(tx, KEY)
+    old, newer = _frames(tx, 2)
+    before = UplinkVerifier(KEY)
+    assert before.check(old) is Verdict.OK and before.check(newer) is Verdict.OK
+    state = before.export_state()
+    assert state == {"255:190:0": int.from_bytes(newer[-12:-6], "little")}
+    after = UplinkVerifier(KEY)  # a new process
+    after.restore_state(state)
+    assert after.check(old) is Verdict.REPLAYED and after.check(newer) is Verdict.REPLAYED
+    assert after.check(command_frame(tx)) is Verdict.OK  # the station's next frame
+    assert after.export_state()["255:190:0"] > state["255:190:0"]
+    with pytest.raises(ValueError):
+        after.restore_state({"255:190": 1})
