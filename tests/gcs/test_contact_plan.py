@@ -90,7 +90,8 @@ def test_the_derived_gap_is_the_emulators(tmp_path, link):
 def test_the_scenarios_own_parameter_wins(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text('[link]\nprofile = "relay"\n[flight_software.params]\nMODE_LINK_GAP_S = 1200.0\n')
-    assert up.scenario_fsw_params(str(path)) == ["MODE_LINK_GAP_S=1200.0"]
+    # (a relay link also gets the signing rule, RAD_SIGN_ALL=1, after it)
+    assert up.scenario_fsw_params(str(path)) == ["MODE_LINK_GAP_S=1200.0", "RAD_SIGN_ALL=1"]
 
 
 @pytest.mark.parametrize("link", ['profile = "relay"\npass_centers_h = "3"', 'profile = "moon"',
@@ -99,7 +100,9 @@ def test_a_link_it_cannot_read_derives_nothing(tmp_path, link):
     """The plant rejects such a file, naming the field; the launcher must not fail first."""
     path = tmp_path / "s.toml"
     path.write_text(f"[link]\n{link}\n[flight_software.params]\nDEP_CTRL_S = 0.0\n")
-    assert up.scenario_fsw_params(str(path)) == ["DEP_CTRL_S=0.0"]
+    # no contact-plan parameter; a dte/relay profile still gets the signing rule
+    derived = [p for p in up.scenario_fsw_params(str(path)) if p != "RAD_SIGN_ALL=1"]
+    assert derived == ["DEP_CTRL_S=0.0"]
 
 
 def test_the_profile_defaults_copied_into_gcs_are_the_emulators():
