@@ -9,7 +9,8 @@ for each step ``t_k``:
    is due), publishes ``sim/truth`` on Zenoh at its own sim-time rate;
 2. waits for ``HIL_ACTUATOR_CONTROLS`` carrying the same stamp. Frames with another stamp,
    frames of other types and bytes that do not parse are counted and ignored;
-3. applies the controls and integrates to ``t_k+1``.
+3. applies the controls and integrates to ``t_k+1``. A NaN or infinite control is applied
+   as 0 (neutral) and counted (``controls_nonfinite``).
 
 Simulation time advances only in step 3, so the run is as fast as both ends allow and is
 deterministic for a seed. Nothing here times out on the model: while waiting, the server
@@ -86,6 +87,8 @@ class HilStats:
     wrong_stamp: int = 0
     other_messages: int = 0
     bad_frames: int = 0
+    #: answers whose roll/pitch/yaw controls were NaN or infinite: applied as neutral (0)
+    controls_nonfinite: int = 0
     resends: int = 0
     client_connects: int = 0
     #: TCP: clients replaced by a newer connection (the newest client wins; protocols.link).
@@ -278,29 +281,41 @@ class HilServer:
                 link.send_bytes(self._frame)
                 stats.resends += 1
                 last_activity = now
-                continue
             if msgs:
                 last_activity = now
-            for msg in msgs:
+            # every message read is counted once: those read with a new connection, and those
+            # behind the accepted answer in the same read (stale from here on), too
+            for i, msg in enumerate(msgs):
                 if msg.get_msgId() != id_controls:
                     stats.other_messages += 1
                     continue
                 if msg.time_usec != stamp:
                     stats.wrong_stamp += 1
                     continue
-                c = msg.controls
                 if stats.controls_accepted == 0:
                     stats.first_controls_step = stats.steps
                 stats.controls_accepted += 1
-                return ControlInput(roll=c[0], pitch=c[1], yaw=c[2])
+                for late in msgs[i + 1:]:
+                    if late.get_msgId() == id_controls:
+                        stats.wrong_stamp += 1
+                    else:
+                        stats.other_messages += 1
+                return self._controls(msg)
+
+    def _controls(self, msg) -> ControlInput:
+        """The answer's roll/pitch/yaw; a NaN or infinite value is 0 (neutral), counted."""
+        roll, pitch, yaw = msg.controls[0], msg.controls[1], msg.controls[2]
+        if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
+            self.stats.controls_nonfinite += 1
+            roll, pitch, yaw = (v if math.isfinite(v) else 0.0 for v in (roll, pitch, yaw))
+        return ControlInput(roll=roll, pitch=pitch, yaw=yaw)
 
     def _latest_controls(self) -> ControlInput | None:
         latest = None
         id_controls = self._mod.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
         for msg in self.link.recv(0.0):
             if msg.get_msgId() == id_controls:
-                c = msg.controls
-                latest = ControlInput(roll=c[0], pitch=c[1], yaw=c[2])
+                latest = self._controls(msg)
                 if self.stats.controls_accepted == 0:
                     self.stats.first_controls_step = self.stats.steps
                 self.stats.controls_accepted += 1

@@ -266,3 +266,36 @@ def test_the_flight_software_counts_a_gap_in_the_plants_sequence():
     assert answers == 49
     finished = json.loads(out.strip().splitlines()[-1])
     assert (finished["hil_seq_gaps"], finished["hil_seq_lost"]) == (1, 1), err
+
+
+def test_every_message_of_a_read_is_counted_and_nonfinite_controls_are_neutral_and_counted(plant_factory):
+    """Fuzz found it: messages read together with the accepted answer (one datagram holding
+    the answer, a HEARTBEAT and a repeated answer) went uncounted, and NaN/inf controls were
+    applied without a count."""
+    mod = dialect()
+    steps = 40
+    plant = plant_factory("--hil", "udp:127.0.0.1:0", "--no-zenoh", "--steps", str(steps), "--spin-us", "0")
+    link = open_link(plant.listening["hil"], listen=False, source_system=1, source_component=1)
+    mav = link.mav
+    link.send(mav.heartbeat_encode(1, 0, 0, 0, 0))  # the plant learns its peer from this datagram
+    answered = 0
+    while answered < steps:
+        msgs = link.recv(10.0)
+        assert msgs, "plant stalled"
+        for msg in msgs:
+            if msg.get_msgId() != mod.MAVLINK_MSG_ID_HIL_SENSOR:
+                continue
+            controls = [float("nan") if answered % 2 else float("inf")] + [0.0] * 15
+            answer = bytes(mav.hil_actuator_controls_encode(msg.time_usec, controls, 128, 1).pack(mav))
+            extra = bytes(mav.heartbeat_encode(1, 0, 0, 0, 0).pack(mav))
+            link.send_bytes(answer + extra + answer)  # one datagram: three frames, one read
+            answered += 1
+    summary = plant.finished()
+    link.close()
+    stats = summary["stats"]
+    assert stats["steps"] == steps
+    assert stats["controls_accepted"] == steps
+    assert stats["other_messages"] == steps + 1  # each step's HEARTBEAT and the first one
+    assert stats["wrong_stamp"] == steps  # each step's repeated answer
+    assert stats["controls_nonfinite"] == steps
+    assert summary["final_altitude_m"] is not None  # the plant's state stayed finite
