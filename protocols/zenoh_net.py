@@ -492,14 +492,27 @@ def _encode_json_object(obj: Any, what: str) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON (the encoders write strict JSON)")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text} is out of a float's range")
+    return value
+
+
 def _decode_json_object(payload: Any, what: str) -> dict:
+    """Strict JSON only: ``NaN``, ``Infinity`` and numbers beyond a float's range are refused
+    (the encoders never write them; a receiver would turn them into NaN/inf fields)."""
     import json
 
     data = _as_bytes(payload)
     try:
-        obj = json.loads(data.decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{what} payload is not UTF-8 JSON: {exc}") from None
+        obj = json.loads(data.decode(), parse_constant=_no_constant, parse_float=_finite_float)
+    except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError is a ValueError
+        raise ValueError(f"{what} payload is not UTF-8 JSON (strict: no NaN or Infinity): {exc}") from None
     if not isinstance(obj, dict):
         raise ValueError(f"{what} payload must be a JSON object, got {type(obj).__name__}")
     return obj
