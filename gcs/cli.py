@@ -27,6 +27,7 @@ BENCHMARKS = {
     "lockstep": ["-m", "gcs.bench"],
     "link": ["-m", "gcs.bench_link"],
     "plan": ["-m", "flight_sw", "bench-plan"],
+    "fuzz": ["-m", "gcs.bench_fuzz"],
 }
 
 
@@ -69,6 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--steps", type=int, default=None, help="steps per measurement")
     b.add_argument("--profile", action="store_true", help="lockstep: add a profile summary")
     b.add_argument("--repeats", type=int, default=None, help="lockstep: runs to take the median of")
+    b.add_argument("--port", action="append", default=None, choices=("hil", "radio", "bridge"),
+                   help="fuzz: the port fed (repeatable; default all)")
+    b.add_argument("--frames", type=int, default=None, help="fuzz: datagrams per port (default 100000)")
+    b.add_argument("--seed", type=int, default=None, help="fuzz: the generator's seed")
     sub.add_parser("fsw", add_help=False,
                    help="run the flight software (connects to the plant's HIL port); "
                         "'fsw design --json': control design margins; 'fsw params': parameter table; "
@@ -122,6 +127,16 @@ def main(argv: list[str] | None = None) -> int:
             if args.steps <= 0:
                 parser.error(f"--steps must be > 0, got {args.steps}")
             extra += ["--steps", str(args.steps)]
+        if args.name == "fuzz":
+            if args.frames is not None and args.frames <= 0:
+                parser.error(f"--frames must be > 0, got {args.frames}")
+            for port in args.port or ():
+                extra += ["--port", port]
+            for opt, value in (("--frames", args.frames), ("--seed", args.seed)):
+                if value is not None:
+                    extra += [opt, str(value)]
+        elif args.port or args.frames is not None or args.seed is not None:
+            parser.error("--port, --frames and --seed are options of 'sailplane bench fuzz'")
         return _exec([*BENCHMARKS[args.name], *extra])
     parser.print_help()
     return 2

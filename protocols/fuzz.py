@@ -16,8 +16,9 @@
 ``truncated``
     a valid frame cut short (1 byte .. all but one);
 ``bitflip``
-    a valid frame with 1..4 bits flipped (most fail their CRC; a flip that keeps the CRC
-    valid is the receiver's problem, as on a real link).
+    a valid frame with 1..4 distinct bits flipped (the CRC-16 catches every 1..3-bit error
+    in frames this short; a 4-bit error that keeps it valid would be a receiver's problem,
+    as on a real link).
 
 The first three are frames the parser must accept (their CRC is valid): what the receiver
 does with their fields is its own check. The last three the parser should reject, except
@@ -68,17 +69,22 @@ def _value(ftype: str, rng: random.Random, flavour: str) -> Any:
     return rng.randint(max(lo, 0), min(hi, 100))
 
 
-def message_frame(mav: Any, msg_class: Any, rng: random.Random, flavour: str = "valid") -> bytes:
+def message_frame(mav: Any, msg_class: Any, rng: random.Random, flavour: str = "valid",
+                  fields: dict[str, Any] | None = None) -> bytes:
     """One packed frame of ``msg_class`` from ``mav`` with random fields of ``flavour``.
 
     ``flavour`` is ``valid``, ``nonfinite`` (floats NaN/inf; integers valid) or
-    ``out_of_range`` (integers at their extremes, floats at +-3e38).
+    ``out_of_range`` (integers at their extremes, floats at +-3e38). ``fields`` sets
+    the named fields the message has (a lockstep stamp: ``{"time_usec": t}``).
     """
     lengths = dict(zip(msg_class.ordered_fieldnames, msg_class.array_lengths))
+    fields = fields or {}
     args = []
     for name, ftype in zip(msg_class.fieldnames, msg_class.fieldtypes):
         n = lengths.get(name, 0)
-        if ftype == "char":
+        if name in fields:
+            args.append(fields[name])
+        elif ftype == "char":
             args.append(_value(ftype, rng, flavour)[: n or None])
         elif n:
             args.append([_value(ftype, rng, flavour) for _ in range(n)])
@@ -118,11 +124,13 @@ class FrameFuzzer:
         if bad:
             raise ValueError(f"unknown fuzz kinds {sorted(bad)} (one of {KINDS})")
         self.kinds = list(KINDS)
+        #: fields set in every frame that has them (message_frame's ``fields``)
+        self.fields: dict[str, Any] = {}
         self.weights = [float(w.get(k, 1.0)) for k in KINDS]
 
     def frame(self, flavour: str = "valid") -> bytes:
         """A CRC-valid frame of one of the port's messages."""
-        return message_frame(self.mav, self.rng.choice(self.classes), self.rng, flavour)
+        return message_frame(self.mav, self.rng.choice(self.classes), self.rng, flavour, self.fields)
 
     def next(self) -> tuple[str, bytes]:
         """One ``(kind, datagram)``."""
@@ -138,8 +146,7 @@ class FrameFuzzer:
         frame = bytearray(self.frame())
         if kind == "truncated":
             return kind, bytes(frame[: rng.randrange(1, len(frame))])
-        for _ in range(rng.randrange(1, 5)):
-            bit = rng.randrange(len(frame) * 8)
+        for bit in rng.sample(range(len(frame) * 8), rng.randrange(1, 5)):  # distinct: no flip undoes another
             frame[bit >> 3] ^= 1 << (bit & 7)
         return kind, bytes(frame)
 
