@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
 import socket
 import subprocess
 import sys
@@ -62,33 +63,51 @@ def _receiver(mode: str, port_or_endpoint: str, total: int, timeout_s: float) ->
 
     Runs in its own process so that its GIL never competes with the publisher's pacing
     loop (a Python thread waiting for the GIL would add up to the 5 ms switch interval).
-    Prints ``ready`` (with the UDP port), then one JSON list of arrival times (ns, 0 = lost).
+    Prints ``ready`` (with the UDP port), ``warm`` at the first frame (the path is up),
+    then one JSON object: ``recv_t``, the arrival times (ns, 0 = lost), and, on UDP, its
+    socket's receive buffer and kernel drop count (a loss here is the bench's, not the link's).
+    Only a frame that is exactly the bench's frame for its tag counts (what crossed the wire).
     """
+    from protocols.link import UDP_RCVBUF_BYTES, size_rcvbuf, socket_drops
+
+    frames = _frames(total)
     recv_t = [0] * total
     count = [0]
     now = time.perf_counter_ns  # CLOCK_MONOTONIC: comparable across processes
     done = threading.Event()
+    out: dict[str, Any] = {}
+
+    def warm() -> None:
+        print(json.dumps({"warm": True}), flush=True)
+
+    def got(d: bytes) -> None:
+        i = int.from_bytes(d[_TAG], "little")
+        if i < total and d == frames[i] and not recv_t[i]:
+            recv_t[i] = now()
+            count[0] += 1
+            if count[0] == 1:
+                warm()
+        else:
+            out["foreign"] = out.get("foreign", 0) + 1
+
     if mode == "udp":
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+        out["rx_buffer_bytes"] = size_rcvbuf(sock, UDP_RCVBUF_BYTES)
         sock.bind(("127.0.0.1", 0))
         sock.settimeout(timeout_s)
         print(json.dumps({"ready": True, "port": sock.getsockname()[1]}), flush=True)
         try:
             while count[0] < total:
-                d = sock.recv(65535)
-                recv_t[int.from_bytes(d[_TAG], "little")] = now()
-                count[0] += 1
+                got(sock.recv(65535))
         except socket.timeout:
             pass
+        out["socket_drops"] = socket_drops(sock)
         sock.close()
     else:
         session = zenoh.open(session_config(connect=[port_or_endpoint]))
 
         def on_sample(sample: Any) -> None:
-            d = sample.payload.to_bytes()
-            recv_t[int.from_bytes(d[_TAG], "little")] = now()
-            count[0] += 1
+            got(sample.payload.to_bytes())
             if count[0] >= total:
                 done.set()
 
@@ -96,12 +115,13 @@ def _receiver(mode: str, port_or_endpoint: str, total: int, timeout_s: float) ->
         print(json.dumps({"ready": True}), flush=True)
         done.wait(timeout_s * 4)
         session.close()
-    print(json.dumps(recv_t), flush=True)
+    out["recv_t"] = recv_t
+    print(json.dumps(out), flush=True)
 
 
 def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "process",
             warmup: int = 500, timeout_s: float = 10.0) -> dict[str, Any]:
-    """One run: ``frames`` frames through the bridge; returns rate and latency percentiles.
+    """One run: ``frames`` frames through the bridge; returns rate, losses and latency percentiles.
 
     Parameters
     ----------
@@ -110,16 +130,26 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
     rate_hz : float or None
         Publishing rate; None: as fast as possible. Pacing sleeps ~20 µs between
         checks and sends every frame that is due, each stamped just before its ``put``.
-    mode : {"process", "inprocess", "direct"}
-        Bridge as a process, in this process, or no bridge (Zenoh subscriber baseline).
+    mode : {"process", "inprocess", "direct", "emulator"}
+        Bridge as a process, in this process, no bridge (Zenoh subscriber baseline), or the
+        plant's link emulator (``interactive``) and the bridge as a process.
         The receiving ground station always runs in its own process.
+    warmup : int
+        Unmeasured frames sent first, one every 20 ms until the receiver has one (the whole
+        path is up: subscriptions matched), then the rest at once.
+    timeout_s : float
+        The receiver stops after this long without a frame.
 
     Returns
     -------
     dict
-        ``frames_sent``, ``frames_received``, ``frames_per_s`` (received frames over the
-        time from the first put to the last arrival), ``latency_us`` (p50, p90, p99, max),
-        and the bridge's final stats (not in direct mode).
+        ``frames_sent``, ``frames_received`` (measured frames that reached the receiver
+        byte-identical), ``frames_lost``, ``complete`` (none lost), ``frames_per_s`` (received
+        frames over the time from the first put to the last arrival), ``latency_us`` (p50,
+        p90, p99, max), ``receiver`` (its socket's buffer and kernel drops), the bridge's
+        final stats (not in direct mode) and, in emulator mode, ``plant`` (the plant's radio
+        counters from its final summary: frames read, the radio socket's kernel drops and
+        buffer, and the emulator's downlink counts).
     """
     if mode not in ("process", "inprocess", "direct", "emulator"):
         raise ValueError(f"mode must be process, inprocess, direct or emulator, got {mode!r}")
@@ -130,6 +160,7 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
     now = time.perf_counter_ns
     proc = bridge = None
     bridge_stats = None
+    plant_summary: dict[str, Any] | None = None
     sim = stepper = None
     if mode == "emulator":
         # the real plant with its link emulator on the interactive profile, kept stepping
@@ -157,11 +188,19 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
                            "zenoh" if mode == "direct" else "udp", endpoint, str(total), str(timeout_s)],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert rx.stdout is not None and rx.stderr is not None  # PIPE
+    lines: queue.Queue[str] = queue.Queue()
     try:
         line = rx.stdout.readline()
         if not line:
             raise RuntimeError(f"receiver failed: {rx.stderr.read()}")
         ready = json.loads(line)
+        stdout = rx.stdout
+
+        def read_lines() -> None:
+            for x in stdout:
+                lines.put(x)
+
+        threading.Thread(target=read_lines, daemon=True).start()
         if mode != "direct":
             target = f"udp:127.0.0.1:{ready['port']}"
             if mode in ("process", "emulator"):
@@ -175,18 +214,24 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
                 from gcs.bridge import GroundBridge
 
                 bridge = GroundBridge(zenoh_connect=[endpoint], vehicle_id=_VID, endpoints=[target]).start()
-        deadline = time.monotonic() + 15
-        # zenoh 1.x's stub types matching_status as bool; it returns a MatchingStatus
-        while plant is not None and not pub.matching_status.matching:  # type: ignore[attr-defined]
-            if time.monotonic() > deadline:
-                raise RuntimeError("nobody subscribed to radio/down")
-            time.sleep(0.01)
-        if plant is None:
-            time.sleep(1.0)  # the bridge's subscription reaching the plant process
-        send_t = [0] * total
-        for i in range(warmup):
+        # warm-up: one frame every 20 ms until the receiver has one (every subscription on the
+        # path is matched), then the rest of the warm-up at once
+        i = 0
+        while True:
+            if i >= warmup:
+                raise RuntimeError(f"no warm-up frame reached the receiver in {warmup} tries")
             put(data[i])
+            i += 1
+            try:
+                if "warm" in json.loads(lines.get(timeout=0.02)):
+                    break
+            except queue.Empty:
+                pass
+        while i < warmup:
+            put(data[i])
+            i += 1
         time.sleep(0.2)
+        send_t = [0] * total
         t_start = now()
         if rate_hz:
             period = 1e9 / rate_hz
@@ -205,8 +250,12 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
             for i in range(warmup, total):
                 send_t[i] = now()
                 put(data[i])
-        out, err = rx.communicate(timeout=timeout_s * 5 + 30)
-        recv_t = json.loads(out.strip().splitlines()[-1])
+        rx.wait(timeout=timeout_s * 5 + 30)
+        try:
+            result = json.loads(lines.get(timeout=10.0))
+        except queue.Empty:
+            raise RuntimeError(f"receiver gave no result: {rx.stderr.read()}") from None
+        recv_t = result["recv_t"]
         got = [i for i in range(warmup, total) if recv_t[i]]
         lat = [(recv_t[i] - send_t[i]) / 1000.0 for i in got]
         t_end = max((recv_t[i] for i in got), default=t_start)
@@ -215,8 +264,11 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
             "rate_hz": rate_hz,
             "frames_sent": frames,
             "frames_received": len(got),
+            "frames_lost": frames - len(got),
+            "complete": len(got) == frames,
             "frames_per_s": round(len(got) / max(1e-9, (t_end - t_start) / 1e9), 1),
             "latency_us": _percentiles(lat),
+            "receiver": {k: result.get(k) for k in ("rx_buffer_bytes", "socket_drops", "foreign") if k in result},
         }
     finally:
         if rx.poll() is None:
@@ -227,51 +279,79 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
             bridge.close()
         if proc is not None:
             proc.terminate()
-            out, _ = proc.communicate(timeout=20)
-            lines = out.strip().splitlines()
-            if lines:
-                bridge_stats = json.loads(lines[-1]).get("stats")
+            bridge_out, _ = proc.communicate(timeout=20)
+            out_lines = bridge_out.strip().splitlines()
+            if out_lines:
+                bridge_stats = json.loads(out_lines[-1]).get("stats")
         if plant is not None:
             plant.close()
         for p in (stepper, sim):
             if p is not None and p.poll() is None:
                 p.terminate()
-                p.communicate(timeout=20)
+                sim_out, _ = p.communicate(timeout=20)
+                if p is sim and sim_out and sim_out.strip():
+                    plant_summary = json.loads(sim_out.strip().splitlines()[-1])
     if bridge_stats is not None:
         report["bridge_stats"] = {k: v for k, v in bridge_stats.items() if k != "endpoints"}
+    if plant_summary is not None and "radio" in plant_summary:
+        radio = plant_summary["radio"]
+        down = radio.get("down", {})
+        report["plant"] = {**radio.get("io", {}),
+                           "emulator_down": {k: down.get(k) for k in ("offered_frames", "delivered_frames",
+                                                                       "dropped_frames", "dropped")}}
     return report
 
 
+#: The runs of ``sailplane bench link``: name -> (paced, mode; "bridge" is the --in-process choice).
+RUNS = {
+    "emulator_and_bridge_throughput": (False, "emulator"),
+    "emulator_and_bridge_paced": (True, "emulator"),
+    "bridge_throughput": (False, "bridge"),
+    "bridge_paced": (True, "bridge"),
+    "direct_zenoh_paced": (True, "direct"),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m gcs.bench_link", description=__doc__.split("\n\n")[0])
+    from protocols.prog import typed_prog
+
+    prog = typed_prog() or "python -m gcs.bench_link"
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     p.add_argument("--json", action="store_true", help="print one JSON report")
     p.add_argument("--steps", type=int, default=50000, help="frames per measurement (default 50000)")
     p.add_argument("--rate", type=float, default=20000.0, help="paced run rate, frames/s (default 20000)")
     p.add_argument("--in-process", action="store_true", help="run the bridge in this process")
+    p.add_argument("--only", action="append", choices=list(RUNS), metavar="RUN",
+                   help=f"run only this one (repeatable; default all: {', '.join(RUNS)})")
     args = p.parse_args(argv)
     if args.steps <= 0:
         p.error(f"--steps must be > 0, got {args.steps}")
-    mode = "inprocess" if args.in_process else "process"
-    report: dict[str, Any] = {
-        "command": f"sailplane bench link --steps {args.steps}",
-        "emulator_and_bridge_throughput": measure(args.steps, None, "emulator"),
-        "emulator_and_bridge_paced": measure(args.steps, args.rate, "emulator"),
-        "bridge_throughput": measure(args.steps, None, mode),
-        "bridge_paced": measure(args.steps, args.rate, mode),
-        "direct_zenoh_paced": measure(args.steps, args.rate, "direct"),
-    }
-    b, d = report["bridge_paced"]["latency_us"], report["direct_zenoh_paced"]["latency_us"]
+    bridge_mode = "inprocess" if args.in_process else "process"
+    report: dict[str, Any] = {"command": " ".join(["sailplane bench link", *(sys.argv[1:] if argv is None else argv)])}
+    for name, (paced, mode) in RUNS.items():
+        if args.only and name not in args.only:
+            continue
+        report[name] = measure(args.steps, args.rate if paced else None, bridge_mode if mode == "bridge" else mode)
+    b, d = report.get("bridge_paced", {}).get("latency_us"), report.get("direct_zenoh_paced", {}).get("latency_us")
     if b and d:
         report["bridge_added_latency_us"] = {k: round(b[k] - d[k], 1) for k in ("p50", "p99")}
-    e = report["emulator_and_bridge_paced"]["latency_us"]
+    e = report.get("emulator_and_bridge_paced", {}).get("latency_us")
     if e:
         # the configured interactive latency is 0: everything measured is added
         report["emulator_and_bridge_added_latency_us"] = {k: e[k] for k in ("p50", "p99")}
+    # every path here is lossless (the interactive profile, Zenoh with congestion control
+    # BLOCK): a lost frame is a defect, and the bench fails
+    lost = {name: r["frames_lost"] for name, r in report.items() if isinstance(r, dict) and r.get("frames_lost")}
+    report["lossless"] = not lost
+    report["frames_lost"] = lost
     if args.json:
         print(json.dumps(report))
     else:
         for name, r in report.items():
             print(f"{name}: {json.dumps(r)}")
+    if lost:
+        print(f"{prog}: frames lost on a lossless path: {lost}", file=sys.stderr)
+        return 1
     return 0
 
 

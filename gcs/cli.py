@@ -105,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         if rest and rest[0] in ("-h", "--help"):
             return _exec(["-m", "flight_sw", *rest], prog="sailplane fsw")
         return _exec(["-m", "flight_sw", "run", *rest], prog="sailplane fsw")
+    if argv[:2] == ["bench", "link"]:  # its own options (--rate, --only, --in-process) pass through
+        return _exec([*BENCHMARKS["link"], *argv[2:]], prog="sailplane bench link")
     if argv and argv[0] == "bridge":
         return _exec(["-m", "gcs.bridge", *argv[1:]])
     if argv and argv[0] == "demo":

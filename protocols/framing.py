@@ -183,6 +183,14 @@ class SequenceTracker:
         self.lost += missing
         return missing
 
+    def observe_frames(self, frames: list[bytes]) -> None:
+        """:meth:`observe` each raw MAVLink 1/2 frame of ``frames`` (whole frames, header read)."""
+        for f in frames:
+            if f[0] == STX_V2:
+                self.observe(f[5], f[6], f[4])
+            else:
+                self.observe(f[3], f[4], f[2])
+
     def observe_messages(self, msgs: list[Any]) -> None:
         """:meth:`observe` each decoded pymavlink message of ``msgs``."""
         for msg in msgs:

@@ -37,7 +37,21 @@ The reference restarts with each new connection or UDP peer.
 
 Bad input never raises: garbage bytes and frames failing their CRC are counted
 in ``stats.rx_bad`` (one count per run of rejected bytes) and the good frames
-around them are delivered. Sending with no peer (TCP server without a client,
+around them are delivered. :meth:`Link.recv` returns decoded messages;
+:meth:`Link.recv_frames` the same frames as bytes, checked (header and CRC,
+:class:`protocols.mavlink.FrameChecker`) but not decoded, for a process that only
+forwards them (the plant's radio).
+
+UDP receive buffer: a UDP socket asks for :data:`UDP_RCVBUF_BYTES` of kernel receive
+buffer, with ``SO_RCVBUFFORCE`` where the process may (``CAP_NET_ADMIN``; root in a
+container), else ``SO_RCVBUF``, which the kernel caps at ``net.core.rmem_max`` (raise it
+with ``sysctl -w net.core.rmem_max=...`` on such a host). The kernel charges each datagram
+its buffer size (~800 bytes for a small frame on loopback), so 32 MiB (the kernel doubles
+the request) holds ~80,000 frames between two reads. ``stats.rx_buffer_bytes`` is what the
+kernel granted. Whatever still does not fit is dropped by the kernel, and counted:
+``stats.rx_socket_drops`` is the socket's own drop counter (``SO_MEMINFO``), refreshed at
+each read and by :meth:`Link.refresh_socket_drops` (``None`` where the kernel does not
+report it, and on TCP and serial links, which do not drop). Sending with no peer (TCP server without a client,
 UDP server before the first datagram, closed TCP client) drops the bytes and
 counts them in ``stats.tx_dropped``.
 
@@ -51,6 +65,7 @@ import os
 import re
 import select
 import socket
+import sys
 import termios
 import time
 import tty
@@ -60,14 +75,18 @@ from typing import Any
 from protocols.framing import SequenceTracker
 from protocols.mavlink import FrameParser, new_mav
 
-__all__ = ["Link", "LinkStats", "open_link", "parse_address"]
+__all__ = ["UDP_RCVBUF_BYTES", "Link", "LinkStats", "open_link", "parse_address", "size_rcvbuf", "socket_drops"]
 
 _READ_CHUNK = 65536
 #: Longest a send may wait for a peer that does not read before the peer is dropped.
 SEND_TIMEOUT_S = 5.0
 #: Quiet time after which a partial frame is re-scanned for a later good frame.
 STALL_S = 0.2
-_UDP_RCVBUF_BYTES = 4 * 1024 * 1024
+#: Kernel receive buffer a UDP link asks for (see the module docstring: "UDP receive buffer").
+UDP_RCVBUF_BYTES = 32 * 1024 * 1024
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux
+_SO_MEMINFO = 55  # Linux: u32 counters of the socket, SK_MEMINFO_DROPS at index 8
+_SK_MEMINFO_DROPS = 8
 _CONNECT_RETRY_S = 0.05
 #: Pending TCP connections the kernel queues; the newest is served (see the module docstring).
 _LISTEN_BACKLOG = 8
@@ -97,6 +116,11 @@ class LinkStats:
     rx_seq_gaps: int = 0
     rx_seq_lost: int = 0
     rx_seq_duplicates: int = 0
+    #: UDP: the receive buffer the kernel granted (bytes; see the module docstring).
+    rx_buffer_bytes: int = 0
+    #: UDP: datagrams the kernel dropped because the receive buffer was full (``SO_MEMINFO``);
+    #: None where not reported (and on TCP and serial links, which do not drop).
+    rx_socket_drops: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,6 +222,15 @@ class Link:
         """Write already packed bytes (counted in ``tx_bytes``, not ``tx_frames``)."""
         self._write(data, frames=0)
 
+    def recv_frames(self, timeout_s: float | None = 0.0) -> list[bytes]:
+        """As :meth:`recv`, but the frames' bytes, checked (header, CRC) and not decoded.
+
+        The signature of a signed frame is not verified. A stream (TCP, serial) must be
+        read with one of :meth:`recv` and :meth:`recv_frames` only: a frame split between
+        reads is completed by the next read and returned in that read's form.
+        """
+        return self._recv(timeout_s, True)
+
     def recv(self, timeout_s: float | None = 0.0) -> list[Any]:
         """Messages parsed from what arrives within ``timeout_s``.
 
@@ -213,6 +246,9 @@ class Link:
         list
             Decoded messages in arrival order; ``[]`` on timeout.
         """
+        return self._recv(timeout_s, False)
+
+    def _recv(self, timeout_s: float | None, raw: bool) -> list[Any]:
         if self._closed:
             return []
         deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
@@ -221,19 +257,19 @@ class Link:
             if deadline is not None:
                 spin_end = min(spin_end, deadline)
             while time.monotonic() < spin_end:
-                out = self._read_available()
+                out = self._read_available(raw)
                 if out:
                     return out
                 # give the core away if anyone else is runnable (the peer we wait for, on a
                 # machine with fewer cores than busy processes); returns at once otherwise
                 os.sched_yield()
         while True:
-            out = self._read_available()
+            out = self._read_available(raw)
             if out:
                 return out
             now = time.monotonic()
             if self._parser.pending and now - self._last_rx > STALL_S:
-                out = self._parser.resync()
+                out = self._parser.resync(raw)
                 self._sync_parser_stats()
                 if out:
                     return out
@@ -246,6 +282,13 @@ class Link:
                 if wait_s <= 0:
                     return []
             self._epoll.poll(wait_s)
+
+    def refresh_socket_drops(self) -> int | None:
+        """Read the UDP socket's kernel drop counter now into ``stats.rx_socket_drops``; return it."""
+        s = self._sock
+        if self._addr.scheme == "udp" and s is not None and not self._closed:
+            self.stats.rx_socket_drops = socket_drops(s)
+        return self.stats.rx_socket_drops
 
     def connected(self) -> bool:
         """True if sending now reaches a peer (TCP connection up, UDP peer known, serial open)."""
@@ -306,9 +349,9 @@ class Link:
             self._set_conn(self._connect_tcp(connect_timeout_s))
         elif a.scheme == "udp":
             s = socket.socket(a.family, socket.SOCK_DGRAM)
-            # room for bursts between polls (a lockstep loop reads once per step); the
-            # kernel caps it at net.core.rmem_max
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_RCVBUF_BYTES)
+            # room for bursts between reads (a lockstep loop reads once per step)
+            self.stats.rx_buffer_bytes = size_rcvbuf(s, UDP_RCVBUF_BYTES)
+            self.stats.rx_socket_drops = socket_drops(s)
             if self._listen:
                 s.bind((a.host, a.port))
             else:
@@ -390,8 +433,8 @@ class Link:
         st.rx_bad_bytes = p.bad_bytes
         st.rx_seq_gaps, st.rx_seq_lost, st.rx_seq_duplicates = seq.gaps, seq.lost, seq.duplicates
 
-    def _read_available(self) -> list[Any]:
-        """Read whatever is ready now (no waiting) and parse it."""
+    def _read_available(self, raw: bool) -> list[Any]:
+        """Read whatever is ready now (no waiting) and parse it (raw: into checked frames)."""
         scheme = self._addr.scheme
         out: list[Any] = []
         if scheme == "tcp":
@@ -413,7 +456,7 @@ class Link:
                         continue
                     break
                 self._got(len(data))
-                out += self._parser.feed(data)
+                out += self._parser.feed(data, raw)
                 if len(data) < _READ_CHUNK:
                     break
             if not out and self._listen and self._sock is not None:
@@ -421,6 +464,8 @@ class Link:
         elif scheme == "udp":
             s = self._sock
             assert s is not None
+            feed = self._parser.feed_datagram
+            got = 0
             while True:
                 try:
                     data, peer = s.recvfrom(_READ_CHUNK)
@@ -432,8 +477,12 @@ class Link:
                     self._peer = peer
                     self._seq.reset()
                     self.stats.connects += 1
-                self._got(len(data))
-                out += self._parser.feed_datagram(data)
+                got += len(data)
+                out += feed(data, raw)
+            if got:
+                self._got(got)
+                if self.stats.rx_socket_drops is not None:
+                    self.stats.rx_socket_drops = socket_drops(s)
         else:
             fd = self._fd
             while fd is not None:
@@ -447,9 +496,12 @@ class Link:
                     self._drop_serial()
                     break
                 self._got(len(data))
-                out += self._parser.feed(data)
+                out += self._parser.feed(data, raw)
         if out:
-            self._seq.observe_messages(out)
+            if raw:
+                self._seq.observe_frames(out)
+            else:
+                self._seq.observe_messages(out)
         self.stats.rx_frames = self._parser.frames
         self._sync_parser_stats()
         return out
@@ -538,6 +590,29 @@ def _write_all(write: Any, fd: int, data: bytes) -> None:
             if now >= deadline:
                 raise TimeoutError("peer is not reading")
             select.select([], [fd], [], deadline - now)
+
+
+def size_rcvbuf(s: socket.socket, size: int) -> int:
+    """Ask for ``size`` bytes of receive buffer (forced where allowed); return what was granted."""
+    try:
+        s.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, size)  # beyond rmem_max: CAP_NET_ADMIN
+    except OSError:
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)  # capped at net.core.rmem_max
+        except OSError:  # pragma: no cover - the platform's default stays
+            pass
+    return int(s.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+
+
+def socket_drops(s: socket.socket) -> int | None:
+    """The kernel's count of datagrams dropped at ``s`` (receive buffer full); None if not reported."""
+    try:
+        info = s.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * (_SK_MEMINFO_DROPS + 1))
+    except OSError:
+        return None
+    if len(info) < 4 * (_SK_MEMINFO_DROPS + 1):
+        return None
+    return int.from_bytes(info[4 * _SK_MEMINFO_DROPS : 4 * _SK_MEMINFO_DROPS + 4], sys.byteorder)
 
 
 def _is_loopback(host: str) -> bool:

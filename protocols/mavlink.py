@@ -24,7 +24,16 @@ Importing this module sets ``MAVLINK20=1`` (if unset) so that any later
 ``parse_buffer`` it never loses good frames next to bad bytes: a candidate frame
 that fails its length, flags or CRC check is skipped one byte at a time, so a
 good frame that starts inside the rejected bytes is still found. It is what
-:mod:`protocols.link` uses; it is pure (no I/O).
+:mod:`protocols.link` uses; it is pure (no I/O). With ``raw=True`` it returns the accepted
+frames' bytes instead of decoded messages: the same header and CRC checks, no decoding (what
+a process that only forwards frames needs, several times faster).
+
+:class:`FrameChecker` is the one place the dialect's frame check is written: a header of the
+dialect (known message id, payload no longer than the message's, no unknown incompat flags)
+and the CRC-16/MCRF4XX with the message's CRC_EXTRA, on raw bytes, without decoding.
+:class:`FrameParser` uses it, and so does the ground bridge on every downlink frame.
+A signature, when present, is not verified here (that needs the key: the decoding ``mav``
+checks it in :class:`FrameParser`'s default mode, :mod:`protocols.signing` elsewhere).
 """
 
 from __future__ import annotations
@@ -52,6 +61,7 @@ os.environ.setdefault("MAVLINK20", "1")
 __all__ = [
     "DIALECT_NAME",
     "DIALECT_XML",
+    "FrameChecker",
     "FrameParser",
     "bindings_path",
     "cache_dir",
@@ -319,12 +329,87 @@ def _max_payload_lengths(d: ModuleType) -> dict[int, int]:
     return cached
 
 
+def _crc_extras(d: ModuleType) -> dict[int, bytes]:
+    """Message id -> its CRC_EXTRA as one byte (what a frame's CRC is continued with)."""
+    cached = getattr(d, "_sailplane_crc_extra", None)
+    if cached is None:
+        cached = {msg_id: bytes((cls.crc_extra,)) for msg_id, cls in d.mavlink_map.items()}
+        setattr(d, "_sailplane_crc_extra", cached)  # memoised on the bindings module
+    return cached
+
+
 _STX_V1 = framing.STX_V1
 _STX_V2 = framing.STX_V2
 _V1_OVERHEAD = framing.V1_OVERHEAD
 _V2_OVERHEAD = framing.V2_OVERHEAD
 _SIGNATURE_LEN = framing.SIGNATURE_LEN
 _IFLAG_SIGNED = framing.IFLAG_SIGNED
+
+
+class FrameChecker:
+    """The dialect's check of raw MAVLink 1/2 frames: header and CRC, without decoding.
+
+    :meth:`length` reads a candidate frame's header (0: incomplete, -1: not a frame of the
+    dialect); :meth:`crc_ok` checks the CRC of a whole frame (CRC-16/MCRF4XX over the header
+    after the start byte and the payload, then the message's CRC_EXTRA); :meth:`valid` does
+    both on one frame. The signature of a signed frame is not verified (that needs its key).
+    Uses pymavlink's C CRC (``fastcrc``) when it is installed, its Python one otherwise.
+    """
+
+    __slots__ = ("_max_len", "_extra", "_mcrf4xx", "_x25crc")
+
+    def __init__(self) -> None:
+        d = dialect()
+        self._max_len = _max_payload_lengths(d)
+        self._extra = _crc_extras(d)
+        self._mcrf4xx = getattr(d, "mcrf4xx", None)
+        self._x25crc = d.x25crc
+
+    def length(self, buf: bytes | bytearray, i: int, n: int) -> int:
+        """Total length of the candidate frame at ``buf[i]`` (``buf[i]`` is a start byte, ``n`` the end).
+
+        0 while its header is incomplete; -1 if the header cannot be a frame of the dialect
+        (bad incompat flags, unknown id, payload too long).
+        """
+        if buf[i] == _STX_V2:
+            if n - i < 10:
+                return 0 if n - i < 3 or not buf[i + 2] & ~_IFLAG_SIGNED else -1
+            flags = buf[i + 2]
+            msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            overhead = _V2_OVERHEAD + (_SIGNATURE_LEN if flags & _IFLAG_SIGNED else 0)
+            if flags & ~_IFLAG_SIGNED:
+                return -1
+        else:
+            if n - i < 6:
+                return 0
+            msg_id = buf[i + 5]
+            overhead = _V1_OVERHEAD
+        max_len = self._max_len.get(msg_id)
+        if max_len is None or buf[i + 1] > max_len:
+            return -1
+        return buf[i + 1] + overhead
+
+    def crc_ok(self, frame: bytes | bytearray) -> bool:
+        """True if the CRC of ``frame`` (one whole frame whose header :meth:`length` accepted) is right."""
+        if frame[0] == _STX_V2:
+            msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+            end = len(frame) - (2 + _SIGNATURE_LEN if frame[2] & _IFLAG_SIGNED else 2)
+        else:
+            msg_id = frame[5]
+            end = len(frame) - 2
+        extra = self._extra[msg_id]
+        mcrf = self._mcrf4xx
+        if mcrf is not None:
+            crc = mcrf(extra, mcrf(bytes(frame[1:end]), 0xFFFF))
+        else:  # pragma: no cover - pymavlink without fastcrc
+            crc = self._x25crc(bytearray(frame[1:end]) + extra).crc
+        return bool(crc == (frame[end] | frame[end + 1] << 8))
+
+    def valid(self, frame: bytes | bytearray) -> bool:
+        """True if ``frame`` is exactly one frame of the dialect with a good CRC."""
+        n = len(frame)
+        return n > 0 and (frame[0] == _STX_V2 or frame[0] == _STX_V1) and self.length(frame, 0, n) == n \
+            and self.crc_ok(frame)
 
 
 class FrameParser:
@@ -346,19 +431,24 @@ class FrameParser:
     is waited for; :meth:`resync` forces the search (use it when the stream has
     gone quiet).
 
+    ``feed``, ``feed_datagram`` and ``resync`` take ``raw``: False returns decoded
+    messages (``mav.decode``: CRC and, if ``mav`` has a key, signature); True returns the
+    accepted frames as ``bytes``, checked by :class:`FrameChecker` only (header and CRC,
+    no decoding, no signature check).
+
     Parameters
     ----------
     mav : MAVLink
         Dialect instance used to decode (and check signatures, if set up).
     """
 
-    __slots__ = ("_mav", "_unknown_type", "_max_len", "_buf", "_synced", "_in_bad", "frames", "bad", "bad_bytes")
+    __slots__ = ("_mav", "_unknown_type", "_check", "_buf", "_synced", "_in_bad", "frames", "bad", "bad_bytes")
 
     def __init__(self, mav: Any) -> None:
         d = dialect()
         self._mav = mav
         self._unknown_type = d.MAVLink_unknown
-        self._max_len = _max_payload_lengths(d)
+        self._check = FrameChecker()
         self._buf = bytearray()
         self._synced = False
         self._in_bad = False
@@ -384,29 +474,11 @@ class FrameParser:
             self.bad += 1
         self._synced = False
 
-    def _check_header(self, buf: bytearray, i: int, n: int) -> int:
-        """Total length of the candidate frame at ``i``.
-
-        0 while its header is incomplete; -1 if the header cannot be a frame of
-        the dialect (bad incompat flags, unknown id, payload too long).
-        """
-        if buf[i] == _STX_V2:
-            if n - i < 10:
-                return 0 if n - i < 3 or not buf[i + 2] & ~_IFLAG_SIGNED else -1
-            flags = buf[i + 2]
-            msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
-            overhead = _V2_OVERHEAD + (_SIGNATURE_LEN if flags & _IFLAG_SIGNED else 0)
-            if flags & ~_IFLAG_SIGNED:
-                return -1
-        else:
-            if n - i < 6:
-                return 0
-            msg_id = buf[i + 5]
-            overhead = _V1_OVERHEAD
-        max_len = self._max_len.get(msg_id)
-        if max_len is None or buf[i + 1] > max_len:
-            return -1
-        return buf[i + 1] + overhead
+    def _accept(self, frame: bytearray, raw: bool) -> Any:
+        """The message (or, raw, the bytes) of a candidate frame whose header was accepted; None if bad."""
+        if raw:
+            return bytes(frame) if self._check.crc_ok(frame) else None
+        return self._try_decode(frame)
 
     def _try_decode(self, frame: bytearray) -> Any:
         try:
@@ -417,7 +489,7 @@ class FrameParser:
             return None
         return msg
 
-    def _find_later_frame(self, buf: bytearray, start: int, n: int) -> int:
+    def _find_later_frame(self, buf: bytearray, start: int, n: int, raw: bool) -> int:
         """Index at or after ``start`` of the first complete, valid frame; -1 if none."""
         j = start
         while j < n:
@@ -426,14 +498,14 @@ class FrameParser:
             k = min(x for x in (v1, v2, n) if x >= 0)
             if k >= n:
                 return -1
-            length = self._check_header(buf, k, n)
-            if length > 0 and k + length <= n and self._try_decode(buf[k : k + length]) is not None:
+            length = self._check.length(buf, k, n)
+            if length > 0 and k + length <= n and self._accept(buf[k : k + length], raw) is not None:
                 return k
             j = k + 1
         return -1
 
-    def feed(self, data: bytes | bytearray | memoryview) -> list[Any]:
-        """Add bytes; return the messages completed by them (possibly none).
+    def feed(self, data: bytes | bytearray | memoryview, raw: bool = False) -> list[Any]:
+        """Add bytes; return the messages (raw: frames) completed by them (possibly none).
 
         Never raises on bad input; rejected bytes are counted in ``bad``/``bad_bytes``.
         """
@@ -443,6 +515,7 @@ class FrameParser:
         out: list[Any] = []
         n = len(buf)
         i = 0
+        header = self._check.length
         while i < n:
             b = buf[i]
             if b != _STX_V2 and b != _STX_V1:
@@ -452,7 +525,7 @@ class FrameParser:
                 self._reject(j - i)
                 i = j
                 continue
-            length = self._check_header(buf, i, n)
+            length = header(buf, i, n)
             if length < 0:
                 self._reject(1)
                 i += 1
@@ -462,13 +535,13 @@ class FrameParser:
                 # Otherwise give up on it as soon as a good frame shows up further on.
                 if self._synced:
                     break
-                k = self._find_later_frame(buf, i + 1, n)
+                k = self._find_later_frame(buf, i + 1, n, raw)
                 if k < 0:
                     break
                 self._reject(k - i)
                 i = k
                 continue
-            msg = self._try_decode(buf[i : i + length])
+            msg = self._accept(buf[i : i + length], raw)
             if msg is None:
                 self._reject(1)
                 i += 1
@@ -482,12 +555,12 @@ class FrameParser:
             del buf[:i]
         return out
 
-    def resync(self) -> list[Any]:
-        """Treat the stream as out of sync and re-scan the buffer; return messages found."""
+    def resync(self, raw: bool = False) -> list[Any]:
+        """Treat the stream as out of sync and re-scan the buffer; return messages (raw: frames) found."""
         self._synced = False
-        return self.feed(b"")
+        return self.feed(b"", raw)
 
-    def feed_datagram(self, data: bytes | bytearray | memoryview) -> list[Any]:
+    def feed_datagram(self, data: bytes | bytearray | memoryview, raw: bool = False) -> list[Any]:
         """Parse one datagram: it starts on a frame boundary and frames never span datagrams.
 
         Bytes left over at its end (a truncated frame) are rejected.
@@ -495,7 +568,7 @@ class FrameParser:
         self._buf.clear()
         self._synced = True
         self._in_bad = False
-        out = self.feed(data)
+        out = self.feed(data, raw)
         if self._buf:
             self._reject(len(self._buf))
             self._buf.clear()

@@ -130,8 +130,8 @@ class RadioBridge:
         emu = self.emulator
         if self._epoll.poll(0):
             down = emu.down
-            for msg in self.link.recv(0.0):
-                down.offer(bytes(msg.get_msgbuf()), now_us)
+            for frame in self.link.recv_frames(0.0):
+                down.offer(frame, now_us)
         sync = self.sync
         if sync.pending or (self._waiting_min_us is not None and (
                 self._waiting_min_us <= now_us or (self.harness is not None and self.harness.held))):
@@ -269,8 +269,11 @@ class RadioBridge:
         s["changes"] = {"applied": self.changes_applied, "rejected": self.changes_rejected,
                         "last": self.last_change, "last_error": self.last_change_error,
                         "scheduled": [{"id": r.request_id, "at_s": at * 1e-6} for at, _, r in self._scheduled]}
+        ls = self.link.stats
         s["io"] = {"down_published": self.down_published, "up_written": self.up_written,
-                   "radio_rx_bad": self.link.stats.rx_bad, "radio_tx_dropped_bytes": self.link.stats.tx_dropped}
+                   "radio_rx_frames": ls.rx_frames, "radio_rx_bad": ls.rx_bad,
+                   "radio_rx_socket_drops": self.link.refresh_socket_drops(),
+                   "radio_rx_buffer_bytes": ls.rx_buffer_bytes, "radio_tx_dropped_bytes": ls.tx_dropped}
         return s
 
     def publish_stats(self, now_us: int) -> None:
