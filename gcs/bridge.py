@@ -4,13 +4,18 @@ The bridge plays the vehicle's side of an ordinary MAVLink UDP link towards grou
 tools (QGroundControl, MAVProxy, a MAVSDK client listening on ``udpin://127.0.0.1:14550``):
 
 - **downlink**: every sample on ``sailplane/<id>/radio/down`` (what the emulated radio
-  delivered to the ground: one packed MAVLink 2 frame, or several back to back) is sent,
-  unchanged, as one UDP datagram to each endpoint (``--endpoint udp:HOST:PORT``, repeatable,
-  default ``udp:127.0.0.1:14550``). Each endpoint gets its own socket bound to an ephemeral
-  port (loopback when the endpoint is loopback), as a vehicle's ``udpout`` link does. The
-  bridge does not CRC-check the downlink: a frame corrupted by the emulated radio reaches
-  the ground tools as the radio delivered it, and they reject it as they would on a real
-  link.
+  delivered to the ground: one packed MAVLink 2 frame, or several back to back) is checked
+  as a ground receiver checks what it demodulates, and its good frames are sent, unchanged,
+  as one UDP datagram to each endpoint (``--endpoint udp:HOST:PORT``, repeatable, default
+  ``udp:127.0.0.1:14550``). Each endpoint gets its own socket bound to an ephemeral port
+  (loopback when the endpoint is loopback), as a vehicle's ``udpout`` link does. The check
+  is :class:`protocols.mavlink.FrameChecker` on every frame: a header of the dialect and
+  the CRC with the message's CRC_EXTRA (the radio emulator's bit errors fail it; a
+  signature is not verified, the bridge has no key). A frame that fails is dropped: not
+  forwarded, not in the tlog, counted in ``down_corrupted``/``down_corrupted_bytes``. A
+  sample whose bytes do not split into whole frames by their header lengths (a bit error
+  in a length byte) is dropped whole and counted in ``down_malformed``/``down_malformed_bytes``.
+  Of a sample with several frames, the good ones go on.
 - **uplink**: whatever an endpoint sends back to its socket (from any port) is parsed with
   :class:`protocols.mavlink.FrameParser` (one datagram at a time, frames never span
   datagrams) and every complete, CRC-valid frame of the dialect is published on
@@ -25,9 +30,9 @@ Every frame crossing the bridge, both directions, is appended in pymavlink's tlo
 an 8-byte big-endian timestamp in microseconds followed by the frame's bytes
 (``mavlogdump.py PATH`` and ``mavutil.mavlink_connection(PATH)`` read it). A downlink
 sample holding several frames is split at frame boundaries (by the header lengths) so the
-log stays one timestamp per frame; a sample whose bytes do not split into whole frames is
-still forwarded but not logged (counted in ``down_malformed``), because it would desynchronise
-every later timestamp of the log.
+log stays one timestamp per frame. Only good frames are logged: the corrupted and malformed
+ones the downlink drops never reach the log (a malformed sample would also desynchronise every
+later timestamp of it).
 
 Timestamps are **simulation time, monotonic from the first frame**: the bridge subscribes
 to ``sailplane/<id>/sim/clock`` and stamps each frame with the latest simulation time it
@@ -52,7 +57,8 @@ resolution (lockstep steps are multiples of 4 µs, so they are unchanged).
 Speed
 -----
 The downlink path runs inside the Zenoh subscriber callback: no queue, no thread hop,
-one ``sendto`` per endpoint and one buffered ``write`` to the tlog per frame (buffered
+one CRC check (pymavlink's C CRC), one ``sendto`` per endpoint and one buffered ``write``
+to the tlog per frame (buffered
 writers are thread-safe, so the uplink thread may write the same file). The uplink, a
 low-rate path, has one thread polling the endpoint sockets. ``gcs.bench_link`` measures
 the result (frames/s and added latency).
@@ -80,9 +86,9 @@ from typing import Any, Sequence
 import zenoh
 
 from protocols import strict_json
-from protocols.framing import STX_V2, frame_length, split_frames
+from protocols.framing import split_frames
 from protocols.link import parse_address
-from protocols.mavlink import FrameParser, new_mav
+from protocols.mavlink import FrameChecker, FrameParser, new_mav
 from protocols.ground_sync import FRAME, SyncTagError, decode_up_tag
 from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Keys, close_quietly, decode_clock,
                                  session_config)
@@ -137,9 +143,12 @@ class BridgeStats:
     down_samples: int = 0
     down_frames: int = 0
     down_bytes: int = 0
-    #: radio/down samples that do not split into whole MAVLink frames (forwarded, not logged).
+    #: radio/down samples that do not split into whole MAVLink frames (dropped whole).
     down_malformed: int = 0
     down_malformed_bytes: int = 0
+    #: Frames of radio/down samples failing the dialect's header or CRC check (dropped).
+    down_corrupted: int = 0
+    down_corrupted_bytes: int = 0
     #: Frames (bytes) published on radio/up; runs (bytes) of bad uplink input, all endpoints.
     up_frames: int = 0
     up_bytes: int = 0
@@ -427,6 +436,7 @@ class GroundBridge:
         targets = [(ep.sock.sendto, ep.dest, ep.stats) for ep in self._eps]
         log = self._log if self._tlog is not None else None
         lock = self._down_lock
+        valid = FrameChecker().valid
 
         def on_down(sample: Any) -> None:
             # The tlog is written before the frame goes to the endpoints, and close() takes the
@@ -435,21 +445,29 @@ class GroundBridge:
                 try:
                     data = sample.payload.to_bytes()
                     n = len(data)
-                    # Fast path: exactly one MAVLink 2 frame.
-                    if n >= 12 and data[0] == STX_V2 and n == frame_length(data):
-                        frames: list[bytes] | None = [data]
-                        count = 1
-                    else:
-                        frames = split_frames(data)
-                        count = len(frames) if frames else 0
                     st.down_samples += 1
                     st.down_bytes += n
-                    st.down_frames += count
-                    if count == 0:
-                        st.down_malformed += 1
-                        st.down_malformed_bytes += n
-                    elif log is not None and frames:
-                        log(frames, LINK_DOWN)
+                    if valid(data):  # the usual sample: exactly one good frame
+                        good = [data]
+                        st.down_frames += 1
+                    else:
+                        frames = split_frames(data)
+                        if frames is None:
+                            st.down_malformed += 1
+                            st.down_malformed_bytes += n
+                            return
+                        st.down_frames += len(frames)
+                        good = [f for f in frames if valid(f)]
+                        if len(good) < len(frames):
+                            st.down_corrupted += len(frames) - len(good)
+                            st.down_corrupted_bytes += n - sum(map(len, good))
+                            if not good:
+                                return
+                            data = b"".join(good)
+                            n = len(data)
+                    count = len(good)
+                    if log is not None:
+                        log(good, LINK_DOWN)
                     for sendto, dest, es in targets:
                         try:
                             sendto(data, dest)

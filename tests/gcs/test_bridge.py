@@ -133,6 +133,52 @@ def test_downlink_reaches_two_endpoints_in_order_byte_identical(plant, stations)
         assert ep["tx_frames"] == 200 and ep["tx_errors"] == 0
 
 
+def test_downlink_frames_failing_their_crc_are_dropped_counted_and_kept_out_of_the_tlog(plant, stations, tmp_path):
+    """The radio emulator's bit errors (a high rate: about half the frames) reach the bridge;
+    the stations get exactly the frames that came through intact, the tlog holds only those,
+    and every corrupted one is counted. Before the CRC check the bridge forwarded and logged
+    the corrupted frames whose lengths still split (most of them) as good."""
+    from sitl.link_emulator import LinkEmulator, LinkParams, with_direction
+
+    sent = frames(300)
+    emu = LinkEmulator(with_direction(LinkParams.defaults("interactive"), bit_error_rate=2e-3), seed=1)
+    for f in sent:
+        emu.down.offer(f, 0)
+    delivered = emu.down.deliver(0)
+    assert len(delivered) == len(sent)
+    corrupted = [d for d, f in zip(delivered, sent) if d != f]
+    good = [d for d, f in zip(delivered, sent) if d == f]
+    assert len(corrupted) == emu.down.stats.corrupted_frames and 100 < len(corrupted) < 200
+    # and one sample of two frames, the second corrupted in its payload: the first goes on
+    pair_bad = bytearray(sent[1])
+    pair_bad[12] ^= 0x10
+    pair = sent[0] + bytes(pair_bad)
+    tlog = tmp_path / "down.tlog"
+    proc, _ = start_bridge(plant, stations, tlog)
+    try:
+        plant.clock.put(encode_clock(1_000_000))
+        for d in delivered:
+            plant.down.put(d)
+        plant.down.put(pair)
+        for st in stations:  # what crossed the wire: the intact frames, in order, nothing else
+            got: list[bytes] = []
+            deadline = time.monotonic() + 10
+            while len(got) < len(good) + 1 and time.monotonic() < deadline:
+                got += st.recv_frames(timeout_s=0.1)
+            assert got == good + [sent[0]]
+            assert st.stats.rx_bad == 0 and st.stats.rx_bytes == sum(map(len, good)) + len(sent[0])
+    finally:
+        stats = stop_bridge(proc)
+    assert stats["down_samples"] == len(delivered) + 1
+    assert stats["down_corrupted"] + stats["down_malformed"] == len(corrupted) + 1
+    assert stats["down_corrupted"] > 0 and stats["down_malformed"] > 0  # both kinds occur at this rate
+    assert stats["down_corrupted_bytes"] + stats["down_malformed_bytes"] == sum(map(len, corrupted)) + len(pair_bad)
+    for ep in stats["endpoints"]:
+        assert ep["tx_frames"] == len(good) + 1
+    assert [bytes(m.get_msgbuf()) for m in _read_tlog(tlog)] == good + [sent[0]]
+    assert stats["tlog_frames"] == len(good) + 1
+
+
 def test_uplink_frames_go_up_one_per_sample_and_garbage_is_counted(plant, stations):
     proc, ready = start_bridge(plant, stations)
     try:
@@ -311,10 +357,10 @@ def test_in_process_bridge_stats_object(plant, stations):
         assert len(recv_n(stations[0], 3)) == 3
         _wait(lambda: bridge.stats.down_samples == 4, what="four samples")
         # a sample is counted before it is sent to each endpoint in turn: wait for the last one
-        _wait(lambda: bridge.stats.endpoints[1].tx_datagrams == 4, what="four datagrams to the second endpoint")
+        _wait(lambda: bridge.stats.endpoints[1].tx_datagrams == 3, what="three datagrams to the second endpoint")
         st = bridge.stats
-        assert st.down_frames == 3 and st.down_malformed == 1
-        assert st.endpoints[1].tx_datagrams == 4
+        assert st.down_frames == 3 and st.down_malformed == 1  # the malformed sample is not forwarded
+        assert st.endpoints[1].tx_datagrams == 3
         assert json.loads(json.dumps(st.as_dict()))["down_frames"] == 3
 
 
