@@ -30,7 +30,7 @@ a process that only forwards frames needs, several times faster).
 
 :class:`FrameChecker` is the one place the dialect's frame check is written: a header of the
 dialect (known message id, payload no longer than the message's, no unknown incompat flags)
-and the CRC-16/MCRF4XX with the message's CRC_EXTRA, on raw bytes, without decoding.
+and the CRC-16/MCRF4XX with the message's CRC_EXTRA, on raw bytes, without decoding (~1 µs).
 :class:`FrameParser` uses it, and so does the ground bridge on every downlink frame.
 A signature, when present, is not verified here (that needs the key: the decoding ``mav``
 checks it in :class:`FrameParser`'s default mode, :mod:`protocols.signing` elsewhere).
@@ -349,21 +349,33 @@ _IFLAG_SIGNED = framing.IFLAG_SIGNED
 class FrameChecker:
     """The dialect's check of raw MAVLink 1/2 frames: header and CRC, without decoding.
 
-    :meth:`length` reads a candidate frame's header (0: incomplete, -1: not a frame of the
-    dialect); :meth:`crc_ok` checks the CRC of a whole frame (CRC-16/MCRF4XX over the header
-    after the start byte and the payload, then the message's CRC_EXTRA); :meth:`valid` does
-    both on one frame. The signature of a signed frame is not verified (that needs its key).
-    Uses pymavlink's C CRC (``fastcrc``) when it is installed, its Python one otherwise.
+    :meth:`length` reads a candidate frame's header in a byte stream (0: incomplete, -1: not a
+    frame of the dialect); :meth:`valid` checks one whole frame: its header (a message id of
+    the dialect, a payload no longer than the message's, no unknown incompat flags, the
+    length the header states) and its CRC-16/MCRF4XX (over the header after the start byte
+    and the payload, continued with the message's CRC_EXTRA). The signature of a signed frame
+    is not verified (that needs its key). Uses pymavlink's C CRC (``fastcrc``) when it is
+    installed, its Python one otherwise. About 1 µs a frame (the bridge checks every one).
     """
 
-    __slots__ = ("_max_len", "_extra", "_mcrf4xx", "_x25crc")
+    __slots__ = ("_max_len", "_table", "_mcrf4xx")
 
     def __init__(self) -> None:
         d = dialect()
         self._max_len = _max_payload_lengths(d)
-        self._extra = _crc_extras(d)
-        self._mcrf4xx = getattr(d, "mcrf4xx", None)
-        self._x25crc = d.x25crc
+        extras = _crc_extras(d)
+        #: message id -> (longest payload, CRC_EXTRA as one byte): one lookup per frame
+        self._table = {msg_id: (n, extras[msg_id]) for msg_id, n in self._max_len.items()}
+        mcrf = getattr(d, "mcrf4xx", None)
+        if mcrf is None:  # pragma: no cover - pymavlink without fastcrc
+            x25crc = d.x25crc
+
+            def mcrf(data: bytes | bytearray, crc: int) -> int:
+                acc = x25crc()
+                acc.crc = crc
+                acc.accumulate(bytes(data))
+                return int(acc.crc)
+        self._mcrf4xx = mcrf
 
     def length(self, buf: bytes | bytearray, i: int, n: int) -> int:
         """Total length of the candidate frame at ``buf[i]`` (``buf[i]`` is a start byte, ``n`` the end).
@@ -389,27 +401,30 @@ class FrameChecker:
             return -1
         return buf[i + 1] + overhead
 
-    def crc_ok(self, frame: bytes | bytearray) -> bool:
-        """True if the CRC of ``frame`` (one whole frame whose header :meth:`length` accepted) is right."""
-        if frame[0] == _STX_V2:
-            msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
-            end = len(frame) - (2 + _SIGNATURE_LEN if frame[2] & _IFLAG_SIGNED else 2)
-        else:
-            msg_id = frame[5]
-            end = len(frame) - 2
-        extra = self._extra[msg_id]
-        mcrf = self._mcrf4xx
-        if mcrf is not None:
-            crc = mcrf(extra, mcrf(bytes(frame[1:end]), 0xFFFF))
-        else:  # pragma: no cover - pymavlink without fastcrc
-            crc = self._x25crc(bytearray(frame[1:end]) + extra).crc
-        return bool(crc == (frame[end] | frame[end + 1] << 8))
-
     def valid(self, frame: bytes | bytearray) -> bool:
         """True if ``frame`` is exactly one frame of the dialect with a good CRC."""
         n = len(frame)
-        return n > 0 and (frame[0] == _STX_V2 or frame[0] == _STX_V1) and self.length(frame, 0, n) == n \
-            and self.crc_ok(frame)
+        if n < _V1_OVERHEAD:
+            return False
+        if frame[0] == _STX_V2:
+            flags = frame[2]
+            if n < _V2_OVERHEAD or flags & ~_IFLAG_SIGNED:
+                return False
+            entry = self._table.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+            end = n - (2 + _SIGNATURE_LEN if flags else 2)  # where the CRC starts
+            if entry is None or frame[1] + 10 != end:
+                return False
+        elif frame[0] == _STX_V1:
+            entry = self._table.get(frame[5])
+            end = n - 2
+            if entry is None or frame[1] + 6 != end:
+                return False
+        else:
+            return False
+        if frame[1] > entry[0]:
+            return False
+        mcrf = self._mcrf4xx
+        return bool(mcrf(entry[1], mcrf(frame[1:end], 0xFFFF)) == frame[end] | frame[end + 1] << 8)
 
 
 class FrameParser:
@@ -477,7 +492,7 @@ class FrameParser:
     def _accept(self, frame: bytearray, raw: bool) -> Any:
         """The message (or, raw, the bytes) of a candidate frame whose header was accepted; None if bad."""
         if raw:
-            return bytes(frame) if self._check.crc_ok(frame) else None
+            return bytes(frame) if self._check.valid(frame) else None
         return self._try_decode(frame)
 
     def _try_decode(self, frame: bytearray) -> Any:

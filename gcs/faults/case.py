@@ -473,9 +473,13 @@ def figures(case: dict, summary: dict | None, collected: dict, run_dir: Path) ->
     up = radio.get("up") or {}
     out["frames"] = {
         "generated_on_board": fsw.get("radio_frames_sent", UNAVAILABLE),
+        # the kernel's drops at the plant's radio socket (receive buffer full): lost before the radio
+        "dropped_at_plant_socket": (radio.get("io") or {}).get("radio_rx_socket_drops", UNAVAILABLE),
         "offered_to_radio": down.get("offered_frames", UNAVAILABLE),
         "delivered_by_radio": down.get("delivered_frames", UNAVAILABLE),
         "received_by_bridge": bridge.get("down_frames", UNAVAILABLE),
+        # failing their CRC (the radio's bit errors): dropped by the bridge, as a receiver would
+        "corrupted_at_bridge": bridge.get("down_corrupted", UNAVAILABLE),
         "received_by_station": collected.get("rx_frames", UNAVAILABLE),
     }
 

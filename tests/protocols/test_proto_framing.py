@@ -3,7 +3,7 @@
 import pytest
 
 from protocols import framing
-from protocols.mavlink import FrameParser, dialect, new_mav
+from protocols.mavlink import FrameChecker, FrameParser, dialect, new_mav
 from protocols.signing import sign_outgoing
 
 d = dialect()
@@ -94,3 +94,50 @@ def test_parsed_frames_feed_the_tracker():
     t = framing.SequenceTracker()
     t.observe_messages(FrameParser(new_mav(1, 51)).feed(b"".join(frames)))
     assert (t.gaps, t.lost) == (1, 1)
+    t2 = framing.SequenceTracker()
+    t2.observe_frames(FrameParser(new_mav(1, 51)).feed(b"".join(frames), raw=True))
+    assert (t2.gaps, t2.lost) == (1, 1)
+
+
+def _v1_frame() -> bytes:
+    """A MAVLink 1 HEARTBEAT (pymavlink packs v1 when the mav's protocol is 1.0)."""
+    mav = new_mav(3, 4)
+    mav.WIRE_PROTOCOL_VERSION = "1.0"
+    return bytes(heartbeat(mav).pack(mav, force_mavlink1=True))
+
+
+def test_frame_checker_accepts_good_frames_and_every_single_bit_error_fails():
+    """The bridge's downlink check: every one-bit error of a frame is rejected (CRC-16 catches
+    all of them in the body, the header checks the rest), whole good frames pass."""
+    c = FrameChecker()
+    mav = new_mav(1, 1)
+    att = framing.pack(mav, mav.attitude_encode(7, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03))
+    signer = new_mav(255, 190)
+    sign_outgoing(signer, bytes(32))
+    signed = framing.pack(signer, heartbeat(signer))
+    v1 = _v1_frame()
+    assert v1[0] == framing.STX_V1
+    for good in (att, signed, v1):
+        assert c.valid(good) and c.valid(bytearray(good))
+        body_end = len(good) - (2 + framing.SIGNATURE_LEN if framing.is_signed(good) else 2)
+        for i in range(body_end + 2):  # the signature is not covered (it needs the key)
+            for bit in range(8):
+                bad = bytearray(good)
+                bad[i] ^= 1 << bit
+                assert not c.valid(bytes(bad)), (i, bit)
+    assert not c.valid(att[:-1]) and not c.valid(att + b"\0") and not c.valid(b"") and not c.valid(att + att)
+    unknown = bytearray(att)
+    unknown[7:10] = (0xFFFFFF).to_bytes(3, "little")  # not a message of the dialect: its CRC_EXTRA is unknown
+    assert not c.valid(bytes(unknown))
+
+
+def test_raw_parsing_returns_the_frames_decoding_accepts():
+    frames = [framing.pack(m, heartbeat(m)) for m in [new_mav(1, 1)] * 3]
+    bad = bytearray(frames[1])
+    bad[12] ^= 0x01
+    stream = b"junk" + frames[0] + bytes(bad) + frames[2] + frames[0][:5]
+    decoded, raw = FrameParser(new_mav(0, 0)), FrameParser(new_mav(0, 0))
+    msgs = decoded.feed(stream)
+    assert raw.feed(stream, raw=True) == [bytes(m.get_msgbuf()) for m in msgs] == [frames[0], frames[2]]
+    assert (raw.bad, raw.bad_bytes, raw.pending) == (decoded.bad, decoded.bad_bytes, decoded.pending)
+    assert raw.feed_datagram(frames[2] + b"\x01", raw=True) == [frames[2]] and raw.pending == 0
