@@ -1,4 +1,4 @@
-"""Throughput and added latency of the ground bridge (Zenoh ``radio/down`` → MAVLink UDP).
+"""Throughput, losses and added latency of the link: plant radio port → emulator → Zenoh → bridge → UDP.
 
 :func:`measure` plays the plant (a Zenoh peer listening on a free loopback port, publishing
 prebuilt ``ATTITUDE`` frames on ``sailplane/<id>/radio/down``) and a ground station (a UDP
@@ -8,14 +8,23 @@ socket on an ephemeral port), with the bridge in between, either as its own proc
 the latency of a frame is from just before ``put`` to its arrival at the UDP socket, on
 ``time.perf_counter_ns`` of this process. ``mode="direct"`` measures the same path
 without the bridge (a Zenoh subscriber in a second session of this process), the
-baseline from which the bridge's added latency follows.
+baseline from which the bridge's added latency follows. ``mode="emulator"`` puts the real
+plant in front (``sitl run --scenario interactive --radio``, stepped by
+``sitl.minimal_client``): frames enter at its radio port as the flight software's would.
 
 ``rate_hz=None`` publishes as fast as possible (throughput); a rate paces the publisher
-(latency at that load). Nothing here asserts timings; the link emulator's benchmark
-(``sailplane bench link``) adds the emulator in front.
+(latency at that load). Every run reports what crossed the wire: frames received
+byte-identical at the station, ``frames_lost``, ``complete``, the station socket's kernel
+drops, the bridge's counters and, in emulator mode, the plant's (frames read at its radio
+port, the kernel's drops there, its receive buffer, the emulator's downlink counts).
+Nothing here asserts timings.
 
-``python -m gcs.bench_link [--json] [--steps N] [--rate HZ]`` prints the throughput run,
-a paced run at 20,000 frames/s, and the direct baseline.
+``python -m gcs.bench_link [--json] [--steps N] [--rate HZ] [--only RUN]...`` (``sailplane
+bench link``) prints the emulator runs unpaced and paced, the bridge runs unpaced and paced
+at ``--rate`` (20,000 frames/s), and the direct baseline. Every path is lossless (the
+``interactive`` profile, Zenoh with congestion control ``BLOCK``): the report's
+``lossless`` is false, ``frames_lost`` names the runs, and the exit status is 1 when any
+frame was lost.
 """
 
 from __future__ import annotations

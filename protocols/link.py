@@ -51,7 +51,8 @@ the request) holds ~80,000 frames between two reads. ``stats.rx_buffer_bytes`` i
 kernel granted. Whatever still does not fit is dropped by the kernel, and counted:
 ``stats.rx_socket_drops`` is the socket's own drop counter (``SO_MEMINFO``), refreshed at
 each read and by :meth:`Link.refresh_socket_drops` (``None`` where the kernel does not
-report it, and on TCP and serial links, which do not drop). Sending with no peer (TCP server without a client,
+report it, and on TCP and serial links, which do not drop). :func:`size_rcvbuf` and
+:func:`socket_drops` do the same for any UDP socket (the link benchmark's station). Sending with no peer (TCP server without a client,
 UDP server before the first datagram, closed TCP client) drops the bytes and
 counts them in ``stats.tx_dropped``.
 
@@ -189,8 +190,10 @@ class Link:
         Counters.
     """
 
-    def __init__(self, address: str, addr: _Address, listen: bool, source_system: int, source_component: int) -> None:
+    def __init__(self, address: str, addr: _Address, listen: bool, source_system: int, source_component: int,
+                 udp_rcvbuf_bytes: int = UDP_RCVBUF_BYTES) -> None:
         self.address = address
+        self._udp_rcvbuf_bytes = udp_rcvbuf_bytes
         self.stats = LinkStats()
         self.mav = new_mav(source_system, source_component)
         self.mav.file = _FrameWriter(self)
@@ -350,7 +353,7 @@ class Link:
         elif a.scheme == "udp":
             s = socket.socket(a.family, socket.SOCK_DGRAM)
             # room for bursts between reads (a lockstep loop reads once per step)
-            self.stats.rx_buffer_bytes = size_rcvbuf(s, UDP_RCVBUF_BYTES)
+            self.stats.rx_buffer_bytes = size_rcvbuf(s, self._udp_rcvbuf_bytes)
             self.stats.rx_socket_drops = socket_drops(s)
             if self._listen:
                 s.bind((a.host, a.port))
@@ -633,6 +636,7 @@ def open_link(
     source_system: int,
     source_component: int,
     connect_timeout_s: float = 10.0,
+    udp_rcvbuf_bytes: int = UDP_RCVBUF_BYTES,
 ) -> Link:
     """Open a MAVLink link on ``address`` (see the module docstring for the forms).
 
@@ -646,6 +650,8 @@ def open_link(
         Our MAVLink ids (0..255), stamped on frames sent with :meth:`Link.send`.
     connect_timeout_s : float
         TCP client only: keep retrying the connection this long (wall clock).
+    udp_rcvbuf_bytes : int
+        UDP only: the kernel receive buffer to ask for (see the module docstring).
 
     Returns
     -------
@@ -661,7 +667,7 @@ def open_link(
         Bind failure (port in use), serial device missing, and the like.
     """
     addr = parse_address(address)
-    link = Link(address, addr, listen, source_system, source_component)
+    link = Link(address, addr, listen, source_system, source_component, udp_rcvbuf_bytes)
     try:
         link._open(connect_timeout_s)
     except BaseException:
