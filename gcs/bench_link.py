@@ -170,6 +170,7 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
     proc = bridge = None
     bridge_stats = None
     plant_summary: dict[str, Any] | None = None
+    stderr_tails: dict[str, str] = {}  # what the plant and the bridge said (kept when frames are lost)
     sim = stepper = None
     if mode == "emulator":
         # the real plant with its link emulator on the interactive profile, kept stepping
@@ -288,20 +289,26 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
             bridge.close()
         if proc is not None:
             proc.terminate()
-            bridge_out, _ = proc.communicate(timeout=20)
+            bridge_out, bridge_err = proc.communicate(timeout=20)
+            stderr_tails["bridge"] = bridge_err[-2000:]
             out_lines = bridge_out.strip().splitlines()
             if out_lines:
                 bridge_stats = json.loads(out_lines[-1]).get("stats")
         if plant is not None:
             plant.close()
         for p in (stepper, sim):
-            if p is not None and p.poll() is None:
-                p.terminate()
-                sim_out, _ = p.communicate(timeout=20)
+            if p is not None:
+                if p.poll() is None:
+                    p.terminate()
+                sim_out, sim_err = p.communicate(timeout=20)  # an exited plant's report too
+                if p is sim and isinstance(sim_err, str):
+                    stderr_tails["plant"] = sim_err[-2000:]
                 if p is sim and sim_out and sim_out.strip():
                     plant_summary = json.loads(sim_out.strip().splitlines()[-1])
     if bridge_stats is not None:
         report["bridge_stats"] = {k: v for k, v in bridge_stats.items() if k != "endpoints"}
+    if not report["complete"]:
+        report["stderr_tails"] = {k: v for k, v in stderr_tails.items() if v.strip()}
     if plant_summary is not None and "radio" in plant_summary:
         radio = plant_summary["radio"]
         down = radio.get("down", {})
