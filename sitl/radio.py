@@ -3,8 +3,12 @@
 :class:`RadioBridge` is what :class:`sitl.hil.HilServer` polls once per step with the
 simulation time (``poll(now_us)``). Each poll:
 
-1. reads the flight software's radio socket (only when its fd is readable): each MAVLink
-   frame is offered to the downlink at ``now_us``;
+1. drains the flight software's radio socket (only when its fd is readable): every datagram
+   waiting is read, its frames checked (header, CRC) but not decoded
+   (:meth:`protocols.link.Link.recv_frames`), and each frame offered to the downlink at
+   ``now_us``. The socket's receive buffer (:data:`protocols.link.UDP_RCVBUF_BYTES`) holds a
+   burst between two steps; what the kernel still drops is counted (``io`` in the
+   statistics: ``radio_rx_socket_drops``, with ``radio_rx_frames`` and ``radio_rx_buffer_bytes``);
 2. handles the ground-sync items (:mod:`sitl.ground_sync`) that are due: each ``radio/up``
    sample tagged ``FRAME``, ``LINK_SET``, ``FAULT_SET`` or ``HOLD`` with ``t_us <= now_us``,
    in arrival order (a ``HOLD`` at once while the plant is held): a frame is offered to the
