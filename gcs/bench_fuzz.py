@@ -26,7 +26,10 @@ cause, what is unaccounted for, and crashes (must be 0).
     uplink (COMMAND_LONG, PARAM_SET, MISSION_ITEM_INT, HEARTBEAT and mutations). After each
     batch a marker frame (SYSTEM_TIME, not in the fuzz) is sent and waited for on ``radio/up``,
     so the socket never overflows. Causes: ``up_bad`` (datagrams with rejected bytes) against
-    ``up_frames`` forwarded.
+    ``up_frames`` forwarded. Then the downlink: N fuzz samples published on ``radio/down``
+    (as the radio emulator would), a marker after each batch waited for at the ground tool's
+    socket; causes ``down_corrupted`` and ``down_malformed``, and what reached the ground tool
+    parsed again there (``received_bad`` must be 0: nothing corrupted forwarded as good).
 
 Accounting: every datagram sent is either decoded (one frame, of which the receiver may
 reject the fields: counted by cause) or rejected by the parser (one ``bad`` count per
@@ -241,6 +244,7 @@ def run_bridge(frames: int, seed: int = 0, batch: int = 4 * BATCH) -> dict:
                 sent[kind] += 1
                 n += 1
         wall_s = time.perf_counter() - t0
+        down = _fuzz_downlink(session.declare_publisher(Keys(vid).radio_down), ground, frames, seed + 1, batch)
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=_IO_TIMEOUT_S)
     except (TimeoutError, OSError, KeyError, ValueError, subprocess.TimeoutExpired) as exc:
@@ -270,9 +274,75 @@ def run_bridge(frames: int, seed: int = 0, batch: int = 4 * BATCH) -> dict:
         "accepted_kinds_sent": sum(sent[k] for k in ACCEPTED_KINDS),
         "unaccounted": total - forwarded - st.get("up_bad", 0),
     }
+    if down:
+        # the samples the bridge saw, less the markers; each good frame forwarded, each other
+        # dropped and counted (corrupted: a frame failing its check; malformed: a sample that
+        # does not split into frames); what reached the ground tool must all be good frames
+        seen_samples = st.get("down_samples", 0) - down["marker_sends"]
+        report["downlink"] = {
+            "frames": down["sent"], "sent_by_kind": down["sent_by_kind"], "frames_per_s": down["frames_per_s"],
+            "samples_seen": seen_samples, "forwarded": st.get("down_frames", 0) - st.get("down_corrupted", 0) - down["marker_sends"],
+            "rejections": {"corrupted": st.get("down_corrupted", 0), "malformed": st.get("down_malformed", 0)},
+            "received_good": down["received_good"], "received_bad": down["received_bad"],
+            "lost": down["sent"] - seen_samples,
+        }
+        report["answered_after_fuzz"] = report["answered_after_fuzz"] and down["answered"]
     if crashed:
         report["stderr_tail"] = err.strip()[-800:]
     return report
+
+
+def _fuzz_downlink(pub: Any, ground: socket.socket, frames: int, seed: int, batch: int) -> dict:
+    """The bridge's downlink: fuzz samples on ``radio/down`` (as the radio emulator would put
+    them), a marker after each batch waited for at the ground tool's socket."""
+    fuzz = FrameFuzzer(_RADIO_MESSAGES, seed=seed)
+    mav = new_mav(*_MARKER_SOURCE)
+    parser = FrameParser(new_mav(0, 0))
+    marker_id = dialect().MAVLINK_MSG_ID_SYSTEM_TIME
+    sent: Counter[str] = Counter()
+    good = marker_sends = 0
+    marker, n, t0 = 1, 0, time.perf_counter()
+
+    def wait_marker(k: int) -> None:
+        nonlocal good, marker_sends
+        deadline = time.monotonic() + _IO_TIMEOUT_S
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"downlink marker {k} not forwarded within 30 s")
+            ground.settimeout(min(left, 0.2))
+            try:
+                data = ground.recv(65536)
+            except TimeoutError:
+                if k == 1:  # the bridge's subscriber may not have matched this publisher yet
+                    pub.put(bytes(mav.system_time_encode(k, 0).pack(mav)))
+                    marker_sends += 1
+                continue
+            for msg in parser.feed_datagram(data):
+                if msg.get_msgId() == marker_id and msg.get_srcSystem() == _MARKER_SOURCE[0]:
+                    if int(msg.time_unix_usec) == k:
+                        return
+                else:
+                    good += 1
+
+    while True:
+        pub.put(bytes(mav.system_time_encode(marker, 0).pack(mav)))
+        marker_sends += 1
+        wait_marker(marker)
+        marker += 1
+        if n >= frames:
+            break
+        if marker == 2:
+            t0 = time.perf_counter()
+        for _ in range(min(batch, frames - n)):
+            kind, data = fuzz.next()
+            pub.put(data)
+            sent[kind] += 1
+            n += 1
+    wall_s = time.perf_counter() - t0
+    return {"sent": n, "sent_by_kind": {k: sent[k] for k in KINDS}, "marker_sends": marker_sends,
+            "frames_per_s": round(n / wall_s, 1) if wall_s > 0 else None, "received_good": good,
+            "received_bad": parser.bad, "answered": True}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,17 +35,25 @@ def test_bench_fuzz_hil_port_through_the_command():
     assert rej["wrong_stamp"] + rej["other_messages"] > 0  # the valid frames were judged, and counted
 
 
+ACCEPTED = ("valid", "nonfinite", "out_of_range")
+
+
 def test_bench_fuzz_radio_port():
     r = run_plant("radio", 300, seed=1)
     _check(r, 300)
-    accepted = sum(r["sent_by_kind"][k] for k in ("valid", "nonfinite", "out_of_range"))
+    accepted = sum(r["sent_by_kind"][k] for k in ACCEPTED)
     assert r["downlink_offered"] == accepted  # the radio is transparent: the ground judges the fields
 
 
-def test_bench_fuzz_bridge_uplink():
+def test_bench_fuzz_bridge_both_ways():
     r = run_bridge(300, seed=2)
     _check(r, 300)
     assert r["forwarded"] == r["forwarded_seen_on_zenoh"] == r["accepted_kinds_sent"]
+    down = r["downlink"]
+    assert down["frames"] == down["samples_seen"] == 300 and down["lost"] == 0
+    assert down["received_bad"] == 0  # nothing corrupted reached the ground tool as a good frame
+    assert down["received_good"] == down["forwarded"] >= sum(down["sent_by_kind"][k] for k in ACCEPTED)
+    assert down["rejections"]["corrupted"] + down["rejections"]["malformed"] >= down["sent_by_kind"]["bitflip"]
 
 
 def test_bench_fuzz_options_belong_to_fuzz():

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from protocols import ground_sync, zenoh_net
 from protocols.framing import frame_length, split_frames
 from protocols.fuzz import ACCEPTED_KINDS, KINDS, REJECTED_KINDS, FrameFuzzer, float_fields, message_frame
-from protocols.mavlink import FrameParser, dialect, new_mav
+from protocols.mavlink import FrameChecker, FrameParser, dialect, new_mav
 from protocols.signing import KEY_BYTES, UplinkVerifier, sign_outgoing, signature_ok
 
 SETTINGS = settings(max_examples=150, derandomize=True, deadline=None,
@@ -147,6 +147,23 @@ def test_the_fuzzer_makes_every_kind_and_is_deterministic():
 
 
 @SETTINGS
+@given(st.integers(0, 2**32), st.integers(1, 40))
+def test_raw_mode_and_the_frame_checker_agree_with_decoding(seed, n):
+    """The plant's radio socket (raw frames) and the bridge's downlink check (FrameChecker)
+    accept exactly what the decoding parser accepts, datagram by datagram."""
+    fz = FrameFuzzer(PORT_MESSAGES, seed=seed)
+    checker = FrameChecker()
+    decoded, raw = _parser(), _parser()
+    for _ in range(n):
+        _, data = fz.next()
+        msgs = decoded.feed_datagram(data)
+        frames = raw.feed_datagram(data, raw=True)
+        assert [bytes(m.get_msgbuf()) for m in msgs] == [bytes(f) for f in frames]
+        assert checker.valid(data) == (len(frames) == 1 and bytes(frames[0]) == data)
+    assert (decoded.bad, decoded.bad_bytes) == (raw.bad, raw.bad_bytes)
+
+
+@SETTINGS
 @given(st.binary(max_size=400))
 def test_frame_splitting_never_raises(data):
     """The bridge's downlink split (tlog) and the signature check read raw headers."""
@@ -154,6 +171,7 @@ def test_frame_splitting_never_raises(data):
         assert frame_length(data, i) >= -1
     parts = split_frames(data)
     assert parts is None or b"".join(parts) == data
+    assert FrameChecker().valid(data) in (True, False)
     assert signature_ok(data, bytes(KEY_BYTES)) in (True, False)
 
 
