@@ -445,6 +445,8 @@ class Station:
         self._clock_wall = time.monotonic()
         self._latest: dict[str, tuple[Any, int]] = {}  # name -> (msg, station sim µs)
         self._counts: dict[str, int] = {}
+        #: plant samples whose payload did not decode (ValueError), by handler: counted, then dropped
+        self._bad_payloads: dict[str, int] = {}
         self._link_stats: dict | None = None
         self._link_stats_us: int | None = None
         self._truth: tuple[Any, int] | None = None  # (HIL_STATE_QUATERNION, station sim µs)
@@ -715,6 +717,17 @@ class Station:
     def count(self, msg_name: str) -> int:
         with self._lock:
             return self._counts.get(msg_name.upper(), 0)
+
+    def _bad_payload(self, what: str) -> None:
+        with self._lock:
+            self._bad_payloads[what] = self._bad_payloads.get(what, 0) + 1
+
+    @property
+    def bad_payloads(self) -> dict[str, int]:
+        """Plant samples dropped because their payload did not decode, by kind (``clock``, ``stats``,
+        ``truth``, ``link_ack``, ``fault_ack``, ``sim_held``)."""
+        with self._lock:
+            return dict(self._bad_payloads)
 
     @property
     def link_stats(self) -> dict | None:
@@ -1349,6 +1362,7 @@ class Station:
         try:
             t = decode_clock(sample.payload)
         except ValueError:
+            self._bad_payload("clock")
             return
         with self._cond:
             if self._sim_us is None or t != self._sim_us:
@@ -1360,6 +1374,7 @@ class Station:
         try:
             s = decode_link_stats(sample.payload)
         except ValueError:
+            self._bad_payload("stats")
             return
         with self._cond:
             self._link_stats = s
@@ -1370,6 +1385,7 @@ class Station:
         try:
             t = decode_truth(sample.payload)
         except ValueError:
+            self._bad_payload("truth")
             return
         with self._lock:
             self._truth = (t, self._sim_us or 0)
@@ -1378,6 +1394,7 @@ class Station:
         try:
             ack = decode_link_ack(sample.payload)
         except ValueError:
+            self._bad_payload("link_ack")
             return
         with self._cond:
             self._answered(self._link_by_id.get(ack.request_id or ""), ack.status, ack.reason, ack.sim_time_us)
@@ -1386,6 +1403,7 @@ class Station:
         try:
             ack = decode_fault_ack(sample.payload)
         except ValueError:
+            self._bad_payload("fault_ack")
             return
         with self._cond:
             self._answered(self._fault_by_id.get(ack.request_id or ""), ack.status, ack.reason, ack.sim_time_us)
@@ -1403,6 +1421,7 @@ class Station:
         try:
             held = decode_sim_held(sample.payload)
         except ValueError:
+            self._bad_payload("sim_held")
             return
         with self._cond:
             self._clock_wall = time.monotonic()  # the plant is alive (held: its clock stands still)
