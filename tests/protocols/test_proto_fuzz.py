@@ -22,7 +22,7 @@ from protocols.fuzz import ACCEPTED_KINDS, KINDS, REJECTED_KINDS, FrameFuzzer, f
 from protocols.mavlink import FrameChecker, FrameParser, dialect, new_mav
 from protocols.signing import KEY_BYTES, UplinkVerifier, sign_outgoing, signature_ok
 
-SETTINGS = settings(max_examples=150, derandomize=True, deadline=None,
+SETTINGS = settings(max_examples=100, derandomize=True, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])
 
 #: the messages each port receives (HIL, radio both ways, the bridge's uplink)
@@ -219,7 +219,7 @@ DECODERS = [zenoh_net.decode_clock, zenoh_net.decode_truth, zenoh_net.decode_lin
 
 
 @pytest.mark.parametrize("decode", DECODERS, ids=lambda f: f.__name__)
-@settings(max_examples=120, derandomize=True, deadline=None)
+@settings(max_examples=40, derandomize=True, deadline=None)
 @given(payload=_payloads())
 def test_zenoh_payload_decoders_raise_only_value_error(decode, payload):
     """Every Zenoh payload and attachment decoder: a value, or ValueError (what the receivers

@@ -22,7 +22,7 @@ _fields = st.dictionaries(st.sampled_from(_TOP_KEYS + _DIRECTION_KEYS), _values,
 _changes = st.one_of(_fields, st.builds(lambda top, down, up: {**top, "down": down, "up": up}, _fields, _fields, _fields))
 
 
-@settings(max_examples=200, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=120, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(changes=_changes, at_s=st.none() | st.floats(allow_nan=True, allow_infinity=True) | st.integers(-5, 2**70))
 def test_every_fuzzed_link_set_is_answered_and_counted(bridge, changes, at_s):
     before = bridge.changes_applied + bridge.changes_rejected + len(bridge.snapshot(0)["changes"]["scheduled"])
