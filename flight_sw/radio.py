@@ -133,6 +133,7 @@ from flight_sw.command_queue import CommandQueue, CommandStatus, State
 from flight_sw.events import Event, EventDef, EventLog, Severity
 from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
 from flight_sw.params import PARAM_SET_REFUSED, PARAM_UNKNOWN, Param, ParamError, ParamStore
+from flight_sw.tlm_plan import REPEAT_EVENT, REPEAT_STATUS, TLM_PLAN, Plan, Request, frame_bytes, make_plan
 from flight_sw.types import Mode, SensorFault, Telemetry
 from protocols.events import encode_args
 from protocols.mavlink import dialect
@@ -444,6 +445,8 @@ class RadioLink:
             _d.MAVLINK_MSG_ID_CURRENT_MODE: self._build_current_mode,
         }
         self._streams = {s.msg_id: s for s in STREAMS}
+        self._plan: Plan | None = None  # the telemetry plan; None: to be made again (a rate changed)
+        self._plan_told: tuple[tuple[str, int], ...] | None = None  # the intervals last told by TLM_PLAN
         params.on_change(self._on_param_change)
 
     # -- public API ---------------------------------------------------------------
@@ -464,6 +467,7 @@ class RadioLink:
         self._guard(self.missions.update, now_us)
         self._guard(self._poll_command_queue, now_us)
         self._send_queued_params()
+        self._tell_plan()
         self._announce_mission_changes()
         self._announce_mode_changes()
         self._send_due_streams()
@@ -515,12 +519,11 @@ class RadioLink:
 
     def _repeat_events(self, now_us: int) -> None:
         """One of the ``RAD_EVT_N`` most recent events again every 1/``RAD_EVT_HZ`` s, in turn."""
-        rate = self.params["RAD_EVT_HZ"] if "RAD_EVT_HZ" in self.params else 0.0
         n = int(self.params["RAD_EVT_N"]) if "RAD_EVT_N" in self.params else 0
-        if rate <= 0 or n <= 0 or not self._sent_events:
+        interval = self.plan.interval_us(REPEAT_EVENT)  # RAD_EVT_HZ, unless the budget cuts it
+        if interval <= 0 or n <= 0 or not self._sent_events:
             self._evt_next_repeat_us = None
             return
-        interval = int(round(1e6 / rate))
         due = self._evt_next_repeat_us
         if due is None or due - now_us > interval:  # first time, a faster rate, or time went back
             due = self._evt_next_repeat_us = now_us + interval
@@ -574,7 +577,15 @@ class RadioLink:
         return True
 
     def interval_us(self, msg_id: int) -> int:
-        """Current interval of a stream in µs: -1 off, 0 not a stream of ours."""
+        """Current interval of a stream in µs as the telemetry plan gives it: -1 off, 0 not a stream of ours."""
+        stream = self._streams.get(msg_id)
+        if stream is None:
+            return 0
+        return self.plan.interval_us(stream.name)
+
+    def requested_interval_us(self, msg_id: int) -> int:
+        """A stream's interval before the plan: the ground's SET_MESSAGE_INTERVAL, else its
+        ``RAD_*_HZ`` (-1 off, 0 not a stream of ours)."""
         stream = self._streams.get(msg_id)
         if stream is None:
             return 0
@@ -582,6 +593,48 @@ class RadioLink:
             return self._override_us[msg_id]
         rate_hz = self.params[stream.rate_param]
         return int(round(1e6 / rate_hz)) if rate_hz > 0 else -1
+
+    @property
+    def plan(self) -> Plan:
+        """The telemetry plan (:mod:`flight_sw.tlm_plan`), made again after any change of a rate,
+        the budget or a SET_MESSAGE_INTERVAL."""
+        if self._plan is None:
+            self._plan = self._make_plan()
+        return self._plan
+
+    def _make_plan(self) -> Plan:
+        signing = getattr(getattr(self.link, "mav", None), "signing", None)
+        signed = bool(getattr(signing, "sign_outgoing", False))
+        ovh = int(self._param("RAD_DL_OVH_B", 0.0))
+
+        def size(msg_id: int) -> int:
+            return frame_bytes(msg_id, signed=signed, overhead_bytes=ovh)
+
+        def every_us(rate_hz: float) -> int:
+            return int(round(1e6 / rate_hz)) if rate_hz > 0 else -1
+
+        requests = [Request(s.name, self.requested_interval_us(s.msg_id), size(s.msg_id), s.msg_id in self._override_us)
+                    for s in STREAMS]
+        requests.append(Request(REPEAT_STATUS, every_us(self.cmdq.param("CMDQ_STAT_HZ"))
+                                if self.cmdq.param("CMDQ_STAT_N") > 0 else -1,
+                                size(_d.MAVLINK_MSG_ID_SAILPLANE_COMMAND_STATUS)))
+        requests.append(Request(REPEAT_EVENT, every_us(self._param("RAD_EVT_HZ", 0.0))
+                                if self._param("RAD_EVT_N", 0.0) > 0 else -1,
+                                size(_d.MAVLINK_MSG_ID_SAILPLANE_EVENT)))
+        return make_plan(requests, self._param("RAD_DL_BPS", 0.0), self._param("RAD_DL_MARGIN", 0.0))
+
+    def _param(self, name: str, default: float) -> float:
+        return self.params[name] if name in self.params else default
+
+    def _tell_plan(self) -> None:
+        """TLM_PLAN when the plan changed: from the first poll with a budget, on every change after."""
+        plan = self.plan
+        if plan.budget_bps <= 0 and self._plan_told is None:
+            return
+        told = tuple((e.name, e.interval_us) for e in plan.entries)
+        if told != self._plan_told:  # any interval changed, even if the totals did not
+            self._plan_told = told
+            self._report(TLM_PLAN, **plan.summary())
 
     # -- dispatch -----------------------------------------------------------------
 
@@ -731,12 +784,11 @@ class RadioLink:
     def _poll_command_queue(self, now_us: int) -> None:
         for status in self.cmdq.poll(now_us):
             self._send_command_status(status)
-        rate = self.cmdq.param("CMDQ_STAT_HZ")
         n = int(self.cmdq.param("CMDQ_STAT_N"))
-        if rate <= 0 or n <= 0:
+        interval = self.plan.interval_us(REPEAT_STATUS)  # CMDQ_STAT_HZ, unless the budget cuts it
+        if interval <= 0 or n <= 0:
             self._cmdq_next_repeat_us = None
             return
-        interval = int(round(1e6 / rate))
         due = self._cmdq_next_repeat_us
         if due is None or due - now_us > interval:  # first time, a faster rate, or time went back
             due = self._cmdq_next_repeat_us = now_us + interval
@@ -792,6 +844,7 @@ class RadioLink:
             self._override_us.pop(msg_id, None)
         else:
             self._override_us[msg_id] = interval
+        self._plan = None
         self._next_due_us[msg_id] = self._now_us
         return _d.MAV_RESULT_ACCEPTED, ""
 
@@ -895,6 +948,7 @@ class RadioLink:
         self._report(PARAM_UNKNOWN, text=text)
 
     def _on_param_change(self, name: str, value: float) -> None:
+        self._plan = None  # a rate, the budget or the overhead may have changed
         if not self._param_echo_pending:  # changed onboard: tell the ground (spec)
             index = self.params.index(name)
             if index not in self._param_queue:
@@ -927,6 +981,8 @@ class RadioLink:
             if interval <= 0:
                 continue
             due = self._next_due_us.get(msg_id, now)
+            if due - now > interval:  # the plan shortened the interval: not after the old one
+                due = now
             if now < due:
                 continue
             msg = self._build(msg_id)

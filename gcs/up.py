@@ -241,7 +241,8 @@ def shipped_scenarios() -> list[str]:
 
 
 def scenario_fsw_params(scenario: str) -> list[str]:
-    """``NAME=value`` boot parameters from the scenario's ``[flight_software.params]``.
+    """``NAME=value`` boot parameters from the scenario: derived from its ``[link]``
+    (:func:`link_fsw_params`), then its ``[flight_software.params]``, which win.
 
     Scenario names resolve as the plant resolves them (:func:`protocols.data.resolve_scenario`:
     a bare name is a shipped example); the plant validates the file, this only reads it.
@@ -254,9 +255,40 @@ def scenario_fsw_params(scenario: str) -> list[str]:
         table = tomllib.loads(read_text(resolve_scenario(scenario)))
     except (UnknownExample, UnreadableFile, ValueError, RecursionError):
         return []  # the plant reports the problem with the file, naming it
+    link = table.get("link", {})
+    derived: dict = link_fsw_params(link) if isinstance(link, dict) else {}
     params = table.get("flight_software", {})
     params = params.get("params", {}) if isinstance(params, dict) else {}
-    return [f"{name}={value}" for name, value in params.items()] if isinstance(params, dict) else []
+    if isinstance(params, dict):
+        derived.update(params)
+    return [f"{name}={value}" for name, value in derived.items()]
+
+
+#: Each link profile's downlink rate the telemetry plan is sized for (bit/s; relay: the rate at
+#: a pass's edge, its lowest) and its per-frame overhead (bytes): the same numbers as the
+#: plant's profile defaults (sitl.link_emulator; a test checks they agree: gcs never imports sitl).
+LINK_PROFILE_DOWNLINK = {"interactive": (0.0, 0), "dte": (2000.0, 8), "relay": (32000.0, 16)}
+
+
+def link_fsw_params(link: dict) -> dict[str, float | int]:
+    """The telemetry plan's boot parameters for a scenario's ``[link]`` table: ``RAD_DL_BPS``
+    (the downlink's rate, ``rate_min_bps`` on a relay; 0 unlimited) and ``RAD_DL_OVH_B`` (its
+    ``overhead_bytes``). ``[link.down]`` overrides ``[link]``, as in the plant; an unknown
+    profile or a value of the wrong type gives nothing (the plant reports the file)."""
+    profile = link.get("profile", "interactive")
+    if profile not in LINK_PROFILE_DOWNLINK:
+        return {}
+    rate_bps, overhead = LINK_PROFILE_DOWNLINK[profile]
+    down = link.get("down", {})
+    merged = {**link, **(down if isinstance(down, dict) else {})}
+    rate = merged.get("rate_min_bps" if profile == "relay" else "rate_bps", rate_bps)
+    overhead = merged.get("overhead_bytes", overhead)
+    out: dict[str, float | int] = {}
+    if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate >= 0:
+        out["RAD_DL_BPS"] = float(rate)
+    if isinstance(overhead, int) and not isinstance(overhead, bool) and 0 <= overhead <= 1024:
+        out["RAD_DL_OVH_B"] = overhead
+    return out
 
 
 def _signing_key(path: str | None) -> bytes | None:

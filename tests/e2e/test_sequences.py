@@ -228,3 +228,33 @@ def test_a_vehicle_with_a_signing_key_executes_signed_commands_only(tmp_path):
     signed_msgs = signed.msgs
     cmds = [m for m in signed_msgs if m.get_type() == "SAILPLANE_COMMAND"]
     assert cmds and all(m.get_msgbuf()[2] & 1 for m in cmds)
+
+
+DTE_LIGHT_TIME_S = 60.0
+
+
+@pytest.mark.timeout(300)
+def test_dte_sequence_status_comes_back_in_two_light_times_on_a_plan_that_fits(tmp_path):
+    """examples/sequences/dte_telemetry_plan.yaml on the shipped dte scenario with its light time
+    cut to 60 s (the suite's time budget; the shipped 750 s passes the same way, docs/link.md):
+    the deep-space command's status arrives two light times after it was sent, plus seconds,
+    because the telemetry plan fits the 2 kbps downlink; no frame is dropped from a full queue."""
+    shipped = ROOT / "examples" / "scenarios" / "dte.toml"
+    text = shipped.read_text()
+    assert "light_time_s = 750.0" in text and 'airframe = "../airframes/' in text
+    text = text.replace("light_time_s = 750.0", f"light_time_s = {DTE_LIGHT_TIME_S}")
+    text = text.replace('airframe = "../airframes/', f'airframe = "{shipped.parent.parent / "airframes"}/')
+    scenario = tmp_path / "dte_60s.toml"
+    scenario.write_text(text)
+    run = sailplane_run(tmp_path, EXAMPLES / "dte_telemetry_plan.yaml", "--scenario", str(scenario))
+    assert run.proc.returncode == 0, run.proc.stdout[-3000:] + run.proc.stderr[-3000:]
+    (cmd,) = run.report["commands"]
+    assert cmd["state"] == "executed"
+    round_trip_s = cmd["times_s"]["executed"] - cmd["times_s"]["radiated"]
+    assert round_trip_s < 2 * (DTE_LIGHT_TIME_S + 1.0) + 10.0, cmd["times_s"]
+    (run_dir,) = list((tmp_path / "run" / "runs").iterdir())
+    down = json.loads((run_dir / "summary.json").read_text())["plant"]["radio"]["down"]
+    assert down["dropped"]["queue_full"] == 0, down
+    # the plan was told at boot and again when the command changed it (TLM_PLAN, 0x0110)
+    plan_events = [m for m in run.msgs if m.get_type() == "SAILPLANE_EVENT" and m.event_id == 0x0110]
+    assert len({m.sequence for m in plan_events}) >= 2

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from flight_sw import estimator, health, mission, modes, params, persist, radio
+from flight_sw import estimator, health, mission, modes, params, persist, radio, tlm_plan
 from flight_sw.__main__ import main as fsw_main
 from flight_sw.app import all_events
 from flight_sw.events import EventDef, EventLog, Severity, catalogue_entries, check_catalogue
@@ -23,7 +23,7 @@ from test_radio import Rig, of_type, texts
 
 d = dialect()
 #: the high byte of every module's ids (contract C3)
-BLOCKS = {radio: 0x01, modes: 0x02, estimator: 0x03, health: 0x03, mission: 0x04, onboard: 0x05, params: 0x06, persist: 0x07}
+BLOCKS = {radio: 0x01, tlm_plan: 0x01, modes: 0x02, estimator: 0x03, health: 0x03, mission: 0x04, onboard: 0x05, params: 0x06, persist: 0x07}
 
 
 def test_every_event_is_declared_once_in_its_modules_block():

@@ -80,8 +80,8 @@ class FakeVehicle:
 class Rig:
     """A RadioLink on udp:127.0.0.1:0 and a ground link talking to it."""
 
-    def __init__(self, overrides: dict[str, float] | None = None) -> None:
-        self.params = ParamStore(TEST_PARAMS + radio_mod.PARAMS + mission_mod.PARAMS, overrides)
+    def __init__(self, overrides: dict[str, float] | None = None, extra_params: tuple[Param, ...] = ()) -> None:
+        self.params = ParamStore(TEST_PARAMS + radio_mod.PARAMS + mission_mod.PARAMS + extra_params, overrides)
         self.vehicle = FakeVehicle()
         self.store = MissionStore(self.params)
         self.vlink = open_link("udp:127.0.0.1:0", listen=True, source_system=1, source_component=1)

@@ -92,3 +92,30 @@ def test_a_scenario_that_fails_validation_prints_the_plants_error(tmp_path):
     failure = summary["failure"]
     assert failure["process"] == "sitl" and failure["exit_status"] == 2 and failure["during"] == "start-up"
     assert failure["error"].startswith(f"sitl: error: {scenario}: duration_s:")
+
+
+# -- boot parameters derived from the scenario's link -------------------------------------------
+
+def test_the_telemetry_budget_follows_the_scenarios_link_and_explicit_params_win(tmp_path):
+    from gcs.up import scenario_fsw_params
+
+    assert scenario_fsw_params("dte")[:2] == ["RAD_DL_BPS=2000.0", "RAD_DL_OVH_B=8"]
+    assert scenario_fsw_params("relay")[:2] == ["RAD_DL_BPS=32000.0", "RAD_DL_OVH_B=16"]  # a pass's edge
+    assert scenario_fsw_params("interactive")[:2] == ["RAD_DL_BPS=0.0", "RAD_DL_OVH_B=0"]  # unlimited
+    airframe = ROOT / "examples" / "airframes" / "mars_sailplane.toml"
+    scenario = tmp_path / "slow.toml"
+    scenario.write_text(f'airframe = "{airframe}"\n[link]\nprofile = "dte"\nrate_bps = 8000.0\n'
+                        '[link.down]\nrate_bps = 500.0\n[flight_software.params]\nRAD_DL_OVH_B = 3\n')
+    params = dict(p.split("=") for p in scenario_fsw_params(str(scenario)))
+    assert params == {"RAD_DL_BPS": "500.0", "RAD_DL_OVH_B": "3"}  # [link.down] over [link]; explicit wins
+
+
+def test_the_launchers_link_profile_numbers_are_the_plants():
+    from gcs.up import LINK_PROFILE_DOWNLINK
+    from sitl.link_emulator import PROFILES, LinkParams
+
+    assert set(LINK_PROFILE_DOWNLINK) == set(PROFILES)
+    for profile, (rate_bps, overhead) in LINK_PROFILE_DOWNLINK.items():
+        down = LinkParams.defaults(profile).down
+        assert rate_bps == (down.rate_min_bps if profile == "relay" else down.rate_bps), profile
+        assert overhead == down.overhead_bytes, profile
