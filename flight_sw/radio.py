@@ -6,7 +6,8 @@ Public surface
     ``RAD_LOSS_S`` (ground heartbeat timeout), the default rate of every telemetry
     stream (``RAD_*_HZ``, 0 = off; ``MAV_CMD_SET_MESSAGE_INTERVAL`` overrides a rate
     until it is reset, interval 0, or the process restarts) and the event repetition
-    (``RAD_EVT_N``, ``RAD_EVT_HZ``).
+    (``RAD_EVT_N``, ``RAD_EVT_HZ``). The downlink budget (``RAD_DL_*``) is
+    :mod:`flight_sw.tlm_plan`'s.
 ``EVENTS``
     What the radio reports (block 0x01): command refusals, unsigned commands dropped,
     internal errors, link loss and return.
@@ -17,7 +18,8 @@ Public surface
     ``poll(now_us)`` reads everything the link has, answers it, and sends the telemetry
     that is due; ``link_ok(now_us)``; ``notify_mission_item_reached(seq)``;
     ``status_text(severity, text)``; ``command_finished(...)`` for commands the vehicle
-    answered ``MAV_RESULT_IN_PROGRESS``; ``stats`` (:class:`RadioStats`).
+    answered ``MAV_RESULT_IN_PROGRESS``; ``stats`` (:class:`RadioStats`); ``plan`` (the
+    telemetry plan, below) and ``interval_us(msg_id)`` / ``requested_interval_us(msg_id)``.
 
 What goes down
 --------------
@@ -31,6 +33,27 @@ CURRENT_MODE (also at once on every mode change), MISSION_ITEM_REACHED, SAILPLAN
 STATUSTEXT (below); on
 request AUTOPILOT_VERSION, AVAILABLE_MODES, MESSAGE_INTERVAL, PARAM_VALUE, PING replies,
 COMMAND_ACK, the mission protocol's messages.
+
+Streams and the telemetry plan
+------------------------------
+The periodic messages (the streams above, and the repetitions of command statuses and of
+events) are sent by a :class:`flight_sw.tlm_plan.Plan`: each stream asks for its interval
+(its ``RAD_*_HZ``, or the ground's SET_MESSAGE_INTERVAL), and with a downlink budget
+(``RAD_DL_BPS`` > 0) the plan grants what fits in ``RAD_DL_BPS * (1 - RAD_DL_MARGIN)`` in
+a stated priority: command-status and event repetitions first, then the streams the ground
+set, then HIGH_LATENCY2, HEARTBEAT, CURRENT_MODE, MISSION_CURRENT, SOARING_STATUS,
+SYS_STATUS, GLOBAL_POSITION_INT, VFR_HUD, WIND_COV, HOME_POSITION, ATTITUDE. The first that
+does not fit gets a longer interval, the rest are off, so on a 2 kbps link the deep-space
+summaries go down and the high-rate streams do not. Frame sizes are those of MAVLink 2
+frames (header, full payload, CRC, signature when the link signs) plus ``RAD_DL_OVH_B``.
+Without a budget every stream gets its interval (the interactive link). The plan is made
+again whenever a parameter or an interval changes: the ground changes it by
+SET_MESSAGE_INTERVAL (COMMAND_LONG, or a SAILPLANE_COMMAND on a deep-space link: its status
+comes down in the plan's margin), by PARAM_SET of a ``RAD_*_HZ`` or ``RAD_DL_*``.
+GET_MESSAGE_INTERVAL answers the planned interval; the plan's rate, limit and the number of
+streams it cut or turned off go down as the ``TLM_PLAN`` event (at the first poll when a
+budget is set, and whenever an interval changes). Replies, events and command statuses are
+sent at once, outside the plan: the margin is theirs.
 
 Events
 ------
@@ -90,6 +113,8 @@ Commands
 --------
 Handled here: SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510), REQUEST_MESSAGE
 (512), REQUEST_AUTOPILOT_CAPABILITIES (520), DO_SET_MISSION_CURRENT (224),
+DO_SET_PARAMETER (180: param1 the parameter's index, param2 the value; DENIED with the
+reason when unknown or refused, PARAM_VALUE announces the change),
 GET_HOME_POSITION (410, superseded by REQUEST_MESSAGE; MAVProxy sends it on connect), and
 DO_SET_STANDARD_MODE (262) translated as above. Before any of them, a parameter a handler
 reads as an integer (``_INTEGER_PARAMS``: the mode commands, MISSION_START, the local
@@ -288,6 +313,7 @@ _INTEGER_PARAMS: dict[int, tuple[tuple[int, int, int], ...]] = {
     _d.MAV_CMD_GET_MESSAGE_INTERVAL: ((0, 0, 0xFFFFFF),),
     _d.MAV_CMD_REQUEST_MESSAGE: ((0, 0, 0xFFFFFF),),
     _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: ((0, 0, 1),),
+    _d.MAV_CMD_DO_SET_PARAMETER: ((0, 0, 0xFFFF),),  # parameter index
 }
 #: Commands that select a mode when accepted: the mode they select (None: the one in the params).
 _MODE_COMMANDS: dict[int, Mode | None] = {
@@ -832,6 +858,7 @@ class RadioLink:
             _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_autopilot_capabilities,
             _d.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_do_set_mission_current,
             _d.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
+            _d.MAV_CMD_DO_SET_PARAMETER: self._cmd_do_set_parameter,
         }
 
     def _cmd_set_message_interval(self, p: tuple[float, ...]) -> tuple[int, str]:
@@ -875,6 +902,23 @@ class RadioLink:
     def _cmd_get_home_position(self, p: tuple[float, ...]) -> tuple[int, str]:
         """The superseded form of REQUEST_MESSAGE(HOME_POSITION); MAVProxy sends it on connect."""
         return self._cmd_request_message((float(_d.MAVLINK_MSG_ID_HOME_POSITION),) + tuple(p[1:]))
+
+    def _cmd_do_set_parameter(self, p: tuple[float, ...]) -> tuple[int, str]:
+        """PARAM_SET as a command (param1 the parameter's index, param2 its value, SI): the deep-space
+        path to a parameter, sequenced and time-tagged like any SAILPLANE_COMMAND. The new value
+        is announced by PARAM_VALUE, as any change onboard."""
+        index = int(p[0])
+        if index >= len(self.params):
+            self.stats.param_unknown += 1
+            return _d.MAV_RESULT_DENIED, f"DO_SET_PARAMETER: index {index} unknown ({len(self.params)} parameters)"
+        name = self.params.by_index(index).name
+        try:
+            self.params.set(name, p[1])
+        except ParamError as exc:
+            self.stats.param_sets_refused += 1
+            return _d.MAV_RESULT_DENIED, f"DO_SET_PARAMETER: {exc}"
+        self.stats.param_sets_ok += 1
+        return _d.MAV_RESULT_ACCEPTED, ""
 
     def _cmd_do_set_mission_current(self, p: tuple[float, ...]) -> tuple[int, str]:
         seq = _as_int(p[0])

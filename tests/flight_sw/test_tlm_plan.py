@@ -186,3 +186,28 @@ def test_the_deep_space_path_changes_the_plan_and_its_status_comes_down():
     # the status repetition is in the plan, first: it keeps its CMDQ_STAT_HZ
     assert rig.radio.plan.interval_us(tlm_plan.REPEAT_STATUS) == 2_000_000
     assert len([m for m in of_type(msgs, "SAILPLANE_COMMAND_STATUS") if m.seq == 7]) >= 9
+
+
+def test_do_set_parameter_by_deep_space_command_sets_the_budget_and_a_bad_one_is_refused():
+    rig = budget_rig(2000.0, 8)
+    try:
+        rig.run(1.0, DT_US)
+        index = rig.params.index("RAD_DL_BPS")
+        ref = d.SAILPLANE_TIME_REFERENCE_ABSOLUTE_SIM_TIME
+        rig.ground.mav.sailplane_command_send(1, 1, 8, 0, ref, d.MAV_CMD_DO_SET_PARAMETER, index, 32000.0,
+                                              0, 0, 0, 0, 0)
+        rig.ground.mav.sailplane_command_send(1, 1, 9, 0, ref, d.MAV_CMD_DO_SET_PARAMETER, index, -5.0,
+                                              0, 0, 0, 0, 0)
+        rig.ground.mav.sailplane_command_send(1, 1, 10, 0, ref, d.MAV_CMD_DO_SET_PARAMETER, len(rig.params), 1.0,
+                                              0, 0, 0, 0, 0)
+        msgs = rig.run(5.0, DT_US)
+    finally:
+        rig.close()
+    final = {m.seq: m for m in of_type(msgs, "SAILPLANE_COMMAND_STATUS")
+             if m.state in (d.SAILPLANE_COMMAND_STATE_EXECUTED, d.SAILPLANE_COMMAND_STATE_REFUSED)}
+    assert final[8].state == d.SAILPLANE_COMMAND_STATE_EXECUTED and final[8].result == d.MAV_RESULT_ACCEPTED
+    assert final[9].result == final[10].result == d.MAV_RESULT_DENIED
+    assert rig.params["RAD_DL_BPS"] == 32000.0 and rig.radio.plan.off == 0
+    assert [m.param_value for m in of_type(msgs, "PARAM_VALUE") if m.param_id == "RAD_DL_BPS"] == [32000.0]
+    assert any("outside" in t for t in texts(msgs)) and any("unknown" in t for t in texts(msgs))
+    assert len(of_type(msgs, "ATTITUDE")) >= 45  # 10 Hz now that it fits
