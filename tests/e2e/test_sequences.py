@@ -246,10 +246,10 @@ def test_dte_sequence_status_comes_back_in_two_light_times_on_a_plan_that_fits(t
     text = text.replace('airframe = "../airframes/', f'airframe = "{shipped.parent.parent / "airframes"}/')
     scenario = tmp_path / "dte_60s.toml"
     scenario.write_text(text)
-    # 250 s of sim: two light times and a short queue fit; a vehicle whose telemetry floods
+    # 200 s of sim: two light times and a short queue fit; a vehicle whose telemetry floods
     # the 2 kbps link (RAD_DL_BPS = 0) has its status still queued then, and the run fails
     run = sailplane_run(tmp_path, EXAMPLES / "dte_telemetry_plan.yaml", "--scenario", str(scenario),
-                        "--duration", "250")
+                        "--duration", "200")
     assert run.proc.returncode == 0, run.proc.stdout[-3000:] + run.proc.stderr[-3000:]
     (cmd,) = run.report["commands"]
     assert cmd["state"] == "executed"
