@@ -4,8 +4,9 @@
 # the vehicle a light time after it is sent (~751 s), executes at once, and its status comes
 # down another light time later (~1502 s). It arrives in time only because the vehicle's
 # telemetry plan fits the link: the launcher sets RAD_DL_BPS from the scenario's 2 kbps, so
-# the downlink queue stays short instead of holding many minutes of frames (docs/link.md,
-# "The telemetry plan"). Every wait is in sim time: ~1510 s of flight.
+# the downlink queue stays short; without the plan the vehicle offers ~7.5 kbit/s and the
+# status waits behind more than twenty minutes of queued frames, if the full queue takes it
+# at all (docs/link.md, "The telemetry plan"). Every wait is in sim time: ~1510 s of flight.
 name: dte_telemetry_plan
 scenario: dte
 duration_s: 1800

@@ -236,9 +236,10 @@ DTE_LIGHT_TIME_S = 60.0
 @pytest.mark.timeout(300)
 def test_dte_sequence_status_comes_back_in_two_light_times_on_a_plan_that_fits(tmp_path):
     """examples/sequences/dte_telemetry_plan.yaml on the shipped dte scenario with its light time
-    cut to 60 s (the suite's time budget; the shipped 750 s passes the same way, docs/link.md):
-    the deep-space command's status arrives two light times after it was sent, plus seconds,
-    because the telemetry plan fits the 2 kbps downlink; no frame is dropped from a full queue."""
+    cut from 750 s to 60 s (the suite's time budget; the shipped one passes the same way,
+    docs/link.md): the deep-space command's status arrives two light times after it was sent,
+    plus seconds, because the telemetry plan fits the 2 kbps downlink; no frame is dropped from
+    a full queue."""
     shipped = ROOT / "examples" / "scenarios" / "dte.toml"
     text = shipped.read_text()
     assert "light_time_s = 750.0" in text and 'airframe = "../airframes/' in text
