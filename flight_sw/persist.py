@@ -8,7 +8,9 @@
     mission (items, current item, last item reached), the mode and what it needs to fly
     on (:meth:`flight_sw.modes.ModeManager.export_state`), home (the flight's first nav fix)
     and the origin of the navigation frame its positions are in,
-    the mode the ground last commanded, the deep-space command queue with its history
+    the mode the ground last commanded, each signing stream's newest accepted timestamp
+    (:meth:`protocols.signing.UplinkVerifier.export_state`: after a restart older frames are
+    replays), the deep-space command queue with its history
     (:meth:`flight_sw.command_queue.CommandQueue.export_state`: commands accepted and not
     yet executed, and every remembered seq's outcome, so that a seq sent again after a
     restart is answered from the history and never executed twice) and the cumulative
@@ -18,10 +20,11 @@
     cumulative figures are also saved every ``APP_CKPT_S`` of sim time.
 ``commands.jsonl``
     The vehicle's log: one line per command that reached a final state (executed,
-    refused, expired, rejected as stale) ``{"seq", "command", "state", "time_us"}``,
+    refused, expired, rejected as stale) ``{"seq", "sender", "command", "state", "time_us"}``
+    (``sender``: :func:`flight_sw.command_queue.sender_key` of the frame's source),
     appended and flushed after ``state.json`` and before the status is sent. On resume a
     final state that ``state.json`` holds and the log lacks (a kill between the two
-    writes) is appended, and a torn last line is cut, so the log has each seq once.
+    writes) is appended, and a torn last line is cut, so the log has each (sender, seq) once.
 
 On start with a ``state.json`` the process resumes from it: parameters, mission, mode,
 commands; the estimator starts afresh and initialises from the sensors (its first nav
@@ -63,7 +66,7 @@ if TYPE_CHECKING:
 __all__ = ["EVENTS", "FORMAT", "PARAMS", "VERSION", "Persistence", "StateDir", "StateError", "write_atomic"]
 
 FORMAT = "sailplane-flight-sw-state"
-VERSION = 1
+VERSION = 2  # 2: command-queue windows per sender (i11)
 
 PARAMS = (
     Param("APP_CKPT_S", 10.0, "s", 0.0, 86400.0,
@@ -155,8 +158,8 @@ class StateDir:
                                                  separators=(",", ":"), allow_nan=True))
         self.saves += 1
 
-    def logged_seqs(self) -> set[int]:
-        """Seqs in the command log; a torn last line (a kill mid-write) is cut off first."""
+    def logged_seqs(self) -> set[tuple[int, int]]:
+        """(sender, seq) in the command log; a torn last line (a kill mid-write) is cut off first."""
         try:
             raw = self.log_path.read_bytes()
         except FileNotFoundError:
@@ -169,7 +172,8 @@ class StateDir:
         seqs = set()
         for line in raw.splitlines():
             try:
-                seqs.add(int(json.loads(line)["seq"]))
+                entry = json.loads(line)
+                seqs.add((int(entry.get("sender", 0)), int(entry["seq"])))
             except (ValueError, KeyError, TypeError):
                 continue
         return seqs
@@ -178,7 +182,7 @@ class StateDir:
         """Append one final command state and flush it to the file."""
         if self._log is None:
             self._log = open(self.log_path, "a", encoding="utf-8")
-        self._log.write(json.dumps({"seq": rec.seq, "command": rec.command, "state": rec.state.name.lower(),
+        self._log.write(json.dumps({"seq": rec.seq, "sender": rec.sender, "command": rec.command, "state": rec.state.name.lower(),
                                     "time_us": rec.changed_us}) + "\n")
         self._log.flush()
 
@@ -250,6 +254,7 @@ class Persistence:
             "frame_origin": _triple_or_none(fsw.nav_frame_origin()),
             "intended_mode": getattr(radio, "_intended_mode", 0),
             "cmdq": radio.cmdq.export_state() if radio is not None else None,
+            "uplink_signing": radio.signing_state() if radio is not None else None,
             "figures": {"mode_time_us": {m.name: us for m, us in fsw.mode_time_us(now_us).items()},
                         "radio_frames_sent": self.radio_frames_sent(), "steps": self.steps()},
         }
@@ -295,6 +300,8 @@ class Persistence:
             intended = int(state["intended_mode"])
             if fsw.radio is not None and state["cmdq"] is not None:
                 fsw.radio.cmdq.restore_state(state["cmdq"])
+            if fsw.radio is not None and state.get("uplink_signing"):  # absent in states saved before it
+                fsw.radio.restore_signing_state(state["uplink_signing"])
             fsw.begin_resume(modes_state, home, frame, mode_time, int(state["saved_us"]))
         except ParamError as exc:
             raise StateError(f"{where}: parameter refused: {exc}") from None
@@ -307,7 +314,7 @@ class Persistence:
         if fsw.radio is not None:  # a final state saved but not logged (a kill between the two writes)
             logged = self.dir.logged_seqs()
             for rec in list(fsw.radio.cmdq._records.values()):
-                if rec.state in _FINAL_STATES and rec.finished and rec.seq not in logged:
+                if rec.state in _FINAL_STATES and rec.finished and rec.key not in logged:
                     self.dir.log(rec)
         self._key = self._change_key()
 

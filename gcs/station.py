@@ -31,13 +31,24 @@ MAVSDK use:
   (a transport retry).
 
 With ``signing_key`` every frame the station sends is MAVLink 2 signed
-(:mod:`protocols.signing`); a vehicle started with the same key drops unsigned commands.
+(:mod:`protocols.signing`); a vehicle started with the same key drops unsigned, wrong-key
+and replayed frames. All the station's connections (its own socket, the bridge socket, the
+ground-sync stream) share one signing state, and every frame is stamped at least at the
+wall clock (:func:`protocols.signing.refresh_timestamp`), so the vehicle's per-stream
+window accepts them in order whichever path they took, and so does it when another
+station process signs on the same stream. Every repeat of a command is packed and signed
+again (a new timestamp): the vehicle's replay check never drops a genuine repeat.
 
 Deep-space commanding (:meth:`Station.send_command`): ``SAILPLANE_COMMAND`` with the
 station's own increasing seq (a time-based base, nothing persisted), optionally time-tagged
 (absolute ``at_s`` or ``after_s`` relative to receipt, sim seconds), repeated with the same
 seq and content every ``resend_s`` of sim time until any ``SAILPLANE_COMMAND_STATUS`` for
-it arrives (at most ``max_sends`` times); the vehicle executes a seq once. Each
+it arrives (at most ``max_sends`` times); the vehicle executes a seq once. Seqs are per
+sender on the vehicle (:mod:`flight_sw.command_queue`): only statuses addressed to this
+station (``target_system`` / ``target_component`` = ``STATION_SYSTEM`` / ``STATION_COMPONENT``,
+or 0 from an older vehicle) count, others are counted in :attr:`Station.status_for_others`.
+A new station process needs no handshake: its time-based base is above the seqs of the
+ones before it, and within the vehicle's ``CMDQ_SEQ_AHEAD`` of them (~2 years). Each
 :class:`CommandRecord` moves queued → radiated → received → executed / refused / expired /
 rejected_stale, with the station's sim time of each transition.
 
@@ -82,10 +93,10 @@ from protocols.events import SEVERITIES, catalogue, decode_args
 from protocols.ground_sync import FAULT_SET, HOLD, LINK_SET
 from protocols.link import Link, open_link
 from protocols.mavlink import FrameParser, dialect, new_mav
-from protocols.signing import sign_outgoing
+from protocols.signing import refresh_timestamp, sign_outgoing
 from gcs.ground import GroundState, LinkState, Reading, TruthState
 from gcs.ground_sync import PlantStream, TaggedUplink
-from protocols.zenoh_net import (Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
+from protocols.zenoh_net import (Credentials, Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
                                  decode_link_stats, decode_sim_held, decode_truth, encode_fault_set, encode_link_set,
                                  encode_sim_hold, fault_type, fault_unit, session_config)
 
@@ -401,16 +412,20 @@ class Station:
         the plant's order, tags everything it sends for its logical time plus the turnaround,
         and grants the plant its next steps; with :meth:`consumer` a sequence's waits pace it.
         None (the default): the bridge socket, on the wall timing of the ground's threads.
+    zenoh_credentials : Credentials or None
+        Zenoh user/password (:func:`protocols.zenoh_net.load_credentials`) when the plant
+        requires authentication; None: none.
     """
 
     def __init__(self, zenoh_endpoint: str, vehicle_id: str = "sp1", *, resend_s: float = 5.0,
                  max_sends: int = 10, heartbeat_s: float = 1.0, history_period_s: float = 1.0,
                  mass_kg: float = DEFAULT_MASS_KG, signing_key: bytes | None = None,
-                 ground_sync_s: float | None = None) -> None:
+                 ground_sync_s: float | None = None, zenoh_credentials: Credentials | None = None) -> None:
         self.keys = Keys(vehicle_id)
         self.vehicle_id = vehicle_id
         self.zenoh_endpoint = zenoh_endpoint
-        self._zconfig = session_config(connect=[zenoh_endpoint])
+        self._zconfig = session_config(connect=[zenoh_endpoint], credentials=zenoh_credentials)
+        self._zauth = zenoh_credentials is not None
         self.resend_us = int(resend_s * 1e6)
         self.max_sends = int(max_sends)
         self.heartbeat_us = int(heartbeat_s * 1e6)
@@ -422,6 +437,7 @@ class Station:
                                source_component=STATION_COMPONENT)
         if signing_key is not None:
             sign_outgoing(self._link.mav, signing_key)
+        self._signing = self._link.mav.signing  # shared by every connection's MAVLink (one timestamp sequence)
         self._uplink: Link | None = None  # a client link to the bridge's endpoint socket, if known
         self._link_lock = threading.Lock()
         self.port: int = int(self._link.local_port or 0)
@@ -448,6 +464,7 @@ class Station:
         self._param_types: dict[str, int] = {}
         self._param_values: dict[str, float] = {}
         self._next_seq = int(time.time()) & 0x7FFFFFFF or 1  # time-based base: increases across runs
+        self.status_for_others = 0  # SAILPLANE_COMMAND_STATUS addressed to another sender: ignored
         self.history = History(history_period_s)
         self._next_hb_us: int | None = None
         self._thread: threading.Thread | None = None
@@ -530,7 +547,7 @@ class Station:
         self._sync_mav = new_mav(STATION_SYSTEM, STATION_COMPONENT)
         self._sync_mav.file = self._sync_up
         if self.signing_key is not None:
-            sign_outgoing(self._sync_mav, self.signing_key)
+            self._sync_mav.signing = self._signing
         self._sync_parser = FrameParser(new_mav(STATION_SYSTEM, STATION_COMPONENT))
         self._thread = threading.Thread(target=self._run_synced, name="station-sync", daemon=True)
         self._thread.start()
@@ -651,7 +668,7 @@ class Station:
         link = open_link(f"udp:{host}:{int(port)}", listen=False, source_system=STATION_SYSTEM,
                          source_component=STATION_COMPONENT)
         if self.signing_key is not None:
-            sign_outgoing(link.mav, self.signing_key)
+            link.mav.signing = self._signing
         with self._link_lock:
             old, self._uplink = self._uplink, link
         if old is not None:
@@ -917,11 +934,15 @@ class Station:
             if self._sync_mav is not None:
                 if self._sim_us is None:
                     return False  # no plant time yet to tag it with
+                if self.signing_key is not None:
+                    refresh_timestamp(self._sync_mav)
                 self._sync_mav.send(msg)
                 return True
             link = self._uplink if self._uplink is not None else self._link
             if not link.connected():
                 return False
+            if self.signing_key is not None:
+                refresh_timestamp(link.mav)
             before = link.stats.tx_dropped
             link.send(msg)
             return link.stats.tx_dropped == before
@@ -1081,6 +1102,19 @@ class Station:
         self.wait_until(reached, timeout_sim_s=None, wall_guard_s=wall_guard_s, _what=f"wait_sim({seconds:g})")
         return self.sim_time_us
 
+    def _no_peer_hint(self) -> str:
+        """Why a dead-looking stack may be unreachable: no Zenoh peer at all (a plant that
+        requires credentials refuses a station without them, or with others)."""
+        try:
+            peers = len(list(self._session.info.peers_zid())) if self._session is not None else 0
+        except Exception:  # noqa: BLE001 (a closed session: the caller reports what it knows)
+            return ""
+        if peers:
+            return ""
+        why = "it refused this station's credentials" if self._zauth else \
+            "it requires credentials (--zenoh-auth) and this station has none"
+        return f" (no Zenoh peer on {self.zenoh_endpoint}: nothing listens there, or {why})"
+
     def wait_until(self, predicate: Callable[[Station], Any], timeout_sim_s: float | None, *,
                    wall_guard_s: float | None = None, _what: str = "wait_until") -> bool:
         """Evaluate ``predicate(station)`` on every update until true (True) or ``timeout_sim_s`` of
@@ -1106,11 +1140,11 @@ class Station:
                     wall = time.monotonic()
                     if wall_guard_s is not None and wall - wall0 > wall_guard_s:
                         raise StationError(f"{_what}: wall guard of {wall_guard_s:g} s hit at sim time "
-                                           f"{(now or 0) * 1e-6:.1f} s: is the stack alive?")
+                                           f"{(now or 0) * 1e-6:.1f} s: is the stack alive?{self._no_peer_hint()}")
                     if wall - max(self._clock_wall, wall0) > STALL_WALL_S:
                         raise StationError(f"{_what}: sim/clock has not advanced for {STALL_WALL_S:g} s of "
                                            f"wall time (last {(now or 0) * 1e-6:.1f} s): the plant stopped or "
-                                           f"is not reachable on {self.zenoh_endpoint}")
+                                           f"is not reachable on {self.zenoh_endpoint}{self._no_peer_hint()}")
                     if self._closed:
                         raise StationError(f"{_what}: station closed")
                     if not consumer:
@@ -1262,6 +1296,10 @@ class Station:
             return dict(self._event_counts)
 
     def _on_command_status(self, msg: Any, now: int) -> None:
+        target = (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
+        if target[0] != 0 and target != (STATION_SYSTEM, STATION_COMPONENT):
+            self.status_for_others += 1  # seqs are per sender: another sender's seq may equal ours
+            return
         rec = self._by_seq.get(msg.seq)
         if rec is None:
             return

@@ -27,6 +27,22 @@ and its radio port takes the new process as its peer at its first datagram. Each
 is in ``processes.json`` and ``summary.json`` (``restarts``: sim time, signal, old and new
 pid); a new process that dies or never reports ready fails the run, named as a failed
 restart.
+
+``--zenoh-auth FILE`` (``Stack(zenoh_auth_file=...)``): the plant's Zenoh peer admits only
+processes presenting the credentials in FILE (:func:`protocols.zenoh_net.load_credentials`);
+the bridge and the station present them. :func:`zenoh_credentials` creates FILE with a random
+password when a launcher that starts the plant finds none.
+
+Signing (:func:`provision_signing`, shared with ``sailplane run``): the uplink is signed
+by default. The key is ``--signing-key FILE`` if given, else the vehicle's own key
+(:func:`protocols.signing.provision_key`: ``$SAILPLANE_KEY_DIR``, ``$XDG_CONFIG_HOME`` or
+``~/.config`` ``/sailplane/keys/<vehicle>.key``, mode 0600, created on first use); its path
+is printed (``signing: vehicle sp1 key PATH (created)``). The station signs every frame
+with it and the flight software gets ``--signing-key``; :func:`scenario_fsw_params` sets
+``RAD_SIGN_ALL=1`` on dte/relay links (every uplink frame signed) and ``0`` on an
+interactive link only when asked (``--allow-unsigned`` or the scenario's own
+``RAD_SIGN_ALL = 0``: MAVSDK cannot sign). ``--no-signing`` runs without a key
+(interactive links only). A ``Stack`` built without ``signing_key_file`` checks nothing.
 """
 
 from __future__ import annotations
@@ -35,6 +51,7 @@ import argparse
 import ctypes
 import datetime as _dt
 import json
+import math
 import os
 import queue
 import signal
@@ -44,11 +61,16 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from protocols.signing import SigningError
 
-__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "exit_text", "main", "shipped_scenarios"]
+if TYPE_CHECKING:
+    from protocols.zenoh_net import Credentials
+
+__all__ = ["Child", "ChildFailed", "ProcessError", "Stack", "contact_plan_gap_s", "exit_text", "link_fsw_params",
+           "main", "scenario_fsw_params", "shipped_scenarios", "zenoh_credentials"]
+__all__ += ["SIGNED_PROFILES", "provision_signing", "scenario_link_profile"]  # signing
 
 GRACE_S = 10.0  # wall seconds a child gets to stop on SIGTERM before SIGKILL (an I/O guard)
 SETTLE_S = 0.5  # wall seconds after an unexpected exit to collect the exits it caused, so the first is named
@@ -240,28 +262,62 @@ def shipped_scenarios() -> list[str]:
     return example_names("scenarios")
 
 
-def scenario_fsw_params(scenario: str) -> list[str]:
-    """``NAME=value`` boot parameters from the scenario: derived from its ``[link]``
-    (:func:`link_fsw_params`), then its ``[flight_software.params]``, which win.
-
-    Scenario names resolve as the plant resolves them (:func:`protocols.data.resolve_scenario`:
-    a bare name is a shipped example); the plant validates the file, this only reads it.
-    """
+def _scenario_table(scenario: str) -> dict | None:
+    """The scenario file's TOML table, or None if it cannot be read (the plant reports that)."""
     import tomllib
 
     from protocols.data import UnknownExample, UnreadableFile, read_text, resolve_scenario
 
     try:
-        table = tomllib.loads(read_text(resolve_scenario(scenario)))
+        return tomllib.loads(read_text(resolve_scenario(scenario)))
     except (UnknownExample, UnreadableFile, ValueError, RecursionError):
+        return None
+
+
+def scenario_link_profile(scenario: str) -> str:
+    """The scenario's ``[link] profile`` (``interactive`` when absent, as the plant reads it)."""
+    link = (_scenario_table(scenario) or {}).get("link", {})
+    profile = link.get("profile", "interactive") if isinstance(link, dict) else "interactive"
+    return profile if isinstance(profile, str) else "interactive"
+
+
+#: Link profiles on which the vehicle must require a signature on every uplink frame.
+SIGNED_PROFILES = ("dte", "relay")
+
+
+def scenario_fsw_params(scenario: str, *, allow_unsigned: bool = False) -> list[str]:
+    """``NAME=value`` boot parameters for the scenario's flight software.
+
+    Derived from its ``[link]`` (:func:`link_fsw_params`: the contact plan), overridden by its
+    ``[flight_software.params]``. Scenario names resolve as the plant resolves them
+    (:func:`protocols.data.resolve_scenario`: a bare name is a shipped example); the plant
+    validates the file, this only reads it: what it cannot read gives nothing (the plant
+    reports the problem, naming the file and field).
+    Then the signing rule (later ``--param`` wins): ``RAD_SIGN_ALL=1`` on ``dte`` and ``relay`` links
+    (every uplink frame signed); ``RAD_SIGN_ALL=0`` on an interactive link with
+    ``allow_unsigned`` (MAVSDK cannot sign). A scenario or ``allow_unsigned`` that asks for
+    unsigned frames on a dte/relay link is a ProcessError.
+    """
+    table = _scenario_table(scenario)
+    if table is None:
         return []  # the plant reports the problem with the file, naming it
     link = table.get("link", {})
-    derived: dict = link_fsw_params(link) if isinstance(link, dict) else {}
+    derived = link_fsw_params(link) if isinstance(link, dict) else {}
     params = table.get("flight_software", {})
     params = params.get("params", {}) if isinstance(params, dict) else {}
-    if isinstance(params, dict):
-        derived.update(params)
-    return [f"{name}={value}" for name, value in derived.items()]
+    explicit = params if isinstance(params, dict) else {}
+    merged: dict[str, Any] = {**{k: v for k, v in derived.items() if k not in explicit}, **explicit}
+    out = [f"{name}={value}" for name, value in merged.items()]
+    profile = scenario_link_profile(scenario)
+    if profile in SIGNED_PROFILES:
+        asked = explicit.get("RAD_SIGN_ALL", 1)
+        if allow_unsigned or asked == 0:
+            raise ProcessError(f"scenario {scenario}: unsigned uplink frames (RAD_SIGN_ALL = 0, --allow-unsigned) "
+                               f"are allowed only on an interactive link, not on {profile!r}")
+        out.append("RAD_SIGN_ALL=1")
+    elif allow_unsigned:
+        out.append("RAD_SIGN_ALL=0")
+    return out
 
 
 #: Each link profile's downlink rate the telemetry plan is sized for (bit/s; relay: the rate at
@@ -270,10 +326,10 @@ def scenario_fsw_params(scenario: str) -> list[str]:
 LINK_PROFILE_DOWNLINK = {"interactive": (0.0, 0), "dte": (2000.0, 8), "relay": (32000.0, 16)}
 
 
-def link_fsw_params(link: dict) -> dict[str, float | int]:
+def link_budget_params(link: dict) -> dict[str, float | int]:
     """The telemetry plan's boot parameters for a scenario's ``[link]`` table: ``RAD_DL_BPS``
-    (the downlink's rate, ``rate_min_bps`` on a relay; 0 unlimited) and ``RAD_DL_OVH_B`` (its
-    ``overhead_bytes``). ``[link.down]`` overrides ``[link]``, as in the plant; an unknown
+    (the downlink's rate, ``rate_min_bps`` on a relay; absent when 0, unlimited) and
+    ``RAD_DL_OVH_B`` (its ``overhead_bytes``, absent when 0). ``[link.down]`` overrides ``[link]``, as in the plant; an unknown
     profile or a value of the wrong type gives nothing (the plant reports the file)."""
     profile = link.get("profile", "interactive")
     if profile not in LINK_PROFILE_DOWNLINK:
@@ -284,18 +340,140 @@ def link_fsw_params(link: dict) -> dict[str, float | int]:
     rate = merged.get("rate_min_bps" if profile == "relay" else "rate_bps", rate_bps)
     overhead = merged.get("overhead_bytes", overhead)
     out: dict[str, float | int] = {}
-    if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate >= 0:
+    # the parameters' defaults are 0 (unlimited, no overhead): only what differs is passed
+    if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0:
         out["RAD_DL_BPS"] = float(rate)
-    if isinstance(overhead, int) and not isinstance(overhead, bool) and 0 <= overhead <= 1024:
+    if isinstance(overhead, int) and not isinstance(overhead, bool) and 0 < overhead <= 1024:
         out["RAD_DL_OVH_B"] = overhead
     return out
 
 
-def _signing_key(path: str | None) -> bytes | None:
-    """The key in ``path`` (SigningError if unusable), or None without one."""
-    from protocols.signing import load_key
+# The link emulator's profile defaults this derivation needs (sitl/link_emulator.py, which gcs
+# may not import: tests/gcs/test_contact_plan.py checks these against it, and the derived gap against its
+# ContactSchedule). A sol and a Mars local hour, in seconds.
+_SOL_S = 88_775.0
+_HOUR_S = _SOL_S / 24.0
+_PROFILE_LIGHT_TIME_S = {"interactive": 0.0, "dte": 750.0, "relay": 750.0}
+_PROFILE_UP_STORE_FORWARD_S = {"interactive": 0.0, "dte": 1.0, "relay": 0.0}
+_DEFAULT_START_LOCAL_TIME_H = 12.0
+_DEFAULT_PASS_CENTERS_H = (3.0, 15.0)
+_DEFAULT_PASS_DURATION_S = 480.0
+_DEFAULT_WINDOWS_H = ((9.0, 17.0),)
 
-    return load_key(path) if path else None
+
+def link_fsw_params(link: dict) -> dict[str, float | int]:
+    """Flight-software parameters that describe a ``[link]`` table's contact plan:
+    ``MODE_LINK_GAP_S`` (:func:`contact_plan_gap_s`, whole seconds rounded up) when the plan
+    has gaps; nothing for continuous contact without delay, or for a table this cannot read
+    (the plant rejects it, naming the field). Then the telemetry plan's budget
+    (:func:`link_budget_params`)."""
+    budget = link_budget_params(link)
+    try:
+        gap_s = contact_plan_gap_s(link)
+    except (TypeError, ValueError, KeyError, AttributeError):
+        return budget
+    return {"MODE_LINK_GAP_S": float(math.ceil(gap_s)), **budget} if gap_s > 0 else budget
+
+
+def contact_plan_gap_s(link: dict) -> float:
+    """The longest time the vehicle can go without an uplink frame under ``link`` (a ``[link]``
+    table, profile defaults for what it leaves out), the ground sending continuously from sim
+    time 0.
+
+    The larger of: the first contact (the uplink's delay, light time + store-and-forward +
+    jitter, then the next contact window if that falls outside one) and the longest blackout
+    between contact windows (relay passes, direct-to-Earth windows; windows repeat every sol,
+    overlapping ones merged). ``interactive`` is always in contact: its delay only. The
+    emulator queues the ground's frames at the far end until a window opens, so each window
+    brings contact from its start. ValueError on values this cannot use.
+    """
+    profile = str(link.get("profile", "interactive"))
+    if profile not in _PROFILE_LIGHT_TIME_S:
+        raise ValueError(f"unknown link profile {profile!r}")
+    up = link.get("up", {})
+    if not isinstance(up, dict):
+        raise ValueError("[link.up] is not a table")
+
+    def up_field(key: str, default: float) -> float:  # [link.up] over [link] over the profile
+        value = float(up.get(key, link.get(key, default)))
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{key} = {value!r}")
+        return value
+
+    light_s = float(link.get("light_time_s", _PROFILE_LIGHT_TIME_S[profile]))
+    if not (math.isfinite(light_s) and light_s >= 0):
+        raise ValueError(f"light_time_s = {light_s!r}")
+    delay_s = (light_s + up_field("store_forward_s", _PROFILE_UP_STORE_FORWARD_S[profile])
+               + up_field("jitter_s", 0.0))
+    if profile == "interactive":
+        return delay_s
+    offset_s = float(link.get("start_local_time_h", _DEFAULT_START_LOCAL_TIME_H)) * _HOUR_S
+    key = "pass_centers_h" if profile == "relay" else "windows_h"
+    hours = link.get(key, _DEFAULT_PASS_CENTERS_H if profile == "relay" else _DEFAULT_WINDOWS_H)
+    if not isinstance(hours, (list, tuple)):
+        raise ValueError(f"{key} is not a list")
+    if profile == "relay":
+        half_s = float(link.get("pass_duration_s", _DEFAULT_PASS_DURATION_S)) / 2.0
+        day = [(float(c) * _HOUR_S - half_s, float(c) * _HOUR_S + half_s) for c in hours]
+    else:
+        day = [(float(a) * _HOUR_S, (float(b) if float(b) > float(a) else float(b) + 24.0) * _HOUR_S)
+               for a, b in hours]
+    if not day or any(not (math.isfinite(a) and math.isfinite(b) and b > a) for a, b in day):
+        raise ValueError("no usable contact windows")
+    # windows in sim seconds from two sols before sim time 0 to two sols past the uplink delay
+    sols = range(-2, int(delay_s // _SOL_S) + 3)
+    merged: list[list[float]] = []
+    for a, b in sorted((a - offset_s + k * _SOL_S, b - offset_s + k * _SOL_S) for k in sols for a, b in day):
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    first_s = next(max(a, delay_s) for a, b in merged if b > delay_s)
+    blackout_s = max((a2 - b1 for (_, b1), (a2, _) in zip(merged, merged[1:])), default=0.0)
+    return max(first_s, blackout_s)
+
+
+def zenoh_credentials(path: str | None, *, create: bool) -> Credentials | None:
+    """The Zenoh credentials in ``path`` (``--zenoh-auth``), or None without a path.
+
+    ``create``: a launcher that starts its own plant writes a new file with a random
+    password when there is none yet (and says so on stderr); a process that attaches to a
+    running stack needs the stack's existing file. Raises
+    :class:`protocols.zenoh_net.CredentialsError` (a ValueError) naming the file otherwise.
+    """
+    from protocols.zenoh_net import create_credentials, load_credentials
+
+    if path is None:
+        return None
+    if create and not os.path.exists(path):
+        credentials = create_credentials(path)
+        print(f"zenoh credentials: created {credentials.path} (user {credentials.user!r}, mode 0600)",
+              file=sys.stderr, flush=True)
+        return credentials
+    return load_credentials(path)
+
+
+def provision_signing(vehicle_id: str, key_file: str | None, no_signing: bool,
+                      scenario: str | None) -> tuple[str | None, bytes | None, str]:
+    """The run's signing: ``(key file, key, message)``; both None with ``no_signing``.
+
+    An explicit ``key_file`` wins; otherwise the vehicle's default key
+    (:func:`protocols.signing.provision_key`, created on first use). ``message`` states the
+    path for the operator. ``no_signing`` for a launched ``scenario`` on a dte/relay link is a
+    SigningError (those links require signing); attached (``scenario`` None) it only makes
+    the station send unsigned.
+    """
+    from protocols.signing import provision_key
+
+    if no_signing:
+        if key_file:
+            raise SigningError("--no-signing and --signing-key exclude each other")
+        if scenario is not None and scenario_link_profile(scenario) in SIGNED_PROFILES:
+            raise SigningError(f"--no-signing: the {scenario_link_profile(scenario)} link requires signing")
+        return None, None, "signing: off (--no-signing): the station signs nothing"
+    path, key, created = provision_key(vehicle_id, key_file)
+    how = "given" if key_file else ("created" if created else "provisioned")
+    return str(path), key, f"signing: vehicle {vehicle_id} key {path} ({how})"
 
 
 @dataclass(frozen=True)
@@ -324,7 +502,8 @@ class Stack:
 
     def __init__(self, run_dir: Path, scenario: str, duration_s: float | None, realtime: bool,
                  endpoints: list[str], vehicle_id: str = "sp1", zenoh_endpoint: str | None = None,
-                 signing_key_file: str | None = None) -> None:
+                 signing_key_file: str | None = None, allow_unsigned: bool = False,
+                 zenoh_auth_file: str | None = None) -> None:
         from protocols.zenoh_net import free_tcp_endpoint
 
         self.run_dir = run_dir
@@ -336,7 +515,10 @@ class Stack:
         self.fsw: Child | None = None
         self.listening: dict = {}
         self._config = (scenario, duration_s, realtime, endpoints)
-        self.signing_key_file = signing_key_file  # the flight software accepts commands signed with it
+        self.signing_key_file = signing_key_file  # the flight software requires signatures by it (None: no checks)
+        self.allow_unsigned = allow_unsigned  # interactive links: unsigned interactive protocols (RAD_SIGN_ALL=0)
+        # plant and bridge: the plant's Zenoh peer requires these credentials, the bridge presents them
+        self.zenoh_auth_file = zenoh_auth_file
         self.failure: dict | None = None
         self.end_of_run = False  # the plant ended the run at its duration
         self.ended = threading.Event()  # failure or end of run
@@ -378,6 +560,8 @@ class Stack:
         py = sys.executable
         plant_args = [py, "-m", "sitl", "run", "--scenario", scenario, "--hil", "tcp:127.0.0.1:0",
                       "--radio", "udp:127.0.0.1:0", "--zenoh-listen", self.zenoh, "--vehicle-id", vehicle_id]
+        zenoh_auth = ["--zenoh-auth", str(self.zenoh_auth_file)] if self.zenoh_auth_file else []
+        plant_args += zenoh_auth
         if duration_s is not None:
             plant_args += ["--duration", str(duration_s)]
         if realtime:
@@ -389,11 +573,11 @@ class Stack:
             radio = radio.get("address")
         if not radio:
             raise ProcessError("the plant reported no radio port")
-        self.bridge = self._start("bridge", [py, "-m", "gcs.bridge", "--zenoh-connect", self.zenoh,
+        self.bridge = self._start("bridge", [py, "-m", "gcs.bridge", "--zenoh-connect", self.zenoh, *zenoh_auth,
                                              "--vehicle-id", vehicle_id, "--tlog", str(run_dir / "flight.tlog"),
                                              *sum((["--endpoint", e] for e in endpoints), [])])
         self.bridge.wait_event("ready", abort=self.ended)
-        boot = sum((["--param", p] for p in scenario_fsw_params(scenario)), [])
+        boot = sum((["--param", p] for p in scenario_fsw_params(scenario, allow_unsigned=self.allow_unsigned)), [])
         if self.signing_key_file:
             boot += ["--signing-key", str(self.signing_key_file)]
         self.fsw = self._start("flight_sw", [py, "-m", "flight_sw", "run", "--hil", listening["hil"],
@@ -677,6 +861,25 @@ def _scenario_arg(value: str) -> str:
     return value
 
 
+VEHICLE_ID = "sp1"  # the launcher's vehicle (Stack's default)
+
+
+def _signing_args(parser: argparse.ArgumentParser) -> None:
+    """``--signing-key``, ``--no-signing``, ``--allow-unsigned`` (``sailplane up`` and ``run``)."""
+    from protocols.signing import key_dir
+
+    where = str(key_dir()).replace("%", "%%")  # argparse formats help with %
+    parser.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="the uplink signing key (hex, raw or 'passphrase WORD'); default: the vehicle's "
+                             f"own key, created on first use in {where} (or $SAILPLANE_KEY_DIR)")
+    parser.add_argument("--no-signing", action="store_true",
+                        help="no key: the station signs nothing (a launched vehicle then checks nothing; "
+                             "refused on dte/relay links)")
+    parser.add_argument("--allow-unsigned", action="store_true",
+                        help="interactive links only: the vehicle accepts unsigned interactive protocols "
+                             "(MAVSDK cannot sign; RAD_SIGN_ALL=0); SAILPLANE_COMMAND still needs a signature")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sailplane up", description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="deploy", type=_scenario_arg, metavar="NAME|FILE",
@@ -689,8 +892,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="where the bridge sends the downlink (default udp:127.0.0.1:14550)")
     parser.add_argument("--runs-dir", default="runs", help="parent folder of the run folders")
     parser.add_argument("--console-interval", type=float, default=10.0, help="sim seconds between console lines")
-    parser.add_argument("--signing-key", default=None, metavar="FILE",
-                        help="sign the station's commands and make the vehicle require it (hex key file)")
+    _signing_args(parser)
+    parser.add_argument("--zenoh-auth", default=None, metavar="FILE",
+                        help="make the plant's Zenoh peer require user/password authentication with this "
+                             "credentials file (USER:PASSWORD lines; created with a random password if missing)")
     args = parser.parse_args(argv)
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
@@ -712,26 +917,31 @@ def main(argv: list[str] | None = None) -> int:
     summary: dict = {"run_dir": str(run_dir), "scenario": args.scenario}
     error: str | None = None
     from gcs.station import Station, StationError
-    from protocols.zenoh_net import free_tcp_endpoint
+    from protocols.zenoh_net import CredentialsError, free_tcp_endpoint
 
     try:
+        scenario_fsw_params(args.scenario, allow_unsigned=args.allow_unsigned)  # refused combinations, before any start
         zenoh_endpoint = free_tcp_endpoint()
-        key = _signing_key(args.signing_key)
-        station = Station(zenoh_endpoint, signing_key=key)  # the station's own connection: one more endpoint
+        key_file, key, signing_text = provision_signing(VEHICLE_ID, args.signing_key, args.no_signing, args.scenario)
+        credentials = zenoh_credentials(args.zenoh_auth, create=True)
+        station = Station(zenoh_endpoint, signing_key=key,  # the station's own connection: one more endpoint
+                          zenoh_credentials=credentials)
         stack = Stack(run_dir, args.scenario, args.duration, args.realtime,
                       [*(args.endpoint or ["udp:127.0.0.1:14550"]), f"udp:127.0.0.1:{station.port}"],
-                      zenoh_endpoint=zenoh_endpoint, signing_key_file=args.signing_key)
+                      zenoh_endpoint=zenoh_endpoint, signing_key_file=key_file,
+                      allow_unsigned=args.allow_unsigned, zenoh_auth_file=credentials.path if credentials else None)
         # failures are stamped with the plant's sim/clock as the station receives it
         stack.start(sim_time_s=lambda: station.sim_time_s, on_end=lambda _failure: stop.set())
         station.start()
         station.use_bridge(stack)
         print(f"run {run_dir}: plant {stack.listening['hil']}, zenoh {stack.zenoh}", flush=True)
+        print(signing_text, flush=True)
         console = threading.Thread(target=_console, args=(station, stop, args.console_interval, args.headless),
                                    daemon=True)
         console.start()
         while not stop.is_set():
             stop.wait(0.2)
-    except (ProcessError, SigningError, StationError) as exc:
+    except (ProcessError, SigningError, StationError, CredentialsError) as exc:
         error = str(exc)
     finally:
         stop.set()
