@@ -6,7 +6,8 @@ Public surface
     ``RAD_LOSS_S`` (ground heartbeat timeout), the default rate of every telemetry
     stream (``RAD_*_HZ``, 0 = off; ``MAV_CMD_SET_MESSAGE_INTERVAL`` overrides a rate
     until it is reset, interval 0, or the process restarts) and the event repetition
-    (``RAD_EVT_N``, ``RAD_EVT_HZ``), ``RAD_SIGN_ALL`` (below).
+    (``RAD_EVT_N``, ``RAD_EVT_HZ``), ``RAD_SIGN_ALL`` (below). The downlink budget
+    (``RAD_DL_*``) is :mod:`flight_sw.tlm_plan`'s.
 ``EVENTS``
     What the radio reports (block 0x01): command refusals, uplink frames dropped (signing),
     internal errors, link loss and return.
@@ -17,7 +18,8 @@ Public surface
     ``poll(now_us)`` reads everything the link has, answers it, and sends the telemetry
     that is due; ``link_ok(now_us)``; ``notify_mission_item_reached(seq)``;
     ``status_text(severity, text)``; ``command_finished(...)`` for commands the vehicle
-    answered ``MAV_RESULT_IN_PROGRESS``; ``stats`` (:class:`RadioStats`).
+    answered ``MAV_RESULT_IN_PROGRESS``; ``stats`` (:class:`RadioStats`); ``plan`` (the
+    telemetry plan, below) and ``interval_us(msg_id)`` / ``requested_interval_us(msg_id)``.
 
 What goes down
 --------------
@@ -31,6 +33,27 @@ CURRENT_MODE (also at once on every mode change), MISSION_ITEM_REACHED, SAILPLAN
 STATUSTEXT (below); on
 request AUTOPILOT_VERSION, AVAILABLE_MODES, MESSAGE_INTERVAL, PARAM_VALUE, PING replies,
 COMMAND_ACK, the mission protocol's messages.
+
+Streams and the telemetry plan
+------------------------------
+The periodic messages (the streams above, and the repetitions of command statuses and of
+events) are sent by a :class:`flight_sw.tlm_plan.Plan`: each stream asks for its interval
+(its ``RAD_*_HZ``, or the ground's SET_MESSAGE_INTERVAL), and with a downlink budget
+(``RAD_DL_BPS`` > 0) the plan grants what fits in ``RAD_DL_BPS * (1 - RAD_DL_MARGIN)`` in
+a stated priority: command-status and event repetitions first, then the streams the ground
+set, then HIGH_LATENCY2, HEARTBEAT, CURRENT_MODE, MISSION_CURRENT, SOARING_STATUS,
+SYS_STATUS, GLOBAL_POSITION_INT, VFR_HUD, WIND_COV, HOME_POSITION, ATTITUDE. The first that
+does not fit gets a longer interval, the rest are off, so on a 2 kbps link the deep-space
+summaries go down and the high-rate streams do not. Frame sizes are those of MAVLink 2
+frames (header, full payload, CRC, signature when the link signs) plus ``RAD_DL_OVH_B``.
+Without a budget every stream gets its interval (the interactive link). The plan is made
+again whenever a parameter or an interval changes: the ground changes it by
+SET_MESSAGE_INTERVAL (COMMAND_LONG, or a SAILPLANE_COMMAND on a deep-space link: its status
+comes down in the plan's margin), by PARAM_SET of a ``RAD_*_HZ`` or ``RAD_DL_*``.
+GET_MESSAGE_INTERVAL answers the planned interval; the plan's rate, limit and the number of
+streams it cut or turned off go down as the ``TLM_PLAN`` event (at the first poll when a
+budget is set, and whenever an interval changes). Replies, events and command statuses are
+sent at once, outside the plan: the margin is theirs.
 
 Events
 ------
@@ -106,6 +129,8 @@ Commands
 --------
 Handled here: SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510), REQUEST_MESSAGE
 (512), REQUEST_AUTOPILOT_CAPABILITIES (520), DO_SET_MISSION_CURRENT (224),
+DO_SET_PARAMETER (180: param1 the parameter's index, param2 the value; DENIED with the
+reason when unknown or refused, PARAM_VALUE announces the change),
 GET_HOME_POSITION (410, superseded by REQUEST_MESSAGE; MAVProxy sends it on connect), and
 DO_SET_STANDARD_MODE (262) translated as above. Before any of them, a parameter a handler
 reads as an integer (``_INTEGER_PARAMS``: the mode commands, MISSION_START, the local
@@ -149,6 +174,7 @@ from flight_sw.command_queue import CommandQueue, CommandStatus, State, sender_k
 from flight_sw.events import Event, EventDef, EventLog, Severity
 from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
 from flight_sw.params import PARAM_SET_REFUSED, PARAM_UNKNOWN, Param, ParamError, ParamStore
+from flight_sw.tlm_plan import REPEAT_EVENT, REPEAT_STATUS, TLM_PLAN, Plan, Request, frame_bytes, make_plan
 from flight_sw.types import Mode, SensorFault, Telemetry
 from protocols.events import encode_args
 from protocols.mavlink import dialect
@@ -308,6 +334,7 @@ _INTEGER_PARAMS: dict[int, tuple[tuple[int, int, int], ...]] = {
     _d.MAV_CMD_GET_MESSAGE_INTERVAL: ((0, 0, 0xFFFFFF),),
     _d.MAV_CMD_REQUEST_MESSAGE: ((0, 0, 0xFFFFFF),),
     _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: ((0, 0, 1),),
+    _d.MAV_CMD_DO_SET_PARAMETER: ((0, 0, 0xFFFF),),  # parameter index
 }
 #: Commands that select a mode when accepted: the mode they select (None: the one in the params).
 _MODE_COMMANDS: dict[int, Mode | None] = {
@@ -469,6 +496,8 @@ class RadioLink:
             _d.MAVLINK_MSG_ID_CURRENT_MODE: self._build_current_mode,
         }
         self._streams = {s.msg_id: s for s in STREAMS}
+        self._plan: Plan | None = None  # the telemetry plan; None: to be made again (a rate changed)
+        self._plan_told: tuple[tuple[str, int], ...] | None = None  # the intervals last told by TLM_PLAN
         params.on_change(self._on_param_change)
 
     # -- public API ---------------------------------------------------------------
@@ -489,6 +518,7 @@ class RadioLink:
         self._guard(self.missions.update, now_us)
         self._guard(self._poll_command_queue, now_us)
         self._send_queued_params()
+        self._tell_plan()
         self._announce_mission_changes()
         self._announce_mode_changes()
         self._send_due_streams()
@@ -540,12 +570,11 @@ class RadioLink:
 
     def _repeat_events(self, now_us: int) -> None:
         """One of the ``RAD_EVT_N`` most recent events again every 1/``RAD_EVT_HZ`` s, in turn."""
-        rate = self.params["RAD_EVT_HZ"] if "RAD_EVT_HZ" in self.params else 0.0
         n = int(self.params["RAD_EVT_N"]) if "RAD_EVT_N" in self.params else 0
-        if rate <= 0 or n <= 0 or not self._sent_events:
+        interval = self.plan.interval_us(REPEAT_EVENT)  # RAD_EVT_HZ, unless the budget cuts it
+        if interval <= 0 or n <= 0 or not self._sent_events:
             self._evt_next_repeat_us = None
             return
-        interval = int(round(1e6 / rate))
         due = self._evt_next_repeat_us
         if due is None or due - now_us > interval:  # first time, a faster rate, or time went back
             due = self._evt_next_repeat_us = now_us + interval
@@ -599,7 +628,15 @@ class RadioLink:
         return True
 
     def interval_us(self, msg_id: int) -> int:
-        """Current interval of a stream in µs: -1 off, 0 not a stream of ours."""
+        """Current interval of a stream in µs as the telemetry plan gives it: -1 off, 0 not a stream of ours."""
+        stream = self._streams.get(msg_id)
+        if stream is None:
+            return 0
+        return self.plan.interval_us(stream.name)
+
+    def requested_interval_us(self, msg_id: int) -> int:
+        """A stream's interval before the plan: the ground's SET_MESSAGE_INTERVAL, else its
+        ``RAD_*_HZ`` (-1 off, 0 not a stream of ours)."""
         stream = self._streams.get(msg_id)
         if stream is None:
             return 0
@@ -607,6 +644,48 @@ class RadioLink:
             return self._override_us[msg_id]
         rate_hz = self.params[stream.rate_param]
         return int(round(1e6 / rate_hz)) if rate_hz > 0 else -1
+
+    @property
+    def plan(self) -> Plan:
+        """The telemetry plan (:mod:`flight_sw.tlm_plan`), made again after any change of a rate,
+        the budget or a SET_MESSAGE_INTERVAL."""
+        if self._plan is None:
+            self._plan = self._make_plan()
+        return self._plan
+
+    def _make_plan(self) -> Plan:
+        signing = getattr(getattr(self.link, "mav", None), "signing", None)
+        signed = bool(getattr(signing, "sign_outgoing", False))
+        ovh = int(self._param("RAD_DL_OVH_B", 0.0))
+
+        def size(msg_id: int) -> int:
+            return frame_bytes(msg_id, signed=signed, overhead_bytes=ovh)
+
+        def every_us(rate_hz: float) -> int:
+            return int(round(1e6 / rate_hz)) if rate_hz > 0 else -1
+
+        requests = [Request(s.name, self.requested_interval_us(s.msg_id), size(s.msg_id), s.msg_id in self._override_us)
+                    for s in STREAMS]
+        requests.append(Request(REPEAT_STATUS, every_us(self.cmdq.param("CMDQ_STAT_HZ"))
+                                if self.cmdq.param("CMDQ_STAT_N") > 0 else -1,
+                                size(_d.MAVLINK_MSG_ID_SAILPLANE_COMMAND_STATUS)))
+        requests.append(Request(REPEAT_EVENT, every_us(self._param("RAD_EVT_HZ", 0.0))
+                                if self._param("RAD_EVT_N", 0.0) > 0 else -1,
+                                size(_d.MAVLINK_MSG_ID_SAILPLANE_EVENT)))
+        return make_plan(requests, self._param("RAD_DL_BPS", 0.0), self._param("RAD_DL_MARGIN", 0.0))
+
+    def _param(self, name: str, default: float) -> float:
+        return self.params[name] if name in self.params else default
+
+    def _tell_plan(self) -> None:
+        """TLM_PLAN when the plan changed: from the first poll with a budget, on every change after."""
+        plan = self.plan
+        if plan.budget_bps <= 0 and self._plan_told is None:
+            return
+        told = tuple((e.name, e.interval_us) for e in plan.entries)
+        if told != self._plan_told:  # any interval changed, even if the totals did not
+            self._plan_told = told
+            self._report(TLM_PLAN, **plan.summary())
 
     # -- dispatch -----------------------------------------------------------------
 
@@ -792,12 +871,11 @@ class RadioLink:
     def _poll_command_queue(self, now_us: int) -> None:
         for status in self.cmdq.poll(now_us):
             self._send_command_status(status)
-        rate = self.cmdq.param("CMDQ_STAT_HZ")
         n = int(self.cmdq.param("CMDQ_STAT_N"))
-        if rate <= 0 or n <= 0:
+        interval = self.plan.interval_us(REPEAT_STATUS)  # CMDQ_STAT_HZ, unless the budget cuts it
+        if interval <= 0 or n <= 0:
             self._cmdq_next_repeat_us = None
             return
-        interval = int(round(1e6 / rate))
         due = self._cmdq_next_repeat_us
         if due is None or due - now_us > interval:  # first time, a faster rate, or time went back
             due = self._cmdq_next_repeat_us = now_us + interval
@@ -842,6 +920,7 @@ class RadioLink:
             _d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_autopilot_capabilities,
             _d.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_do_set_mission_current,
             _d.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
+            _d.MAV_CMD_DO_SET_PARAMETER: self._cmd_do_set_parameter,
         }
 
     def _cmd_set_message_interval(self, p: tuple[float, ...]) -> tuple[int, str]:
@@ -854,6 +933,7 @@ class RadioLink:
             self._override_us.pop(msg_id, None)
         else:
             self._override_us[msg_id] = interval
+        self._plan = None
         self._next_due_us[msg_id] = self._now_us
         return _d.MAV_RESULT_ACCEPTED, ""
 
@@ -884,6 +964,23 @@ class RadioLink:
     def _cmd_get_home_position(self, p: tuple[float, ...]) -> tuple[int, str]:
         """The superseded form of REQUEST_MESSAGE(HOME_POSITION); MAVProxy sends it on connect."""
         return self._cmd_request_message((float(_d.MAVLINK_MSG_ID_HOME_POSITION),) + tuple(p[1:]))
+
+    def _cmd_do_set_parameter(self, p: tuple[float, ...]) -> tuple[int, str]:
+        """PARAM_SET as a command (param1 the parameter's index, param2 its value, SI): the deep-space
+        path to a parameter, sequenced and time-tagged like any SAILPLANE_COMMAND. The new value
+        is announced by PARAM_VALUE, as any change onboard."""
+        index = int(p[0])
+        if index >= len(self.params):
+            self.stats.param_unknown += 1
+            return _d.MAV_RESULT_DENIED, f"DO_SET_PARAMETER: index {index} unknown ({len(self.params)} parameters)"
+        name = self.params.by_index(index).name
+        try:
+            self.params.set(name, p[1])
+        except ParamError as exc:
+            self.stats.param_sets_refused += 1
+            return _d.MAV_RESULT_DENIED, f"DO_SET_PARAMETER: {exc}"
+        self.stats.param_sets_ok += 1
+        return _d.MAV_RESULT_ACCEPTED, ""
 
     def _cmd_do_set_mission_current(self, p: tuple[float, ...]) -> tuple[int, str]:
         seq = _as_int(p[0])
@@ -957,6 +1054,7 @@ class RadioLink:
         self._report(PARAM_UNKNOWN, text=text)
 
     def _on_param_change(self, name: str, value: float) -> None:
+        self._plan = None  # a rate, the budget or the overhead may have changed
         if not self._param_echo_pending:  # changed onboard: tell the ground (spec)
             index = self.params.index(name)
             if index not in self._param_queue:
@@ -989,6 +1087,8 @@ class RadioLink:
             if interval <= 0:
                 continue
             due = self._next_due_us.get(msg_id, now)
+            if due - now > interval:  # the plan shortened the interval: not after the old one
+                due = now
             if now < due:
                 continue
             msg = self._build(msg_id)

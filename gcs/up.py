@@ -320,6 +320,34 @@ def scenario_fsw_params(scenario: str, *, allow_unsigned: bool = False) -> list[
     return out
 
 
+#: Each link profile's downlink rate the telemetry plan is sized for (bit/s; relay: the rate at
+#: a pass's edge, its lowest) and its per-frame overhead (bytes): the same numbers as the
+#: plant's profile defaults (sitl.link_emulator; a test checks they agree: gcs never imports sitl).
+LINK_PROFILE_DOWNLINK = {"interactive": (0.0, 0), "dte": (2000.0, 8), "relay": (32000.0, 16)}
+
+
+def link_budget_params(link: dict) -> dict[str, float | int]:
+    """The telemetry plan's boot parameters for a scenario's ``[link]`` table: ``RAD_DL_BPS``
+    (the downlink's rate, ``rate_min_bps`` on a relay; absent when 0, unlimited) and
+    ``RAD_DL_OVH_B`` (its ``overhead_bytes``, absent when 0). ``[link.down]`` overrides ``[link]``, as in the plant; an unknown
+    profile or a value of the wrong type gives nothing (the plant reports the file)."""
+    profile = link.get("profile", "interactive")
+    if profile not in LINK_PROFILE_DOWNLINK:
+        return {}
+    rate_bps, overhead = LINK_PROFILE_DOWNLINK[profile]
+    down = link.get("down", {})
+    merged = {**link, **(down if isinstance(down, dict) else {})}
+    rate = merged.get("rate_min_bps" if profile == "relay" else "rate_bps", rate_bps)
+    overhead = merged.get("overhead_bytes", overhead)
+    out: dict[str, float | int] = {}
+    # the parameters' defaults are 0 (unlimited, no overhead): only what differs is passed
+    if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0:
+        out["RAD_DL_BPS"] = float(rate)
+    if isinstance(overhead, int) and not isinstance(overhead, bool) and 0 < overhead <= 1024:
+        out["RAD_DL_OVH_B"] = overhead
+    return out
+
+
 # The link emulator's profile defaults this derivation needs (sitl/link_emulator.py, which gcs
 # may not import: tests/gcs/test_contact_plan.py checks these against it, and the derived gap against its
 # ContactSchedule). A sol and a Mars local hour, in seconds.
@@ -333,16 +361,18 @@ _DEFAULT_PASS_DURATION_S = 480.0
 _DEFAULT_WINDOWS_H = ((9.0, 17.0),)
 
 
-def link_fsw_params(link: dict) -> dict[str, float]:
+def link_fsw_params(link: dict) -> dict[str, float | int]:
     """Flight-software parameters that describe a ``[link]`` table's contact plan:
     ``MODE_LINK_GAP_S`` (:func:`contact_plan_gap_s`, whole seconds rounded up) when the plan
     has gaps; nothing for continuous contact without delay, or for a table this cannot read
-    (the plant rejects it, naming the field)."""
+    (the plant rejects it, naming the field). Then the telemetry plan's budget
+    (:func:`link_budget_params`)."""
+    budget = link_budget_params(link)
     try:
         gap_s = contact_plan_gap_s(link)
     except (TypeError, ValueError, KeyError, AttributeError):
-        return {}
-    return {"MODE_LINK_GAP_S": float(math.ceil(gap_s))} if gap_s > 0 else {}
+        return budget
+    return {"MODE_LINK_GAP_S": float(math.ceil(gap_s)), **budget} if gap_s > 0 else budget
 
 
 def contact_plan_gap_s(link: dict) -> float:
