@@ -265,9 +265,16 @@ class UplinkVerifier:
     def restore_state(self, state: dict) -> None:
         """Take :meth:`export_state`'s floors (ValueError if malformed; at most ``max_streams``)."""
         floors: dict[tuple[int, int, int], int] = {}
-        for key, value in dict(state).items():
-            parts = tuple(int(x) for x in str(key).split(":"))
-            if len(parts) != 3 or not all(0 <= x <= 255 for x in parts) or not 0 <= int(value) < 2**48:
+        if not isinstance(state, dict):
+            raise ValueError(f"bad signing state: a dict of floors, got {type(state).__name__}")
+        for key, value in state.items():
+            try:  # a persisted file: any JSON may be there (inf, null, lists): all are ValueError
+                parts = tuple(int(x) for x in str(key).split(":"))
+                ok = (len(parts) == 3 and all(0 <= x <= 255 for x in parts) and not isinstance(value, bool)
+                      and isinstance(value, (int, float)) and value == int(value) and 0 <= int(value) < 2**48)
+            except (ValueError, OverflowError):
+                ok = False
+            if not ok:
                 raise ValueError(f"bad signing stream state {key!r}: {value!r}")
             floors[(parts[0], parts[1], parts[2])] = int(value)
         self._floors = dict(sorted(floors.items(), key=lambda kv: kv[1])[-self.max_streams:])

@@ -249,3 +249,17 @@ def test_json_payloads_are_strict(payload):
     """Found by the fuzz: link/stats took NaN, Infinity and 1e999 (as inf) from the wire."""
     with pytest.raises(ValueError, match="strict"):
         zenoh_net.decode_link_stats(payload)
+
+
+@SETTINGS
+@given(st.dictionaries(st.text(max_size=12) | st.sampled_from(["1:2:3", "255:190:0", "1:2", "a:b:c"]), _json_values,
+                       max_size=4) | _json_values)
+def test_restoring_the_replay_window_from_any_json_raises_only_value_error(state):
+    """Found by the fuzz: inf, null and lists in the persisted floors raised OverflowError and
+    TypeError where the contract (and the flight software's resume) says ValueError."""
+    v = UplinkVerifier(bytes(KEY_BYTES))
+    try:
+        v.restore_state(state)
+    except ValueError:
+        return
+    assert all(isinstance(x, int) and 0 <= x < 2**48 for x in v.export_state().values())
