@@ -7,7 +7,7 @@
   AVAILABLE_MODES (435) and CURRENT_MODE (436), which pymavlink 2.4.50 does not have in
   common.xml; a ground station learns our mode names from them.
   Ids were chosen in ranges no dialect shipped with pymavlink 2.4.50 uses:
-  messages 42500-42503 (free between ardupilotmega's 42000-42001 and 50001+; the
+  messages 42500-42504 (free between ardupilotmega's 42000-42001 and 50001+; the
   MAV_CMD values 42501-42505 of ardupilotmega are commands, another id space),
   commands 31100-31101 (above MAV_CMD_USER_5 = 31014, below MAV_CMD_CAN_FORWARD = 32000).
   The deep-space command path: SAILPLANE_COMMAND (42501) up, SAILPLANE_COMMAND_STATUS
@@ -15,6 +15,8 @@
   (flight_sw/command_queue.py); signed when the vehicle has a key (protocols/signing.py).
   SAILPLANE_EVENT (42503) down: one occurrence of a declared flight-software event; the ids
   are decoded with the catalogue protocols/dialect/events.json (protocols.events).
+  SAILPLANE_CFDP_PDU (42504) both ways: one CCSDS File Delivery Protocol PDU
+  (protocols/file_delivery.py).
   The Python bindings are generated from this file by protocols.mavlink.
 -->
 <mavlink>
@@ -177,6 +179,13 @@
       <field type="uint16_t" name="sequence">Occurrence counter of the vehicle's event log (wraps at 65536).</field>
       <field type="uint8_t" name="severity" enum="MAV_SEVERITY">Severity declared for the event.</field>
       <field type="char[40]" name="args">The occurrence's arguments as compact JSON (an object), shortened to fit: long strings are cut and arguments that still do not fit are left out ("~": n arguments left out); always valid JSON.</field>
+    </message>
+    <message id="42504" name="SAILPLANE_CFDP_PDU">
+      <description>One CCSDS File Delivery Protocol PDU (CCSDS 727.0-B-5; class 2, acknowledged with deferred NAK), either direction: file data, Metadata, EOF and Prompt from the file sender, ACK, NAK and Finished from the receiver. The PDU is carried whole (header included, with its CRC-16), never split across frames: the sender limits PDUs to 252 bytes. Not FILE_TRANSFER_PROTOCOL, whose payload means MAVLink FTP to MAVSDK and QGroundControl (protocols/file_delivery.py).</description>
+      <field type="uint8_t" name="target_system">System ID of the receiving CFDP entity's system (0: broadcast).</field>
+      <field type="uint8_t" name="target_component">Component ID (0: any).</field>
+      <field type="uint8_t" name="length" units="bytes">Number of valid bytes in data (1..252).</field>
+      <field type="uint8_t[252]" name="data">The PDU, length bytes; the rest zero (MAVLink 2 truncates trailing zeros on the wire).</field>
     </message>
   </messages>
 </mavlink>

@@ -1,0 +1,252 @@
+"""CFDP class 2 over SAILPLANE_CFDP_PDU frames (protocols/file_delivery.py), on sim time.
+
+An in-memory channel per direction: one-way latency, a Gilbert-Elliott bursty loss chain
+(10 % average loss), optional outage window; every PDU crosses as a packed and parsed
+MAVLink 2 frame. Time advances in fixed sim steps; the wall clock is made unreadable.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import random
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from protocols.file_delivery import (
+    MAX_PDU_LEN,
+    CfdpLimits,
+    FileDestination,
+    FileSource,
+    pdu_frame_fields,
+    pdu_from_message,
+)
+from protocols.mavlink import FrameParser, dialect, new_mav
+
+VEHICLE, GROUND = 1, 2
+LIMITS = CfdpLimits(ack_interval_s=5.0, ack_limit=10, nak_interval_s=5.0, nak_limit=10, inactivity_s=600.0)
+
+
+@pytest.fixture(autouse=True)
+def no_wall_clock(monkeypatch):
+    """cfdp-py's timers read spacepackets.countdown.time_ms (time.time): forbid it."""
+    import spacepackets.countdown
+
+    def forbidden() -> int:
+        raise AssertionError("CFDP read the wall clock")
+
+    monkeypatch.setattr(spacepackets.countdown, "time_ms", forbidden)
+
+
+@dataclass
+class Channel:
+    """One direction: MAVLink frames, latency, bursty loss (Gilbert-Elliott), an outage."""
+
+    seed: int
+    latency_s: float = 1.0
+    p_good_bad: float = 0.05  # stationary P(bad) = 0.05 / (0.05 + 0.2) = 0.2
+    p_bad_good: float = 0.2
+    loss_bad: float = 0.5  # average loss 0.2 * 0.5 = 10 %
+    outage_s: tuple[float, float] | None = None
+    sent: int = 0
+    lost: int = 0
+    _bad: bool = False
+    _queue: list[tuple[int, bytes]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.seed)
+        self._mav = new_mav(VEHICLE, 1)
+        self._parser = FrameParser(new_mav(GROUND, 1))
+        self._d = dialect()
+
+    def send(self, pdu: bytes, now_us: int) -> None:
+        self.sent += 1
+        self._bad = (self._rng.random() < self.p_good_bad) if not self._bad else (self._rng.random() >= self.p_bad_good)
+        in_outage = self.outage_s is not None and self.outage_s[0] * 1e6 <= now_us < self.outage_s[1] * 1e6
+        if in_outage or (self._bad and self._rng.random() < self.loss_bad):
+            self.lost += 1
+            return
+        frame = self._d.MAVLink_sailplane_cfdp_pdu_message(target_system=GROUND, target_component=0,
+                                                            **pdu_frame_fields(pdu)).pack(self._mav)
+        self._queue.append((now_us + int(self.latency_s * 1e6), frame))
+
+    def due(self, now_us: int) -> list[bytes]:
+        ready = [f for t, f in self._queue if t <= now_us]
+        self._queue = [(t, f) for t, f in self._queue if t > now_us]
+        out = []
+        for frame in ready:
+            for msg in self._parser.feed(frame):
+                pdu = pdu_from_message(msg)
+                assert pdu is not None
+                out.append(pdu)
+        return out
+
+
+def _file(tmp_path: Path, size: int, seed: int = 1) -> Path:
+    path = tmp_path / "onboard" / "rec_000001.bin"
+    path.parent.mkdir(exist_ok=True)
+    path.write_bytes(random.Random(seed).randbytes(size))
+    return path
+
+
+def _fly(src: FileSource, dst: FileDestination, down: Channel, up: Channel, t0_s: float, until_s: float,
+         pdus_per_step: int = 40, dt_s: float = 0.1, stop=lambda: False) -> float:
+    """Step both ends and both channels in sim time; returns the sim time at the end."""
+    now_s = t0_s
+    while now_s < until_s and not stop():
+        now_us = int(now_s * 1e6)
+        for pdu in src.poll(now_us, pdus_per_step):
+            down.send(pdu, now_us)
+        for pdu in down.due(now_us):
+            dst.receive(pdu, now_us)
+        for pdu in dst.poll(now_us):
+            up.send(pdu, now_us)
+        for pdu in up.due(now_us):
+            src.receive(pdu, now_us)
+        now_s += dt_s
+    return now_s
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_file_crosses_bursty_loss_both_ways(tmp_path):
+    path = _file(tmp_path, 300_000)
+    src = FileSource(VEHICLE, GROUND, tmp_path / "src.json", LIMITS)
+    dst = FileDestination(GROUND, VEHICLE, tmp_path / "ground", LIMITS)
+    src.offer(path, "records/rec_000001.bin")
+    down, up = Channel(seed=11), Channel(seed=12)
+    end_s = _fly(src, dst, down, up, 0.0, 600.0, stop=lambda: not src.pending)
+    assert not src.pending and src.confirmed == [str(path)]
+    assert len(dst.received) == 1
+    got = dst.received[0].path
+    assert got == tmp_path / "ground" / "records" / "rec_000001.bin"
+    assert _digest(got) == _digest(path)
+    # The loss was real, in both directions, and recovered by NAKs (not by luck).
+    assert down.lost > 0.05 * down.sent and up.lost > 0
+    assert src.stats.pdus_sent > 300_000 // MAX_PDU_LEN * 1.05
+    assert not dst.stats.rejected["malformed"] and not src.stats.rejected["malformed"]
+    assert end_s < 600.0
+
+
+def test_file_crosses_a_long_outage(tmp_path):
+    """Link gone 20-700 s, far longer than ack_interval x ack_limit (50 s) and the NAK limit:
+    the transaction in progress is cancelled, and a new one delivers the file after the outage."""
+    path = _file(tmp_path, 200_000, seed=2)
+    src = FileSource(VEHICLE, GROUND, tmp_path / "src.json", LIMITS)
+    dst = FileDestination(GROUND, VEHICLE, tmp_path / "ground", LIMITS)
+    src.offer(path, "rec.bin")
+    down, up = Channel(seed=21, outage_s=(20.0, 700.0)), Channel(seed=22, outage_s=(20.0, 700.0))
+    end_s = _fly(src, dst, down, up, 0.0, 2000.0, pdus_per_step=5, dt_s=0.5, stop=lambda: not src.pending)
+    assert not src.pending, (src.stats, dst.stats)
+    assert 700.0 < end_s < 1000.0
+    assert src.stats.events["retry"] >= 1 and src.stats.events["fault_positive_ack_limit_reached"] >= 1
+    assert [_digest(r.path) for r in dst.received] == [_digest(path)]
+
+
+def test_transfer_resumes_after_source_restart(tmp_path):
+    """The source is dropped mid-transfer and built again from its state file: the unconfirmed
+    file goes again by a new transaction, which supersedes the receiver's unfinished one."""
+    path = _file(tmp_path, 150_000, seed=3)
+    second = tmp_path / "onboard" / "rec_000002.bin"
+    second.write_bytes(b"second record file\n" * 100)
+    state = tmp_path / "src.json"
+    src = FileSource(VEHICLE, GROUND, state, LIMITS)
+    dst = FileDestination(GROUND, VEHICLE, tmp_path / "ground", LIMITS)
+    src.offer(path, "a.bin")
+    src.offer(second, "b.bin")
+    down, up = Channel(seed=31), Channel(seed=32)
+    t_s = _fly(src, dst, down, up, 0.0, 10.0)
+    assert dst.stats.transactions_started == 1 and not dst.received  # part-way
+    first_seq = dst._current_tid
+    del src  # the flight software restarts: nothing survives but the state file
+    src = FileSource(VEHICLE, GROUND, state, LIMITS)
+    assert src.pending == [str(path), str(second)]
+    _fly(src, dst, down, up, t_s, 600.0, stop=lambda: not src.pending)
+    assert not src.pending
+    assert [r.path.name for r in dst.received] == ["a.bin", "b.bin"]
+    assert _digest(dst.received[0].path) == _digest(path)
+    assert dst.received[0].seq != first_seq[1]  # a new transaction, not a reused seq
+    assert dst.stats.events["superseded"] == 1
+
+
+def _delivered_pair(tmp_path):
+    src = FileSource(VEHICLE, GROUND, tmp_path / "src.json", LIMITS)
+    dst = FileDestination(GROUND, VEHICLE, tmp_path / "ground", LIMITS)
+    return src, dst
+
+
+@pytest.mark.parametrize(
+    "pdu",
+    [b"\x00", b"\xff" * 10, bytes(range(40)), b"\x20\x00\x05\x11\x00\x01\x00\x00\x02"],
+    ids=["one_byte", "ones", "counting", "truncated_header"],
+)
+def test_malformed_pdus_are_counted_not_raised(tmp_path, pdu):
+    src, dst = _delivered_pair(tmp_path)
+    src.receive(pdu, 1_000_000)
+    dst.receive(pdu, 1_000_000)
+    assert sum(src.stats.rejected.values()) == 1
+    assert sum(dst.stats.rejected.values()) == 1
+    assert dst.poll(2_000_000) == [] and src.poll(2_000_000, 10) == []
+
+
+def test_bit_flipped_pdus_are_rejected_by_their_crc(tmp_path):
+    """Every PDU carries a CRC-16; one flipped bit anywhere gets it refused and counted."""
+    path = _file(tmp_path, 5_000)
+    src, dst = _delivered_pair(tmp_path)
+    src.offer(path, "x.bin")
+    pdus = src.poll(0, 5)
+    rng = random.Random(4)
+    for pdu in pdus:
+        bad = bytearray(pdu)
+        bit = rng.randrange(len(bad) * 8)
+        bad[bit // 8] ^= 1 << (bit % 8)
+        dst.receive(bytes(bad), 0)
+    assert sum(dst.stats.rejected.values()) == len(pdus)
+    assert dst.stats.transactions_started == 0 and not list((tmp_path / "ground").rglob("*.bin"))
+
+
+def test_destination_refuses_names_outside_its_folder(tmp_path):
+    src, dst = _delivered_pair(tmp_path)
+    with pytest.raises(ValueError, match="relative"):
+        src.offer(_file(tmp_path, 100), "../escape.bin")
+    # A hostile sender bypassing offer(): build the Metadata PDU by hand.
+    from spacepackets.cfdp import ChecksumType, TransmissionMode
+    from spacepackets.cfdp.conf import PduConfig
+    from spacepackets.cfdp.pdu import MetadataParams, MetadataPdu
+    from spacepackets.util import ByteFieldU16
+
+    conf = PduConfig(source_entity_id=ByteFieldU16(VEHICLE), dest_entity_id=ByteFieldU16(GROUND),
+                     transaction_seq_num=ByteFieldU16(7), trans_mode=TransmissionMode.ACKNOWLEDGED)
+    meta = MetadataPdu(conf, MetadataParams(closure_requested=True, checksum_type=ChecksumType.CRC_32,
+                                            file_size=10, source_file_name="a", dest_file_name="../../evil"))
+    dst.receive(meta.pack(), 0)
+    assert dst.stats.rejected["bad_file_name"] == 1 and dst.stats.transactions_started == 0
+
+
+def test_timers_run_on_sim_time_only(tmp_path):
+    """No reply ever comes: the EOF is sent again only when sim time passes ack_interval_s,
+    however many times poll runs in between."""
+    path = _file(tmp_path, 100)
+    src, _ = _delivered_pair(tmp_path)
+    src.offer(path, "x.bin")
+    first = src.poll(0, 100)
+    assert len(first) == 3  # Metadata, one file data PDU, EOF
+    for _ in range(1000):
+        assert src.poll(4_999_000, 100) == []
+    assert len(src.poll(5_000_000, 100)) == 1  # the EOF again
+
+
+def test_offer_refuses_names_that_do_not_fit_a_metadata_pdu(tmp_path):
+    src, _ = _delivered_pair(tmp_path)
+    with pytest.raises(ValueError, match="Metadata PDU"):
+        src.offer(_file(tmp_path, 10), "d/" * 120 + "x.bin")
+
+
+def test_frame_fields_refuse_oversized_pdus():
+    with pytest.raises(ValueError, match="does not fit"):
+        pdu_frame_fields(b"x" * (MAX_PDU_LEN + 1))
+    with pytest.raises(ValueError, match="max_pdu_len"):
+        CfdpLimits(max_pdu_len=MAX_PDU_LEN + 1)
