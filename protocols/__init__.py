@@ -7,6 +7,8 @@
 - :mod:`protocols.link`: :func:`open_link`, the one MAVLink connection helper
   (TCP, UDP, serial).
 - :mod:`protocols.attitude`: quaternion <-> 3-2-1 Euler angles, for all three packages.
+- :mod:`protocols.file_delivery`: CCSDS File Delivery Protocol class 2 (cfdp-py) over
+  ``SAILPLANE_CFDP_PDU`` frames, on simulation time.
 - :mod:`protocols.zenoh_net`: Zenoh session configuration (loopback peers), key
   expressions and payload formats, default endpoints.
 

@@ -111,7 +111,7 @@ __all__ = [
 
 #: Bytes of one PDU in one SAILPLANE_CFDP_PDU frame (its ``data`` field).
 MAX_PDU_LEN = 252
-_METADATA_OVERHEAD = 40  # Metadata PDU bytes besides the two file names (measured 31)
+_METADATA_OVERHEAD = 40  # Metadata PDU bytes besides the two file names (20 measured), with margin
 
 # The simulation time (ms) of the receive/poll call in progress; None outside one.
 _sim_now_ms: contextvars.ContextVar[int | None] = contextvars.ContextVar("cfdp_sim_now_ms", default=None)
@@ -333,6 +333,13 @@ _REFUSALS: dict[type[Exception], str] = {
 }
 
 
+def _refusal(exc: Exception) -> str:
+    for kind, cause in _REFUSALS.items():
+        if isinstance(exc, kind):
+            return cause
+    return "refused"
+
+
 def _parse(pdu: bytes, rejected: Counter[str]) -> Any | None:
     """The PDU object, or None (counted) when the bytes are not a valid PDU."""
     try:
@@ -438,7 +445,7 @@ class FileSource:
             try:
                 self._handler.state_machine(packet)
             except tuple(_REFUSALS) as exc:
-                self.stats.rejected[_REFUSALS[type(exc)]] += 1
+                self.stats.rejected[_refusal(exc)] += 1
                 return
             except Exception:  # parsed, but unusable by the handler (e.g. a NAK beyond the file)
                 self.stats.rejected["refused"] += 1
@@ -632,7 +639,7 @@ class FileDestination:
             try:
                 self._handler.state_machine(packet)
             except tuple(_REFUSALS) as exc:
-                self.stats.rejected[_REFUSALS[type(exc)]] += 1
+                self.stats.rejected[_refusal(exc)] += 1
                 return
             except Exception:  # parsed, but unusable here (cfdp-py raises ValueError etc.)
                 self.stats.rejected["refused"] += 1

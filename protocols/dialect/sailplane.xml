@@ -181,7 +181,7 @@
       <field type="char[40]" name="args">The occurrence's arguments as compact JSON (an object), shortened to fit: long strings are cut and arguments that still do not fit are left out ("~": n arguments left out); always valid JSON.</field>
     </message>
     <message id="42504" name="SAILPLANE_CFDP_PDU">
-      <description>One CCSDS File Delivery Protocol PDU (CCSDS 727.0-B-5; class 2, acknowledged with deferred NAK), either direction: file data, Metadata, EOF and Prompt from the file sender, ACK, NAK and Finished from the receiver. The PDU is carried whole (header included, with its CRC-16), never split across frames: the sender limits PDUs to 252 bytes. Not FILE_TRANSFER_PROTOCOL, whose payload means MAVLink FTP to MAVSDK and QGroundControl (protocols/file_delivery.py).</description>
+      <description>One CCSDS File Delivery Protocol PDU (CCSDS 727.0-B-5; class 2, acknowledged with deferred NAK), either direction: file data, Metadata, EOF and Prompt from the file sender, ACK, NAK and Finished from the receiver. The PDU is carried whole (header included, with its CRC-16), never split across frames: the sender limits PDUs to 252 bytes. Not FILE_TRANSFER_PROTOCOL, whose payload means MAVLink FTP to MAVSDK, MAVProxy and QGroundControl (protocols/file_delivery.py).</description>
       <field type="uint8_t" name="target_system">System ID of the receiving CFDP entity's system (0: broadcast).</field>
       <field type="uint8_t" name="target_component">Component ID (0: any).</field>
       <field type="uint8_t" name="length" units="bytes">Number of valid bytes in data (1..252).</field>
