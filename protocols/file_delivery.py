@@ -30,7 +30,7 @@ Semantics:
   destination writes into its folder (``RestrictedFilestore``; a name that is absolute or
   has ``..`` is refused).
 - **Bad input is counted, never raised**: a PDU that does not parse (length, CRC-16,
-  fields), is for another entity, or that the handler refuses in its state, is dropped and
+  fields), has no CRC-16 (both ends always send it), is for another entity, or that the handler refuses in its state, is dropped and
   counted in ``stats.rejected[cause]``.
 - **Restarts.** cfdp-py cannot save and restore a transaction in progress. The nearest
   honest thing: the source persists, at every change, its next transaction sequence number
@@ -87,6 +87,7 @@ from cfdppy.user import CfdpUserBase, TransactionFinishedParams, TransactionPara
 from spacepackets.cfdp import (
     ChecksumType,
     ConditionCode,
+    CrcFlag,
     DeliveryCode,
     DirectiveType,
     FileStatus,
@@ -161,7 +162,8 @@ class CfdpLimits:
 
     A transfer survives an outage of up to about ``ack_interval_s * ack_limit`` (source, EOF
     not acknowledged) and ``nak_interval_s * nak_limit`` (destination, data still missing);
-    beyond, the transaction is cancelled and the file sent again by a new one. Intervals
+    beyond, the transaction is cancelled and the file sent again by a new one, no sooner
+    than ``retry_delay_s`` later (so that an outage is not filled with whole-file repeats). Intervals
     must exceed the round trip (2 x light time + store-and-forward) or every PDU is
     re-requested before its answer can arrive.
     """
@@ -173,12 +175,15 @@ class CfdpLimits:
     check_interval_s: float = 60.0  # check timer (used by cfdp-py in unacknowledged mode)
     check_limit: int = 2
     inactivity_s: float = 7200.0  # no PDU from the peer for this long: transaction ends (4.6.3.2)
+    retry_delay_s: float = 300.0  # after a transaction ended unconfirmed, wait before the next
     max_pdu_len: int = MAX_PDU_LEN
 
     def __post_init__(self) -> None:
         for name in ("ack_interval_s", "nak_interval_s", "check_interval_s", "inactivity_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"CfdpLimits.{name}: must be > 0, got {getattr(self, name)}")
+        if not self.retry_delay_s >= 0:
+            raise ValueError(f"CfdpLimits.retry_delay_s: must be >= 0, got {self.retry_delay_s}")
         for name in ("ack_limit", "nak_limit", "check_limit"):
             if getattr(self, name) < 1:
                 raise ValueError(f"CfdpLimits.{name}: must be >= 1, got {getattr(self, name)}")
@@ -350,6 +355,10 @@ def _parse(pdu: bytes, rejected: Counter[str]) -> Any | None:
     if packet is None:
         rejected["malformed"] += 1
         return None
+    if packet.pdu_header.crc_flag != CrcFlag.WITH_CRC:
+        # Both ends always send the CRC-16; a PDU without one cannot be told from noise.
+        rejected["no_crc"] += 1
+        return None
     if isinstance(packet, EofPdu) and int(packet.condition_code) > 0x0F:
         # spacepackets 0.32 EofPdu.unpack keeps the condition code in the high nibble
         # (data & 0xF0, not shifted), so an EOF (cancel) would make an ACK it cannot pack.
@@ -409,6 +418,7 @@ class FileSource:
         # Finished PDUs answered already, so a repeat (our ACK lost) is acknowledged again.
         self._done: dict[int, bool] = {}
         self._out: deque[bytes] = deque()  # PDUs made, not yet handed out by poll
+        self._retry_at_us = 0  # no new transaction before (after one ended unconfirmed)
 
     @property
     def pending(self) -> list[str]:
@@ -453,7 +463,7 @@ class FileSource:
             finally:
                 self._drain()
             self._last_heard_us = now_us
-            self._settle()
+            self._settle(now_us)
 
     def poll(self, now_us: int, max_pdus: int) -> list[bytes]:
         """Advance the transfer at ``now_us``; at most ``max_pdus`` PDUs (flow control)."""
@@ -469,12 +479,12 @@ class FileSource:
                     # transaction; the file stays pending and goes again.
                     self.stats.events["inactivity"] += 1
                     self._handler.reset()
-                    self._settle()
+                    self._settle(now_us)
                     continue
                 before = (self._handler.step, len(self._out))
                 self._handler.state_machine()
                 self._drain()
-                self._settle()
+                self._settle(now_us)
                 if (self._handler.step, len(self._out)) == before:
                     break
         n = min(max_pdus, len(self._out))
@@ -485,7 +495,7 @@ class FileSource:
     # internals
 
     def _start(self, now_us: int) -> bool:
-        if not self._pending:
+        if not self._pending or now_us < self._retry_at_us:
             return False
         src, dest = self._pending.popleft()
         self._current = (src, dest)
@@ -515,7 +525,7 @@ class FileSource:
             assert holder is not None and holder.pdu is not None
             self._out.append(holder.pdu.pack())
 
-    def _settle(self) -> None:
+    def _settle(self, now_us: int) -> None:
         """After the handler has run: account for a transaction that ended."""
         for params in self._user.finished:
             fp = params.finished_params
@@ -535,6 +545,7 @@ class FileSource:
             self.stats.events["retry"] += 1
             self._pending.appendleft(self._current)
             self._current = None
+            self._retry_at_us = now_us + int(self.limits.retry_delay_s * 1e6)
         self._save()
 
     def _repeat_finished_ack(self, finished: Any) -> None:

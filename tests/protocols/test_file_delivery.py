@@ -25,7 +25,8 @@ from protocols.file_delivery import (
 from protocols.mavlink import FrameParser, dialect, new_mav
 
 VEHICLE, GROUND = 1, 2
-LIMITS = CfdpLimits(ack_interval_s=5.0, ack_limit=10, nak_interval_s=5.0, nak_limit=10, inactivity_s=600.0)
+LIMITS = CfdpLimits(ack_interval_s=5.0, ack_limit=10, nak_interval_s=5.0, nak_limit=10, inactivity_s=600.0,
+                    retry_delay_s=60.0)
 
 
 @pytest.fixture(autouse=True)
@@ -143,6 +144,8 @@ def test_file_crosses_a_long_outage(tmp_path):
     assert not src.pending, (src.stats, dst.stats)
     assert 700.0 < end_s < 1000.0
     assert src.stats.events["retry"] >= 1 and src.stats.events["fault_positive_ack_limit_reached"] >= 1
+    # Whole-file repeats into the outage are spaced by retry_delay_s: fewer than 5 file sizes sent.
+    assert down.sent < 5 * 200_000 / 200
     assert [_digest(r.path) for r in dst.received] == [_digest(path)]
 
 
@@ -208,22 +211,36 @@ def test_bit_flipped_pdus_are_rejected_by_their_crc(tmp_path):
     assert dst.stats.transactions_started == 0 and not list((tmp_path / "ground").rglob("*.bin"))
 
 
-def test_destination_refuses_names_outside_its_folder(tmp_path):
-    src, dst = _delivered_pair(tmp_path)
-    with pytest.raises(ValueError, match="relative"):
-        src.offer(_file(tmp_path, 100), "../escape.bin")
-    # A hostile sender bypassing offer(): build the Metadata PDU by hand.
-    from spacepackets.cfdp import ChecksumType, TransmissionMode
+def _metadata(dest_name: str, crc: bool = True) -> bytes:
+    """A Metadata PDU made by hand (a sender that bypasses FileSource.offer)."""
+    from spacepackets.cfdp import ChecksumType, CrcFlag, TransmissionMode
     from spacepackets.cfdp.conf import PduConfig
     from spacepackets.cfdp.pdu import MetadataParams, MetadataPdu
     from spacepackets.util import ByteFieldU16
 
     conf = PduConfig(source_entity_id=ByteFieldU16(VEHICLE), dest_entity_id=ByteFieldU16(GROUND),
-                     transaction_seq_num=ByteFieldU16(7), trans_mode=TransmissionMode.ACKNOWLEDGED)
-    meta = MetadataPdu(conf, MetadataParams(closure_requested=True, checksum_type=ChecksumType.CRC_32,
-                                            file_size=10, source_file_name="a", dest_file_name="../../evil"))
-    dst.receive(meta.pack(), 0)
-    assert dst.stats.rejected["bad_file_name"] == 1 and dst.stats.transactions_started == 0
+                     transaction_seq_num=ByteFieldU16(7), trans_mode=TransmissionMode.ACKNOWLEDGED,
+                     crc_flag=CrcFlag.WITH_CRC if crc else CrcFlag.NO_CRC)
+    return bytes(MetadataPdu(conf, MetadataParams(closure_requested=True, checksum_type=ChecksumType.CRC_32,
+                                                  file_size=10, source_file_name="a",
+                                                  dest_file_name=dest_name)).pack())
+
+
+def test_pdus_without_crc_are_refused(tmp_path):
+    _, dst = _delivered_pair(tmp_path)
+    dst.receive(_metadata("ok.bin", crc=False), 0)
+    assert dst.stats.rejected["no_crc"] == 1 and dst.stats.transactions_started == 0
+    dst.receive(_metadata("ok.bin"), 0)  # the same with its CRC is taken
+    assert dst.stats.transactions_started == 1
+
+
+def test_destination_refuses_names_outside_its_folder(tmp_path):
+    src, dst = _delivered_pair(tmp_path)
+    with pytest.raises(ValueError, match="relative"):
+        src.offer(_file(tmp_path, 100), "../escape.bin")
+    dst.receive(_metadata("../../evil"), 0)
+    dst.receive(_metadata("/etc/evil"), 0)
+    assert dst.stats.rejected["bad_file_name"] == 2 and dst.stats.transactions_started == 0
 
 
 def test_timers_run_on_sim_time_only(tmp_path):
@@ -250,3 +267,43 @@ def test_frame_fields_refuse_oversized_pdus():
         pdu_frame_fields(b"x" * (MAX_PDU_LEN + 1))
     with pytest.raises(ValueError, match="max_pdu_len"):
         CfdpLimits(max_pdu_len=MAX_PDU_LEN + 1)
+
+
+@pytest.fixture(scope="module")
+def busy_pair(tmp_path_factory):
+    """A source and a destination mid-transfer (fuzz targets in a non-idle state)."""
+    tmp = tmp_path_factory.mktemp("fuzz")
+    path = _file(tmp, 20_000)
+    src = FileSource(VEHICLE, GROUND, tmp / "src.json", LIMITS)
+    dst = FileDestination(GROUND, VEHICLE, tmp / "ground", LIMITS)
+    src.offer(path, "f.bin")
+    valid = src.poll(0, 30)
+    for pdu in valid[:20]:
+        dst.receive(pdu, 0)
+    return src, dst, valid
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.one_of(st.binary(max_size=MAX_PDU_LEN), st.tuples(st.integers(0, 29), st.integers(0, 10**6), st.integers(1, 40))))
+def test_fuzzed_pdus_never_raise_and_are_counted(busy_pair, data):
+    """Random bytes, truncations and bit flips of valid PDUs, into both ends mid-transfer."""
+    src, dst, valid = busy_pair
+    if isinstance(data, tuple):
+        i, bit, cut = data
+        raw = bytearray(valid[i])
+        raw[(bit // 8) % len(raw)] ^= 1 << (bit % 8)
+        pdu = bytes(raw[: max(1, len(raw) - cut)] if bit % 2 else raw)
+    else:
+        pdu = data
+    before = (src.stats.pdus_received, sum(src.stats.rejected.values()), sum(dst.stats.rejected.values()))
+    src.receive(pdu, 1_000_000)
+    dst.receive(pdu, 1_000_000)
+    src.poll(1_000_000, 5)
+    dst.poll(1_000_000)
+    assert src.stats.pdus_received == before[0] + 1
+    # The source takes nothing from the sender's direction, so every input is a rejection there.
+    assert sum(src.stats.rejected.values()) == before[1] + 1
