@@ -400,6 +400,7 @@ class FileSource:
         self.limits = limits or CfdpLimits()
         self.local_id, self.remote_id = local_id, remote_id
         self.state_path = Path(state_path)
+        self._saved_text: str | None = None
         self.stats = TransferStats()
         state = self._load()
         self._pending: deque[tuple[str, str]] = deque((p, d) for p, d in state.get("pending", []))
@@ -570,9 +571,13 @@ class FileSource:
         pending = ([list(self._current)] if self._current else []) + [list(p) for p in self._pending]
         state = {"next_seq": self._seq.next_value if hasattr(self, "_seq") else 0, "pending": pending,
                  "confirmed": self.confirmed}
+        text = json.dumps(state)
+        if text == self._saved_text:
+            return  # unchanged: a rename per PDU would cost more than the PDU (~1 ms)
         tmp = self.state_path.with_name(self.state_path.name + ".tmp")
-        tmp.write_text(json.dumps(state))
+        tmp.write_text(text)
         os.replace(tmp, self.state_path)
+        self._saved_text = text
 
 
 def _check_name(name: str) -> None:
