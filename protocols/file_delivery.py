@@ -5,7 +5,8 @@ NAK: the receiver asks for what is missing once the EOF has arrived, and again o
 timer) made and checked by ``cfdp-py`` (``cfdppy``), one PDU per ``SAILPLANE_CFDP_PDU``
 frame (dialect 42504). Public surface:
 
-- :class:`CfdpLimits`: the timers and limits of both ends, in simulation seconds.
+- :class:`CfdpLimits`: the timers and limits of both ends, in simulation seconds
+  (``CfdpLimits.for_link(round_trip_s, longest_outage_s)`` for a deep-space link).
 - :class:`FileSource` (the vehicle's file sender): ``offer(path, dest_name)`` queues a file,
   ``receive(pdu, now_us)`` takes a PDU from the receiver (ACK, NAK, Finished),
   ``poll(now_us, max_pdus)`` runs the protocol and returns the PDUs to send.
@@ -42,13 +43,19 @@ Semantics:
   ``inactivity_s``) leaves its file pending, and it is sent again by a new transaction.
 - One transaction at a time per direction (cfdp-py's handlers are single-transaction);
   files go in offer order.
+- cfdp-py 0.7 / spacepackets 0.32 defects worked around here: an EOF's condition code is
+  unpacked unshifted; a Metadata PDU after the EOF makes the receiver forget the EOF; a
+  repeated EOF is not acknowledged again; a Finished PDU repeated after the transaction
+  ended is not acknowledged again.
 """
 
 from __future__ import annotations
 
 import contextlib
 import contextvars
+import copy
 import json
+import math
 import os
 from collections import Counter, deque
 from collections.abc import Iterator
@@ -163,9 +170,11 @@ class CfdpLimits:
     A transfer survives an outage of up to about ``ack_interval_s * ack_limit`` (source, EOF
     not acknowledged) and ``nak_interval_s * nak_limit`` (destination, data still missing);
     beyond, the transaction is cancelled and the file sent again by a new one, no sooner
-    than ``retry_delay_s`` later (so that an outage is not filled with whole-file repeats). Intervals
-    must exceed the round trip (2 x light time + store-and-forward) or every PDU is
-    re-requested before its answer can arrive.
+    than ``retry_delay_s`` later (so that an outage is not filled with whole-file repeats).
+    Intervals must exceed the round trip (2 x light time + store-and-forward) or every PDU
+    is re-requested before its answer can arrive. The defaults suit a link with a round trip
+    well under a minute and outages of an hour or two; :meth:`for_link` derives them from a
+    link's round trip and longest outage (the deep-space profiles need that).
     """
 
     ack_interval_s: float = 60.0
@@ -177,6 +186,23 @@ class CfdpLimits:
     inactivity_s: float = 7200.0  # no PDU from the peer for this long: transaction ends (4.6.3.2)
     retry_delay_s: float = 300.0  # after a transaction ended unconfirmed, wait before the next
     max_pdu_len: int = MAX_PDU_LEN
+
+    @classmethod
+    def for_link(cls, round_trip_s: float, longest_outage_s: float, **overrides: Any) -> CfdpLimits:
+        """Limits for a link with this round trip (2 x light time + store-and-forward, s) whose
+        outages (gaps between contacts) last up to ``longest_outage_s``: timer intervals of
+        1.5 round trips (at least 10 s), and limits such that one transaction outlives the
+        outage plus two round trips (then a single transaction carries a file across it)."""
+        if round_trip_s < 0 or longest_outage_s < 0:
+            raise ValueError("CfdpLimits.for_link: round_trip_s and longest_outage_s must be >= 0")
+        interval_s = max(10.0, 1.5 * round_trip_s)
+        span_s = longest_outage_s + 2 * round_trip_s + interval_s
+        limit = max(2, math.ceil(span_s / interval_s) + 1)
+        values: dict[str, Any] = dict(ack_interval_s=interval_s, ack_limit=limit, nak_interval_s=interval_s,
+                                      nak_limit=limit, inactivity_s=span_s + 2 * interval_s,
+                                      retry_delay_s=interval_s)
+        values.update(overrides)
+        return cls(**values)
 
     def __post_init__(self) -> None:
         for name in ("ack_interval_s", "nak_interval_s", "check_interval_s", "inactivity_s"):
@@ -554,7 +580,7 @@ class FileSource:
         if seq not in self._done:
             self.stats.rejected["other_transaction"] += 1
             return
-        ack = AckPdu(finished.pdu_conf, DirectiveType.FINISHED_PDU, finished.condition_code, TransactionStatus.TERMINATED)
+        ack = AckPdu(copy.copy(finished.pdu_header.pdu_conf), DirectiveType.FINISHED_PDU, finished.condition_code, TransactionStatus.TERMINATED)
         self._out.append(ack.pack())
         self.stats.events["finished_ack_repeated"] += 1
 
@@ -665,9 +691,18 @@ class FileDestination:
                 self._current_tid = tid
                 self.stats.transactions_started += 1
             self._last_heard_us = now_us
+            n_out = len(self._out)
             self._run(now_us)
             if isinstance(packet, EofPdu):
                 self._eof[tid] = packet
+                if not any(_is_eof_ack(p) for p in self._out[n_out:]):
+                    # CFDP 4.7: every EOF is acknowledged, a repeat too (its sender repeats it
+                    # because our ACK was lost). cfdp-py 0.7 acknowledges only the first, and
+                    # its sender, still waiting for that ACK, refuses our Finished.
+                    ack = AckPdu(copy.copy(packet.pdu_header.pdu_conf), DirectiveType.EOF_PDU, packet.condition_code,
+                                 TransactionStatus.ACTIVE)
+                    self._out.append(bytes(ack.pack()))
+                    self.stats.events["eof_ack_repeated"] += 1
             elif (
                 isinstance(packet, MetadataPdu)
                 and tid in self._eof
@@ -721,6 +756,11 @@ class FileDestination:
         self._user.finished.clear()
         if self._handler.state == CfdpState.IDLE:
             self._current_tid = None
+
+
+def _is_eof_ack(pdu: bytes) -> bool:
+    packet = PduFactory.from_raw(pdu)
+    return isinstance(packet, AckPdu) and packet.directive_code_of_acked_pdu == DirectiveType.EOF_PDU
 
 
 def _newer(seq: int, than: int) -> bool:

@@ -256,6 +256,47 @@ def test_timers_run_on_sim_time_only(tmp_path):
     assert len(src.poll(5_000_000, 100)) == 1  # the EOF again
 
 
+def test_relay_like_link_with_limits_for_it(tmp_path):
+    """750 s light time each way and a 12 h gap between contacts (the relay profile's
+    shape): with CfdpLimits.for_link one transaction carries the file across the gap."""
+    limits = CfdpLimits.for_link(round_trip_s=1500.0, longest_outage_s=43_200.0)
+    assert limits.ack_interval_s == 2250.0 and limits.ack_interval_s * limits.ack_limit > 43_200 + 3000
+    path = _file(tmp_path, 60_000, seed=5)
+    src = FileSource(VEHICLE, GROUND, tmp_path / "src.json", limits)
+    dst = FileDestination(GROUND, VEHICLE, tmp_path / "ground", limits)
+    src.offer(path, "rec.bin")
+    gap = (100.0, 43_300.0)
+    down = Channel(seed=51, latency_s=750.0, outage_s=gap)
+    up = Channel(seed=52, latency_s=750.0, outage_s=gap)
+    end_s = _fly(src, dst, down, up, 0.0, 60_000.0, pdus_per_step=20, dt_s=5.0, stop=lambda: not src.pending)
+    assert not src.pending and [_digest(r.path) for r in dst.received] == [_digest(path)]
+    assert gap[1] < end_s < gap[1] + 4 * 2250.0
+    assert src.stats.transactions_started == 1 and not src.stats.events["retry"]
+
+
+def test_repeated_finished_is_acknowledged_again(tmp_path):
+    """The receiver repeats its Finished when the sender's ACK was lost; a sender that has
+    ended the transaction acknowledges the repeat (else the receiver faults at its limit)."""
+    from spacepackets.cfdp.pdu import AckPdu, FinishedPdu, PduFactory
+
+    src, dst = _delivered_pair(tmp_path)
+    src.offer(_file(tmp_path, 500), "x.bin")
+    finished = []
+    for t_us in range(0, 3_000_000, 100_000):
+        for pdu in src.poll(t_us, 50):
+            dst.receive(pdu, t_us)
+        for pdu in dst.poll(t_us):
+            if isinstance(PduFactory.from_raw(pdu), FinishedPdu):
+                finished.append(pdu)
+            src.receive(pdu, t_us)
+    assert src.confirmed and len(finished) == 1
+    src.receive(finished[0], 4_000_000)
+    (ack,) = src.poll(4_000_000, 10)
+    ack_pdu = PduFactory.from_raw(ack)
+    assert isinstance(ack_pdu, AckPdu) and ack_pdu.transaction_seq_num.value == 0
+    assert src.stats.events["finished_ack_repeated"] == 1
+
+
 def test_offer_refuses_names_that_do_not_fit_a_metadata_pdu(tmp_path):
     src, _ = _delivered_pair(tmp_path)
     with pytest.raises(ValueError, match="Metadata PDU"):
