@@ -419,10 +419,12 @@ class FileSource:
     """The file sender of one CFDP entity towards one remote entity (class 2).
 
     ``state_path`` (JSON) keeps the next transaction seq and the unconfirmed files across
-    restarts; ``offer`` returns at once, files go in order.
+    restarts; without it the first seq is ``first_seq``, or random if None. ``offer``
+    returns at once, files go in order.
     """
 
-    def __init__(self, local_id: int, remote_id: int, state_path: Path, limits: CfdpLimits | None = None):
+    def __init__(self, local_id: int, remote_id: int, state_path: Path, limits: CfdpLimits | None = None,
+                 first_seq: int | None = None):
         self.limits = limits or CfdpLimits()
         self.local_id, self.remote_id = local_id, remote_id
         self.state_path = Path(state_path)
@@ -431,7 +433,10 @@ class FileSource:
         state = self._load()
         self._pending: deque[tuple[str, str]] = deque((p, d) for p, d in state.get("pending", []))
         self.confirmed: list[str] = list(state.get("confirmed", []))
-        self._seq = _SeqCounter(int(state.get("next_seq", 0)), self._save)
+        # A source without saved state starts at a random seq, so that one that lost its state
+        # is unlikely to reuse a transaction id the receiver has closed (p ~ n/65536).
+        start = state.get("next_seq", int.from_bytes(os.urandom(2), "big") if first_seq is None else first_seq)
+        self._seq = _SeqCounter(int(start) % 0x10000, self._save)
         self._user = _User()
         self._handler = SourceHandler(
             cfg=LocalEntityConfig(ByteFieldU16(local_id), IndicationConfig(), _Faults(self.stats.events)),
@@ -643,7 +648,7 @@ class FileDestination:
             remote_cfg_table=RemoteEntityConfigTable([_remote(remote_id, self.limits)]),
             check_timer_provider=_SimCheckTimers(self.limits.check_interval_s),
         )
-        self._finished_tids: set[tuple[int, int]] = set()
+        self._closed_tids: set[tuple[int, int]] = set()  # finished or superseded transactions
         self._current_tid: tuple[int, int] | None = None
         self._dest_name: dict[tuple[int, int], str] = {}
         self._eof: dict[tuple[int, int], Any] = {}  # last EOF PDU per transaction
@@ -658,10 +663,10 @@ class FileDestination:
             return
         tid = _tid(packet)
         with _sim_time(now_us):
-            if tid in self._finished_tids and tid != self._current_tid:
-                # A late repeat of a transaction already finished: starting it again would
-                # make a second, empty transaction.
-                self.stats.rejected["finished_transaction"] += 1
+            if tid in self._closed_tids and tid != self._current_tid:
+                # A late PDU of a transaction finished or superseded: starting it again
+                # would make a second, bogus transaction.
+                self.stats.rejected["closed_transaction"] += 1
                 return
             if isinstance(packet, MetadataPdu):
                 try:
@@ -674,6 +679,7 @@ class FileDestination:
                 if tid[0] == self._current_tid[0] and _newer(tid[1], self._current_tid[1]):
                     # The source restarted and sends its unconfirmed file by a new transaction.
                     self.stats.events["superseded"] += 1
+                    self._closed_tids.add(self._current_tid)
                     self._handler.reset()
                 else:
                     self.stats.rejected["other_transaction"] += 1
@@ -745,10 +751,11 @@ class FileDestination:
                 break
         for params in self._user.finished:
             tid = (params.transaction_id.source_id.value, params.transaction_id.seq_num.value)
-            self._finished_tids.add(tid)
+            self._closed_tids.add(tid)
+            self._eof.pop(tid, None)
             fp = params.finished_params
             if fp.condition_code == ConditionCode.NO_ERROR and fp.delivery_code == DeliveryCode.DATA_COMPLETE:
-                path = self.folder / self._dest_name.get(tid, "")
+                path = self.folder / self._dest_name.pop(tid, "")
                 self.received.append(ReceivedFile(path, tid[0], tid[1], path.stat().st_size, now_us))
                 self.stats.transactions_completed += 1
             else:

@@ -173,6 +173,9 @@ def test_transfer_resumes_after_source_restart(tmp_path):
     assert _digest(dst.received[0].path) == _digest(path)
     assert dst.received[0].seq != first_seq[1]  # a new transaction, not a reused seq
     assert dst.stats.events["superseded"] == 1
+    # A late PDU of the superseded transaction starts nothing.
+    dst.receive(_metadata("late.bin", seq=first_seq[1]), int(600e6))
+    assert dst.stats.rejected["closed_transaction"] == 1 and len(dst.received) == 2
 
 
 def _delivered_pair(tmp_path):
@@ -211,7 +214,7 @@ def test_bit_flipped_pdus_are_rejected_by_their_crc(tmp_path):
     assert dst.stats.transactions_started == 0 and not list((tmp_path / "ground").rglob("*.bin"))
 
 
-def _metadata(dest_name: str, crc: bool = True) -> bytes:
+def _metadata(dest_name: str, crc: bool = True, seq: int = 7) -> bytes:
     """A Metadata PDU made by hand (a sender that bypasses FileSource.offer)."""
     from spacepackets.cfdp import ChecksumType, CrcFlag, TransmissionMode
     from spacepackets.cfdp.conf import PduConfig
@@ -219,7 +222,7 @@ def _metadata(dest_name: str, crc: bool = True) -> bytes:
     from spacepackets.util import ByteFieldU16
 
     conf = PduConfig(source_entity_id=ByteFieldU16(VEHICLE), dest_entity_id=ByteFieldU16(GROUND),
-                     transaction_seq_num=ByteFieldU16(7), trans_mode=TransmissionMode.ACKNOWLEDGED,
+                     transaction_seq_num=ByteFieldU16(seq), trans_mode=TransmissionMode.ACKNOWLEDGED,
                      crc_flag=CrcFlag.WITH_CRC if crc else CrcFlag.NO_CRC)
     return bytes(MetadataPdu(conf, MetadataParams(closure_requested=True, checksum_type=ChecksumType.CRC_32,
                                                   file_size=10, source_file_name="a",
@@ -293,7 +296,8 @@ def test_repeated_finished_is_acknowledged_again(tmp_path):
     src.receive(finished[0], 4_000_000)
     (ack,) = src.poll(4_000_000, 10)
     ack_pdu = PduFactory.from_raw(ack)
-    assert isinstance(ack_pdu, AckPdu) and ack_pdu.transaction_seq_num.value == 0
+    assert isinstance(ack_pdu, AckPdu)
+    assert ack_pdu.transaction_seq_num.value == PduFactory.from_raw(finished[0]).transaction_seq_num.value
     assert src.stats.events["finished_ack_repeated"] == 1
 
 
