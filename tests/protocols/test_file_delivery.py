@@ -352,3 +352,10 @@ def test_fuzzed_pdus_never_raise_and_are_counted(busy_pair, data):
     assert src.stats.pdus_received == before[0] + 1
     # The source takes nothing from the sender's direction, so every input is a rejection there.
     assert sum(src.stats.rejected.values()) == before[1] + 1
+
+
+def test_sim_countdown_refuses_use_outside_a_step():
+    from protocols.file_delivery import SimCountdown
+
+    with pytest.raises(RuntimeError, match="outside a simulation-time step"):
+        SimCountdown.from_seconds(1.0)
