@@ -31,14 +31,16 @@ Semantics:
   destination writes into its folder (``RestrictedFilestore``; a name that is absolute or
   has ``..`` is refused).
 - **Bad input is counted, never raised**: a PDU that does not parse (length, CRC-16,
-  fields), has no CRC-16 (both ends always send it), is for another entity, or that the handler refuses in its state, is dropped and
-  counted in ``stats.rejected[cause]``.
+  fields), has no CRC-16 (both ends always send it), is for another entity or for a
+  transaction already finished or superseded, or that the handler refuses in its state, is
+  dropped and counted in ``stats.rejected[cause]``.
 - **Restarts.** cfdp-py cannot save and restore a transaction in progress. The nearest
   honest thing: the source persists, at every change, its next transaction sequence number
   and the files it has not yet seen confirmed (a Finished PDU with no error, data complete,
   file retained). A restarted source (same ``state_path``) sends each unconfirmed file again
   as a new transaction, from its start. The destination lets a newer transaction from the
-  same source supersede an unfinished older one (the old partial file is overwritten).
+  same source supersede an unfinished older one (the same name: the partial file is
+  written again).
   A transaction that ends any other way (cancelled, abandoned, inactive for
   ``inactivity_s``) leaves its file pending, and it is sent again by a new transaction.
 - One transaction at a time per direction (cfdp-py's handlers are single-transaction);
