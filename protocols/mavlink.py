@@ -423,8 +423,8 @@ class FrameChecker:
             return False
         if frame[1] > entry[0]:
             return False
-        mcrf = self._mcrf4xx
-        return bool(mcrf(entry[1], mcrf(frame[1:end], 0xFFFF)) == frame[end] | frame[end + 1] << 8)
+        mcrf = self._mcrf4xx  # fastcrc 0.3 takes bytes only (not bytearray): bytes() of a bytes slice is free
+        return bool(mcrf(entry[1], mcrf(bytes(frame[1:end]), 0xFFFF)) == frame[end] | frame[end + 1] << 8)
 
 
 class FrameParser:
