@@ -27,7 +27,7 @@ typecheck: $(STAMP)
 
 # The suite; tests marked slow (the ten-cycle soaring flight; make test flies four) run only in test-all.
 test: typecheck
-	$(PY) -m pytest -n 2 --dist loadgroup -m "not slow" tests
+	$(PY) -m pytest -n 2 --dist loadgroup -m "not slow" --durations=15 tests
 
 test-all: typecheck
 	$(PY) -m pytest -n 2 --dist loadgroup tests

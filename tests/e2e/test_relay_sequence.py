@@ -8,10 +8,12 @@ through the orbiter during its 03:00 pass; each must execute exactly once and in
 from the station's CommandRecords and from the vehicle's own SAILPLANE_COMMAND_STATUS frames
 in the bridge's tlog — nothing can come back before two light times, and the sequence's
 waits run in sim time. After the pass (it closes at 540 s) the vehicle is out of contact and
-must keep its mode past the old 300 s link-loss limit (it used to enter SAFE at ~845 s): the
-launcher gives it the relay's contact plan (``MODE_LINK_GAP_S``, 12 Mars hours less a pass),
-so SAFE waits for a pass that brings nothing; the run goes on to 870 s of sim time to show it,
-from the flight software's own ``finished`` record (the ground hears nothing between passes).
+must keep its mode past the link-loss margin: the launcher gives it the relay's contact plan
+(``MODE_LINK_GAP_S``, 12 Mars hours less a pass), so SAFE waits for a pass that brings nothing.
+The margin ``MODE_LOSS_S`` is cut from 300 s to 30 s here (the suite's time budget: the old rule,
+SAFE ``MODE_LOSS_S`` after the last contact, then fires at ~575 s instead of ~845 s), and the
+run goes on to 600 s of sim time to show it, from the flight software's own ``finished`` record
+(the ground hears nothing between passes).
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "examples" / "scenarios" / "relay.toml"
 LIGHT_TIME_S = 180.0
 PASS_END_S = 540.0  # the 03:00 pass: 60-540 s of sim time
-PAST_OLD_SAFE_S = PASS_END_S + 5.0 + 300.0 + 25.0  # + RAD_LOSS_S + the old MODE_LOSS_S + a margin
+LOSS_MARGIN_S = 30.0  # MODE_LOSS_S for this run (shipped: 300 s)
+PAST_OLD_SAFE_S = PASS_END_S + 5.0 + LOSS_MARGIN_S + 25.0  # + RAD_LOSS_S + MODE_LOSS_S + a margin
 SEQUENCE = f"""
 name: relay_latency_3min
 duration_s: 900
@@ -75,6 +78,8 @@ def _scenario(tmp_path: Path) -> Path:
     assert "light_time_s = 750.0" in text and 'airframe = "../airframes/' in text
     text = text.replace("light_time_s = 750.0", f"light_time_s = {LIGHT_TIME_S}")
     text = text.replace('airframe = "../airframes/', f'airframe = "{SCENARIO.parent.parent / "airframes"}/')
+    assert "[flight_software.params]\n" in text
+    text = text.replace("[flight_software.params]\n", f"[flight_software.params]\nMODE_LOSS_S = {LOSS_MARGIN_S}\n")
     path = tmp_path / "relay_3min.toml"
     path.write_text(text)
     return path
@@ -120,7 +125,7 @@ def test_relay_sequence_time_tagged_commands_execute_once_in_order_in_sim_time(t
     assert t_loiter < t_glide  # in order, on the vehicle's clock
     assert seqs[1] in last_executed  # the vehicle's last executed seq ends on the GLIDE command
 
-    # between passes the vehicle kept its mode (old rule: SAFE 300 s after the pass closed)
+    # between passes the vehicle kept its mode (old rule: SAFE MODE_LOSS_S after the pass closed)
     argv = json.loads((run_dir / "processes.json").read_text())["flight_sw"]["argv"]
     assert "MODE_LINK_GAP_S=43908.0" in argv  # the contact plan, derived from the scenario's [link]
     finished = [json.loads(line) for line in (run_dir / "flight_sw.log").read_text().splitlines()
