@@ -91,6 +91,26 @@ def _recv_sensor(sock: socket.socket, parser: FrameParser, sensor_id: int) -> in
                 return int(msg.time_usec)
 
 
+def _killed(proc: subprocess.Popen, exc: Exception) -> tuple[str, str]:
+    """Kill ``proc`` after ``exc`` on our side; its stdout, and its stderr led by the error."""
+    proc.kill()
+    out, err = proc.communicate()
+    return out, f"{type(exc).__name__}: {exc}\n{err}"
+
+
+def _exit_summary(proc: subprocess.Popen, out: str, crashed: bool) -> tuple[dict, bool]:
+    """The process's last stdout line as JSON (its ``finished`` record, or {}) and whether the
+    run crashed: an error on our side, a non-zero exit, or no ``finished`` record."""
+    lines = out.strip().splitlines()
+    summary = json.loads(lines[-1]) if lines and lines[-1].startswith("{") else {}
+    return summary, crashed or proc.returncode != 0 or summary.get("event") != "finished"
+
+
+def _rate(frames: int, wall_s: float) -> float | None:
+    """Frames per wall second, or None when the run did not finish (NaN) or took no time."""
+    return round(frames / wall_s, 1) if wall_s == wall_s and wall_s > 0 else None
+
+
 def run_plant(port: str, frames: int, seed: int = 0, batch: int = BATCH) -> dict:
     """Fuzz the plant's HIL (``port="hil"``) or radio (``"radio"``) socket; the report."""
     d = dialect()
@@ -141,19 +161,15 @@ def run_plant(port: str, frames: int, seed: int = 0, batch: int = BATCH) -> dict
         out, err = proc.communicate(timeout=_IO_TIMEOUT_S)
     except (TimeoutError, OSError, KeyError, ValueError, subprocess.TimeoutExpired) as exc:
         crashed = True
-        proc.kill()
-        out, err = proc.communicate()
-        err = f"{type(exc).__name__}: {exc}\n{err}"
+        out, err = _killed(proc, exc)
         wall_s = float("nan")
-    lines = out.strip().splitlines()
-    summary = json.loads(lines[-1]) if lines and lines[-1].startswith("{") else {}
-    crashed = crashed or proc.returncode != 0 or summary.get("event") != "finished"
+    summary, crashed = _exit_summary(proc, out, crashed)
     st = summary.get("stats", {})
     total = sum(sent.values())
     report: dict[str, Any] = {
         "benchmark": "fuzz", "port": port, "seed": seed, "frames": total,
         "sent_by_kind": {k: sent[k] for k in KINDS},
-        "frames_per_s": round(total / wall_s, 1) if wall_s == wall_s and wall_s > 0 else None,
+        "frames_per_s": _rate(total, wall_s),
         "crashes": int(crashed), "process_exit": proc.returncode,
         "answered_after_fuzz": (not crashed) and st.get("steps") == steps,
     }
@@ -249,24 +265,20 @@ def run_bridge(frames: int, seed: int = 0, batch: int = 4 * BATCH) -> dict:
         out, err = proc.communicate(timeout=_IO_TIMEOUT_S)
     except (TimeoutError, OSError, KeyError, ValueError, subprocess.TimeoutExpired) as exc:
         crashed = True
-        proc.kill()
-        out, err = proc.communicate()
-        err = f"{type(exc).__name__}: {exc}\n{err}"
+        out, err = _killed(proc, exc)
         wall_s = float("nan")
     finally:
         sub.undeclare()
         session.close()
         ground.close()
-    lines = out.strip().splitlines()
-    summary = json.loads(lines[-1]) if lines and lines[-1].startswith("{") else {}
-    crashed = crashed or proc.returncode != 0 or summary.get("event") != "finished"
+    summary, crashed = _exit_summary(proc, out, crashed)
     st = summary.get("stats", {})
     total = sum(sent.values())
     forwarded = st.get("up_frames", 0) - marker_sends
     report: dict[str, Any] = {
         "benchmark": "fuzz", "port": "bridge", "seed": seed, "frames": total,
         "sent_by_kind": {k: sent[k] for k in KINDS},
-        "frames_per_s": round(total / wall_s, 1) if wall_s == wall_s and wall_s > 0 else None,
+        "frames_per_s": _rate(total, wall_s),
         "crashes": int(crashed), "process_exit": proc.returncode,
         "answered_after_fuzz": (not crashed) and seen["marker"] == markers - 1,
         "rejections": {"parser_bad": st.get("up_bad", 0), "publish_errors": st.get("up_publish_errors", 0)},
