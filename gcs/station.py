@@ -611,6 +611,10 @@ class Station:
                     break
                 if self._sim_us is None or t_us > self._sim_us:
                     self._sim_us = t_us
+                if name == "clock" and t_us > last_clock_us:
+                    # sim time advanced: the plant is alive (the dead-stack guard of the waits). Set
+                    # here: _on_clock sees _sim_us already at t_us and would not count it.
+                    self._clock_wall = time.monotonic()
                 if name == "clock" and t_us <= last_clock_us:
                     # the plant repeating its latest clock sample while it waits at its gate (or
                     # is held): the grant again, in case it was lost (it may have gone out before

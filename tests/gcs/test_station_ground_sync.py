@@ -176,3 +176,44 @@ def _try_consumer(st: Station):
 def test_a_turnaround_must_be_a_positive_sim_time(bad):
     with pytest.raises(StationError, match="ground_sync_s"):
         Station("tcp/127.0.0.1:1", ground_sync_s=bad)
+
+
+def test_a_synced_wait_longer_than_the_stall_guard_runs_while_sim_time_advances(plant, monkeypatch):
+    """The dead-stack guard fires only when sim time stands still: under ground sync every clock
+    sample that advances counts (a defect let only the plant's repeated samples count, so a wait
+    that took longer than STALL_WALL_S of wall time failed on a loaded machine)."""
+    import gcs.station as station_module
+
+    monkeypatch.setattr(station_module, "STALL_WALL_S", 0.5)
+    st = Station(plant.endpoint, ground_sync_s=0.02, heartbeat_s=100.0)
+    result: list = []
+    started = threading.Event()
+
+    def consume():
+        with st.consumer():
+            st.start()
+            started.set()
+            try:
+                result.append(st.wait_until(lambda s: False, 1.0))  # 1 s of sim: False at its end
+            except StationError as exc:
+                result.append(exc)
+
+    waiter = threading.Thread(target=consume, daemon=True)
+    try:
+        waiter.start()
+        assert started.wait(10)
+        plant.first_grant()
+        t_us = 0
+        wall_s = 0.0
+        while not result and t_us < 3_000_000:
+            t_us += 20_000
+            plant.tick(t_us)  # 20 ms of sim per ~50 ms of wall: 1 s of sim takes ~2.5 s > the guard
+            plant.until_grant()
+            threading.Event().wait(0.05)
+            wall_s += 0.05
+        waiter.join(10)
+        assert result == [False], result
+        assert wall_s > 2 * 0.5  # the wait did outlast the guard
+    finally:
+        st.close()
+        waiter.join(5)
