@@ -3,7 +3,7 @@
 Wiring (components never reach into each other)::
 
     HIL_SENSOR (+HIL_GPS) --decode--> SensorSample --Estimator--> Estimate
-    radio (commands, params, missions) --Vehicle API--> ModeManager
+    radio (commands, params, missions) --VehicleCalls(telemetry, command)--> ModeManager
     ModeManager(Estimate) --> AttitudeSetpoint --AttitudeController--> SurfaceCommand
     SurfaceCommand --> HIL_ACTUATOR_CONTROLS with the same stamp
 
@@ -42,7 +42,7 @@ from flight_sw.mission import MissionStore
 from flight_sw.model import AirframeModel
 from flight_sw.modes import MAV_RESULT, ModeManager
 from flight_sw.params import Param, ParamStore
-from flight_sw.radio import RadioLink
+from flight_sw.radio import RadioLink, VehicleCalls
 from flight_sw.soaring import onboard, planner
 from flight_sw.types import (UPDATED_ALL, AirData, Estimate, ImuSample, Mode, NavFix, SensorFault, SensorSample,
                              SurfaceCommand, Telemetry)
@@ -168,8 +168,9 @@ class FlightSoftware:
                                  on_item_reached=self._item_reached,
                                  stall_speed_m_s=lambda rho: self.model.stall_speed_m_s(rho),
                                  events=self.events)
-        self.radio = (RadioLink(radio_link, self.params, self, self.mission, signing_key=signing_key,
-                                events=self.events)
+        # the radio gets the two calls of the Vehicle API, not the flight software itself
+        self.radio = (RadioLink(radio_link, self.params, VehicleCalls(self.telemetry, self.command), self.mission,
+                                signing_key=signing_key, events=self.events)
                       if radio_link else None)
         self.params.on_change(self._param_changed)
         self.stats = HilStats()

@@ -227,7 +227,7 @@ class Persistence:
         m = fsw.modes
         radio = fsw.radio
         return (fsw.params.version, fsw.mission.version, fsw.mission.current_seq, fsw.mission.reached_seq,
-                m.transitions, m.mode, m._airspeed_override, getattr(radio, "_intended_mode", 0))
+                m.transitions, m.mode, m._airspeed_override, getattr(radio, "intended_mode", 0))
 
     def after_step(self, now_us: int) -> None:
         """Save if a mode, the mission or a parameter changed in this step, or the checkpoint is due."""
@@ -252,7 +252,7 @@ class Persistence:
             "modes": fsw.modes.export_state(),
             "home": list(home) if home is not None else None,
             "frame_origin": _triple_or_none(fsw.nav_frame_origin()),
-            "intended_mode": getattr(radio, "_intended_mode", 0),
+            "intended_mode": getattr(radio, "intended_mode", 0),
             "cmdq": radio.cmdq.export_state() if radio is not None else None,
             "uplink_signing": radio.signing_state() if radio is not None else None,
             "figures": {"mode_time_us": {m.name: us for m, us in fsw.mode_time_us(now_us).items()},
@@ -308,7 +308,7 @@ class Persistence:
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise StateError(f"{where}: {type(exc).__name__}: {exc}") from None
         if fsw.radio is not None:
-            fsw.radio._intended_mode = intended
+            fsw.radio.intended_mode = intended
         self._frames_base, self._steps_base, self.restarts = frames, steps, restarts
         self.resumed_from = dict(state)
         if fsw.radio is not None:  # a final state saved but not logged (a kill between the two writes)
