@@ -41,19 +41,30 @@ module                 service
 
 Adding a service
 ----------------
-A service is a :class:`~flight_sw.radio.interface.Service` subclass built with the
-:class:`~flight_sw.radio.interface.RadioPort` (``RadioLink._port``): it sets ``handlers``
-(MAVLink message name -> ``handler(msg)``; one service per name), optionally
-``local_commands`` (MAV_CMD -> :class:`~flight_sw.radio.interface.LocalCommand`, answered
-on the COMMAND_LONG/INT and SAILPLANE_COMMAND paths alike; integer parameters are checked by
-the table in :mod:`flight_sw.radio.commands`) and ``periodic`` (its entries in the telemetry
-plan, passed to :class:`~flight_sw.radio.streams.Streams`), and overrides ``poll(now_us)``.
-It sends with ``port.send(msg)``, reports with ``port.report(EVENT, **args)`` (its
-``EVENTS`` go into this package's ``EVENTS``, block 0x01, or a block of its own in
-``flight_sw.app.EVENT_MODULES``), reads ``port.params`` (its ``PARAMS`` appended to this
-package's ``PARAMS``, so no other index moves), counts in its own stats or in
-:class:`RadioStats`, and is added to ``RadioLink._services`` where its timers belong in the
-poll order. It never touches another service's state.
+A service (e.g. file delivery over SAILPLANE_CFDP_PDU) is one module with a
+:class:`~flight_sw.radio.interface.Service` subclass whose constructor takes the
+:class:`~flight_sw.radio.interface.RadioPort` first:
+
+- ``handlers``: MAVLink message name -> ``handler(msg)``, called for each message of that
+  name addressed to us (signature already checked, at the poll's ``port.now_us``); one
+  service per name (a second is refused at wiring);
+- ``local_commands`` (optional): MAV_CMD -> :class:`~flight_sw.radio.interface.LocalCommand`,
+  answered on the COMMAND_LONG/INT and SAILPLANE_COMMAND paths alike (integer parameters are
+  checked by the table in :mod:`flight_sw.radio.commands`: add the command's row there);
+- ``periodic`` (optional): its :class:`~flight_sw.radio.interface.Periodic` entries in the
+  telemetry plan (a name in :data:`flight_sw.tlm_plan.PRIORITY` gives it a priority); it
+  reads its grant with ``port.plan_interval_us(name)``;
+- ``poll(now_us)``: its timers, called once per radio poll after every received message.
+
+It sends with ``port.send(msg)`` (counted in ``stats.tx_by_type``), reports with
+``port.report(EVENT, **args)`` (its ``EVENTS`` join this package's ``EVENTS`` if in block
+0x01, else its module goes into ``flight_sw.app.EVENT_MODULES``), reads ``port.params``
+(its module goes at the END of ``flight_sw.app.PARAM_MODULES`` so that no parameter index
+moves: appending to this ``PARAMS`` would move the modules after the radio's), counts in its own stats, and never touches another service's
+state. Plug it in with ``radio.add_service(lambda port: MyService(port, ...))`` (where the
+flight software is wired, ``flight_sw.app``), or in ``RadioLink.__init__`` with the others:
+its ``poll`` runs after the others' and before the events are drained, a raise in a handler
+or ``poll`` is counted and reported (``RADIO_ERROR``), never raised out of ``poll``.
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ Public surface
     ``stats`` (:class:`~flight_sw.radio.interface.RadioStats`), ``cmdq`` (the deep-space
     :class:`~flight_sw.command_queue.CommandQueue`), ``events`` (the event log drained),
     ``missions`` (the :class:`~flight_sw.mission.MissionProtocol`), ``plan`` (the telemetry
-    plan), ``interval_us(msg_id)`` / ``requested_interval_us(msg_id)``, ``intended_mode``.
+    plan), ``interval_us(msg_id)`` / ``requested_interval_us(msg_id)``, ``intended_mode``;
+    ``add_service(make)`` plugs in one more service (:mod:`flight_sw.radio`, "Adding a service").
 
 Dispatch
 --------
@@ -25,8 +26,9 @@ is counted (``stats.handler_errors``) and reported (``RADIO_ERROR``): nothing ra
 :meth:`RadioLink.poll`. Frames that do not parse are counted by the link (mirrored in
 ``stats.rx_bad``).
 
-The services, in poll order: link watch, missions, deep-space queue, parameters, streams,
-events (commands have no timers; signing is a filter of the dispatch). Everything they are
+The services, in poll order: commands (no timers), link watch, missions, deep-space queue,
+parameters, streams, events (last: it drains what the others logged); signing is a filter
+of the dispatch. :meth:`RadioLink.add_service` plugs in one more, before the events. Everything they are
 given is the :class:`_Port` (:class:`~flight_sw.radio.interface.RadioPort`); every timer runs
 on the simulation time given to :meth:`RadioLink.poll`, no wall clock is read.
 """
@@ -34,7 +36,7 @@ on the simulation time given to :meth:`RadioLink.poll`, no wall clock is read.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 from flight_sw.events import EventDef, EventLog
 from flight_sw.mission import MissionStore
@@ -42,7 +44,7 @@ from flight_sw.params import ParamStore
 from flight_sw.radio.commands import Commands
 from flight_sw.radio.deep_space import DeepSpace
 from flight_sw.radio.events_service import EventsService
-from flight_sw.radio.interface import Handler, RadioStats, Service, Vehicle
+from flight_sw.radio.interface import Handler, RadioPort, RadioStats, Service, Vehicle
 from flight_sw.radio.link_watch import LinkWatch
 from flight_sw.radio.mission_service import MissionService
 from flight_sw.radio.params_service import ParamService
@@ -55,6 +57,7 @@ from flight_sw.types import Telemetry
 __all__ = ["RadioLink"]
 
 _MAV_COMP_ID_ALL = 0
+_S = TypeVar("_S", bound=Service)
 
 
 class _Port:
@@ -178,20 +181,32 @@ class RadioLink:
         self._streams = Streams(port, builders, mission, self._deep_space.periodic + self._events.periodic)
         port.wire(self._events, self._streams)
         self._param_service = ParamService(port)
-        #: Every service in poll order (a new one goes where its timers belong; see flight_sw.radio).
-        self._services: tuple[Service, ...] = (self._link_watch, self._missions, self._deep_space,
-                                               self._param_service, self._streams, self._events, self._commands)
+        #: Every service in poll order; the events service stays last (it drains what the others logged).
+        self._services: tuple[Service, ...] = (self._commands, self._link_watch, self._missions, self._deep_space,
+                                               self._param_service, self._streams, self._events)
         self._handlers: dict[str, Handler] = {}
         for service in self._services:
-            self._add_service(service)
+            self._take(service)
 
-    def _add_service(self, service: Service) -> None:
-        """Take a service's handlers and local commands (ValueError if a message is handled twice)."""
+    def add_service(self, make: Callable[[RadioPort], _S]) -> _S:
+        """Plug in one more service: ``make(port)`` builds it with this radio's
+        :class:`~flight_sw.radio.interface.RadioPort`; its handlers, local commands and plan
+        entries are taken (ValueError if a message or command is already handled), and its
+        ``poll`` runs after the others', before the events are drained. Returns the service."""
+        service = make(self._port)
+        self._take(service)
+        self._streams.add_periodic(service.periodic)
+        last = self._services.index(self._events)
+        self._services = self._services[:last] + (service,) + self._services[last:]
+        return service
+
+    def _take(self, service: Service) -> None:
+        """A service's handlers and local commands (ValueError if a message is handled twice)."""
         taken = set(service.handlers) & set(self._handlers)
         if taken:
             raise ValueError(f"{type(service).__name__}: messages already handled: {sorted(taken)}")
-        self._handlers.update(service.handlers)
         self._commands.add_local_commands(service.local_commands)
+        self._handlers.update(service.handlers)
 
     # -- public API ---------------------------------------------------------------
 

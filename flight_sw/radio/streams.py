@@ -134,6 +134,12 @@ class Streams(Service):
 
     # -- intervals and the plan ---------------------------------------------------------
 
+    def add_periodic(self, periodic: Sequence[Periodic]) -> None:
+        """More plan entries (a service plugged in later); the plan is made again."""
+        if periodic:
+            self._others += tuple(periodic)
+            self._plan = None
+
     def interval_us(self, msg_id: int) -> int:
         """Current interval of a stream in µs as the telemetry plan gives it: -1 off, 0 not a stream of ours."""
         stream = self._streams.get(msg_id)
