@@ -75,8 +75,10 @@ def _receiver(mode: str, port_or_endpoint: str, total: int, timeout_s: float) ->
     Prints ``ready`` (with the UDP port), ``warm`` at the first frame (the path is up),
     then one JSON object: ``recv_t``, the arrival times (ns, 0 = lost), and, on UDP, its
     socket's receive buffer and kernel drop count (a loss here is the bench's, not the link's).
-    Only a frame that is exactly the bench's frame for its tag counts (what crossed the wire).
+    Only a frame that is exactly the bench's frame for its tag counts (what crossed the wire); a
+    datagram holding several frames (as the bridge sends a batch) is split at frame boundaries.
     """
+    from protocols.framing import split_frames
     from protocols.link import UDP_RCVBUF_BYTES, size_rcvbuf, socket_drops
 
     frames = _frames(total)
@@ -105,9 +107,15 @@ def _receiver(mode: str, port_or_endpoint: str, total: int, timeout_s: float) ->
         sock.bind(("127.0.0.1", 0))
         sock.settimeout(timeout_s)
         print(json.dumps({"ready": True, "port": sock.getsockname()[1]}), flush=True)
+        flen = len(frames[0])
         try:
             while count[0] < total:
-                got(sock.recv(65535))
+                d = sock.recv(65535)
+                if len(d) == flen:
+                    got(d)
+                else:  # the bridge packs the frames of one radio/down sample into few datagrams
+                    for f in split_frames(d) or [d]:
+                        got(f)
         except socket.timeout:
             pass
         out["socket_drops"] = socket_drops(sock)

@@ -4,9 +4,10 @@ The bridge plays the vehicle's side of an ordinary MAVLink UDP link towards grou
 tools (QGroundControl, MAVProxy, a MAVSDK client listening on ``udpin://127.0.0.1:14550``):
 
 - **downlink**: every sample on ``sailplane/<id>/radio/down`` (what the emulated radio
-  delivered to the ground: one packed MAVLink 2 frame, or several back to back) is checked
-  as a ground receiver checks what it demodulates, and its good frames are sent, unchanged,
-  as one UDP datagram to each endpoint (``--endpoint udp:HOST:PORT``, repeatable, default
+  delivered to the ground: one packed MAVLink 2 frame, several back to back, or a frame batch,
+  :func:`protocols.zenoh_net.decode_frame_batch`) is checked as a ground receiver checks what
+  it demodulates, and its good frames are sent, unchanged, as one UDP datagram to each endpoint
+  (several frames are packed into datagrams of at most :data:`DATAGRAM_MAX_BYTES`) (``--endpoint udp:HOST:PORT``, repeatable, default
   ``udp:127.0.0.1:14550``). Each endpoint gets its own socket bound to an ephemeral port
   (loopback when the endpoint is loopback), as a vehicle's ``udpout`` link does. The check
   is :class:`protocols.mavlink.FrameChecker` on every frame: a header of the dialect and
@@ -15,7 +16,9 @@ tools (QGroundControl, MAVProxy, a MAVSDK client listening on ``udpin://127.0.0.
   forwarded, not in the tlog, counted in ``down_corrupted``/``down_corrupted_bytes``. A
   sample whose bytes do not split into whole frames by their header lengths (a bit error
   in a length byte) is dropped whole and counted in ``down_malformed``/``down_malformed_bytes``.
-  Of a sample with several frames, the good ones go on.
+  Of a sample with several frames, the good ones go on. A frame batch (``down_batches``) whose
+  container is broken (truncated, unknown version) is counted in ``down_malformed`` with the
+  bytes it could not read; the whole frames before the defect are checked and go on.
 - **uplink**: whatever an endpoint sends back to its socket (from any port) is parsed with
   :class:`protocols.mavlink.FrameParser` (one datagram at a time, frames never span
   datagrams) and every complete, CRC-valid frame of the dialect is published on
@@ -90,10 +93,11 @@ from protocols.framing import split_frames
 from protocols.link import parse_address
 from protocols.mavlink import FrameChecker, FrameParser, new_mav
 from protocols.ground_sync import FRAME, SyncTagError, decode_up_tag
-from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, Credentials, Keys, close_quietly,
-                                 decode_clock, load_credentials, session_config)
+from protocols.zenoh_net import (DEFAULT_VEHICLE_ID, DEFAULT_ZENOH_ENDPOINT, FRAME_BATCH_MAGIC, Credentials, Keys,
+                                 close_quietly, decode_clock, decode_frame_batch, load_credentials, session_config)
 
 __all__ = [
+    "DATAGRAM_MAX_BYTES",
     "DEFAULT_ENDPOINT",
     "TLOG_HOLD_MAX_FRAMES",
     "BridgeStats",
@@ -112,6 +116,9 @@ _STAMP = struct.Struct(">Q")
 _MAX_DATAGRAM = 65535
 _FLUSH_S = 0.5  # tlog flush period when the uplink thread is idle
 _SOCKBUF = 4 * 1024 * 1024
+#: Largest downlink datagram made of several frames: under an Ethernet MTU, and under the
+#: 2 KiB some ground tools read a datagram into (a single frame is sent as it is).
+DATAGRAM_MAX_BYTES = 1400
 #: Frames held for the tlog until the first sim/clock sample gives them a stamp.
 TLOG_HOLD_MAX_FRAMES = 10_000
 
@@ -143,7 +150,10 @@ class BridgeStats:
     down_samples: int = 0
     down_frames: int = 0
     down_bytes: int = 0
-    #: radio/down samples that do not split into whole MAVLink frames (dropped whole).
+    #: radio/down samples that are frame batches (protocols.zenoh_net.encode_frame_batch).
+    down_batches: int = 0
+    #: radio/down samples that do not split into whole MAVLink frames (dropped whole), and
+    #: frame batches with a broken container (the frames before the defect kept).
     down_malformed: int = 0
     down_malformed_bytes: int = 0
     #: Frames of radio/down samples failing the dialect's header or CRC check (dropped).
@@ -441,6 +451,7 @@ class GroundBridge:
         log = self._log if self._tlog is not None else None
         lock = self._down_lock
         valid = FrameChecker().valid
+        batch_magic, decode_batch = FRAME_BATCH_MAGIC, decode_frame_batch
 
         def on_down(sample: Any) -> None:
             # The tlog is written before the frame goes to the endpoints, and close() takes the
@@ -451,36 +462,45 @@ class GroundBridge:
                     n = len(data)
                     st.down_samples += 1
                     st.down_bytes += n
-                    if valid(data):  # the usual sample: exactly one good frame
+                    if valid(data):  # one good frame
                         good = [data]
                         st.down_frames += 1
+                        datagrams = [(data, 1)]
                     else:
-                        frames = split_frames(data)
-                        if frames is None:
-                            st.down_malformed += 1
-                            st.down_malformed_bytes += n
-                            return
+                        if data[:3] == batch_magic:  # the plant's frame batch
+                            st.down_batches += 1
+                            frames, defect = decode_batch(data)
+                            if defect is not None:
+                                st.down_malformed += 1
+                                st.down_malformed_bytes += n - 4 - sum(len(f) + 2 for f in frames) if frames else n
+                            framed = sum(map(len, frames))
+                        else:
+                            split = split_frames(data)
+                            if split is None:
+                                st.down_malformed += 1
+                                st.down_malformed_bytes += n
+                                return
+                            frames, framed = split, n
                         st.down_frames += len(frames)
                         good = [f for f in frames if valid(f)]
                         if len(good) < len(frames):
                             st.down_corrupted += len(frames) - len(good)
-                            st.down_corrupted_bytes += n - sum(map(len, good))
-                            if not good:
-                                return
-                            data = b"".join(good)
-                            n = len(data)
-                    count = len(good)
+                            st.down_corrupted_bytes += framed - sum(map(len, good))
+                        if not good:
+                            return
+                        datagrams = _datagrams(good)
                     if log is not None:
                         log(good, LINK_DOWN)
                     for sendto, dest, es in targets:
-                        try:
-                            sendto(data, dest)
-                        except OSError:
-                            es.tx_errors += 1
-                            continue
-                        es.tx_datagrams += 1
-                        es.tx_frames += count
-                        es.tx_bytes += n
+                        for dgram, count in datagrams:
+                            try:
+                                sendto(dgram, dest)
+                            except OSError:
+                                es.tx_errors += 1
+                                continue
+                            es.tx_datagrams += 1
+                            es.tx_frames += count
+                            es.tx_bytes += len(dgram)
                 except ValueError:  # the tlog was closed: the bridge is stopping
                     pass
                 except Exception:
@@ -554,6 +574,22 @@ class GroundBridge:
 
 
 # -- program ------------------------------------------------------------------------
+
+
+def _datagrams(frames: list[bytes]) -> list[tuple[bytes, int]]:
+    """The frames packed in order into datagrams of at most DATAGRAM_MAX_BYTES (a longer frame alone)."""
+    out: list[tuple[bytes, int]] = []
+    part: list[bytes] = []
+    size = 0
+    for f in frames:
+        if part and size + len(f) > DATAGRAM_MAX_BYTES:
+            out.append((b"".join(part), len(part)))
+            part, size = [], 0
+        part.append(f)
+        size += len(f)
+    if part:
+        out.append((b"".join(part), len(part)))
+    return out
 
 
 def _emit(obj: dict[str, Any]) -> None:

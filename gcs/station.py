@@ -98,7 +98,8 @@ from gcs.ground import GroundState, LinkState, Reading, TruthState
 from gcs.ground_sync import PlantStream, TaggedUplink
 from protocols.zenoh_net import (Credentials, Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
                                  decode_link_stats, decode_sim_held, decode_truth, encode_fault_set, encode_link_set,
-                                 encode_sim_hold, fault_type, fault_unit, session_config)
+                                 encode_sim_hold, fault_type, fault_unit, is_frame_batch, decode_frame_batch,
+                                 session_config)
 
 __all__ = ["CommandRecord", "EventRecord", "FaultRecord", "History", "HoldRecord", "LinkRecord", "ParamRecord",
            "Station", "StationError", "mode_name", "resolve_command"]
@@ -632,9 +633,19 @@ class Station:
                     up.grant(t_us)
 
     def _on_down(self, sample: Any) -> None:
-        """Ground sync: one radio/down frame (caller holds the lock, ``_sim_us`` its delivery time)."""
-        for msg in self._sync_parser.feed_datagram(sample.payload):
-            self._handle(msg)
+        """Ground sync: one radio/down frame or frame batch (caller holds the lock, ``_sim_us`` its
+        delivery time). A batch's container defect is counted (``bad_payloads["down"]``); its
+        frames before the defect are kept."""
+        payload = bytes(sample.payload)
+        if is_frame_batch(payload):
+            frames, defect = decode_frame_batch(payload)
+            if defect is not None:
+                self._bad_payload("down")
+        else:
+            frames = [payload]
+        for frame in frames:
+            for msg in self._sync_parser.feed_datagram(frame):
+                self._handle(msg)
 
     def close(self) -> None:
         if self._closed:
@@ -725,7 +736,7 @@ class Station:
     @property
     def bad_payloads(self) -> dict[str, int]:
         """Plant samples dropped because their payload did not decode, by kind (``clock``, ``stats``,
-        ``truth``, ``link_ack``, ``fault_ack``, ``sim_held``)."""
+        ``truth``, ``link_ack``, ``fault_ack``, ``sim_held``; ``down``: a broken frame batch)."""
         with self._lock:
             return dict(self._bad_payloads)
 

@@ -56,6 +56,12 @@ report it, and on TCP and serial links, which do not drop). :func:`size_rcvbuf` 
 UDP server before the first datagram, closed TCP client) drops the bytes and
 counts them in ``stats.tx_dropped``.
 
+Waiting on two sockets: :meth:`Link.watch` hands a second file descriptor to the link's
+waits; while :meth:`Link.recv` waits (spinning or in ``epoll``), the callback is called
+whenever that descriptor is readable (the plant's radio socket while it waits for the flight
+software's answer: frames go on between lockstep steps). The callback must read what is
+waiting, or the wait turns into a busy loop.
+
 Timeouts here are wall clock: they bound I/O polling, they do not model the
 world (that runs on simulation time).
 """
@@ -71,6 +77,7 @@ import termios
 import time
 import tty
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
 from protocols.framing import SequenceTracker
@@ -214,8 +221,28 @@ class Link:
         #: pays twice per step; spinning briefly first makes it several times faster at
         #: the price of CPU while waiting. 0 (the default) never spins.
         self.spin_s = 0.0
+        self._watch_fd: int | None = None
+        self._on_watch: Callable[[], None] | None = None
 
     # -- public API ---------------------------------------------------------------
+
+    def watch(self, fd: int | None, on_readable: Callable[[], None] | None = None) -> None:
+        """While :meth:`recv` waits, call ``on_readable()`` whenever ``fd`` is readable (None: stop).
+
+        ``on_readable`` runs in the waiting thread and must read ``fd`` (level-triggered).
+        One descriptor at a time; a new one replaces the old.
+        """
+        if self._watch_fd is not None and not self._closed:
+            try:
+                self._epoll.unregister(self._watch_fd)
+            except OSError:
+                pass
+        self._watch_fd, self._on_watch = None, None
+        if fd is not None:
+            if on_readable is None:
+                raise ValueError("watch(fd) needs a callback")
+            self._epoll.register(fd, select.EPOLLIN)
+            self._watch_fd, self._on_watch = fd, on_readable
 
     def send(self, msg: Any) -> None:
         """Pack ``msg`` with :attr:`mav` (sequence number, signing) and write it."""
@@ -259,10 +286,13 @@ class Link:
             spin_end = time.monotonic() + self.spin_s
             if deadline is not None:
                 spin_end = min(spin_end, deadline)
+            on_watch = self._on_watch
             while time.monotonic() < spin_end:
                 out = self._read_available(raw)
                 if out:
                     return out
+                if on_watch is not None:
+                    on_watch()  # reads its socket if anything waits (one syscall if not)
                 # give the core away if anyone else is runnable (the peer we wait for, on a
                 # machine with fewer cores than busy processes); returns at once otherwise
                 os.sched_yield()
@@ -284,7 +314,11 @@ class Link:
                 wait_s = deadline - now
                 if wait_s <= 0:
                     return []
-            self._epoll.poll(wait_s)
+            events = self._epoll.poll(wait_s)
+            if self._watch_fd is not None and self._on_watch is not None:
+                for fd, _ in events:
+                    if fd == self._watch_fd:
+                        self._on_watch()
 
     def refresh_socket_drops(self) -> int | None:
         """Read the UDP socket's kernel drop counter now into ``stats.rx_socket_drops``; return it."""

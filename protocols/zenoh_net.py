@@ -18,10 +18,12 @@ unauthenticated, as before.
 Key expressions (:class:`Keys`), ``<id>`` being the vehicle id:
 
 ==============================  ====================================================
-``sailplane/<id>/radio/down``   a frame the emulated radio delivered to the ground:
-                                exactly one MAVLink 2 frame's bytes per sample, as
-                                delivered (possibly corrupted by the emulated link: check
-                                its CRC)
+``sailplane/<id>/radio/down``   what the emulated radio delivered to the ground at one
+                                sim time: one MAVLink 2 frame's bytes, as delivered
+                                (possibly corrupted by the emulated link: check its CRC),
+                                or a *frame batch* (:func:`encode_frame_batch`) of the
+                                frames delivered at that time; tell them apart with
+                                :func:`is_frame_batch`
 ``sailplane/<id>/radio/up``     a frame the ground hands the radio for the vehicle:
                                 exactly one packed MAVLink 2 frame per sample
 ``sailplane/<id>/sim/clock``    simulation time, :func:`encode_clock` (8-byte
@@ -94,6 +96,18 @@ passes, while the plant keeps serving Zenoh and accepting HIL and radio connecti
 "reason", "sim_time_us"}``.
 
 These are test-harness channels: the flight software never sees them.
+
+Frame batch (``radio/down``, version 1): :data:`FRAME_BATCH_MAGIC` (``b"SPB"``), one version
+byte (:data:`FRAME_BATCH_VERSION`), then per frame its length (uint16 little-endian) and its
+bytes, as delivered (a corrupted frame stays corrupted: the receiver checks each CRC). A
+batch holds at most :data:`FRAME_BATCH_MAX_BYTES`. It exists because a Zenoh ``put`` costs
+~10 µs of the plant's CPU whatever its size: the frames one step delivers go in one sample.
+A sample is one publication of the plant's ground-sync stream: one ``(seq, t_us)`` for the
+batch, every frame in it delivered at ``t_us``, in delivery order. The header never starts
+with a MAVLink start byte (0xFD, 0xFE), so a bare frame is never taken for a batch unless
+the link's bit errors rewrote its first three bytes into the magic. :func:`decode_frame_batch`
+returns the whole frames read before the first defect (truncated length or frame, unknown
+version) and that defect: a receiver keeps the frames and counts the defect.
 """
 
 from __future__ import annotations
@@ -126,6 +140,13 @@ __all__ = [
     "Keys",
     "check_endpoint",
     "decode_clock",
+    "decode_frame_batch",
+    "encode_frame_batch",
+    "FRAME_BATCH_MAGIC",
+    "FRAME_BATCH_MAX_BYTES",
+    "FRAME_BATCH_VERSION",
+    "FrameBatchError",
+    "is_frame_batch",
     "decode_fault_ack",
     "decode_fault_set",
     "decode_link_ack",
@@ -447,6 +468,75 @@ def decode_clock(payload: Any) -> int:
     if len(data) != _CLOCK.size:
         raise ValueError(f"sim/clock payload must be {_CLOCK.size} bytes, got {len(data)}")
     return _CLOCK.unpack(data)[0]
+
+
+#: radio/down frame batch (see the module docstring): magic, version, then (uint16 LE length, frame)...
+FRAME_BATCH_MAGIC = b"SPB"
+FRAME_BATCH_VERSION = 1
+#: Largest batch the plant publishes (bytes, header included): one step's frames at 20,000
+#: frames/s fit many times over; a larger delivery goes in several batches.
+FRAME_BATCH_MAX_BYTES = 65_536
+_BATCH_HEADER = FRAME_BATCH_MAGIC + bytes((FRAME_BATCH_VERSION,))
+_U16 = struct.Struct("<H")
+
+
+class FrameBatchError(ValueError):
+    """A frame batch that cannot be read to its end (the frames before the defect are kept)."""
+
+
+def is_frame_batch(payload: bytes) -> bool:
+    """True if a ``radio/down`` payload is a frame batch (any version), not a bare frame."""
+    return payload[:3] == FRAME_BATCH_MAGIC
+
+
+def encode_frame_batch(frames: Sequence[bytes]) -> list[bytes]:
+    """The frames as batches of at most :data:`FRAME_BATCH_MAX_BYTES` each, in order.
+
+    Raises ValueError for an empty frame or one longer than 65,535 bytes.
+    """
+    out: list[bytes] = []
+    parts: list[bytes] = [_BATCH_HEADER]
+    size = len(_BATCH_HEADER)
+    pack = _U16.pack
+    for f in frames:
+        n = len(f)
+        if not 0 < n <= 0xFFFF:
+            raise ValueError(f"a batched frame must be 1..65535 bytes, got {n}")
+        if size + 2 + n > FRAME_BATCH_MAX_BYTES and len(parts) > 1:
+            out.append(b"".join(parts))
+            parts, size = [_BATCH_HEADER], len(_BATCH_HEADER)
+        parts.append(pack(n))
+        parts.append(f)
+        size += 2 + n
+    if len(parts) > 1:
+        out.append(b"".join(parts))
+    return out
+
+
+def decode_frame_batch(payload: bytes) -> tuple[list[bytes], FrameBatchError | None]:
+    """The frames of a batch, and None, or the frames before its first defect and that defect.
+
+    The frames' own bytes are not checked (a corrupted frame is returned as delivered).
+    """
+    if payload[:3] != FRAME_BATCH_MAGIC or len(payload) < 4:
+        return [], FrameBatchError("not a frame batch (no SPB header)")
+    if payload[3] != FRAME_BATCH_VERSION:
+        return [], FrameBatchError(f"frame batch version {payload[3]} unsupported (this reader: {FRAME_BATCH_VERSION})")
+    frames: list[bytes] = []
+    i, end = 4, len(payload)
+    unpack = _U16.unpack_from
+    while i < end:
+        if i + 2 > end:
+            return frames, FrameBatchError(f"truncated length at byte {i} of {end}")
+        (n,) = unpack(payload, i)
+        i += 2
+        if n == 0 or i + n > end:
+            return frames, FrameBatchError(f"frame of {n} bytes at byte {i} overruns the batch of {end}")
+        frames.append(payload[i:i + n])
+        i += n
+    if not frames:
+        return frames, FrameBatchError("empty frame batch")
+    return frames, None
 
 
 def encode_truth(msg: Any, mav: Any) -> bytes:

@@ -20,7 +20,9 @@ stamped frame. That is a transport retry; the simulation does not move.
 
 An optional ``radio`` object (the link emulator's I/O, :class:`sitl.radio.RadioBridge`)
 is polled once per step with the simulation time, ``radio.poll(t_k)``, before the step's
-sensor frame goes out; so is the test-harness channel (:class:`sitl.harness.Harness`:
+sensor frame goes out, and woken (``radio.wake()``, with ``radio.next_poll_us = t_k+1``)
+whenever its socket is readable while the server waits for the answer of step 2 (the frames
+go on between steps; the link model sees them at ``t_k+1`` as it would at the next poll); so is the test-harness channel (:class:`sitl.harness.Harness`:
 device failures on ``fault/set``, holds on ``sim/hold``; made from the Zenoh session when
 there is one).
 
@@ -238,6 +240,13 @@ class HilServer:
         self.link = link
         if not realtime:
             link.spin_s = spin_s  # lockstep: busy-poll briefly for the answer (see Link)
+        #: the radio, if it takes its frames between steps (sitl.radio.RadioBridge.wake)
+        self._waker = radio if radio is not None and hasattr(radio, "wake") and not realtime else None
+        if self._waker is not None:
+            # while the server waits for an answer, frames the flight software radiates go on at
+            # once; publishing them early would make the ground-sync seq order depend on wall time
+            link.watch(self._waker.link.fileno(), self._waker.wake)
+            self._waker.publish_early = not self.ground_sync
         self.realtime = realtime
         self.resend_idle_s = resend_idle_s
         self.stats = HilStats()
@@ -367,7 +376,15 @@ class HilServer:
                     plant.set_controls(command)
             else:
                 self.link.send_bytes(self._frame)
+                waker = self._waker
+                if waker is not None:
+                    # the next poll's time, if there is one: frames read while waiting are offered then
+                    t_next = plant.time_us + plant.dt_us
+                    waker.next_poll_us = t_next if t_next < end_us and (
+                        max_steps is None or step + 1 < max_steps) else None
                 plant.set_controls(self._await_controls(frame.time_us))
+                if waker is not None:
+                    waker.next_poll_us = None
             plant.step()
             step += 1
             self.stats.steps = step
@@ -433,6 +450,9 @@ class HilServer:
 
     def close(self) -> None:
         """Release the harness channel's Zenoh subscribers (the links and session are the caller's)."""
+        if self._waker is not None:
+            self.link.watch(None)
+            self._waker = None
         if self.harness is not None:
             self.harness.close()
 

@@ -21,15 +21,32 @@ simulation time (``poll(now_us)``). Each poll:
    ``now_us``, or, with a future ``at_s``, ``scheduled`` now and ``applied`` at the first poll
    at or after ``at_s`` (validated both times: against the link now, and against the link as
    it is then); a bad request is ``rejected`` with the reason;
-4. publishes on ``radio/down`` each frame the downlink delivers (one frame per sample)
-   and writes each frame the uplink delivers to the radio socket (as is: a corrupted frame
-   is written corrupted and the flight software's CRC rejects it);
+4. publishes on ``radio/down`` the frames the downlink delivers: one frame as it is, several
+   as frame batches (:func:`protocols.zenoh_net.encode_frame_batch`: one Zenoh ``put`` costs
+   ~10 µs of CPU whatever its size, so a step's frames go in one), and writes each frame the
+   uplink delivers to the radio socket (as is: a corrupted frame is written corrupted and the
+   flight software's CRC rejects it);
 5. publishes ``link/stats`` at ``stats_rate_hz`` of simulation time.
+
+Between steps (:meth:`RadioBridge.wake`, called by the HIL link's wait for the flight
+software's answer whenever the radio socket is readable, see :meth:`protocols.link.Link.watch`):
+the frames waiting are read and offered to the downlink at the time of the *next* poll
+(:attr:`RadioBridge.next_poll_us`, set by the HIL server for the wait), which is when the poll
+would have offered them: the link model sees the same (frame, time) sequence as without the
+wake. When the downlink releases a frame at its offer time (:attr:`RadioBridge.immediate_down`:
+no delay, no jitter, unlimited rate, always in contact: the ``interactive`` profile) and
+:attr:`RadioBridge.publish_early` is set (the HIL server sets it unless ground sync is on, whose
+``seq`` order must not depend on wall time), the released frames are published at once, tagged
+with that next poll's time, instead of one lockstep step later. So on ``interactive`` a frame
+waits for the plant's next wakeup, not its next step; the wall clock only decides how soon a
+frame the model has already released is handed on. With no next poll known (the server clears
+it outside the wait) the frames read are kept and offered by the next poll.
 
 Every publication (``radio/down``, ``link/stats``, ``link/ack``) goes through the plant's
 :class:`sitl.ground_sync.PlantStream`, tagged with its sim time: for a downlink frame the
 ``now_us`` of the poll that delivered it. ``radio/down`` blocks rather than drops under
-congestion (a synchronised ground waits for every ``seq``).
+congestion (a synchronised ground waits for every ``seq``) and is ``express`` (Zenoh sends each
+sample at once instead of waiting to fill a transport batch: the plant batches itself).
 
 With nothing to do a poll costs one ``epoll`` with zero timeout and a few comparisons.
 Zenoh callbacks only append to deques (thread-safe) and raise the ground-sync grant;
@@ -47,7 +64,7 @@ import zenoh
 from protocols.ground_sync import FAULT_SET, FRAME, HOLD, LINK_SET
 from protocols.link import Link
 from protocols.zenoh_net import (Keys, LinkAck, LinkSet, LinkSetError, close_quietly, decode_link_set,
-                                 encode_link_ack, encode_link_set, encode_link_stats)
+                                 encode_frame_batch, encode_link_ack, encode_link_set, encode_link_stats)
 from sitl.config import ConfigError, Section
 from sitl.ground_sync import KIND_NAMES, GroundSync, PlantStream
 from sitl.link_emulator import LinkEmulator, LinkParams, merge_changes, parse_link
@@ -92,6 +109,16 @@ class RadioBridge:
         self.link = link
         self._epoll = select.epoll()
         self._epoll.register(link.fileno(), select.EPOLLIN)
+        #: frames read between steps with no next poll known: offered by the next poll
+        self._early: list[bytes] = []
+        #: the sim time of the next poll while the HIL server waits for an answer (else None)
+        self.next_poll_us: int | None = None
+        #: publish what the downlink releases between steps (the HIL server: unless ground sync)
+        self.publish_early = False
+        #: the downlink releases a frame at its offer time (see :meth:`wake`)
+        self.immediate_down = _immediate(params)
+        self.down_samples = 0
+        self.woken = 0
         self._up_inbox: deque = deque()
         self._set_inbox: deque = deque()
         self._subs: list = []
@@ -112,8 +139,8 @@ class RadioBridge:
         self._next_stats_us = 0
         if zenoh_session is not None:
             keys = Keys(vehicle_id)
-            self._down_pub = zenoh_session.declare_publisher(keys.radio_down,
-                                                             congestion_control=zenoh.CongestionControl.BLOCK)
+            self._down_pub = zenoh_session.declare_publisher(
+                keys.radio_down, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
             self._stats_pub = zenoh_session.declare_publisher(keys.link_stats)
             self._ack_pub = zenoh_session.declare_publisher(keys.link_ack)
             self._subs.append(zenoh_session.declare_subscriber(
@@ -132,6 +159,10 @@ class RadioBridge:
     # -- the per-step hook -----------------------------------------------------------------
     def poll(self, now_us: int) -> None:
         emu = self.emulator
+        if self._early:
+            down, early, self._early = emu.down, self._early, []
+            for frame in early:
+                down.offer(frame, now_us)
         if self._epoll.poll(0):
             down = emu.down
             for frame in self.link.recv_frames(0.0):
@@ -152,11 +183,7 @@ class RadioBridge:
                 up.offer(inbox.popleft(), now_us)
                 sync.untagged += 1
         if now_us >= emu.down.next_us:
-            pub = self._down_pub
-            for frame in emu.down.deliver(now_us):
-                if pub is not None:
-                    self.stream.put(pub, frame, now_us)
-                    self.down_published += 1
+            self._publish_down(now_us)
         if now_us >= emu.up.next_us:
             for frame in emu.up.deliver(now_us):
                 self.link.send_bytes(frame)
@@ -164,6 +191,38 @@ class RadioBridge:
         if self._stats_every_us is not None and now_us >= self._next_stats_us:
             self._next_stats_us = now_us - now_us % self._stats_every_us + self._stats_every_us
             self.publish_stats(now_us)
+
+    def _publish_down(self, now_us: int) -> None:
+        """Publish what the downlink delivers by ``now_us``: one frame bare, several batched."""
+        frames = self.emulator.down.deliver(now_us)
+        pub = self._down_pub
+        if pub is None or not frames:
+            return
+        put = self.stream.put
+        for payload in (frames if len(frames) == 1 else encode_frame_batch(frames)):
+            put(pub, payload, now_us)
+            self.down_samples += 1
+        self.down_published += len(frames)
+
+    def wake(self) -> None:
+        """Between steps: the radio socket is readable (see the module docstring)."""
+        if not self._epoll.poll(0):  # called on every spin of the HIL wait: one syscall when idle
+            return
+        frames = self.link.recv_frames(0.0)
+        if not frames:
+            return
+        self.woken += 1
+        t_us = self.next_poll_us
+        if t_us is None:
+            self._early += frames
+            return
+        down = self.emulator.down
+        if self._early:  # (read outside a wait: they came first)
+            frames, self._early = self._early + frames, []
+        for frame in frames:
+            down.offer(frame, t_us)
+        if self.publish_early and self.immediate_down and t_us >= down.next_us:
+            self._publish_down(t_us)
 
     def _handle_tagged(self, now_us: int) -> None:
         """Handle the ground-sync items due at ``now_us`` (sim time), in arrival order."""
@@ -232,6 +291,7 @@ class RadioBridge:
             return self._reject(request.request_id, str(exc), now_us)
         self.emulator.set_params(params, now_us)
         self.params = params
+        self.immediate_down = _immediate(params)
         self.changes_applied += 1
         self.last_change = {"time_us": int(now_us), "id": request.request_id, "changes": request.changes}
         self.last_change_error = None
@@ -274,7 +334,8 @@ class RadioBridge:
                         "last": self.last_change, "last_error": self.last_change_error,
                         "scheduled": [{"id": r.request_id, "at_s": at * 1e-6} for at, _, r in self._scheduled]}
         ls = self.link.stats
-        s["io"] = {"down_published": self.down_published, "up_written": self.up_written,
+        s["io"] = {"down_published": self.down_published, "down_samples": self.down_samples,
+                   "woken_between_steps": self.woken, "up_written": self.up_written,
                    "radio_rx_frames": ls.rx_frames, "radio_rx_bad": ls.rx_bad,
                    "radio_rx_socket_drops": self.link.refresh_socket_drops(),
                    "radio_rx_buffer_bytes": ls.rx_buffer_bytes, "radio_tx_dropped_bytes": ls.tx_dropped}
@@ -289,3 +350,10 @@ class RadioBridge:
         close_quietly(*self._subs)
         self._subs.clear()
         self._epoll.close()
+
+
+def _immediate(params: LinkParams) -> bool:
+    """True if the downlink releases every frame at the sim time it is offered (or drops it then)."""
+    d = params.down
+    return (params.profile == "interactive" and params.light_time_s == 0.0 and d.store_forward_s == 0.0
+            and d.jitter_s == 0.0 and d.rate_bps == 0.0)

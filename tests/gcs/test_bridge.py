@@ -436,3 +436,28 @@ def test_mavlogdump_decodes_our_messages_after_install_dialect(plant, stations, 
                                    f"print(installed_dialect_status({str(pkg)!r}))"],
                                   capture_output=True, text=True, timeout=60)
     assert status_check.stdout.strip() == "installed"
+
+
+def test_frame_batches_are_forwarded_and_a_broken_batch_is_counted_with_its_whole_frames_kept(plant, stations):
+    from protocols.zenoh_net import encode_frame_batch
+
+    with GroundBridge(zenoh_connect=[plant.endpoint], vehicle_id=VID,
+                      endpoints=[f"udp:127.0.0.1:{s.local_port}" for s in stations]) as bridge:
+        plant.wait_bridge()
+        fs = frames(6)
+        (good,) = encode_frame_batch(fs[:3])
+        (cut,) = encode_frame_batch(fs[3:])
+        bad = bytearray(fs[0])
+        bad[-1] ^= 0xFF  # a bit error: the CRC fails
+        (with_bad,) = encode_frame_batch([bytes(bad), fs[1]])
+        plant.down.put(good)
+        plant.down.put(cut[:-5])  # the last frame truncated: frames 3 and 4 go on
+        plant.down.put(with_bad)
+        got = recv_n(stations[0], 6)
+        assert [m.get_msgbuf() for m in got] == fs[:5] + [fs[1]]
+        _wait(lambda: bridge.stats.endpoints[1].tx_frames == 6, what="six frames to the second endpoint")
+        st = bridge.stats
+        assert st.down_samples == 3 and st.down_batches == 3
+        assert st.down_malformed == 1 and st.down_malformed_bytes == len(fs[5]) + 2 - 5
+        assert st.down_corrupted == 1 and st.down_corrupted_bytes == len(bad)
+        assert st.down_frames == 7  # 3 + 2 whole frames of the cut batch + 2
