@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from protocols.mavlink import new_mav
 from protocols.zenoh_net import (FRAME_BATCH_MAX_BYTES, decode_frame_batch, encode_frame_batch,
@@ -51,3 +53,11 @@ def test_unknown_version_and_garbage_are_defects_with_no_frames():
     assert decode_frame_batch(b"SPB\x01\x00\x00")[1] is not None  # a zero-length frame
     with pytest.raises(ValueError):
         encode_frame_batch([b""])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_any_bytes_after_the_header_decode_to_whole_frames_or_a_defect_never_an_exception(body):
+    frames, defect = decode_frame_batch(b"SPB\x01" + body)
+    assert sum(len(f) + 2 for f in frames) <= len(body)
+    assert defect is not None or (frames and sum(len(f) + 2 for f in frames) == len(body))

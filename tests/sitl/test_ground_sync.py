@@ -91,6 +91,7 @@ class Fsw:
         self.fields: dict[int, int] = {}
         self.radio_rx: list[tuple[int, object]] = []  # (stamp at which it was read, message)
         self.send_radio_at: set[int] = set()           # stamps after which a HEARTBEAT goes down
+        self.before_answer: Callable[[int], None] | None = None  # called with the stamp before answering
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -109,6 +110,8 @@ class Fsw:
                 self.fields[t] = m.fields_updated
                 if t in self.send_radio_at:
                     self.radio.send(self.radio.mav.heartbeat_encode(1, 0, 0, 0, 0))
+                if self.before_answer is not None:
+                    self.before_answer(t)
                 self.hil.send(mav.hil_actuator_controls_encode(t, [0.0] * 16, 128, 1))
 
     def close(self) -> None:
@@ -411,3 +414,19 @@ def test_two_runs_with_the_same_threaded_ground_offer_its_frames_at_the_same_ste
         assert summary["ground_sync"]["late"] == 0 and summary["ground_sync"]["gate_waits"] > 0
         runs.append(s.ground_frames())
     assert runs[0] == runs[1] == [(t + horizon_us, n) for t, n in sorted(script.items())]
+
+
+def test_without_ground_sync_a_frame_radiated_during_a_step_goes_down_before_its_answer_at_the_next_step(stacks):
+    """interactive: the plant reads its radio while it waits for the answer (not a step later) and
+    publishes the frame tagged with the next step's time, the time the next poll would have given it."""
+    s = stacks(ground_sync=False)
+    at = 10 * DT_US
+    published = threading.Event()
+    s.bus.on_put = lambda key, payload, attachment: published.set() if key == KEYS.radio_down else None
+    waited: list[bool] = []
+    s.fsw.send_radio_at = {at}
+    s.fsw.before_answer = lambda t: waited.append(published.wait(WALL_S / 4)) if t == at else None
+    summary = s.run(20)
+    assert waited == [True]  # before the answer: the plant was still waiting for it
+    assert [t for _, (_, t) in s.bus.on(KEYS.radio_down)] == [at + DT_US]
+    assert summary["radio"]["io"]["woken_between_steps"] == 1
