@@ -252,14 +252,18 @@ class Link:
         """Write already packed bytes (counted in ``tx_bytes``, not ``tx_frames``)."""
         self._write(data, frames=0)
 
-    def recv_frames(self, timeout_s: float | None = 0.0) -> list[bytes]:
+    def recv_frames(self, timeout_s: float | None = 0.0, max_frames: int | None = None) -> list[bytes]:
         """As :meth:`recv`, but the frames' bytes, checked (header, CRC) and not decoded.
 
         The signature of a signed frame is not verified. A stream (TCP, serial) must be
         read with one of :meth:`recv` and :meth:`recv_frames` only: a frame split between
         reads is completed by the next read and returned in that read's form.
+        ``max_frames``: stop reading once that many frames were read (the datagram or chunk
+        being read is finished; the rest stays in the socket for the next call). Without it a
+        read takes everything waiting, which, while a sender keeps up with the reader, is
+        the whole burst.
         """
-        return self._recv(timeout_s, True)
+        return self._recv(timeout_s, True, max_frames)
 
     def recv(self, timeout_s: float | None = 0.0) -> list[Any]:
         """Messages parsed from what arrives within ``timeout_s``.
@@ -278,7 +282,7 @@ class Link:
         """
         return self._recv(timeout_s, False)
 
-    def _recv(self, timeout_s: float | None, raw: bool) -> list[Any]:
+    def _recv(self, timeout_s: float | None, raw: bool, max_frames: int | None = None) -> list[Any]:
         if self._closed:
             return []
         deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
@@ -288,7 +292,7 @@ class Link:
                 spin_end = min(spin_end, deadline)
             on_watch = self._on_watch
             while time.monotonic() < spin_end:
-                out = self._read_available(raw)
+                out = self._read_available(raw, max_frames)
                 if out:
                     return out
                 if on_watch is not None:
@@ -297,7 +301,7 @@ class Link:
                 # machine with fewer cores than busy processes); returns at once otherwise
                 os.sched_yield()
         while True:
-            out = self._read_available(raw)
+            out = self._read_available(raw, max_frames)
             if out:
                 return out
             now = time.monotonic()
@@ -470,8 +474,9 @@ class Link:
         st.rx_bad_bytes = p.bad_bytes
         st.rx_seq_gaps, st.rx_seq_lost, st.rx_seq_duplicates = seq.gaps, seq.lost, seq.duplicates
 
-    def _read_available(self, raw: bool) -> list[Any]:
-        """Read whatever is ready now (no waiting) and parse it (raw: into checked frames)."""
+    def _read_available(self, raw: bool, max_frames: int | None = None) -> list[Any]:
+        """Read whatever is ready now (no waiting; up to about ``max_frames``) and parse it (raw: into checked frames)."""
+        limit = max_frames if max_frames is not None else -1
         scheme = self._addr.scheme
         out: list[Any] = []
         if scheme == "tcp":
@@ -494,7 +499,7 @@ class Link:
                     break
                 self._got(len(data))
                 out += self._parser.feed(data, raw)
-                if len(data) < _READ_CHUNK:
+                if len(data) < _READ_CHUNK or 0 < limit <= len(out):
                     break
             if not out and self._listen and self._sock is not None:
                 self._accept()  # a newer client takes over (checked only while the current is quiet)
@@ -516,6 +521,8 @@ class Link:
                     self.stats.connects += 1
                 got += len(data)
                 out += feed(data, raw)
+                if 0 < limit <= len(out):
+                    break
             if got:
                 self._got(got)
                 if self.stats.rx_socket_drops is not None:
@@ -534,6 +541,8 @@ class Link:
                     break
                 self._got(len(data))
                 out += self._parser.feed(data, raw)
+                if 0 < limit <= len(out):
+                    break
         if out:
             if raw:
                 self._seq.observe_frames(out)

@@ -37,7 +37,9 @@ wake. When the downlink releases a frame at its offer time (:attr:`RadioBridge.i
 no delay, no jitter, unlimited rate, always in contact: the ``interactive`` profile) and
 :attr:`RadioBridge.publish_early` is set (the HIL server sets it unless ground sync is on, whose
 ``seq`` order must not depend on wall time), the released frames are published at once, tagged
-with that next poll's time, instead of one lockstep step later. So on ``interactive`` a frame
+with that next poll's time, instead of one lockstep step later; a poll then also publishes
+what each read of the socket (:data:`READ_CHUNK_FRAMES`) released before the next read. So on
+``interactive`` a frame
 waits for the plant's next wakeup, not its next step; the wall clock only decides how soon a
 frame the model has already released is handed on. With no next poll known (the server clears
 it outside the wait) the frames read are kept and offered by the next poll.
@@ -69,10 +71,14 @@ from sitl.config import ConfigError, Section
 from sitl.ground_sync import KIND_NAMES, GroundSync, PlantStream
 from sitl.link_emulator import LinkEmulator, LinkParams, merge_changes, parse_link
 
-__all__ = ["RadioBridge"]
+__all__ = ["READ_CHUNK_FRAMES", "RadioBridge"]
 
 #: request ids whose answer is kept to answer a repeated ``link/set`` without applying it twice
 ACKS_KEPT = 256
+#: Frames read from the radio socket at a time between steps, and within a poll when they go
+#: on at once: a frame waits for the read of its chunk (~0.5 ms of CPU), not of the whole burst
+#: (a sender as fast as the reader keeps one unbounded read going for the burst's length)
+READ_CHUNK_FRAMES = 64
 
 
 class RadioBridge:
@@ -165,8 +171,17 @@ class RadioBridge:
                 down.offer(frame, now_us)
         if self._epoll.poll(0):
             down = emu.down
-            for frame in self.link.recv_frames(0.0):
-                down.offer(frame, now_us)
+            if self.publish_early and self.immediate_down:
+                # released at once: publish each read's frames before the next read, so that a
+                # burst read while a sender keeps up does not wait for its end
+                recv = self.link.recv_frames
+                while frames := recv(0.0, READ_CHUNK_FRAMES):
+                    for frame in frames:
+                        down.offer(frame, now_us)
+                    self._publish_down(now_us)
+            else:
+                for frame in self.link.recv_frames(0.0):
+                    down.offer(frame, now_us)
         sync = self.sync
         if sync.pending or (self._waiting_min_us is not None and (
                 self._waiting_min_us <= now_us or (self.harness is not None and self.harness.held))):
@@ -208,7 +223,9 @@ class RadioBridge:
         """Between steps: the radio socket is readable (see the module docstring)."""
         if not self._epoll.poll(0):  # called on every spin of the HIL wait: one syscall when idle
             return
-        frames = self.link.recv_frames(0.0)
+        # one chunk a call: the wait calls again while the socket is readable, and sees its
+        # answer in between
+        frames = self.link.recv_frames(0.0, READ_CHUNK_FRAMES)
         if not frames:
             return
         self.woken += 1

@@ -163,3 +163,40 @@ def test_a_link_waiting_for_its_peer_serves_the_watched_socket(spin_s):
     finally:
         for x in (hil, other, peer, radio_tx):
             x.close()
+
+
+def test_a_read_stops_at_max_frames_and_leaves_the_rest_for_the_next():
+    rx = open_link("udp:127.0.0.1:0", listen=True, source_system=1, source_component=51)
+    tx = open_link(f"udp:127.0.0.1:{rx.local_port}", listen=False, source_system=1, source_component=1)
+    try:
+        fs = _frames(10)
+        for f in fs:
+            tx.send_bytes(f)
+        assert rx.recv_frames(5.0, max_frames=4) == fs[:4]
+        assert rx.recv_frames(0.0, max_frames=4) == fs[4:8]
+        assert rx.recv_frames(0.0) == fs[8:]
+    finally:
+        rx.close(), tx.close()
+
+
+def test_released_at_once_a_poll_publishes_each_read_before_the_next_not_the_burst_at_its_end():
+    from sitl.radio import READ_CHUNK_FRAMES
+
+    radio, link, pub, fsw = _radio(LinkParams.defaults("interactive"))
+    radio.publish_early = True
+    try:
+        fs = _frames(2 * READ_CHUNK_FRAMES + 5)
+        for f in fs:
+            fsw.send_bytes(f)
+        _wait_readable(radio)
+        radio.poll(1000)
+        assert [len(decode_frame_batch(p)[0]) for p, _ in pub.puts] == [READ_CHUNK_FRAMES, READ_CHUNK_FRAMES, 5]
+        assert pub.delivered() == [(1000, f) for f in fs]
+        radio.publish_early = False  # ground sync: one delivery at the end of the poll
+        for f in fs:
+            fsw.send_bytes(f)
+        _wait_readable(radio)
+        radio.poll(2000)
+        assert len(pub.puts) == 4 and pub.delivered()[len(fs):] == [(2000, f) for f in fs]
+    finally:
+        radio.close(), link.close(), fsw.close()
