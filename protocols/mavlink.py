@@ -580,6 +580,16 @@ class FrameParser:
 
         Bytes left over at its end (a truncated frame) are rejected.
         """
+        check = self._check
+        if (raw and isinstance(data, (bytes, bytearray)) and data
+                and check.length(data, 0, len(data)) == len(data) and check.valid(data)):
+            # the usual datagram: exactly one good frame (what the general path returns for it,
+            # without copying it through the buffer)
+            self._buf.clear()
+            self._synced = True
+            self._in_bad = False
+            self.frames += 1
+            return [bytes(data)]
         self._buf.clear()
         self._synced = True
         self._in_bad = False

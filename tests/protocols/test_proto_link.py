@@ -359,3 +359,32 @@ def test_a_new_tcp_client_takes_over_from_an_idle_one():
     finally:
         idle.close()
         server.close()
+
+
+def _feed_datagram_reference(parser, data: bytes) -> list:
+    """feed_datagram as it was before its one-good-frame shortcut: the general path."""
+    parser._buf.clear()
+    parser._synced = True
+    parser._in_bad = False
+    out = parser.feed(data, True)
+    if parser._buf:
+        parser._reject(len(parser._buf))
+        parser._buf.clear()
+    return out
+
+
+def test_a_raw_datagram_gives_the_same_frames_and_counts_with_the_one_frame_shortcut():
+    import random
+
+    mav = new_mav(1, 1)
+    good = [bytes(mav.attitude_encode(i, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03).pack(mav)) for i in range(3)]
+    rng = random.Random(7)
+    cases = [good[0], good[0] + good[1], good[0][:-1], b"", b"\xfd", good[0] + b"\x00"]
+    for _ in range(300):
+        d = bytearray(rng.choice(good))
+        d[rng.randrange(len(d))] ^= 1 << rng.randrange(8)  # one bit error, header or payload or CRC
+        cases.append(bytes(d))
+    fast, ref = FrameParser(new_mav(1, 1)), FrameParser(new_mav(1, 1))
+    for d in cases:
+        assert fast.feed_datagram(d, raw=True) == _feed_datagram_reference(ref, d)
+        assert (fast.frames, fast.bad, fast.bad_bytes) == (ref.frames, ref.bad, ref.bad_bytes)
