@@ -56,6 +56,12 @@ report it, and on TCP and serial links, which do not drop). :func:`size_rcvbuf` 
 UDP server before the first datagram, closed TCP client) drops the bytes and
 counts them in ``stats.tx_dropped``.
 
+Waiting on two sockets: :meth:`Link.watch` hands a second file descriptor to the link's
+waits; while :meth:`Link.recv` waits (spinning or in ``epoll``), the callback is called
+whenever that descriptor is readable (the plant's radio socket while it waits for the flight
+software's answer: frames go on between lockstep steps). The callback must read what is
+waiting, or the wait turns into a busy loop.
+
 Timeouts here are wall clock: they bound I/O polling, they do not model the
 world (that runs on simulation time).
 """
@@ -71,6 +77,7 @@ import termios
 import time
 import tty
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
 from protocols.framing import SequenceTracker
@@ -214,8 +221,28 @@ class Link:
         #: pays twice per step; spinning briefly first makes it several times faster at
         #: the price of CPU while waiting. 0 (the default) never spins.
         self.spin_s = 0.0
+        self._watch_fd: int | None = None
+        self._on_watch: Callable[[], None] | None = None
 
     # -- public API ---------------------------------------------------------------
+
+    def watch(self, fd: int | None, on_readable: Callable[[], None] | None = None) -> None:
+        """While :meth:`recv` waits, call ``on_readable()`` whenever ``fd`` is readable (None: stop).
+
+        ``on_readable`` runs in the waiting thread and must read ``fd`` (level-triggered).
+        One descriptor at a time; a new one replaces the old.
+        """
+        if self._watch_fd is not None and not self._closed:
+            try:
+                self._epoll.unregister(self._watch_fd)
+            except OSError:
+                pass
+        self._watch_fd, self._on_watch = None, None
+        if fd is not None:
+            if on_readable is None:
+                raise ValueError("watch(fd) needs a callback")
+            self._epoll.register(fd, select.EPOLLIN)
+            self._watch_fd, self._on_watch = fd, on_readable
 
     def send(self, msg: Any) -> None:
         """Pack ``msg`` with :attr:`mav` (sequence number, signing) and write it."""
@@ -225,14 +252,18 @@ class Link:
         """Write already packed bytes (counted in ``tx_bytes``, not ``tx_frames``)."""
         self._write(data, frames=0)
 
-    def recv_frames(self, timeout_s: float | None = 0.0) -> list[bytes]:
+    def recv_frames(self, timeout_s: float | None = 0.0, max_frames: int | None = None) -> list[bytes]:
         """As :meth:`recv`, but the frames' bytes, checked (header, CRC) and not decoded.
 
         The signature of a signed frame is not verified. A stream (TCP, serial) must be
         read with one of :meth:`recv` and :meth:`recv_frames` only: a frame split between
         reads is completed by the next read and returned in that read's form.
+        ``max_frames``: stop reading once that many frames were read (the datagram or chunk
+        being read is finished; the rest stays in the socket for the next call). Without it a
+        read takes everything waiting, which, while a sender keeps up with the reader, is
+        the whole burst.
         """
-        return self._recv(timeout_s, True)
+        return self._recv(timeout_s, True, max_frames)
 
     def recv(self, timeout_s: float | None = 0.0) -> list[Any]:
         """Messages parsed from what arrives within ``timeout_s``.
@@ -251,7 +282,7 @@ class Link:
         """
         return self._recv(timeout_s, False)
 
-    def _recv(self, timeout_s: float | None, raw: bool) -> list[Any]:
+    def _recv(self, timeout_s: float | None, raw: bool, max_frames: int | None = None) -> list[Any]:
         if self._closed:
             return []
         deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
@@ -259,15 +290,18 @@ class Link:
             spin_end = time.monotonic() + self.spin_s
             if deadline is not None:
                 spin_end = min(spin_end, deadline)
+            on_watch = self._on_watch
             while time.monotonic() < spin_end:
-                out = self._read_available(raw)
+                out = self._read_available(raw, max_frames)
                 if out:
                     return out
+                if on_watch is not None:
+                    on_watch()  # reads its socket if anything waits (one syscall if not)
                 # give the core away if anyone else is runnable (the peer we wait for, on a
                 # machine with fewer cores than busy processes); returns at once otherwise
                 os.sched_yield()
         while True:
-            out = self._read_available(raw)
+            out = self._read_available(raw, max_frames)
             if out:
                 return out
             now = time.monotonic()
@@ -284,7 +318,11 @@ class Link:
                 wait_s = deadline - now
                 if wait_s <= 0:
                     return []
-            self._epoll.poll(wait_s)
+            events = self._epoll.poll(wait_s)
+            if self._watch_fd is not None and self._on_watch is not None:
+                for fd, _ in events:
+                    if fd == self._watch_fd:
+                        self._on_watch()
 
     def refresh_socket_drops(self) -> int | None:
         """Read the UDP socket's kernel drop counter now into ``stats.rx_socket_drops``; return it."""
@@ -436,8 +474,9 @@ class Link:
         st.rx_bad_bytes = p.bad_bytes
         st.rx_seq_gaps, st.rx_seq_lost, st.rx_seq_duplicates = seq.gaps, seq.lost, seq.duplicates
 
-    def _read_available(self, raw: bool) -> list[Any]:
-        """Read whatever is ready now (no waiting) and parse it (raw: into checked frames)."""
+    def _read_available(self, raw: bool, max_frames: int | None = None) -> list[Any]:
+        """Read whatever is ready now (no waiting; up to about ``max_frames``) and parse it (raw: into checked frames)."""
+        limit = max_frames if max_frames is not None else -1
         scheme = self._addr.scheme
         out: list[Any] = []
         if scheme == "tcp":
@@ -460,7 +499,7 @@ class Link:
                     break
                 self._got(len(data))
                 out += self._parser.feed(data, raw)
-                if len(data) < _READ_CHUNK:
+                if len(data) < _READ_CHUNK or 0 < limit <= len(out):
                     break
             if not out and self._listen and self._sock is not None:
                 self._accept()  # a newer client takes over (checked only while the current is quiet)
@@ -482,6 +521,8 @@ class Link:
                     self.stats.connects += 1
                 got += len(data)
                 out += feed(data, raw)
+                if 0 < limit <= len(out):
+                    break
             if got:
                 self._got(got)
                 if self.stats.rx_socket_drops is not None:
@@ -500,6 +541,8 @@ class Link:
                     break
                 self._got(len(data))
                 out += self._parser.feed(data, raw)
+                if 0 < limit <= len(out):
+                    break
         if out:
             if raw:
                 self._seq.observe_frames(out)
