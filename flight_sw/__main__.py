@@ -90,6 +90,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                     radio.close()
                 return 2
         fsw.on_resumed = lambda info: print(strict_json.dumps({"event": "resumed", **info}), flush=True)
+        if fsw.radio is not None:  # every telemetry record and event, kept until the ground has it
+            fsw.radio.attach_records(state_dir.path / "records")
     hil = open_link(args.hil, listen=False, source_system=1, source_component=1,
                     connect_timeout_s=args.connect_timeout)
     hil.spin_s = max(0.0, args.spin_us) * 1e-6
@@ -118,6 +120,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         hil.close()
         if persist is not None:
             persist.close(fsw.last_stamp_us)
+        records = fsw.radio.records if fsw.radio is not None else None
+        if records is not None:
+            records.shutdown()
         if radio is not None:
             radio.close()
         est = fsw.estimate
@@ -137,6 +142,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             "commands_refused": (cmdq.stats.expired + sum(cmdq.stats.refused_by_reason.values())
                                  if cmdq is not None else 0),
             "restarts": persist.restarts if persist is not None else 0,
+            # the on-board record store (cumulative over restarts): records numbered, closed into segments,
+            # confirmed by the ground, lost on board (dropped or refused when full)
+            "records": ({"generated": records.store.stats.next_record, "closed": records.store.stats.closed_records,
+                         "confirmed": records.store.stats.confirmed_records,
+                         "lost_on_board": records.store.stats.dropped_records + records.store.stats.refused_records,
+                         "pdus_sent": records.pdus_sent, "pdus_received": records.pdus_received}
+                        if records is not None else None),
         }), flush=True)
     return 0
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from flight_sw import (command_queue, control, estimator, guidance, health, mission, model, modes, params, persist, radio,
-                       tlm_plan)
+                       radio_records, record_store, tlm_plan)
 from flight_sw.control import AttitudeController
 from flight_sw.estimator import Estimator
 from flight_sw.events import EventDef, EventLog, check_catalogue
@@ -58,10 +58,12 @@ __all__ = ["ActuatorEncoder", "FlightSoftware", "HilStats", "all_events", "all_p
 #: Modules whose ``PARAMS`` make the parameter table, in protocol index order (new modules go last:
 #: the indices of the others stay).
 PARAM_MODULES = (model, estimator, health, control, guidance, modes, onboard, planner, mission, radio, command_queue, persist,
-                 tlm_plan)
+                 tlm_plan, record_store, radio_records)
 #: Modules whose ``EVENTS`` make the event catalogue (block 0x01 radio and commands, 0x02 modes,
-#: 0x03 estimator and sensor health, 0x04 mission, 0x05 soaring, 0x06 parameters, 0x07 persistence).
-EVENT_MODULES = (radio, tlm_plan, command_queue, modes, estimator, health, mission, onboard, params, persist)
+#: 0x03 estimator and sensor health, 0x04 mission, 0x05 soaring, 0x06 parameters, 0x07 persistence,
+#: 0x08 on-board records).
+EVENT_MODULES = (radio, tlm_plan, command_queue, modes, estimator, health, mission, onboard, params, persist,
+                 radio_records)
 
 
 def all_params() -> list[Param]:

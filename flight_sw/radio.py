@@ -168,12 +168,14 @@ import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 from flight_sw.command_queue import CommandQueue, CommandStatus, State, sender_key
 from flight_sw.events import Event, EventDef, EventLog, Severity
 from flight_sw.mission import MissionProtocol, MissionStats, MissionStore
 from flight_sw.params import PARAM_SET_REFUSED, PARAM_UNKNOWN, Param, ParamError, ParamStore
+from flight_sw.radio_records import RecordService
 from flight_sw.tlm_plan import REPEAT_EVENT, REPEAT_STATUS, TLM_PLAN, Plan, Request, frame_bytes, make_plan
 from flight_sw.types import Mode, SensorFault, Telemetry
 from protocols.events import encode_args
@@ -498,7 +500,17 @@ class RadioLink:
         self._streams = {s.msg_id: s for s in STREAMS}
         self._plan: Plan | None = None  # the telemetry plan; None: to be made again (a rate changed)
         self._plan_told: tuple[tuple[str, int], ...] | None = None  # the intervals last told by TLM_PLAN
+        #: the record service (:mod:`flight_sw.radio_records`), once attach_records gave it a folder
+        self.records: RecordService | None = None
         params.on_change(self._on_param_change)
+
+    def attach_records(self, folder: Path) -> RecordService:
+        """Store every telemetry record and event in ``folder`` and send them down as files
+        (:mod:`flight_sw.radio_records`); the process does this when it has a state folder."""
+        self.records = RecordService(folder, self.params, system_id=self.system_id, component_id=self.component_id,
+                                     build=self._build, send=self._send, report=self._report)
+        self._handlers["SAILPLANE_CFDP_PDU"] = lambda msg: self.records.handle_pdu(msg, self._now_us)  # type: ignore[union-attr]
+        return self.records
 
     # -- public API ---------------------------------------------------------------
 
@@ -524,6 +536,8 @@ class RadioLink:
         self._send_due_streams()
         self._send_events()
         self._repeat_events(now_us)
+        if self.records is not None:
+            self._guard(self.records.poll, now_us)
 
     def link_ok(self, now_us: int) -> bool:
         """True if a ground-station HEARTBEAT arrived within ``RAD_LOSS_S`` of simulation time."""
@@ -561,7 +575,10 @@ class RadioLink:
 
     def _send_event(self, event: Event) -> None:
         dropped = getattr(self.link.stats, "tx_dropped", 0)
-        self._send(_event_message(event))
+        msg = _event_message(event)
+        self._send(msg)
+        if self.records is not None:
+            self._guard(self.records.store_message, msg, event.time_us)
         self.status_text(int(event.definition.severity), event.text)
         self.stats.events_sent += 1
         self._sent_events.append(event)
@@ -898,11 +915,14 @@ class RadioLink:
                     and status.changed_us == self._now_us:
                 self._report(CMDQ_REFUSED, seq=status.seq, command=status.command, state=status.state.name,
                              text=status.text)
-        self._send(_d.MAVLink_sailplane_command_status_message(
+        msg = _d.MAVLink_sailplane_command_status_message(
             status.changed_us, status.seq & 0xFFFFFFFF, status.command & 0xFFFF, int(status.state),
             status.result & 0xFF, int(status.reason), max(0, status.execute_at_us),
             self.cmdq.last_executed_seq & 0xFFFFFFFF, min(self.cmdq.pending, 0xFFFF),
-            (status.sender >> 8) & 0xFF, status.sender & 0xFF))
+            (status.sender >> 8) & 0xFF, status.sender & 0xFF)
+        self._send(msg)
+        if not repeat and self.records is not None:
+            self._guard(self.records.store_message, msg, self._now_us)
 
     def _ack(self, command: int, result: int, requester: tuple[int, int], *, text: str = "",
              progress: int = 0, count: bool = True) -> None:
@@ -921,7 +941,13 @@ class RadioLink:
             _d.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_do_set_mission_current,
             _d.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
             _d.MAV_CMD_DO_SET_PARAMETER: self._cmd_do_set_parameter,
+            _d.MAV_CMD_SAILPLANE_RECORD_CLOSE: self._cmd_record_close,
         }
+
+    def _cmd_record_close(self, p: tuple[float, ...]) -> tuple[int, str]:
+        if self.records is None:
+            return _d.MAV_RESULT_UNSUPPORTED, "no record store (the flight software runs without --state-dir)"
+        return self.records.close_now(self._now_us)
 
     def _cmd_set_message_interval(self, p: tuple[float, ...]) -> tuple[int, str]:
         msg_id, interval = _as_int(p[0]), _as_int(p[1])

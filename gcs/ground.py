@@ -4,7 +4,8 @@
 instant: :meth:`gcs.station.Station.state` builds it, the operator console
 (:mod:`gcs.console`) shows it, and the sequence runner (:mod:`gcs.sequence`) evaluates its
 predicates on it. A predicate key is a field name of this class (``altitude_m``), a field of
-:class:`LinkState` (``link.in_contact``) or of :class:`TruthState` (``truth.roll_deg``),
+:class:`LinkState` (``link.in_contact``), of :class:`TruthState` (``truth.roll_deg``) or of
+the record count :class:`gcs.records.RecordSummary` (``records.missing``, ``records.received``),
 ``event.<NAME>`` (occurrences of a flight-software event received, by its name in the
 catalogue :mod:`protocols.events`: 0 until one arrives, unknown only before any telemetry), or
 ``command.<id>``; :data:`PREDICATE_KEYS` is derived from the declarations, so a key that is
@@ -25,6 +26,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Generic, Iterable, Mapping, Protocol, TypeVar, runtime_checkable
 
+from gcs.records import RecordSummary
 from protocols.attitude import euler_from_quat
 from protocols.events import catalogue
 
@@ -35,6 +37,7 @@ __all__ = [
     "LINK_KEYS",
     "LinkState",
     "PREDICATE_KEYS",
+    "RECORD_KEYS",
     "Reading",
     "STATE_KEYS",
     "TRUTH_KEYS",
@@ -183,6 +186,8 @@ class GroundState:
     #: occurrences received of each flight-software event, by catalogue name (``event.<NAME>``
     #: keys); present once any telemetry arrived, received_s = the latest SAILPLANE_EVENT's arrival
     events: Reading[Mapping[str, int]] | None = None
+    #: the on-board records and what of them reached the ground (present once the vehicle reported its store)
+    records: Reading[RecordSummary] | None = None
 
     def value(self, key: str) -> Any:
         """The value of a plain or ``link.``/``truth.`` key, or None if it has not arrived."""
@@ -199,7 +204,7 @@ class GroundState:
             ev = self.events
             return None if ev is None else Reading(int(ev.value.get(sub, 0)), ev.received_s, ev.source)
         if sub:
-            outer = getattr(self, head) if head in ("link", "truth") else None
+            outer = getattr(self, head) if head in ("link", "truth", "records") else None
             if outer is None:
                 return None
             v = getattr(outer.value, sub, None)
@@ -213,14 +218,18 @@ class GroundState:
 
 
 #: plain predicate keys (GroundState fields other than the nested link and truth)
-STATE_KEYS: tuple[str, ...] = tuple(f.name for f in fields(GroundState) if f.name not in ("link", "truth", "events"))
+STATE_KEYS: tuple[str, ...] = tuple(f.name for f in fields(GroundState)
+                                    if f.name not in ("link", "truth", "events", "records"))
 LINK_KEYS: tuple[str, ...] = tuple(f.name for f in fields(LinkState))
 TRUTH_KEYS: tuple[str, ...] = tuple(f.name for f in fields(TruthState))
+#: the record count's scalar fields (``records.<field>``)
+RECORD_KEYS: tuple[str, ...] = tuple(f.name for f in fields(RecordSummary) if f.name != "rejected")
 #: ``event.<NAME>`` for every event of the shipped catalogue
 EVENT_KEYS: tuple[str, ...] = tuple(f"event.{name}" for name in catalogue().names)
 #: every declared predicate key except ``command.<id>`` (validated against the sequence's ids)
 PREDICATE_KEYS: tuple[str, ...] = (STATE_KEYS + tuple(f"link.{k}" for k in LINK_KEYS)
-                                   + tuple(f"truth.{k}" for k in TRUTH_KEYS) + EVENT_KEYS)
+                                   + tuple(f"truth.{k}" for k in TRUTH_KEYS) + EVENT_KEYS
+                                   + tuple(f"records.{k}" for k in RECORD_KEYS))
 
 
 @runtime_checkable

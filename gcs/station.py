@@ -82,20 +82,24 @@ import re
 import secrets
 import select
 import struct
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import zenoh
 
 from protocols.events import SEVERITIES, catalogue, decode_args
+from protocols.file_delivery import CfdpLimits
 from protocols.ground_sync import FAULT_SET, HOLD, LINK_SET
 from protocols.link import Link, open_link
 from protocols.mavlink import FrameParser, dialect, new_mav
 from protocols.signing import refresh_timestamp, sign_outgoing
 from gcs.ground import GroundState, LinkState, Reading, TruthState
 from gcs.ground_sync import PlantStream, TaggedUplink
+from gcs.records import RecordReceiver
 from protocols.zenoh_net import (Credentials, Keys, close_quietly, decode_clock, decode_fault_ack, decode_link_ack,
                                  decode_link_stats, decode_sim_held, decode_truth, encode_fault_set, encode_link_set,
                                  encode_sim_hold, fault_type, fault_unit, session_config)
@@ -420,7 +424,8 @@ class Station:
     def __init__(self, zenoh_endpoint: str, vehicle_id: str = "sp1", *, resend_s: float = 5.0,
                  max_sends: int = 10, heartbeat_s: float = 1.0, history_period_s: float = 1.0,
                  mass_kg: float = DEFAULT_MASS_KG, signing_key: bytes | None = None,
-                 ground_sync_s: float | None = None, zenoh_credentials: Credentials | None = None) -> None:
+                 ground_sync_s: float | None = None, zenoh_credentials: Credentials | None = None,
+                 records_dir: str | os.PathLike | None = None, file_limits: CfdpLimits | None = None) -> None:
         self.keys = Keys(vehicle_id)
         self.vehicle_id = vehicle_id
         self.zenoh_endpoint = zenoh_endpoint
@@ -491,6 +496,14 @@ class Station:
         self._last_event_ms = 0
         self._event_awaiting_text: EventRecord | None = None  # the vehicle sends its STATUSTEXT next
         self._event_chunks: list[str] = []
+        # the vehicle's record segments, by file delivery (gcs.records); a temporary folder without records_dir
+        self._records_tmp: tempfile.TemporaryDirectory | None = None
+        if records_dir is None:
+            self._records_tmp = tempfile.TemporaryDirectory(prefix="sailplane-records-")
+            records_dir = self._records_tmp.name
+        self.records = RecordReceiver(Path(records_dir), file_limits, vehicle_entity=VEHICLE_SYSTEM,
+                                      ground_entity=STATION_SYSTEM, target_system=VEHICLE_SYSTEM,
+                                      target_component=VEHICLE_COMPONENT)
         # ground sync (None: off): the plant's stream, the tagged uplink, versions and the consumer
         if ground_sync_s is not None and not (math.isfinite(ground_sync_s) and ground_sync_s > 0):
             raise StationError(f"ground_sync_s must be > 0 sim seconds, got {ground_sync_s!r}")
@@ -653,6 +666,8 @@ class Station:
                 self._uplink.close()
         with self._cond:
             self._cond.notify_all()
+        if self._records_tmp is not None:
+            self._records_tmp.cleanup()
 
     def __enter__(self) -> Station:
         return self.start()
@@ -861,6 +876,9 @@ class Station:
             if self._first_rx_us is not None:
                 out["events"] = Reading(dict(self._event_counts), (self._last_event_us or self._first_rx_us) * 1e-6,
                                         "SAILPLANE_EVENT")
+            summary = self.records.summary()
+            if summary.status_time_s is not None:
+                out["records"] = Reading(summary, summary.status_time_s, "SAILPLANE_RECORD_STATUS")
             if self._truth is not None:
                 truth_msg, truth_us = self._truth
                 try:
@@ -1219,6 +1237,8 @@ class Station:
             last = getattr(p, "_last_us", None)
             if last is None or (p.sends < self.max_sends and now - last >= self.resend_us):
                 self._send_param_set(p)
+        for pdu_msg in self.records.poll(now):  # the file receiver's ACK, NAK and Finished PDUs
+            self._send(pdu_msg)
 
     def _handle(self, msg: Any) -> None:
         name = msg.get_type()
@@ -1236,6 +1256,8 @@ class Station:
             self._event_awaiting_text = None  # the radio sends an event's text right after it, or it was lost
         if name == "SAILPLANE_COMMAND_STATUS":
             self._on_command_status(msg, now)
+        elif name in ("SAILPLANE_CFDP_PDU", "SAILPLANE_RECORD_STATUS"):
+            self.records.handle(msg, now)
         elif name == "PARAM_VALUE":
             self._on_param_value(msg, now)
         elif name == "STATUSTEXT":

@@ -63,6 +63,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
+from protocols.file_delivery import CfdpLimits
 from protocols.signing import SigningError
 
 if TYPE_CHECKING:
@@ -355,6 +356,7 @@ _SOL_S = 88_775.0
 _HOUR_S = _SOL_S / 24.0
 _PROFILE_LIGHT_TIME_S = {"interactive": 0.0, "dte": 750.0, "relay": 750.0}
 _PROFILE_UP_STORE_FORWARD_S = {"interactive": 0.0, "dte": 1.0, "relay": 0.0}
+_PROFILE_DOWN_STORE_FORWARD_S = {"interactive": 0.0, "dte": 1.0, "relay": 3600.0}
 _DEFAULT_START_LOCAL_TIME_H = 12.0
 _DEFAULT_PASS_CENTERS_H = (3.0, 15.0)
 _DEFAULT_PASS_DURATION_S = 480.0
@@ -370,9 +372,47 @@ def link_fsw_params(link: dict) -> dict[str, float | int]:
     budget = link_budget_params(link)
     try:
         gap_s = contact_plan_gap_s(link)
+        rtt_s = link_round_trip_s(link)
     except (TypeError, ValueError, KeyError, AttributeError):
         return budget
-    return {"MODE_LINK_GAP_S": float(math.ceil(gap_s)), **budget} if gap_s > 0 else budget
+    out: dict[str, float | int] = {"MODE_LINK_GAP_S": float(math.ceil(gap_s))} if gap_s > 0 else {}
+    if rtt_s > 0:
+        out["REC_FD_RTT_S"] = float(math.ceil(rtt_s))  # the record files' CFDP timers (flight_sw.radio_records)
+    return {**out, **budget}
+
+
+def link_round_trip_s(link: dict) -> float:
+    """The round trip of a ``[link]`` table (profile defaults for what it leaves out): the
+    downlink's light time + store-and-forward + jitter, and the uplink's. ValueError on values
+    this cannot use."""
+    profile = str(link.get("profile", "interactive"))
+    if profile not in _PROFILE_LIGHT_TIME_S:
+        raise ValueError(f"unknown link profile {profile!r}")
+    light_s = float(link.get("light_time_s", _PROFILE_LIGHT_TIME_S[profile]))
+    total = 0.0
+    for key, defaults in (("up", _PROFILE_UP_STORE_FORWARD_S), ("down", _PROFILE_DOWN_STORE_FORWARD_S)):
+        table = link.get(key, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"[link.{key}] is not a table")
+        sf = float(table.get("store_forward_s", link.get("store_forward_s", defaults[profile])))
+        jitter = float(table.get("jitter_s", link.get("jitter_s", 0.0)))
+        if not all(math.isfinite(v) and v >= 0 for v in (light_s, sf, jitter)):
+            raise ValueError(f"[link] light time, store_forward_s or jitter_s of {key} not a number >= 0")
+        total += light_s + sf + jitter
+    return total
+
+
+def record_file_limits(scenario: str) -> CfdpLimits | None:
+    """The ground's CFDP limits for the vehicle's record files under ``scenario``'s link (its round
+    trip and longest gap, as the flight software gets them); None for a file this cannot read."""
+    table = _scenario_table(scenario)
+    link = table.get("link", {}) if table is not None else None
+    if not isinstance(link, dict):
+        return None
+    try:
+        return CfdpLimits.for_link(link_round_trip_s(link), contact_plan_gap_s(link))
+    except (TypeError, ValueError, KeyError, AttributeError):
+        return None
 
 
 def contact_plan_gap_s(link: dict) -> float:

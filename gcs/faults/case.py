@@ -277,7 +277,7 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
     from gcs.sequence.runner import run_sequence
     from gcs.sequence.schema import Sequence, SequenceError
     from gcs.station import Station, StationError
-    from gcs.up import ProcessError, Stack
+    from gcs.up import ProcessError, Stack, record_file_limits
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -308,7 +308,8 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
         endpoints: list[str] = []
         stack = Stack(run_dir, str(scenario), case.get("duration_s"), False, endpoints)
         sync_s = case.get("ground_sync_s")
-        station = Station(stack.zenoh, ground_sync_s=sync_s)
+        station = Station(stack.zenoh, ground_sync_s=sync_s, records_dir=run_dir / "records",
+                          file_limits=record_file_limits(str(scenario)))
         if not sync_s:  # under ground sync the station is on Zenoh itself
             endpoints.append(f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
         st = station
@@ -384,6 +385,8 @@ def _wait_end(stack: Any, station: Any) -> None:
 
 def _collect_station(station: Any) -> dict:
     out: dict[str, Any] = {"commands": [], "events": None, "faults": None, "rx_frames": station.rx_frames}
+    records = getattr(station, "records", None)
+    out["records"] = records.summary().as_dict() if records is not None else None
     sync = getattr(station, "sync_counters", None)
     out["ground_sync"] = sync() if callable(sync) else None
     for rec in list(station.commands):
@@ -481,6 +484,17 @@ def figures(case: dict, summary: dict | None, collected: dict, run_dir: Path) ->
         # failing their CRC (the radio's bit errors): dropped by the bridge, as a receiver would
         "corrupted_at_bridge": bridge.get("down_corrupted", UNAVAILABLE),
         "received_by_station": collected.get("rx_frames", UNAVAILABLE),
+    }
+    # the on-board records (every telemetry record and event, numbered): generated vs received by file
+    # delivery, from the record numbers (gcs.records); the flight software's own count beside it
+    rec = collected.get("records") or {}
+    fsw_rec = fsw.get("records") or {}
+    out["records"] = {
+        "generated_on_board": fsw_rec.get("generated", rec.get("generated", UNAVAILABLE)),
+        "closed_on_board": rec.get("closed", UNAVAILABLE),
+        "received_by_station": rec.get("received", UNAVAILABLE),
+        "missing": rec.get("missing", UNAVAILABLE),
+        "lost_on_board": rec.get("lost_on_board", UNAVAILABLE),
     }
 
     # ground sync: exact only if no plant sample was lost to the station and no ground item

@@ -66,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
     from gcs.station import Station, StationError
-    from gcs.up import OPERATOR_STOP, Child, ProcessError, Stack, provision_signing, scenario_fsw_params, zenoh_credentials
+    from gcs.up import (OPERATOR_STOP, Child, ProcessError, Stack, provision_signing, record_file_limits,
+                        scenario_fsw_params, zenoh_credentials)
     from protocols.signing import SigningError
     from protocols.zenoh_net import CredentialsError
 
@@ -132,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
             stack = Stack(run_dir, scenario or "interactive", args.duration or seq.duration_s, args.realtime, endpoints,
                           vehicle_id=args.vehicle_id, signing_key_file=key_file, allow_unsigned=args.allow_unsigned,
                           zenoh_auth_file=credentials.path if credentials else None)
-            station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key, zenoh_credentials=credentials)
+            station = Station(stack.zenoh, vehicle_id=args.vehicle_id, signing_key=key, zenoh_credentials=credentials,
+                              records_dir=run_dir / "records", file_limits=record_file_limits(scenario or "interactive"))
             endpoints.insert(0, f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
             # supervised: a child's failure closes the station, so every wait ends at once
             stack.start(sim_time_s=lambda: station.sim_time_s,
@@ -147,7 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         report = run_sequence(seq, station, wall_guard_s=args.wall_guard, mission_port=mission_port,
                               log=lambda s: print(s, flush=True), harness=stack)  # --connect: None
         report.info.update({"scenario": scenario, "connect": args.connect, "run_dir": str(run_dir),
-                            "source": str(args.sequence)})
+                            "source": str(args.sequence),
+                            # the vehicle's records: generated on board vs received by file delivery
+                            "records": station.records.summary().as_dict()})
         code = 0 if report.passed else 1
         if stack is not None and stack.failure is not None:
             report.info["failure"] = stack.failure

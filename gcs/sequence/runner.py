@@ -452,6 +452,10 @@ class Report:
         sim = ""
         if self.sim_start_s is not None and self.sim_end_s is not None:
             sim = f", {self.sim_end_s - self.sim_start_s:.0f} s sim"
+        rec = self.info.get("records")
+        if isinstance(rec, dict) and rec.get("generated") is not None:
+            rows.append(f"records: {rec['generated']} generated on board, {rec['closed']} closed, "
+                        f"{rec['received']} received, {rec['missing']} missing, {rec['lost_on_board']} lost on board")
         rows.append(f"{self.sequence}: {'PASS' if self.passed else 'FAIL'} "
                     f"({sum(s.passed for s in self.steps)}/{len(self.steps)} steps{sim}, {self.wall_s:.1f} s wall)")
         return "\n".join(rows)

@@ -7,16 +7,17 @@
   AVAILABLE_MODES (435) and CURRENT_MODE (436), which pymavlink 2.4.50 does not have in
   common.xml; a ground station learns our mode names from them.
   Ids were chosen in ranges no dialect shipped with pymavlink 2.4.50 uses:
-  messages 42500-42504 (free between ardupilotmega's 42000-42001 and 50001+; the
+  messages 42500-42505 (free between ardupilotmega's 42000-42001 and 50001+; the
   MAV_CMD values 42501-42505 of ardupilotmega are commands, another id space),
-  commands 31100-31101 (above MAV_CMD_USER_5 = 31014, below MAV_CMD_CAN_FORWARD = 32000).
+  commands 31100-31102 (above MAV_CMD_USER_5 = 31014, below MAV_CMD_CAN_FORWARD = 32000).
   The deep-space command path: SAILPLANE_COMMAND (42501) up, SAILPLANE_COMMAND_STATUS
   (42502) down; sim time throughout; seqs per sender, the status names the sender
   (flight_sw/command_queue.py); signed when the vehicle has a key (protocols/signing.py).
   SAILPLANE_EVENT (42503) down: one occurrence of a declared flight-software event; the ids
   are decoded with the catalogue protocols/dialect/events.json (protocols.events).
   SAILPLANE_CFDP_PDU (42504) both ways: one CCSDS File Delivery Protocol PDU
-  (protocols/file_delivery.py).
+  (protocols/file_delivery.py); SAILPLANE_RECORD_STATUS (42505) down: the on-board record
+  store the files come from (flight_sw/record_store.py).
   The Python bindings are generated from this file by protocols.mavlink.
 -->
 <mavlink>
@@ -125,6 +126,16 @@
         <param index="6" reserved="true" default="0"/>
         <param index="7" reserved="true" default="0"/>
       </entry>
+      <entry value="31102" name="MAV_CMD_SAILPLANE_RECORD_CLOSE" hasLocation="false" isDestination="false">
+        <description>Close the on-board record segment being written now and send it down by file delivery (SAILPLANE_CFDP_PDU), instead of at its REC_SEG_S / REC_SEG_N limit: the ground asks for everything recorded so far. Accepted with nothing open too (nothing to send).</description>
+        <param index="1" reserved="true" default="0"/>
+        <param index="2" reserved="true" default="0"/>
+        <param index="3" reserved="true" default="0"/>
+        <param index="4" reserved="true" default="0"/>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" reserved="true" default="0"/>
+      </entry>
     </enum>
   </enums>
   <messages>
@@ -186,6 +197,16 @@
       <field type="uint8_t" name="target_component">Component ID (0: any).</field>
       <field type="uint8_t" name="length" units="bytes">Number of valid bytes in data (1..252).</field>
       <field type="uint8_t[252]" name="data">The PDU, length bytes; the rest zero (MAVLink 2 truncates trailing zeros on the wire).</field>
+    </message>
+    <message id="42505" name="SAILPLANE_RECORD_STATUS">
+      <description>The on-board record store (vehicle to ground): every telemetry record and event the vehicle numbers and keeps until the ground has confirmed it by file delivery (SAILPLANE_CFDP_PDU). Sent with every telemetry record (REC_PERIOD_S). Record numbers start at 0 and are never reused; a record is in exactly one segment file.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time.</field>
+      <field type="uint32_t" name="next_record">Records numbered so far: the number the next record will get.</field>
+      <field type="uint32_t" name="closed_records">Records in closed segments (offered to file delivery), delivered or not.</field>
+      <field type="uint32_t" name="confirmed_records">Records in segments the ground confirmed (CFDP Finished, complete), deleted on board.</field>
+      <field type="uint32_t" name="dropped_records">Records deleted unconfirmed to make room (REC_CAP_B), or refused with no room: lost on board.</field>
+      <field type="uint32_t" name="store_bytes" units="bytes">Bytes the store holds.</field>
+      <field type="uint16_t" name="segments_pending">Closed segments not yet confirmed.</field>
     </message>
   </messages>
 </mavlink>

@@ -91,8 +91,20 @@ def test_the_scenarios_own_parameter_wins(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text('[link]\nprofile = "relay"\n[flight_software.params]\nMODE_LINK_GAP_S = 1200.0\n')
     # (a relay link also gets the telemetry budget, RAD_DL_*, and the signing rule, RAD_SIGN_ALL=1)
-    assert up.scenario_fsw_params(str(path)) == ["RAD_DL_BPS=32000.0", "RAD_DL_OVH_B=16", "MODE_LINK_GAP_S=1200.0",
-                                                 "RAD_SIGN_ALL=1"]
+    # (and the record files' CFDP round trip, REC_FD_RTT_S: 2 x 750 s of light time + the orbiter's 3600 s)
+    assert up.scenario_fsw_params(str(path)) == ["REC_FD_RTT_S=5100.0", "RAD_DL_BPS=32000.0", "RAD_DL_OVH_B=16",
+                                                 "MODE_LINK_GAP_S=1200.0", "RAD_SIGN_ALL=1"]
+
+
+def test_the_record_files_round_trip_is_the_links(tmp_path):
+    # relay.toml: 750 s of light time each way, the orbiter holds the downlink 60 s, the uplink 0 s
+    assert params(resolve_example("scenarios", "relay"))["REC_FD_RTT_S"] == 1560.0
+    assert up.link_round_trip_s({"profile": "dte", "light_time_s": 100.0}) == 202.0  # + 1 s each way
+    assert up.link_round_trip_s({"profile": "interactive"}) == 0.0
+    limits = up.record_file_limits(str(resolve_example("scenarios", "relay")))
+    assert limits is not None and limits.nak_interval_s == 1.5 * 1560.0
+    # one transaction outlives the gap between passes
+    assert limits.nak_interval_s * limits.nak_limit > up.contact_plan_gap_s({"profile": "relay"})
 
 
 @pytest.mark.parametrize("link", ['profile = "relay"\npass_centers_h = "3"', 'profile = "moon"',
