@@ -81,6 +81,7 @@ class RecordSummary:
     pdus_received: int
     pdus_sent: int
     rejected: dict[str, int] = field(default_factory=dict)
+    transfer_events: dict[str, int] = field(default_factory=dict)  # the receiver's (superseded, inactivity, ...)
     status_time_s: float | None = None  # sim time of the latest SAILPLANE_RECORD_STATUS
 
     def as_dict(self) -> dict[str, Any]:
@@ -175,6 +176,7 @@ class RecordReceiver:
             open_on_board=open_, received=received, missing=missing, complete=complete, files=len(self.dest.received),
             duplicate_records=self.duplicate_records, bad_files=self.bad_files,
             pdus_received=self.dest.stats.pdus_received, pdus_sent=self.dest.stats.pdus_sent, rejected=rejected,
+            transfer_events=dict(self.dest.stats.events),
             status_time_s=None if self._status_us is None else self._status_us * 1e-6)
 
     def _read_new_files(self) -> None:
