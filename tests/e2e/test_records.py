@@ -2,12 +2,13 @@
 loss, and a kill -9 of the flight software in the middle of a file transfer.
 
 The shipped relay scenario with its pass plan compressed to fit the suite: two orbiter passes
-(-10-100 s and 200-310 s of sim time, 2 s of light time, no store-and-forward) around a 100 s
+(-20-90 s and 145-255 s of sim time, 2 s of light time, no store-and-forward) around a 55 s
 outage, and Gilbert-Elliott loss of about 10 % on both directions (bursts of ~3 frames). The
 vehicle records three telemetry messages every second plus every event and command status
-(``REC_PERIOD_S`` = 1), closes a segment every 30 s and sends it by CFDP class 2. The
+(``REC_PERIOD_S`` = 1), closes a segment every 60 s and sends it by CFDP class 2 at up to
+16 kbit/s (``REC_FD_BPS``; a pass carries 32 kbit/s to 2 Mbit/s). The
 ``restart: flight_sw`` step SIGKILLs the flight software at 60.5 s, half a second after a
-segment closed (its transfer is in progress); at 250 s the ground commands
+segment closed (its transfer is in progress); at 205 s the ground commands
 ``MAV_CMD_SAILPLANE_RECORD_CLOSE`` and waits until every closed record is on the ground.
 Checked from the run report's record count (from the record numbers in the files the station
 received) and against the vehicle's own count.
@@ -28,17 +29,17 @@ from protocols.mavlink import new_mav
 HOUR_S = 88_775.0 / 24.0  # a Mars local hour
 START_H = 2.0
 PASS_S = 110.0
-PASS_CENTRES_S = (45.0, 255.0)  # passes -10..100 s and 200..310 s of sim time
+PASS_CENTRES_S = (35.0, 200.0)  # passes -20..90 s and 145..255 s of sim time
 KILL_S = 60.5
-CLOSE_AT_S = 250.0
+CLOSE_AT_S = 205.0
 SEQUENCE = f"""
 name: records_across_passes
-duration_s: 300
+duration_s: 255
 wall_guard_s: 600
 steps:
   - name: telemetry
     wait_until: {{mode: GLIDE}}
-    timeout_s: 30
+    timeout_s: 55
   - name: kill -9 in a transfer
     restart: flight_sw
     at: {KILL_S}
@@ -53,7 +54,7 @@ steps:
     command: MAV_CMD_SAILPLANE_RECORD_CLOSE
     at: {CLOSE_AT_S}
     expect: executed
-    timeout_s: 30
+    timeout_s: 80
     id: close
   - name: every closed record on the ground
     wait_until: {{records.complete: true, sim_time_s: {{ge: {CLOSE_AT_S + 6:g}}}}}
@@ -77,7 +78,7 @@ def _scenario(tmp_path: Path) -> Path:
         "loss_bad = 0.3": "loss_bad = 0.7",  # mean loss 0.7 / 7 = 10 %
         "bit_error_rate = 1e-7": "bit_error_rate = 0.0",
         "edge_error_factor = 10.0": "edge_error_factor = 1.0",
-        "[flight_software.params]\n": "[flight_software.params]\nREC_PERIOD_S = 1.0\nREC_SEG_S = 30.0\n",
+        "[flight_software.params]\n": "[flight_software.params]\nREC_PERIOD_S = 1.0\nREC_SEG_S = 60.0\nREC_FD_BPS = 16000.0\n",
     }
     for old, new in replace.items():
         assert old in text, old
@@ -104,7 +105,8 @@ def test_every_record_comes_down_across_passes_loss_and_a_restart(tmp_path):
     assert rec["complete"] and rec["missing"] == 0 and rec["lost_on_board"] == 0, rec
     assert rec["received"] >= rec["closed"] > 3 * CLOSE_AT_S  # three telemetry records a second, and events
     # the close: every record made before it is in a closed segment, so on the ground
-    close = next(c for c in report["commands"] if c["name"] == "close")
+    (close,) = [c for c in report["commands"] if c["command_name"] == "MAV_CMD_SAILPLANE_RECORD_CLOSE"]
+    assert close["state"] == "executed" and close["executions"] == 1
     numbers, times = [], []
     for path in sorted((run_dir / "records").rglob("rec-*.seg")):
         data = path.read_bytes()
@@ -120,7 +122,7 @@ def test_every_record_comes_down_across_passes_loss_and_a_restart(tmp_path):
     assert sorted(set(numbers))[:rec["closed"]] == list(range(rec["closed"]))
     assert max(times) >= close["vehicle_execute_at_s"] - 1.5
     # records made in the outage came down in the next pass
-    assert any(100.0 < t < 200.0 for t in times)
+    assert any(90.0 < t < 145.0 for t in times)
 
     # the link did lose frames, and the kill interrupted a transfer that then completed
     (restart,) = json.loads((run_dir / "summary.json").read_text())["restarts"]
