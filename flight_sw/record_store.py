@@ -5,7 +5,7 @@ Public surface
 ``PARAMS``
     ``REC_SEG_S`` / ``REC_SEG_N`` (a segment closes after this much sim time or this many
     records) and ``REC_CAP_B`` (the store's capacity in bytes). What is recorded, and how it
-    goes down, is :mod:`flight_sw.radio_records`'s.
+    goes down, is :mod:`flight_sw.radio.records`'s.
 :class:`RecordStore`
     ``append(frame, t_us)`` numbers one record and writes it; ``close(t_us)`` closes the
     open segment; ``closed_segments()`` lists the segments waiting for the ground;

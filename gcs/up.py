@@ -377,7 +377,7 @@ def link_fsw_params(link: dict) -> dict[str, float | int]:
         return budget
     out: dict[str, float | int] = {"MODE_LINK_GAP_S": float(math.ceil(gap_s))} if gap_s > 0 else {}
     if rtt_s > 0:
-        out["REC_FD_RTT_S"] = float(math.ceil(rtt_s))  # the record files' CFDP timers (flight_sw.radio_records)
+        out["REC_FD_RTT_S"] = float(math.ceil(rtt_s))  # the record files' CFDP timers (flight_sw.radio.records)
     return {**out, **budget}
 
 

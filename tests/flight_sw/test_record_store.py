@@ -1,6 +1,6 @@
 """The on-board record store and its delivery to the ground by CFDP, without processes.
 
-The vehicle's :class:`flight_sw.radio_records.RecordService` and the ground's
+The vehicle's :class:`flight_sw.radio.records.RecordService` and the ground's
 :class:`gcs.records.RecordReceiver` talk through real MAVLink 2 frames (packed by one
 ``MAVLink`` object, parsed by another) over a channel with Gilbert-Elliott bursty loss in
 both directions, on simulation time.
@@ -17,7 +17,7 @@ import pytest
 from flight_sw.app import all_params
 from flight_sw.events import EventDef
 from flight_sw.params import ParamStore
-from flight_sw.radio_records import RECORDED_STREAMS, REC_FULL, RecordService
+from flight_sw.radio.records import REC_FULL, RECORDED_STREAMS, RecordService
 from flight_sw.record_store import RECORD_HEADER, RecordStore, read_segment
 from gcs.records import RecordReceiver
 from protocols.file_delivery import CfdpLimits
@@ -122,12 +122,26 @@ class _Channel:
         return out
 
 
+class _Port:
+    """The part of :class:`flight_sw.radio.interface.RadioPort` the record service uses."""
+
+    system_id, component_id = 1, 1
+
+    def __init__(self, params: ParamStore, build, send) -> None:
+        self.params, self.build, self.send = params, build, send
+        self.now_us = 0
+        self.events: list[tuple[EventDef, dict]] = []
+
+    def report(self, definition: EventDef, **args) -> None:
+        self.events.append((definition, args))
+
+
 class _Vehicle:
     def __init__(self, folder: Path, params: ParamStore, down: _Channel) -> None:
-        self.events: list[tuple[EventDef, dict]] = []
+        self.port = _Port(params, self._build, down.send)
+        self.events = self.port.events
         self.t_us = 0
-        self.svc = RecordService(folder, params, system_id=1, component_id=1, build=self._build, send=down.send,
-                                 report=lambda definition, **args: self.events.append((definition, args)))
+        self.svc = RecordService(self.port, folder)  # type: ignore[arg-type]
 
     def _build(self, msg_id: int):
         assert msg_id in RECORDED_STREAMS
@@ -152,12 +166,12 @@ def _fly(tmp_path: Path, *, loss: float, seconds: float, restart_at_s: float | N
             # the flight software is killed (no shutdown) and a new one starts on the same folder
             vehicle = _Vehicle(tmp_path / "vehicle", params, down)
             restarted = True
-        vehicle.t_us = t
+        vehicle.t_us = vehicle.port.now_us = t
         for msg in up.take():
-            vehicle.svc.handle_pdu(msg, t)
+            vehicle.svc.handlers["SAILPLANE_CFDP_PDU"](msg)
         vehicle.svc.poll(t)
-        if t == int(seconds * 1e6 * 0.6):
-            vehicle.svc.close_now(t)  # the ground asks for everything so far
+        if t == int(seconds * 1e6 * 0.6):  # the ground asks for everything so far
+            vehicle.svc.local_commands[d.MAV_CMD_SAILPLANE_RECORD_CLOSE].run((0.0,) * 7)
         for msg in down.take():
             ground.handle(msg, t)
         for msg in ground.poll(t):
@@ -197,9 +211,9 @@ def test_a_transfer_interrupted_by_a_restart_completes(tmp_path):
 def test_a_full_store_is_reported_as_records_lost_on_board(tmp_path):
     params = _params(REC_CAP_B=65536, REC_SEG_N=50)
     sent: list = []
-    events: list = []
-    svc = RecordService(tmp_path, params, system_id=1, component_id=1, build=lambda i: None, send=sent.append,
-                        report=lambda definition, **args: events.append((definition, args)))
+    port = _Port(params, lambda i: None, sent.append)
+    events = port.events
+    svc = RecordService(port, tmp_path)  # type: ignore[arg-type]
     hb = d.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
     for i in range(5000):
         svc.record(hb, i)

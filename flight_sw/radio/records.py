@@ -1,4 +1,4 @@
-"""The radio's record service: every telemetry record and event stored on board and sent down as files.
+"""The radio's record service: every telemetry record and event kept on board and sent down as files.
 
 Public surface
 --------------
@@ -11,11 +11,12 @@ Public surface
     ``REC_SEGMENT`` (a segment closed), ``REC_DELIVERED`` (the ground confirmed one),
     ``REC_FULL`` (the store dropped or refused records).
 :class:`RecordService`
-    Built by the flight-software process when it has a state folder, plugged into
-    :class:`flight_sw.radio.RadioLink` (``radio.attach_records``): ``record(msg, t_us)``
-    (or ``store_message``) stores one frame; ``handle_pdu(msg, now_us)`` takes a ``SAILPLANE_CFDP_PDU`` from the
-    ground; ``poll(now_us)`` records telemetry when due, closes segments, sends file PDUs
-    and ``SAILPLANE_RECORD_STATUS``; ``close_now(now_us)`` is ``MAV_CMD_SAILPLANE_RECORD_CLOSE``.
+    A radio service (:mod:`flight_sw.radio`, "Adding a service"), plugged in by
+    ``RadioLink.attach_records(folder)`` when the flight-software process has a state folder:
+    ``record(msg, t_us)`` stores one frame (the other services call ``port.record``);
+    ``SAILPLANE_CFDP_PDU`` from the ground is its handler; ``poll(now_us)`` records telemetry
+    when due, closes segments, sends file PDUs and ``SAILPLANE_RECORD_STATUS``;
+    ``MAV_CMD_SAILPLANE_RECORD_CLOSE`` is its local command (``close_now``); ``shutdown()``.
 
 What is a record
 ----------------
@@ -45,12 +46,12 @@ between passes.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from flight_sw.events import EventDef, Severity
 from flight_sw.params import Param
+from flight_sw.radio.interface import LocalCommand, RadioPort, Service
 from flight_sw.record_store import RecordStore, read_segment
 from protocols.file_delivery import MAX_PDU_LEN, CfdpLimits, FileSource, pdu_frame_fields, pdu_from_message
 from protocols.mavlink import dialect, new_mav
@@ -89,23 +90,20 @@ GROUND_ENTITY = 255
 _PDU_FRAME_OVERHEAD_B = 12 + 3  # MAVLink 2 header + CRC + the PDU frame's fixed fields
 
 
-class RecordService:
-    """The records of one vehicle in ``folder``: the store, its file delivery, its status.
+class RecordService(Service):
+    """The records of one vehicle in ``folder``: the store, its file delivery, its status."""
 
-    ``build(msg_id)`` makes a periodic message as the radio would send it (None if it
-    cannot); ``send(msg)`` sends a frame down; ``report(definition, **args)`` reports an event.
-    """
-
-    def __init__(self, folder: Path, params: Any, *, system_id: int, component_id: int,
-                 build: Callable[[int], Any], send: Callable[[Any], None],
-                 report: Callable[..., None]) -> None:
-        self.params = params
+    def __init__(self, port: RadioPort, folder: Path) -> None:
+        self._port = port
+        self.params = port.params
         self.folder = Path(folder)
-        self.system_id = system_id
-        self._build, self._send, self._report = build, send, report
-        self._mav = new_mav(system_id, component_id)
+        self.system_id = system_id = port.system_id
+        self._build, self._send, self._report = port.build, port.send, port.report
+        self._mav = new_mav(system_id, port.component_id)
+        self.handlers = {"SAILPLANE_CFDP_PDU": lambda msg: self.handle_pdu(msg, port.now_us)}
+        self.local_commands = {_d.MAV_CMD_SAILPLANE_RECORD_CLOSE: LocalCommand(lambda p: self.close_now(port.now_us))}
         self.source = FileSource(system_id, GROUND_ENTITY, self.folder / "cfdp_source.json", self._limits())
-        self.store = RecordStore(self.folder / "segments", params, busy=self._in_transfer)
+        self.store = RecordStore(self.folder / "segments", self.params, busy=self._in_transfer)
         self._offered = set(self.source.pending) | set(self.source.confirmed)
         for seg in self.store.closed_segments():  # closed before a restart, never offered
             self._offer(seg)
@@ -126,10 +124,6 @@ class RecordService:
         number = self.store.append(bytes(frame), t_us)
         self._tell_full()
         return number
-
-    def store_message(self, msg: Any, t_us: int) -> None:
-        """:meth:`record`, for callers that do not need the number."""
-        self.record(msg, t_us)
 
     def close_now(self, now_us: int) -> tuple[int, str]:
         """MAV_CMD_SAILPLANE_RECORD_CLOSE: close the open segment and offer it (MAV_RESULT, text)."""
