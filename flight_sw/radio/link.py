@@ -218,7 +218,8 @@ class RadioLink:
     def attach_records(self, folder: Path) -> RecordService:
         """Keep every telemetry record and event in ``folder`` and send them down as files
         (:mod:`flight_sw.radio.records`); the process does this when it has a state folder."""
-        self.records = self.add_service(lambda port: RecordService(port, folder))
+        self.records = self.add_service(lambda port: RecordService(
+            port, folder, in_contact=lambda: self._link_watch.link_ok(port.now_us)))
         self._port.recorder = self.records.record
         return self.records
 

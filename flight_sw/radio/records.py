@@ -34,7 +34,8 @@ How records come down
 A closed segment is offered to a :class:`protocols.file_delivery.FileSource` (CFDP class 2,
 acknowledged, deferred NAK; entity id = the vehicle's system id, the ground's = 255) as
 ``<vehicle system id>/rec-<first record>.seg``; its state file lives beside the segments,
-so a restarted flight software sends every unconfirmed segment again. PDUs go down as
+so a restarted flight software sends every unconfirmed segment again. PDUs go down only in
+contact (a ground HEARTBEAT within ``RAD_LOSS_S``: the link watch), as
 ``SAILPLANE_CFDP_PDU`` at no more than ``REC_FD_BPS`` (a token bucket of one second;
 0: the telemetry plan's margin, ``RAD_DL_BPS * RAD_DL_MARGIN / 2``, or unlimited without a
 budget). When the ground's Finished PDU confirms a segment, it is deleted. The CFDP timers
@@ -46,6 +47,7 @@ between passes.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -93,8 +95,9 @@ _PDU_FRAME_OVERHEAD_B = 12 + 3  # MAVLink 2 header + CRC + the PDU frame's fixed
 class RecordService(Service):
     """The records of one vehicle in ``folder``: the store, its file delivery, its status."""
 
-    def __init__(self, port: RadioPort, folder: Path) -> None:
+    def __init__(self, port: RadioPort, folder: Path, in_contact: Callable[[], bool] = lambda: True) -> None:
         self._port = port
+        self._in_contact = in_contact
         self.params = port.params
         self.folder = Path(folder)
         self.system_id = system_id = port.system_id
@@ -114,6 +117,7 @@ class RecordService(Service):
         self.pdus_sent = 0
         self.pdus_received = 0
         self.pdus_bad = 0
+        self.paused_polls = 0  # polls without file PDUs: out of contact
 
     # -- recording ---------------------------------------------------------------------------
 
@@ -176,6 +180,13 @@ class RecordService(Service):
         return budget * margin / 2 if budget > 0 else math.inf
 
     def _send_pdus(self, now_us: int) -> None:
+        if not self._in_contact():
+            # out of contact nothing is sent: PDUs would wait in the radio's queue behind the
+            # live telemetry, and the timers' repeats (EOF) pile up there; the protocol's timers
+            # resume with the link (the first expired one fires once)
+            self._last_us = now_us
+            self.paused_polls += 1
+            return
         rate = self._rate_bps()
         frame_b = MAX_PDU_LEN + _PDU_FRAME_OVERHEAD_B
         if math.isinf(rate):

@@ -2,7 +2,7 @@
 loss, and a kill -9 of the flight software in the middle of a file transfer.
 
 The shipped relay scenario with its pass plan compressed to fit the suite: two orbiter passes
-(-20-90 s and 145-255 s of sim time, 2 s of light time, no store-and-forward) around a 55 s
+(-20-100 s and 145-265 s of sim time, 2 s of light time, no store-and-forward) around a 45 s
 outage, and Gilbert-Elliott loss of about 10 % on both directions (bursts of ~3 frames). The
 vehicle records three telemetry messages every second plus every event and command status
 (``REC_PERIOD_S`` = 1), closes a segment every 60 s and sends it by CFDP class 2 at up to
@@ -28,13 +28,13 @@ from protocols.mavlink import new_mav
 
 HOUR_S = 88_775.0 / 24.0  # a Mars local hour
 START_H = 2.0
-PASS_S = 110.0
-PASS_CENTRES_S = (35.0, 200.0)  # passes -20..90 s and 145..255 s of sim time
+PASS_S = 120.0
+PASS_CENTRES_S = (40.0, 205.0)  # passes -20..100 s and 145..265 s of sim time
 KILL_S = 60.5
 CLOSE_AT_S = 205.0
 SEQUENCE = f"""
 name: records_across_passes
-duration_s: 255
+duration_s: 265
 wall_guard_s: 600
 steps:
   - name: telemetry
@@ -58,7 +58,7 @@ steps:
     id: close
   - name: every closed record on the ground
     wait_until: {{records.complete: true, sim_time_s: {{ge: {CLOSE_AT_S + 6:g}}}}}
-    timeout_s: 40
+    timeout_s: 55
 """
 
 
@@ -105,7 +105,7 @@ def test_every_record_comes_down_across_passes_loss_and_a_restart(tmp_path):
     assert rec["complete"] and rec["missing"] == 0 and rec["lost_on_board"] == 0, rec
     assert rec["received"] >= rec["closed"] > 3 * CLOSE_AT_S  # three telemetry records a second, and events
     # the close: every record made before it is in a closed segment, so on the ground
-    (close,) = [c for c in report["commands"] if c["command_name"] == "MAV_CMD_SAILPLANE_RECORD_CLOSE"]
+    (close,) = [c for c in report["commands"] if c["command_name"] == "SAILPLANE_RECORD_CLOSE"]
     assert close["state"] == "executed" and close["executions"] == 1
     numbers, times = [], []
     for path in sorted((run_dir / "records").rglob("rec-*.seg")):
@@ -122,7 +122,7 @@ def test_every_record_comes_down_across_passes_loss_and_a_restart(tmp_path):
     assert sorted(set(numbers))[:rec["closed"]] == list(range(rec["closed"]))
     assert max(times) >= close["vehicle_execute_at_s"] - 1.5
     # records made in the outage came down in the next pass
-    assert any(90.0 < t < 145.0 for t in times)
+    assert any(100.0 < t < 145.0 for t in times)
 
     # the link did lose frames, and the kill interrupted a transfer that then completed
     (restart,) = json.loads((run_dir / "summary.json").read_text())["restarts"]
