@@ -965,7 +965,8 @@ def main(argv: list[str] | None = None) -> int:
         key_file, key, signing_text = provision_signing(VEHICLE_ID, args.signing_key, args.no_signing, args.scenario)
         credentials = zenoh_credentials(args.zenoh_auth, create=True)
         station = Station(zenoh_endpoint, signing_key=key,  # the station's own connection: one more endpoint
-                          zenoh_credentials=credentials)
+                          zenoh_credentials=credentials, records_dir=run_dir / "records",
+                          file_limits=record_file_limits(args.scenario))
         stack = Stack(run_dir, args.scenario, args.duration, args.realtime,
                       [*(args.endpoint or ["udp:127.0.0.1:14550"]), f"udp:127.0.0.1:{station.port}"],
                       zenoh_endpoint=zenoh_endpoint, signing_key_file=key_file,

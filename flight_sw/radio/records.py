@@ -64,7 +64,7 @@ __all__ = ["EVENTS", "GROUND_ENTITY", "PARAMS", "REC_DELIVERED", "REC_FULL", "RE
 _d = dialect()
 
 PARAMS = (
-    Param("REC_PERIOD_S", 5.0, "s", 0.1, 3600.0,
+    Param("REC_PERIOD_S", 30.0, "s", 0.1, 3600.0,
           "One telemetry record (HIGH_LATENCY2, SYS_STATUS, SOARING_STATUS) is stored on board every this long."),
     Param("REC_FD_BPS", 0.0, "bit/s", 0.0, 1e9,
           "Downlink rate file delivery of the records may use (0: half the telemetry plan's margin, "
