@@ -113,11 +113,14 @@ class DeepSpace(Service):
                     and status.changed_us == port.now_us:
                 port.report(CMDQ_REFUSED, seq=status.seq, command=status.command, state=status.state.name,
                             text=status.text)
-        port.send(_d.MAVLink_sailplane_command_status_message(
+        msg = _d.MAVLink_sailplane_command_status_message(
             status.changed_us, status.seq & 0xFFFFFFFF, status.command & 0xFFFF, int(status.state),
             status.result & 0xFF, int(status.reason), max(0, status.execute_at_us),
             self.queue.last_executed_seq & 0xFFFFFFFF, min(self.queue.pending, 0xFFFF),
-            (status.sender >> 8) & 0xFF, status.sender & 0xFF))
+            (status.sender >> 8) & 0xFF, status.sender & 0xFF)
+        port.send(msg)
+        if not repeat:
+            port.record(msg, port.now_us)  # every change of state is an on-board record, not its repetitions
 
 
 def _int8(byte: int) -> int:

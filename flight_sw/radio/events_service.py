@@ -134,7 +134,9 @@ class EventsService(Service):
     def _send_event(self, event: Event) -> None:
         port = self._port
         dropped = getattr(port.link_stats, "tx_dropped", 0)
-        port.send(event_message(event))
+        msg = event_message(event)
+        port.send(msg)
+        port.record(msg, event.time_us)  # an on-board record (its repetitions are not)
         self.status_text(int(event.definition.severity), event.text)
         port.stats.events_sent += 1
         self._sent.append(event)

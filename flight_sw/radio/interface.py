@@ -164,6 +164,15 @@ class RadioPort(Protocol):
         """The telemetry plan's interval for a periodic message (µs; -1 off), see :class:`Periodic`."""
         ...
 
+    def build(self, msg_id: int) -> Any:
+        """A telemetry message as the streams would send it now (None without data)."""
+        ...
+
+    def record(self, msg: Any, t_us: int) -> None:
+        """Keep ``msg`` as an on-board record made at ``t_us`` (:mod:`flight_sw.radio.records`, when
+        the radio has a record store; else nothing)."""
+        ...
+
 
 @dataclass(frozen=True)
 class LocalCommand:

@@ -36,6 +36,7 @@ on the simulation time given to :meth:`RadioLink.poll`, no wall clock is read.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 from flight_sw.events import EventDef, EventLog
@@ -48,6 +49,7 @@ from flight_sw.radio.interface import Handler, RadioPort, RadioStats, Service, V
 from flight_sw.radio.link_watch import LinkWatch
 from flight_sw.radio.mission_service import MissionService
 from flight_sw.radio.params_service import ParamService
+from flight_sw.radio.records import RecordService
 from flight_sw.radio.signing import UplinkSigning
 from flight_sw.radio.streams import Streams
 from flight_sw.radio.telemetry import TelemetryBuilders
@@ -77,9 +79,12 @@ class _Port:
         self._tel_failed = False
         self._events: EventsService | None = None  # wired by RadioLink
         self._streams: Streams | None = None
+        self._builders: TelemetryBuilders | None = None
+        #: the record service's ``record`` once RadioLink.attach_records plugged it in
+        self.recorder: Callable[[Any, int], object] | None = None
 
-    def wire(self, events: EventsService, streams: Streams) -> None:
-        self._events, self._streams = events, streams
+    def wire(self, events: EventsService, streams: Streams, builders: TelemetryBuilders) -> None:
+        self._events, self._streams, self._builders = events, streams, builders
 
     def begin_poll(self, now_us: int) -> None:
         self.now_us = now_us
@@ -134,6 +139,14 @@ class _Port:
         assert self._streams is not None, "RadioLink wires the streams first"
         return self._streams.plan.interval_us(name)
 
+    def build(self, msg_id: int) -> Any:
+        assert self._builders is not None, "RadioLink wires the builders first"
+        return self._builders.build(msg_id)
+
+    def record(self, msg: Any, t_us: int) -> None:
+        if self.recorder is not None:
+            self.recorder(msg, t_us)
+
 
 class RadioLink:
     """The radio-port MAVLink endpoint of the flight software.
@@ -179,9 +192,11 @@ class RadioLink:
         self.cmdq = self._deep_space.queue
         builders = TelemetryBuilders(port, mission, self._deep_space.summary, lambda: self._commands.intended_mode)
         self._streams = Streams(port, builders, mission, self._deep_space.periodic + self._events.periodic)
-        port.wire(self._events, self._streams)
+        port.wire(self._events, self._streams, builders)
         self._param_service = ParamService(port)
         #: Every service in poll order; the events service stays last (it drains what the others logged).
+        #: the record service (:mod:`flight_sw.radio.records`), once attach_records gave it a folder
+        self.records: RecordService | None = None
         self._services: tuple[Service, ...] = (self._commands, self._link_watch, self._missions, self._deep_space,
                                                self._param_service, self._streams, self._events)
         self._handlers: dict[str, Handler] = {}
@@ -199,6 +214,14 @@ class RadioLink:
         last = self._services.index(self._events)
         self._services = self._services[:last] + (service,) + self._services[last:]
         return service
+
+    def attach_records(self, folder: Path) -> RecordService:
+        """Keep every telemetry record and event in ``folder`` and send them down as files
+        (:mod:`flight_sw.radio.records`); the process does this when it has a state folder."""
+        self.records = self.add_service(lambda port: RecordService(
+            port, folder, in_contact=lambda: self._link_watch.link_ok(port.now_us)))
+        self._port.recorder = self.records.record
+        return self.records
 
     def _take(self, service: Service) -> None:
         """A service's handlers and local commands (ValueError if a message is handled twice)."""
