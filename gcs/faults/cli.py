@@ -6,6 +6,7 @@ import argparse
 import datetime as _dt
 import json
 import shlex
+import signal
 import sys
 import threading
 import time
@@ -118,6 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     on_result, close = _progress(len(cases)) if not args.json else (None, lambda: None)
     wall0 = time.monotonic()
     dicts = [c.as_dict() for c in cases]
+    def on_term(signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt  # SIGTERM stops the campaign as Ctrl-C does: the running cases too
+
+    main_thread = threading.current_thread() is threading.main_thread()  # signal handlers only there
+    previous = signal.signal(signal.SIGTERM, on_term) if main_thread else None
     try:
         if args.dask:
             results = run_dask(dicts, runs_dir, args.dask, on_result)
@@ -125,9 +131,11 @@ def main(argv: list[str] | None = None) -> int:
             results = run_local(dicts, runs_dir, args.jobs, on_result)
     except KeyboardInterrupt:
         close()
-        print("sailplane faults: interrupted", file=sys.stderr)
+        print("sailplane faults: interrupted: the running cases were stopped", file=sys.stderr)
         return 130
     finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
         close()
     wall = time.monotonic() - wall0
     unexpected = [r for r in results if not r.get("matches")]

@@ -5,24 +5,36 @@ Both executors call the same function, :func:`run_case_process`, which runs one 
 children) and returns its result dict. Cases start longest first (by ``duration_s``: a
 campaign's wall time is then close to the larger of its longest case and its total over the
 workers, instead of a long case starting last); results come back ordered by case, not by
-completion; ``on_result`` is called as each completes (the progress bar).
+completion; ``on_result`` is called as each completes (the progress bar). A campaign
+interrupted (Ctrl-C, SIGTERM: :func:`stop_running_cases`) starts no more cases and stops the
+running ones; a case process dies with the campaign's thread that started it, and its stack
+with it, so nothing is left running.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
 import sys
 import tempfile
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-__all__ = ["failed_result", "run_case_process", "run_dask", "run_local"]
+from gcs.up import _die_with
+
+__all__ = ["failed_result", "run_case_process", "run_dask", "run_local", "stop_running_cases"]
 
 CaseFn = Callable[[dict, str], dict]
+
+# the case processes this process is running (stop_running_cases stops them), and whether it is stopping
+_RUNNING: set[subprocess.Popen] = set()
+_RUNNING_LOCK = threading.Lock()
+_STOPPING = threading.Event()
 
 
 def run_case_process(case: dict, run_dir: str) -> dict:
@@ -35,10 +47,22 @@ def run_case_process(case: dict, run_dir: str) -> dict:
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
     with open(Path(run_dir) / "case.log", "w") as log:
-        proc = subprocess.run([sys.executable, "-m", "gcs.faults.case", case_file, run_dir],
-                              stdout=subprocess.PIPE, stderr=log, text=True, env=env)
+        # SIGKILLed if the thread that started it dies (the campaign killed); its stack's
+        # processes die with it in turn (gcs.up)
+        proc = subprocess.Popen([sys.executable, "-m", "gcs.faults.case", case_file, run_dir],
+                                stdout=subprocess.PIPE, stderr=log, text=True, env=env,
+                                preexec_fn=_die_with(os.getpid()))
+        with _RUNNING_LOCK:
+            _RUNNING.add(proc)
+        try:
+            stdout, _ = proc.communicate()
+        finally:
+            with _RUNNING_LOCK:
+                _RUNNING.discard(proc)
     os.unlink(case_file)
-    for line in reversed(proc.stdout.splitlines()):
+    if _STOPPING.is_set():
+        return failed_result(case, run_dir, "the campaign was interrupted: the case was stopped")
+    for line in reversed(stdout.splitlines()):
         if line.startswith("{"):
             try:
                 result = json.loads(line)
@@ -48,6 +72,18 @@ def run_case_process(case: dict, run_dir: str) -> dict:
                 return result
     return failed_result(case, run_dir, f"the case process exited with status {proc.returncode} and no result "
                                         f"(log: {run_dir}/case.log)")
+
+
+def stop_running_cases() -> int:
+    """SIGTERM every case process this campaign is running (an interrupted campaign); how many.
+    Each one's stack dies with it; results of cases stopped this way are failures."""
+    _STOPPING.set()
+    with _RUNNING_LOCK:
+        procs = list(_RUNNING)
+    for proc in procs:
+        with contextlib.suppress(ProcessLookupError):
+            proc.terminate()
+    return len(procs)
 
 
 def failed_result(case: dict, run_dir: str, reason: str) -> dict:
@@ -81,14 +117,21 @@ def run_local(cases: list[dict], runs_dir: Path, jobs: int, on_result: Callable[
     case_fn = case_fn or run_case_process
     dirs = _dirs(cases, runs_dir)
     results: dict[int, dict] = {}
+    _STOPPING.clear()
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         futures = {pool.submit(case_fn, cases[i], dirs[i]): i for i in _longest_first(cases)}
-        for fut in as_completed(futures):
-            i = futures[fut]
-            res = _outcome(fut, cases[i], dirs[i])
-            results[i] = res
-            if on_result is not None:
-                on_result(res)
+        try:
+            for fut in as_completed(futures):
+                i = futures[fut]
+                res = _outcome(fut, cases[i], dirs[i])
+                results[i] = res
+                if on_result is not None:
+                    on_result(res)
+        except BaseException:  # Ctrl-C, SIGTERM: no case starts, the running ones stop, then leave
+            for fut in futures:
+                fut.cancel()
+            stop_running_cases()
+            raise
     return [results[i] for i in range(len(cases))]
 
 
