@@ -7,7 +7,8 @@ Public surface
     fraction of the budget the plan leaves free) and ``RAD_DL_OVH_B`` (bytes the link adds to
     every frame on the air: framing, sync, coding). The launcher derives the budget and the
     overhead from the scenario's ``[link]`` (``gcs.up.scenario_fsw_params``); the flight
-    software only reads its parameters.
+    software only reads its parameters. ``RAD_DL_PAUSE`` (1 on ``dte`` and ``relay``): the
+    periodic streams pause while the link is lost (:mod:`flight_sw.radio.streams`).
 ``EVENTS``
     ``TLM_PLAN`` (0x0110): the plan's rate, its limit and how many streams it cut or
     turned off; told at the first poll when a budget is set and on every change after.
@@ -58,6 +59,11 @@ PARAMS = (
           "Fraction of RAD_DL_BPS the plan leaves free for replies, events and command statuses sent at once."),
     Param("RAD_DL_OVH_B", 0, "B", 0, 1024,
           "Bytes the link adds to every frame on the air (framing, sync, coding), counted by the plan.",
+          integer=True),
+    Param("RAD_DL_PAUSE", 0, "", 0, 1,
+          "1: the periodic streams pause while the link is lost (no ground HEARTBEAT within RAD_LOSS_S, after "
+          "one arrived), so an outage does not fill the radio's queue with stale telemetry; events, command "
+          "statuses and the on-board records still go. Set on dte and relay links by the launcher.",
           integer=True),
 )
 

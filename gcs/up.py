@@ -294,7 +294,8 @@ def scenario_fsw_params(scenario: str, *, allow_unsigned: bool = False) -> list[
     (:func:`protocols.data.resolve_scenario`: a bare name is a shipped example); the plant
     validates the file, this only reads it: what it cannot read gives nothing (the plant
     reports the problem, naming the file and field).
-    Then the signing rule (later ``--param`` wins): ``RAD_SIGN_ALL=1`` on ``dte`` and ``relay`` links
+    On ``dte`` and ``relay`` links ``RAD_DL_PAUSE=1`` (the periodic streams pause while the link
+    is lost). Then the signing rule (later ``--param`` wins): ``RAD_SIGN_ALL=1`` on ``dte`` and ``relay`` links
     (every uplink frame signed); ``RAD_SIGN_ALL=0`` on an interactive link with
     ``allow_unsigned`` (MAVSDK cannot sign). A scenario or ``allow_unsigned`` that asks for
     unsigned frames on a dte/relay link is a ProcessError.
@@ -310,6 +311,8 @@ def scenario_fsw_params(scenario: str, *, allow_unsigned: bool = False) -> list[
     merged: dict[str, Any] = {**{k: v for k, v in derived.items() if k not in explicit}, **explicit}
     out = [f"{name}={value}" for name, value in merged.items()]
     profile = scenario_link_profile(scenario)
+    if profile in SIGNED_PROFILES and "RAD_DL_PAUSE" not in explicit:
+        out.append("RAD_DL_PAUSE=1")  # deep-space links: no stale telemetry queued through an outage
     if profile in SIGNED_PROFILES:
         asked = explicit.get("RAD_SIGN_ALL", 1)
         if allow_unsigned or asked == 0:

@@ -191,7 +191,8 @@ class RadioLink:
         self._deep_space = DeepSpace(port, self._commands.execute_queued)
         self.cmdq = self._deep_space.queue
         builders = TelemetryBuilders(port, mission, self._deep_space.summary, lambda: self._commands.intended_mode)
-        self._streams = Streams(port, builders, mission, self._deep_space.periodic + self._events.periodic)
+        self._streams = Streams(port, builders, mission, self._deep_space.periodic + self._events.periodic,
+                                link_lost=lambda: self._link_watch.link_lost(port.now_us))
         port.wire(self._events, self._streams, builders)
         self._param_service = ParamService(port)
         #: Every service in poll order; the events service stays last (it drains what the others logged).

@@ -53,6 +53,11 @@ class LinkWatch(Service):
         last = self._last_ground_hb_us
         return last is not None and now_us - last <= self._port.params["RAD_LOSS_S"] * 1e6
 
+    def link_lost(self, now_us: int) -> bool:
+        """True if the link was up (a ground HEARTBEAT arrived) and is not now: an outage, not a
+        ground that never spoke."""
+        return self._last_ground_hb_us is not None and not self.link_ok(now_us)
+
     def poll(self, now_us: int) -> None:
         ok = self.link_ok(now_us)
         if self._was_ok and not ok:

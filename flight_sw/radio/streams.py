@@ -41,7 +41,7 @@ it goes backwards (a new run) they restart.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from flight_sw.mission import MissionStore
@@ -108,8 +108,11 @@ class Streams(Service):
     """
 
     def __init__(self, port: RadioPort, builders: TelemetryBuilders, mission: MissionStore,
-                 periodic: Sequence[Periodic] = ()) -> None:
+                 periodic: Sequence[Periodic] = (), link_lost: Callable[[], bool] = lambda: False) -> None:
         self._port = port
+        self._link_lost = link_lost
+        #: polls whose due streams were held back: the link lost and RAD_DL_PAUSE = 1
+        self.paused_polls = 0
         self._builders = builders
         self._mission = mission
         self._others = tuple(periodic)
@@ -193,7 +196,17 @@ class Streams(Service):
         self._tell_plan()
         self._announce_mission_changes()
         self._announce_mode_changes()
+        if self._paused():
+            # an outage: what is due now would wait in the radio's queue and, on a slow link,
+            # delay the fresh statuses and events after it by the whole backlog (blackout-2h);
+            # the schedules resume with the link
+            self.paused_polls += 1
+            return
         self._send_due_streams(now_us)
+
+    def _paused(self) -> bool:
+        params = self._port.params
+        return bool("RAD_DL_PAUSE" in params and int(params["RAD_DL_PAUSE"]) and self._link_lost())
 
     def _tell_plan(self) -> None:
         """TLM_PLAN when the plan changed: from the first poll with a budget, on every change after."""

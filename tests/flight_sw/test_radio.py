@@ -463,6 +463,30 @@ def test_link_is_lost_after_rad_loss_s_of_sim_time_without_ground_heartbeat(rig)
     assert rig.radio.link_ok(rig.now_us)
 
 
+@pytest.mark.parametrize("pause", [0, 1])
+def test_with_rad_dl_pause_the_streams_stop_while_the_link_is_lost_and_events_still_go(pause):
+    """An outage on a deep-space link: with RAD_DL_PAUSE = 1 nothing periodic goes into the
+    radio's queue while the link is lost (blackout-2h: 24,838 stale frames queued ahead of the
+    fresh statuses); events still go, and the streams resume with the link. With 0, as before."""
+    from flight_sw import tlm_plan
+
+    rig = Rig({"RAD_DL_PAUSE": pause}, extra_params=tlm_plan.PARAMS)
+    try:
+        assert of_type(rig.run(1.0), "HEARTBEAT")  # in contact: the streams go
+        loss_s = rig.params["RAD_LOSS_S"]
+        rig.run(loss_s + 0.2)  # no ground heartbeat: the link is lost
+        assert not rig.radio.link_ok(rig.now_us)
+        rig.radio.events.emit(radio_mod.LINK_UP, rig.now_us)  # any event: it still goes down
+        lost = rig.run(3.0)
+        periodic = [m for _, m in lost if m.get_type() in ("HEARTBEAT", "SYS_STATUS", "ATTITUDE", "VFR_HUD")]
+        assert bool(periodic) == (not pause)
+        assert of_type(lost, "SAILPLANE_EVENT")
+        rig.heartbeat()  # the link returns
+        assert of_type(rig.run(1.0), "HEARTBEAT")
+    finally:
+        rig.close()
+
+
 def test_a_vehicle_heartbeat_does_not_count_as_the_ground(rig):
     rig.step()
     rig.ground.mav.heartbeat_send(d.MAV_TYPE_FIXED_WING, d.MAV_AUTOPILOT_GENERIC, 0, 0, 0)

@@ -92,8 +92,9 @@ def test_the_scenarios_own_parameter_wins(tmp_path):
     path.write_text('[link]\nprofile = "relay"\n[flight_software.params]\nMODE_LINK_GAP_S = 1200.0\n')
     # (a relay link also gets the telemetry budget, RAD_DL_*, and the signing rule, RAD_SIGN_ALL=1)
     # (and the record files' CFDP round trip, REC_FD_RTT_S: 2 x 750 s of light time + the orbiter's 3600 s)
+    # (and, on a deep-space link, the periodic streams pause through an outage: RAD_DL_PAUSE)
     assert up.scenario_fsw_params(str(path)) == ["REC_FD_RTT_S=5100.0", "RAD_DL_BPS=32000.0", "RAD_DL_OVH_B=16",
-                                                 "MODE_LINK_GAP_S=1200.0", "RAD_SIGN_ALL=1"]
+                                                 "MODE_LINK_GAP_S=1200.0", "RAD_DL_PAUSE=1", "RAD_SIGN_ALL=1"]
 
 
 def test_the_record_files_round_trip_is_the_links(tmp_path):
