@@ -11,16 +11,15 @@ Public surface
     open segment; ``closed_segments()`` lists the segments waiting for the ground;
     ``confirm(path)`` deletes one the ground has confirmed; ``maybe_close(t_us)`` applies
     the segment limits; ``stats`` (:class:`StoreStats`).
-:func:`read_segment`
-    The records of one segment file (the ground reads the files it receives with it).
+:func:`read_segment`, ``RECORD_HEADER``
+    The segment format (:mod:`protocols.records`, shared with the ground).
 
 Records and segments
 --------------------
 A record is one MAVLink 2 frame as the vehicle packed it, with a record number (from 0,
 one per record, never reused, across restarts) and the sim time it was made. Records go
 into segment files in ``folder``: ``rec-<first record number, 10 digits>.open`` while
-written, renamed to ``.seg`` when closed. A segment is a concatenation of records, each
-``<I record number> <Q sim time µs> <H frame length>`` (little endian) and the frame.
+written, renamed to ``.seg`` when closed, in the format of :mod:`protocols.records`.
 Every record is written by one ``os.write`` on an append-only descriptor, so a killed
 process loses nothing it appended (the kernel has it); after a crash the open segment is
 read again on start: a torn last record (the write cut short) is cut off and counted
@@ -40,12 +39,12 @@ from __future__ import annotations
 
 import json
 import os
-import struct
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from flight_sw.params import Param
+from protocols.records import RECORD_HEADER, read_segment
 
 __all__ = ["PARAMS", "RECORD_HEADER", "RecordStore", "StoreStats", "read_segment"]
 
@@ -59,8 +58,6 @@ PARAMS = (
           "is deleted (its records counted dropped).", integer=True),
 )
 
-#: record number (u32), sim time µs (u64), frame length (u16), little endian
-RECORD_HEADER = struct.Struct("<IQH")
 _OPEN, _CLOSED = ".open", ".seg"
 _STATE = "store.json"
 
@@ -78,21 +75,6 @@ class StoreStats:
     segments_closed: int = 0
     segments_confirmed: int = 0
     segments_dropped: int = 0
-
-
-def read_segment(data: bytes) -> tuple[list[tuple[int, int, bytes]], int]:
-    """The whole records of a segment's bytes as (number, sim µs, frame), and the count of
-    trailing bytes that do not make a whole record."""
-    out: list[tuple[int, int, bytes]] = []
-    pos, size = 0, RECORD_HEADER.size
-    while pos + size <= len(data):
-        number, t_us, length = RECORD_HEADER.unpack_from(data, pos)
-        end = pos + size + length
-        if end > len(data):
-            break
-        out.append((number, t_us, bytes(data[pos + size:end])))
-        pos = end
-    return out, len(data) - pos
 
 
 class RecordStore:

@@ -26,43 +26,24 @@ true only when the vehicle has reported, nothing closed is missing and nothing w
 board (``MAV_CMD_SAILPLANE_RECORD_CLOSE`` closes the open segment: after it and its
 delivery, every record generated before it is on the ground).
 
-gcs never imports flight_sw: the segment format is read here from its description.
+The segment format is :mod:`protocols.records` (gcs never imports flight_sw).
 """
 
 from __future__ import annotations
 
 import bisect
-import struct
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from protocols.file_delivery import CfdpLimits, FileDestination, pdu_frame_fields, pdu_from_message
 from protocols.mavlink import dialect
+from protocols.records import read_segment
 
 __all__ = ["GROUND_ENTITY", "VEHICLE_ENTITY", "RecordReceiver", "RecordSummary", "read_segment"]
 
 VEHICLE_ENTITY = 1
 GROUND_ENTITY = 255
-#: one record in a segment file: record number (u32), sim time µs (u64), frame length (u16)
-_RECORD = struct.Struct("<IQH")
-
-
-def read_segment(data: bytes) -> tuple[list[tuple[int, int, bytes]], int]:
-    """The whole records of a segment file as (number, sim µs, MAVLink frame), and the count
-    of trailing bytes that make no whole record."""
-    out: list[tuple[int, int, bytes]] = []
-    pos = 0
-    while pos + _RECORD.size <= len(data):
-        number, t_us, length = _RECORD.unpack_from(data, pos)
-        end = pos + _RECORD.size + length
-        if end > len(data):
-            break
-        out.append((number, t_us, bytes(data[pos + _RECORD.size:end])))
-        pos = end
-    return out, len(data) - pos
-
-
 @dataclass
 class RecordSummary:
     """The record count of a run, as the report states it (None: the vehicle never reported)."""

@@ -25,6 +25,7 @@ import pytest
 
 from protocols.data import resolve_example
 from protocols.mavlink import new_mav
+from protocols.records import read_segment
 
 HOUR_S = 88_775.0 / 24.0  # a Mars local hour
 START_H = 2.0
@@ -109,16 +110,12 @@ def test_every_record_comes_down_across_passes_loss_and_a_restart(tmp_path):
     assert close["state"] == "executed" and close["executions"] == 1
     numbers, times = [], []
     for path in sorted((run_dir / "records").rglob("rec-*.seg")):
-        data = path.read_bytes()
-        pos = 0
-        while pos < len(data):
-            number, t_us, length = int.from_bytes(data[pos:pos + 4], "little"), \
-                int.from_bytes(data[pos + 4:pos + 12], "little"), int.from_bytes(data[pos + 12:pos + 14], "little")
-            frame = data[pos + 14:pos + 14 + length]
+        records, torn = read_segment(path.read_bytes())
+        assert torn == 0
+        for number, t_us, frame in records:
             assert new_mav(0, 0).parse_buffer(frame)[0].get_srcSystem() == 1  # the vehicle's frame, whole
             numbers.append(number)
             times.append(t_us * 1e-6)
-            pos += 14 + length
     assert sorted(set(numbers))[:rec["closed"]] == list(range(rec["closed"]))
     assert max(times) >= close["vehicle_execute_at_s"] - 1.5
     # records made in the outage came down in the next pass
