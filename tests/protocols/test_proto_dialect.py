@@ -147,8 +147,9 @@ def test_cli(tmp_path):
     out = subprocess.run([sys.executable, "-m", "protocols", "--json"], env=env, cwd=REPO, capture_output=True, text=True, check=True)
     info = json.loads(out.stdout)
     assert info["messages"] == {"SOARING_STATUS": 42500, "SAILPLANE_COMMAND": 42501, "SAILPLANE_COMMAND_STATUS": 42502,
-                                "SAILPLANE_EVENT": 42503, "SAILPLANE_CFDP_PDU": 42504}
-    assert info["commands"] == {"MAV_CMD_SAILPLANE_DYNAMIC_SOARING": 31100, "MAV_CMD_SAILPLANE_SET_MODE": 31101}
+                                "SAILPLANE_EVENT": 42503, "SAILPLANE_CFDP_PDU": 42504, "SAILPLANE_RECORD_STATUS": 42505}
+    assert info["commands"] == {"MAV_CMD_SAILPLANE_DYNAMIC_SOARING": 31100, "MAV_CMD_SAILPLANE_SET_MODE": 31101,
+                                "MAV_CMD_SAILPLANE_RECORD_CLOSE": 31102}
     assert info["sha256"] == dialect_hash()
     assert Path(info["bindings"]).is_file()
     out = subprocess.run([sys.executable, "-m", "protocols", "--help"], env=env, cwd=REPO, capture_output=True, text=True, check=True)
