@@ -12,9 +12,12 @@ not yet soaring vehicle goes through :meth:`Soaring.poll_engage`:
 2. **plan** one cycle with :func:`flight_sw.soaring.planner.plan_cycle` at the estimated
    gradient, the flight software's own airframe (``AF_*``), the estimated density and
    ``ENV_G``, with tracking margins: bank ``SOAR_PLAN_PHI`` and load factor ``SOAR_PLAN_N``
-   (the hard limits the tracker clamps to are ``SOAR_PHI_LIM`` and ``AF_NLIM``). A plan that
-   did not converge, that loses energy, or that does not fit the altitude band is
-   **declined** with the reason (a status text, and soaring disarmed);
+   (the hard limits the tracker clamps to are ``SOAR_PHI_LIM`` and ``AF_NLIM``), above the
+   band's bottom (and ``PL_H_MIN``) and, for the first cycle, below the altitude the vehicle
+   will have after turning onto the entry (the band's top, ``PL_H_MAX``). Every cycle is flown
+   at least ``SOAR_H_MARGIN`` above that floor: its bottom, flown at its highest airspeed,
+   keeps room for tracking error. A plan that did not converge, that loses energy, or that does not fit the altitude
+   band is **declined** with the reason (a status text, and soaring disarmed);
 3. **align**: the entry point is the node of the cycle whose airspeed and flight-path angle
    are nearest the vehicle's (at small bank); the vehicle turns its air-relative heading onto
    that node's heading wings-level-ish (``SOAR_ALIGN_RAD``), then enters SOAR there, with the
@@ -36,7 +39,11 @@ airspeed is off the plan. At each cycle end the measured gain (estimated total e
 end minus at the start) is recorded, the cycle is re-planned from the latest gradient
 estimate (warm-started from the current cycle), and the vehicle leaves SOAR for GLIDE if the
 new plan loses energy, or at any time if the estimated energy falls ``SOAR_E_MARGIN`` below
-the energy at engagement or the altitude leaves the band, or the ground disables soaring.
+the energy at engagement, or the altitude leaves the band, or the ground disables soaring.
+The band's bottom is checked where a pull-out would end: the altitude minus the height lost
+levelling off from the present descent at ``CTL_N_FRAC * AF_NLIM`` g,
+``Va^2 / (g (n - 1)) (1 - cos gamma)`` (at 100 m/s and 7 deg down about 25 m), so that the
+GLIDE that takes over still has the height to pull out.
 
 Conventions of the planner (see :mod:`flight_sw.soaring.pointmass`): ``psi`` from the
 downwind direction, clockwise seen from above, bank positive right wing down. The mirror
@@ -99,6 +106,9 @@ PARAMS = (
     Param("SOAR_K_PSI", 0.5, "1/s", 0.0, 5.0, "air-relative heading tracking gain"),
     Param("SOAR_ALIGN_RAD", 0.15, "rad", 0.01, 1.0, "enter the cycle when the heading is within this of the entry"),
     Param("SOAR_ALIGN_BANK", 0.44, "rad", 0.05, 1.0, "bank limit while turning onto the entry heading"),
+    Param("SOAR_H_MARGIN", 50.0, "m", 0.0, 2000.0,
+          "the onboard plan's floor is this far above the band's bottom and PL_H_MIN: room for the "
+          "tracking error at the bottom of the cycle, where the airspeed is highest"),
 )
 
 
@@ -205,7 +215,8 @@ class Soaring:
         return g if math.isfinite(g) else self.params["SOAR_GRAD_MIN"]
 
     # -- planning -------------------------------------------------------------------------------
-    def _plan(self, est: Estimate, beta: float, guess: Cycle | None = None) -> Cycle:
+    def _plan(self, est: Estimate, beta: float, guess: Cycle | None = None, ceiling_m: float = math.inf,
+              va_max_m_s: float = math.inf) -> Cycle:
         from flight_sw.soaring import planner as pl
 
         plan = self._planner or pl.plan_cycle
@@ -216,13 +227,29 @@ class Soaring:
                          cl_min=p["SOAR_PLAN_CLK"] * model.cl_min)
         options = pl.PlanOptions.from_params(p)
         floor_va = p["SOAR_VA_MIN_K"] * model.stall_speed_m_s(1.0) if "SOAR_VA_MIN_K" in p else 0.0
-        band_lo = self.request.alt_lower_m if self.request else -math.inf
+        h_min, h_max = self._plan_floor(), self._plan_ceiling(ceiling_m - p["SOAR_H_MARGIN"])
         options = dataclasses.replace(options, phi_max=min(options.phi_max, p["SOAR_PLAN_PHI"]),
                            imaging=bool(self.request and self.request.imaging) or options.imaging,
-                           va_min=max(options.va_min, 1.03 * floor_va),
-                           h_min=max(options.h_min, band_lo))
+                           va_min=max(options.va_min, 1.03 * floor_va), h_min=h_min,
+                           h_max=max(h_max, h_min + 1.0))
+        if va_max_m_s < options.va_max:
+            options = dataclasses.replace(options, va_max=max(va_max_m_s, options.va_min + 1.0))
         self.status.plans += 1
         return plan(model, beta, options, guess)
+
+    def _plan_floor(self) -> float:
+        """The planner's floor: the band's bottom or ``PL_H_MIN``. The cycle is flown at least
+        ``SOAR_H_MARGIN`` above it (its altitude offset; with a linear shear the air-relative
+        cycle does not depend on where it sits)."""
+        band_lo = self.request.alt_lower_m if self.request else -math.inf
+        pl_h_min = self.params["PL_H_MIN"] if "PL_H_MIN" in self.params else 1.0
+        return max(pl_h_min, band_lo)
+
+    def _plan_ceiling(self, ceiling_m: float = math.inf) -> float:
+        """The planned cycles' highest altitude: the band's top, ``PL_H_MAX`` and ``ceiling_m``."""
+        band_hi = self.request.alt_upper_m if self.request else math.inf
+        pl_h_max = self.params["PL_H_MAX"] if "PL_H_MAX" in self.params else math.inf
+        return min(pl_h_max, band_hi, ceiling_m)
 
     def poll_engage(self, est: Estimate, time_us: int) -> tuple[str, str] | AttitudeSetpoint | None:
         """For an armed vehicle not yet in SOAR: None (keep the current mode), a setpoint
@@ -238,8 +265,19 @@ class Soaring:
                                          f"{self.min_gradient():.4f} with sigma <= "
                                          f"{self.params['SOAR_GRAD_SIG']:.4f} within {waited:.0f} s")
                 return None
+            floor = self._plan_floor() + self.params["SOAR_H_MARGIN"]
+            if est.alt_m <= floor + 1.0:
+                return self._decline(time_us, f"the vehicle at {est.alt_m:.0f} m is not above the cycles' floor "
+                                     f"{floor:.0f} m (band bottom or PL_H_MIN + SOAR_H_MARGIN)")
             cycle = self._plan(est, beta)
             why = self._unusable(cycle, beta)
+            if why is None:
+                k, _, _, alt_at_entry = self._entry(est, cycle)
+                if alt_at_entry - float(cycle.h[k]) < self.params["SOAR_H_MARGIN"]:
+                    # too tall to be entered from here: the tallest cycle that can be, its top
+                    # below the altitude left after any turn onto its entry (see _align_loss_m)
+                    cycle = self._plan(est, beta, ceiling_m=est.alt_m - self._align_loss_m(est, math.pi))
+                    why = self._unusable(cycle, beta)
             if why is None:
                 why = self._choose_entry(est, cycle, time_us)
             if why is not None:
@@ -280,26 +318,17 @@ class Soaring:
                     "(the shear cannot sustain the glider)")
         return None
 
-    def _choose_entry(self, est: Estimate, cycle: Cycle, time_us: int) -> str | None:
-        """The entry node (airspeed, flight-path angle, small bank), the heading mirror and the
-        altitude offset; or why the cycle cannot be entered from here."""
+    def _entry(self, est: Estimate, cycle: Cycle) -> tuple[int, float, float, float]:
+        """Where the vehicle would enter ``cycle``: the node (airspeed, flight-path angle, small
+        bank), the heading mirror, the wind direction, and the altitude expected there (now,
+        minus the height lost turning onto the node's heading)."""
         gamma = _air_gamma(est)
         cost = (((cycle.va - est.airspeed_m_s) / 5.0) ** 2 + ((cycle.gamma - gamma) / 0.1) ** 2
                 + (cycle.phi / 0.5) ** 2)
         k = int(np.argmin(cost[:-1]))
-        self._entry_index = k
-        h_offset = est.alt_m - float(cycle.h[k])
-        if h_offset < 0.0:
-            return (f"the cycle is entered at {float(cycle.h[k]):.0f} m and {float(cycle.va[k]):.0f} m/s; "
-                    f"the vehicle is {-h_offset:.0f} m lower (the cycle would go below its floor "
-                    f"{float(np.min(cycle.h)):.0f} m)")
-        band = self.request
-        hi = band.alt_upper_m if band else math.inf
-        h_hi = float(np.max(cycle.h)) + h_offset
-        if h_hi > hi:
-            return f"the cycle reaches {h_hi:.0f} m from here, above the band's top {hi:.0f} m"
         wind_dir = math.atan2(est.wind_ned_m_s[1], est.wind_ned_m_s[0])
         mirror = 1.0
+        band = self.request
         if band is not None and band.heading_rad is not None:
             drift = _mean_drift(cycle)  # plan frame (x downwind, y right)
             heading = band.heading_rad
@@ -308,6 +337,25 @@ class Soaring:
                 return abs(wrap_pi(wind_dir + math.atan2(s * drift[1], drift[0]) - heading))
 
             mirror = min((1.0, -1.0), key=course_error)  # the image drifting nearer the heading; a tie: +1
+        turn = abs(wrap_pi(wind_dir + mirror * float(cycle.psi[k]) - _air_heading(est)))
+        return k, mirror, wind_dir, est.alt_m - self._align_loss_m(est, turn)
+
+    def _choose_entry(self, est: Estimate, cycle: Cycle, time_us: int) -> str | None:
+        """The entry node, the heading mirror and the altitude offset; or why the cycle cannot
+        be entered from here."""
+        k, mirror, wind_dir, alt_at_entry = self._entry(est, cycle)
+        self._entry_index = k
+        h_offset = alt_at_entry - float(cycle.h[k])
+        margin = self.params["SOAR_H_MARGIN"]
+        if h_offset < margin:
+            return (f"the cycle is entered at {float(cycle.h[k]) + margin:.0f} m and {float(cycle.va[k]):.0f} m/s; "
+                    f"the vehicle will be {margin - h_offset:.0f} m lower (the cycle would go below its floor "
+                    f"{float(np.min(cycle.h)) + margin:.0f} m, SOAR_H_MARGIN over the band's bottom)")
+        band = self.request
+        hi = band.alt_upper_m if band else math.inf
+        h_hi = float(np.max(cycle.h)) + h_offset
+        if h_hi > hi:
+            return f"the cycle reaches {h_hi:.0f} m from here, above the band's top {hi:.0f} m"
         self.anchor = _Anchor(time_us, float(cycle.t[k]), h_offset, wind_dir, mirror)
         return None
 
@@ -315,7 +363,9 @@ class Soaring:
         cycle, a = self._flown()
         k = self._entry_index
         a.start_us = time_us
-        a.h_offset_m = est.alt_m - float(cycle.h[k])
+        # never below the floor plus SOAR_H_MARGIN (the vehicle lost more height in ALIGN than allowed
+        # for: it starts a little under the reference instead)
+        a.h_offset_m = max(self.params["SOAR_H_MARGIN"], est.alt_m - float(cycle.h[k]))
         a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(a.tau0_s))
         self.phase = SoarPhase.TRACK
         st = self.status
@@ -341,10 +391,15 @@ class Soaring:
             self.disarm(why)
             return "leave", why
         band = self.request
-        if band is not None and not (band.alt_lower_m <= est.alt_m <= band.alt_upper_m):
-            why = f"altitude {est.alt_m:.0f} m outside the band {band.alt_lower_m:.0f}..{band.alt_upper_m:.0f} m"
-            self.disarm(why)
-            return "leave", why
+        if band is not None:
+            bottom = est.alt_m - self._pull_out_loss_m(est)
+            if not (band.alt_lower_m <= bottom and est.alt_m <= band.alt_upper_m):
+                why = (f"altitude {est.alt_m:.0f} m outside the band {band.alt_lower_m:.0f}..{band.alt_upper_m:.0f} m"
+                       if bottom == est.alt_m or est.alt_m > band.alt_upper_m else
+                       f"a pull-out from {est.alt_m:.0f} m at {est.airspeed_m_s:.0f} m/s would end at {bottom:.0f} m, "
+                       f"below the band's bottom {band.alt_lower_m:.0f} m")
+                self.disarm(why)
+                return "leave", why
         if tau >= period:
             unusable = self._cycle_end(est, time_us)
             if unusable is not None:
@@ -354,6 +409,24 @@ class Soaring:
             ref = self.cycle.reference(tau)
         st.cycle_phase = tau / period
         return self._track(est, ref)
+
+    def _align_loss_m(self, est: Estimate, turn_rad: float) -> float:
+        """Height lost in ALIGN turning through ``turn_rad`` at ``SOAR_ALIGN_BANK``, at the
+        present airspeed and sink rate."""
+        g = param_value(self.params, "ENV_G")
+        rate = g * math.tan(self.params["SOAR_ALIGN_BANK"]) / max(est.airspeed_m_s, 1.0)
+        return max(0.0, float(est.vel_ned_m_s[2])) * turn_rad / rate
+
+    def _pull_out_loss_m(self, est: Estimate) -> float:
+        """Height lost levelling off from the present descent at the controller's load-factor
+        limit (``CTL_N_FRAC * AF_NLIM``): ``Va^2 / (g (n - 1)) (1 - cos gamma)``; 0 climbing."""
+        gamma = _air_gamma(est)
+        if gamma >= 0.0:
+            return 0.0
+        p = self.params
+        n = param_value(p, "AF_NLIM") * (p["CTL_N_FRAC"] if "CTL_N_FRAC" in p else 1.0)
+        g = param_value(p, "ENV_G")
+        return est.airspeed_m_s ** 2 / (g * max(n - 1.0, 0.05)) * (1.0 - math.cos(gamma))
 
     def _plan_energy(self, ref: CycleReference) -> float:
         """The plan's energy at a reference, at the altitude the vehicle flies it (offset).
@@ -374,7 +447,13 @@ class Soaring:
         beta = est.wind_gradient_per_s
         if not math.isfinite(beta) or beta <= 0.0:
             beta = float(flown.beta)
-        cycle = self._plan(est, beta, guess=flown)
+        # no faster than the vehicle's energy allows at the lowest the cycle may sit (the floor
+        # plus SOAR_H_MARGIN): a cycle that needs more energy than the vehicle has is flown
+        # short of it from its first turn
+        e_height = est.total_energy_j / (param_value(self.params, "AF_MASS") * param_value(self.params, "ENV_G"))
+        lowest = self._plan_floor() + self.params["SOAR_H_MARGIN"]
+        va_cap = math.sqrt(2.0 * param_value(self.params, "ENV_G") * max(e_height - lowest, 1.0))
+        cycle = self._plan(est, beta, guess=flown, va_max_m_s=va_cap)
         why = self._unusable(cycle, beta)
         if why is not None:
             return why
@@ -382,10 +461,11 @@ class Soaring:
         st.planned_gain_j = float(cycle.energy_gain_J)
         a.start_us, a.tau0_s = time_us, 0.0
         # the next cycle sits where its start energy equals the vehicle's: energy gained
-        # becomes height (never below the cycle's floor), not ever more speed
+        # becomes height (never below the floor plus SOAR_H_MARGIN), not ever more speed
         g = param_value(self.params, "ENV_G")
         e_per_weight = est.total_energy_j / (param_value(self.params, "AF_MASS") * g)
-        a.h_offset_m = max(0.0, e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
+        a.h_offset_m = max(self.params["SOAR_H_MARGIN"],
+                           e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
         a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(0.0))
         return None
 

@@ -79,6 +79,7 @@ PARAMS: tuple[Param, ...] = (
     Param("PL_PSI_MIN", -math.pi, "rad", -2.0 * math.pi, 0.0, "heading lower bound (eq. 11; 0 = downwind)"),
     Param("PL_PSI_MAX", 0.0, "rad", -math.pi, 2.0 * math.pi, "heading upper bound (eq. 11)"),
     Param("PL_H_MIN", 1.0, "m", -1.0e4, 1.0e5, "ground-clearance floor: the cycle's lowest altitude"),
+    Param("PL_H_MAX", 1.0e5, "m", -1.0e4, 1.0e6, "ceiling: the cycle's highest altitude (1e5: none in practice)"),
     Param("PL_VA_MIN", 20.0, "m/s", 1.0, 300.0, "lowest airspeed of the cycle"),
     Param("PL_VA_MAX", 150.0, "m/s", 5.0, 400.0, "highest airspeed of the cycle"),
     Param("PL_GAMMA_MAX", _D(75.0), "rad", 0.1, 1.5, "flight-path angle bound |gamma|"),
@@ -108,7 +109,8 @@ class PlanOptions:
     ``imaging_rate_max`` [rad/s] (rate limits: 0 = none).
 
     ``nodes`` is the number of collocation intervals (even: half per phase). ``h_min`` is the
-    ground-clearance floor and the altitude of the cycle's start and end (its lowest point).
+    ground-clearance floor and the altitude of the cycle's start and end (its lowest point);
+    ``h_max`` [m] the ceiling no point of the cycle may exceed.
     ``h_ref`` and ``w0`` (wind at ``h_ref``) only move ``x`` (drift); the air-relative
     cycle depends on ``beta`` alone. ``imaging`` switches the imaging-window constraint on:
     during ``imaging_fraction`` of the period around the top, ``|phi| <= imaging_phi_max``
@@ -121,6 +123,7 @@ class PlanOptions:
     psi_min: float = -math.pi
     psi_max: float = 0.0
     h_min: float = 1.0
+    h_max: float = 1.0e5
     va_min: float = 20.0
     va_max: float = 150.0
     gamma_max: float = _D(75.0)
@@ -144,6 +147,8 @@ class PlanOptions:
             raise ValueError(f"phi_max must be in (0, pi/2) rad, got {self.phi_max}")
         if not (self.psi_min < self.psi_max):
             raise ValueError(f"psi_min ({self.psi_min}) must be < psi_max ({self.psi_max})")
+        if not (self.h_min < self.h_max):
+            raise ValueError(f"need h_min < h_max, got {self.h_min}, {self.h_max}")
         if not (0.0 < self.va_min < self.va_max):
             raise ValueError(f"need 0 < va_min < va_max, got {self.va_min}, {self.va_max}")
         if not (0.0 < self.gamma_max < math.pi / 2):
@@ -164,7 +169,7 @@ class PlanOptions:
         nodes = int(v("PL_NODES"))
         values: dict[str, Any] = dict(
             nodes=nodes + (nodes % 2), phi_max=v("PL_PHI_MAX"), psi_min=v("PL_PSI_MIN"),
-            psi_max=v("PL_PSI_MAX"), h_min=v("PL_H_MIN"), va_min=v("PL_VA_MIN"),
+            psi_max=v("PL_PSI_MAX"), h_min=v("PL_H_MIN"), h_max=v("PL_H_MAX"), va_min=v("PL_VA_MIN"),
             va_max=v("PL_VA_MAX"), gamma_max=v("PL_GAMMA_MAX"), t_min=v("PL_T_MIN"),
             t_max=v("PL_T_MAX"), cl_rate_max=v("PL_CL_RATE"), phi_rate_max=v("PL_PHI_RATE"),
             imaging_fraction=v("PL_IMG_FRAC"), imaging_phi_max=v("PL_IMG_PHI"),
@@ -551,7 +556,7 @@ class _Problem:
         sc, m_pts, n = self.scales, self.m_pts, self.key.nodes
         lb_s = np.empty((4, m_pts))
         ub_s = np.empty((4, m_pts))
-        lb_s[0], ub_s[0] = opts.h_min, np.inf
+        lb_s[0], ub_s[0] = opts.h_min, opts.h_max
         lb_s[1], ub_s[1] = opts.va_min, opts.va_max
         lb_s[2], ub_s[2] = -opts.gamma_max, opts.gamma_max
         lb_s[2, : n + 1] = 0.0   # climb phase: gamma >= 0 (single top at point n)
@@ -707,7 +712,7 @@ def initial_guess(model: PointMass, beta: float, options: PlanOptions | None = N
     """
     opts = options or PlanOptions()
     sc = _Scales.of(model)
-    height = 3.0 * sc.length if height_m is None else height_m
+    height = min(3.0 * sc.length if height_m is None else height_m, 0.95 * (opts.h_max - opts.h_min))
     period = 12.0 * sc.t if period_s is None else period_s
     period = float(np.clip(period, opts.t_min, opts.t_max))
     vb = 2.2 * sc.v if va_bottom_m_s is None else va_bottom_m_s

@@ -156,3 +156,31 @@ def test_preferred_heading_and_imaging_constraint_shape_the_flown_cycle():
     assert east > 500.0, track[-1]
     # in the imaging window (after the roll-out from the turn) the wings stay near level
     assert banks_in_window and max(banks_in_window) <= math.degrees(cyc.options.imaging_phi_max) + 5.0
+
+
+@pytest.mark.timeout(600)
+def test_soaring_engaged_low_never_takes_the_vehicle_below_the_band():
+    # Armed at 200 s (about 1140 m): the best cycle is ~1050 m tall with its bottom at the floor
+    # at 100 m/s. Before SOAR_H_MARGIN, the ceiling of the first cycle and the pull-out-aware band
+    # rule, this entry flew the cycle down to the band's bottom, left SOAR there at 100 m/s and
+    # descending, and the glide's pull-out bottomed at ~9 m (the fault campaign's relay-sol case
+    # hit the ground, 2026-12-25).
+    cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0})
+    cl.run(200.0)
+    assert cl.fsw.modes.mode is Mode.GLIDE
+    assert cl.fsw.command(SOAR, (1, 0.01, 30, 8000, NAN, 0), cl.plant.time_us)[0] == 0
+    watch = Watch()
+    lowest = [math.inf]
+
+    def hook(c):
+        watch(c)
+        lowest[0] = min(lowest[0], -c.plant.state[2])
+        return False
+
+    cl.run(560.0, hook=hook)
+    assert watch.engaged_energy is not None, watch.modes  # it soared
+    assert watch.cycle_end_energy, watch.modes  # and finished the cycle it entered
+    margin = cl.fsw.params["SOAR_H_MARGIN"]
+    assert lowest[0] >= 30.0 + margin, (lowest[0], watch.modes)  # truth: never below the band plus the margin
+    assert not any("band" in why for _, _, why in watch.modes), watch.modes
+    assert watch.max_load_factor <= 2.0
