@@ -13,16 +13,18 @@ not yet soaring vehicle goes through :meth:`Soaring.poll_engage`:
    gradient, the flight software's own airframe (``AF_*``), the estimated density and
    ``ENV_G``, with tracking margins: bank ``SOAR_PLAN_PHI`` and load factor ``SOAR_PLAN_N``
    (the hard limits the tracker clamps to are ``SOAR_PHI_LIM`` and ``AF_NLIM``), above the
-   band's bottom (and ``PL_H_MIN``) and, for the first cycle, below the altitude the vehicle
-   will have after turning onto the entry (the band's top, ``PL_H_MAX``). Every cycle is flown
-   at least ``SOAR_H_MARGIN`` above that floor: its bottom, flown at its highest airspeed,
-   keeps room for tracking error. A plan that did not converge, that loses energy, or that does not fit the altitude
+   band's bottom (and ``PL_H_MIN``). Every cycle is flown at least ``SOAR_H_MARGIN`` above that
+   floor: its bottom, flown at its highest airspeed, keeps room for tracking error. A vehicle
+   below the cycle's entry node is declined (a smaller cycle entered from there, tried,
+   took a vehicle at 900 m down to 110 m and left it there on the energy rule). A plan that did not converge, that loses energy, or that does not fit the altitude
    band is **declined** with the reason (a status text, and soaring disarmed);
 3. **align**: the entry point is the node of the cycle whose airspeed and flight-path angle
    are nearest the vehicle's (at small bank); the vehicle turns its air-relative heading onto
    that node's heading wings-level-ish (``SOAR_ALIGN_RAD``), then enters SOAR there, with the
    cycle's altitudes shifted to the vehicle's (with a linear profile only the gradient
-   matters, not the absolute wind).
+   matters, not the absolute wind). Entered less than ``SOAR_H_MARGIN`` over its floor, the
+   first cycle's reference rises to the margin over its descent: the vehicle reaches the
+   bottom a little slower (~2 m/s for 50 m at 100 m/s), not lower.
 
 In SOAR, :meth:`Soaring.step` turns the cycle into attitude references every step (time
 ``tau`` since the cycle start, wrapped by the period)::
@@ -136,10 +138,21 @@ class _Anchor:
 
     start_us: int  # sim time at tau = tau0
     tau0_s: float  # phase of the cycle at start_us
-    h_offset_m: float
+    h_offset_m: float  # where the cycle is flown: its altitudes plus this (from the ramp's end)
     wind_dir_rad: float  # direction the wind blows toward (NED course)
     mirror: float  # +1: psi_ned = wind_dir + psi; -1: the mirror image
     energy_offset_j: float = 0.0  # vehicle energy minus the plan's at the cycle's start
+    #: the offset at tau0, where the vehicle is, and the phase by which it is h_offset_m: a
+    #: cycle entered less than SOAR_H_MARGIN over its floor takes the rest out of its descent
+    #: (the vehicle then reaches the bottom a little slower, not lower)
+    h_offset_start_m: float = 0.0
+    ramp_end_s: float = 0.0
+
+    def offset_at(self, tau_s: float) -> float:
+        if tau_s >= self.ramp_end_s or self.ramp_end_s <= self.tau0_s:
+            return self.h_offset_m
+        f = max(0.0, (tau_s - self.tau0_s) / (self.ramp_end_s - self.tau0_s))
+        return self.h_offset_start_m + (self.h_offset_m - self.h_offset_start_m) * f
 
 
 @dataclass
@@ -215,8 +228,7 @@ class Soaring:
         return g if math.isfinite(g) else self.params["SOAR_GRAD_MIN"]
 
     # -- planning -------------------------------------------------------------------------------
-    def _plan(self, est: Estimate, beta: float, guess: Cycle | None = None, ceiling_m: float = math.inf,
-              va_max_m_s: float = math.inf) -> Cycle:
+    def _plan(self, est: Estimate, beta: float, guess: Cycle | None = None, va_max_m_s: float = math.inf) -> Cycle:
         from flight_sw.soaring import planner as pl
 
         plan = self._planner or pl.plan_cycle
@@ -227,7 +239,7 @@ class Soaring:
                          cl_min=p["SOAR_PLAN_CLK"] * model.cl_min)
         options = pl.PlanOptions.from_params(p)
         floor_va = p["SOAR_VA_MIN_K"] * model.stall_speed_m_s(1.0) if "SOAR_VA_MIN_K" in p else 0.0
-        h_min, h_max = self._plan_floor(), self._plan_ceiling(ceiling_m - p["SOAR_H_MARGIN"])
+        h_min, h_max = self._plan_floor(), self._plan_ceiling()
         options = dataclasses.replace(options, phi_max=min(options.phi_max, p["SOAR_PLAN_PHI"]),
                            imaging=bool(self.request and self.request.imaging) or options.imaging,
                            va_min=max(options.va_min, 1.03 * floor_va), h_min=h_min,
@@ -245,11 +257,11 @@ class Soaring:
         pl_h_min = self.params["PL_H_MIN"] if "PL_H_MIN" in self.params else 1.0
         return max(pl_h_min, band_lo)
 
-    def _plan_ceiling(self, ceiling_m: float = math.inf) -> float:
-        """The planned cycles' highest altitude: the band's top, ``PL_H_MAX`` and ``ceiling_m``."""
+    def _plan_ceiling(self) -> float:
+        """The planned cycles' highest altitude: the band's top and ``PL_H_MAX``."""
         band_hi = self.request.alt_upper_m if self.request else math.inf
         pl_h_max = self.params["PL_H_MAX"] if "PL_H_MAX" in self.params else math.inf
-        return min(pl_h_max, band_hi, ceiling_m)
+        return min(pl_h_max, band_hi)
 
     def poll_engage(self, est: Estimate, time_us: int) -> tuple[str, str] | AttitudeSetpoint | None:
         """For an armed vehicle not yet in SOAR: None (keep the current mode), a setpoint
@@ -271,13 +283,6 @@ class Soaring:
                                      f"{floor:.0f} m (band bottom or PL_H_MIN + SOAR_H_MARGIN)")
             cycle = self._plan(est, beta)
             why = self._unusable(cycle, beta)
-            if why is None:
-                k, _, _, alt_at_entry = self._entry(est, cycle)
-                if alt_at_entry - float(cycle.h[k]) < self.params["SOAR_H_MARGIN"]:
-                    # too tall to be entered from here: the tallest cycle that can be, its top
-                    # below the altitude left after any turn onto its entry (see _align_loss_m)
-                    cycle = self._plan(est, beta, ceiling_m=est.alt_m - self._align_loss_m(est, math.pi))
-                    why = self._unusable(cycle, beta)
             if why is None:
                 why = self._choose_entry(est, cycle, time_us)
             if why is not None:
@@ -318,10 +323,9 @@ class Soaring:
                     "(the shear cannot sustain the glider)")
         return None
 
-    def _entry(self, est: Estimate, cycle: Cycle) -> tuple[int, float, float, float]:
+    def _entry(self, est: Estimate, cycle: Cycle) -> tuple[int, float, float]:
         """Where the vehicle would enter ``cycle``: the node (airspeed, flight-path angle, small
-        bank), the heading mirror, the wind direction, and the altitude expected there (now,
-        minus the height lost turning onto the node's heading)."""
+        bank), the heading mirror and the wind direction."""
         gamma = _air_gamma(est)
         cost = (((cycle.va - est.airspeed_m_s) / 5.0) ** 2 + ((cycle.gamma - gamma) / 0.1) ** 2
                 + (cycle.phi / 0.5) ** 2)
@@ -337,20 +341,19 @@ class Soaring:
                 return abs(wrap_pi(wind_dir + math.atan2(s * drift[1], drift[0]) - heading))
 
             mirror = min((1.0, -1.0), key=course_error)  # the image drifting nearer the heading; a tie: +1
-        turn = abs(wrap_pi(wind_dir + mirror * float(cycle.psi[k]) - _air_heading(est)))
-        return k, mirror, wind_dir, est.alt_m - self._align_loss_m(est, turn)
+        return k, mirror, wind_dir
 
     def _choose_entry(self, est: Estimate, cycle: Cycle, time_us: int) -> str | None:
         """The entry node, the heading mirror and the altitude offset; or why the cycle cannot
         be entered from here."""
-        k, mirror, wind_dir, alt_at_entry = self._entry(est, cycle)
+        k, mirror, wind_dir = self._entry(est, cycle)
         self._entry_index = k
-        h_offset = alt_at_entry - float(cycle.h[k])
-        margin = self.params["SOAR_H_MARGIN"]
-        if h_offset < margin:
-            return (f"the cycle is entered at {float(cycle.h[k]) + margin:.0f} m and {float(cycle.va[k]):.0f} m/s; "
-                    f"the vehicle will be {margin - h_offset:.0f} m lower (the cycle would go below its floor "
-                    f"{float(np.min(cycle.h)) + margin:.0f} m, SOAR_H_MARGIN over the band's bottom)")
+        h_offset = est.alt_m - float(cycle.h[k])
+        if h_offset < 0.0:
+            return (f"the cycle is entered at {float(cycle.h[k]):.0f} m and {float(cycle.va[k]):.0f} m/s; "
+                    f"the vehicle will be {-h_offset:.0f} m lower (the cycle would go below its floor "
+                    f"{float(np.min(cycle.h)):.0f} m)")
+        h_offset = max(h_offset, self.params["SOAR_H_MARGIN"])
         band = self.request
         hi = band.alt_upper_m if band else math.inf
         h_hi = float(np.max(cycle.h)) + h_offset
@@ -363,9 +366,12 @@ class Soaring:
         cycle, a = self._flown()
         k = self._entry_index
         a.start_us = time_us
-        # never below the floor plus SOAR_H_MARGIN (the vehicle lost more height in ALIGN than allowed
-        # for: it starts a little under the reference instead)
-        a.h_offset_m = max(self.params["SOAR_H_MARGIN"], est.alt_m - float(cycle.h[k]))
+        # from where the vehicle is (never below the floor: it lost more height in ALIGN than
+        # allowed for, it starts a little under the reference), to SOAR_H_MARGIN over the floor
+        # by the cycle's end
+        a.h_offset_start_m = max(0.0, est.alt_m - float(cycle.h[k]))
+        a.h_offset_m = max(self.params["SOAR_H_MARGIN"], a.h_offset_start_m)
+        a.ramp_end_s = float(cycle.period_s)
         a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(a.tau0_s))
         self.phase = SoarPhase.TRACK
         st = self.status
@@ -408,14 +414,7 @@ class Soaring:
             tau, period = 0.0, float(self.cycle.period_s)
             ref = self.cycle.reference(tau)
         st.cycle_phase = tau / period
-        return self._track(est, ref)
-
-    def _align_loss_m(self, est: Estimate, turn_rad: float) -> float:
-        """Height lost in ALIGN turning through ``turn_rad`` at ``SOAR_ALIGN_BANK``, at the
-        present airspeed and sink rate."""
-        g = param_value(self.params, "ENV_G")
-        rate = g * math.tan(self.params["SOAR_ALIGN_BANK"]) / max(est.airspeed_m_s, 1.0)
-        return max(0.0, float(est.vel_ned_m_s[2])) * turn_rad / rate
+        return self._track(est, ref, self.anchor.offset_at(tau))
 
     def _pull_out_loss_m(self, est: Estimate) -> float:
         """Height lost levelling off from the present descent at the controller's load-factor
@@ -435,7 +434,7 @@ class Soaring:
         m = param_value(self.params, "AF_MASS")
         g = param_value(self.params, "ENV_G")
         _, a = self._flown()
-        return m * (g * (ref.h_m + a.h_offset_m) + 0.5 * ref.va_m_s ** 2)
+        return m * (g * (ref.h_m + a.h_offset_start_m) + 0.5 * ref.va_m_s ** 2)
 
     def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
         flown, a = self._flown()
@@ -464,15 +463,16 @@ class Soaring:
         # becomes height (never below the floor plus SOAR_H_MARGIN), not ever more speed
         g = param_value(self.params, "ENV_G")
         e_per_weight = est.total_energy_j / (param_value(self.params, "AF_MASS") * g)
-        a.h_offset_m = max(self.params["SOAR_H_MARGIN"],
-                           e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
+        a.h_offset_m = a.h_offset_start_m = max(self.params["SOAR_H_MARGIN"],
+                                                e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
+        a.ramp_end_s = 0.0
         a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(0.0))
         return None
 
-    def _track(self, est: Estimate, ref: CycleReference) -> AttitudeSetpoint:
+    def _track(self, est: Estimate, ref: CycleReference, h_offset_m: float) -> AttitudeSetpoint:
         _, a = self._flown()
         p = self.params
-        h_r = ref.h_m + a.h_offset_m
+        h_r = ref.h_m + h_offset_m
         g = param_value(p, "ENV_G")
         weight = param_value(p, "AF_MASS") * g
         area = param_value(p, "AF_S")

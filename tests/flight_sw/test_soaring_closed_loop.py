@@ -161,10 +161,10 @@ def test_preferred_heading_and_imaging_constraint_shape_the_flown_cycle():
 @pytest.mark.timeout(600)
 def test_soaring_engaged_low_never_takes_the_vehicle_below_the_band():
     # Armed at 200 s (about 1140 m): the best cycle is ~1050 m tall with its bottom at the floor
-    # at 100 m/s. Before SOAR_H_MARGIN, the ceiling of the first cycle and the pull-out-aware band
-    # rule, this entry flew the cycle down to the band's bottom, left SOAR there at 100 m/s and
-    # descending, and the glide's pull-out bottomed at ~9 m (the fault campaign's relay-sol case
-    # hit the ground, 2026-12-25).
+    # at 100 m/s, entered near its top. Before SOAR_H_MARGIN (the cycle raised over its floor,
+    # the first one on its way down) and the pull-out-aware band rule, the vehicle tracked it down
+    # to the band's bottom, left SOAR there at 100 m/s and descending, and the glide's pull-out
+    # bottomed at ~9 m (the fault campaign's relay-sol case hit the ground, 2026-12-25).
     cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0})
     cl.run(200.0)
     assert cl.fsw.modes.mode is Mode.GLIDE
@@ -175,12 +175,14 @@ def test_soaring_engaged_low_never_takes_the_vehicle_below_the_band():
     def hook(c):
         watch(c)
         lowest[0] = min(lowest[0], -c.plant.state[2])
-        return False
+        return len(watch.cycle_end_energy) >= 3
 
-    cl.run(560.0, hook=hook)
-    assert watch.engaged_energy is not None, watch.modes  # it soared
-    assert watch.cycle_end_energy, watch.modes  # and finished the cycle it entered
-    margin = cl.fsw.params["SOAR_H_MARGIN"]
-    assert lowest[0] >= 30.0 + margin, (lowest[0], watch.modes)  # truth: never below the band plus the margin
-    assert not any("band" in why for _, _, why in watch.modes), watch.modes
+    cl.run(800.0, hook=hook)
+    assert cl.fsw.modes.mode is Mode.SOAR, watch.modes  # still soaring: no band exit, no energy exit
+    assert len(watch.cycle_end_energy) >= 3, watch.modes
+    # truth: the first bottom is the lowest; the margin (50 m) takes the tracking error there
+    assert lowest[0] > 30.0 + 0.25 * cl.fsw.params["SOAR_H_MARGIN"], lowest[0]
+    full = watch.cycle_end_energy[1:]
+    assert all(b > a for a, b in zip(full, full[1:])), full  # every full cycle gains
     assert watch.max_load_factor <= 2.0
+    assert watch.max_bank_deg <= 60.0
