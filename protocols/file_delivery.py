@@ -43,9 +43,15 @@ Semantics:
   written again).
   A transaction that ends any other way (cancelled, abandoned, inactive for
   ``inactivity_s``) leaves its file pending, and it is sent again by a new transaction.
-- One transaction at a time per direction (cfdp-py's handlers are single-transaction);
-  files go in offer order.
-- cfdp-py 0.7 / spacepackets 0.32 defects worked around here: an EOF's condition code is
+- Transactions in parallel (cfdp-py's handlers are single-transaction: one handler per
+  transaction): the source keeps up to ``CfdpLimits.max_transactions`` files in flight,
+  started in offer order, a new one only when those in progress have nothing to send in the
+  poll's budget (on a link whose round trip is longer than a contact, a pass then carries
+  many files instead of one); the destination keeps up to ``max_receiving``. A transaction
+  that only waits for its peer is run again at its next timer's expiry (or a PDU): an idle
+  cfdp-py handler costs ~45 us a call.
+- cfdp-py 0.7 / spacepackets 0.32 defects worked around here: every destination handler
+  shares one lost-segment tracker (a mutable dataclass default); an EOF's condition code is
   unpacked unshifted; a Metadata PDU after the EOF makes the receiver forget the EOF; a
   repeated EOF is not acknowledged again; a Finished PDU repeated after the transaction
   ended is not acknowledged again.
@@ -59,6 +65,7 @@ import copy
 import json
 import math
 import os
+import weakref
 from collections import Counter, deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -98,6 +105,7 @@ from spacepackets.cfdp import (
     ConditionCode,
     CrcFlag,
     DeliveryCode,
+    Direction,
     DirectiveType,
     FileStatus,
     TransactionId,
@@ -122,9 +130,12 @@ __all__ = [
 #: Bytes of one PDU in one SAILPLANE_CFDP_PDU frame (its ``data`` field).
 MAX_PDU_LEN = 252
 _METADATA_OVERHEAD = 40  # Metadata PDU bytes besides the two file names (20 measured), with margin
+_QUIET_MAX_US = 10_000_000  # a transaction only waiting is looked at again at its next timer, at most this late
 
 # The simulation time (ms) of the receive/poll call in progress; None outside one.
 _sim_now_ms: contextvars.ContextVar[int | None] = contextvars.ContextVar("cfdp_sim_now_ms", default=None)
+# Where the timers made while one transaction's handler runs are kept (its lane's), or None.
+_timer_sink: contextvars.ContextVar[weakref.WeakSet | None] = contextvars.ContextVar("cfdp_timer_sink", default=None)
 
 
 @contextlib.contextmanager
@@ -134,6 +145,24 @@ def _sim_time(now_us: int) -> Iterator[None]:
         yield
     finally:
         _sim_now_ms.reset(token)
+
+
+@contextlib.contextmanager
+def _timers_of(lane: Any) -> Iterator[None]:
+    token = _timer_sink.set(lane.timers)
+    try:
+        yield
+    finally:
+        _timer_sink.reset(token)
+
+
+def _next_wake_us(lane: Any, now_us: int) -> int:
+    """When a transaction that made no progress at ``now_us`` can next move by itself: its
+    earliest timer still running (a PDU from the peer wakes it anyway)."""
+    now_ms = now_us // 1000
+    deadline = min((t.deadline_ms for t in lane.timers if t.deadline_ms > now_ms), default=None)
+    latest = now_us + _QUIET_MAX_US
+    return latest if deadline is None else min(latest, deadline * 1000)
 
 
 def _now_ms() -> int:
@@ -149,6 +178,14 @@ class SimCountdown(Countdown):
     def __init__(self, init_timeout: timedelta | None):
         self._timeout_ms = 0 if init_timeout is None else int(init_timeout / timedelta(milliseconds=1))
         self._start_time_ms = _now_ms() if init_timeout is not None else 0
+        sink = _timer_sink.get()
+        if sink is not None:
+            sink.add(self)
+
+    @property
+    def deadline_ms(self) -> int:
+        """The simulation time (ms) at which it expires."""
+        return self._start_time_ms + self._timeout_ms
 
     def timed_out(self) -> bool:
         return _now_ms() - self._start_time_ms >= self._timeout_ms
@@ -163,6 +200,19 @@ class SimCountdown(Countdown):
 # cfdp-py builds its positive-ACK and NAK timers by this module-level name (see the docstring).
 _cfdp_source.Countdown = SimCountdown
 _cfdp_dest.Countdown = SimCountdown
+
+
+@dataclass
+class _AckedModeParams(_cfdp_dest._AckedModeParams):
+    """cfdp-py 0.7 declares ``lost_seg_tracker`` with ``field(default=LostSegmentTracker())``:
+    one tracker shared by every destination handler, harmless with one handler and fatal with
+    several (each NAKs and completes from the others' lost segments; files fail their
+    checksum). Its handlers make these by the module-level name: a tracker each."""
+
+    lost_seg_tracker: _cfdp_dest.LostSegmentTracker = field(default_factory=_cfdp_dest.LostSegmentTracker)
+
+
+_cfdp_dest._AckedModeParams = _AckedModeParams  # type: ignore[misc]
 
 
 @dataclass(frozen=True)
@@ -188,6 +238,8 @@ class CfdpLimits:
     inactivity_s: float = 7200.0  # no PDU from the peer for this long: transaction ends (4.6.3.2)
     retry_delay_s: float = 300.0  # after a transaction ended unconfirmed, wait before the next
     max_pdu_len: int = MAX_PDU_LEN
+    max_transactions: int = 1  # source: transactions in progress at once (files in flight)
+    max_receiving: int = 256  # destination: transactions it keeps at once (more are refused, counted)
 
     @classmethod
     def for_link(cls, round_trip_s: float, longest_outage_s: float, **overrides: Any) -> CfdpLimits:
@@ -212,7 +264,7 @@ class CfdpLimits:
                 raise ValueError(f"CfdpLimits.{name}: must be > 0, got {getattr(self, name)}")
         if not self.retry_delay_s >= 0:
             raise ValueError(f"CfdpLimits.retry_delay_s: must be >= 0, got {self.retry_delay_s}")
-        for name in ("ack_limit", "nak_limit", "check_limit"):
+        for name in ("ack_limit", "nak_limit", "check_limit", "max_transactions", "max_receiving"):
             if getattr(self, name) < 1:
                 raise ValueError(f"CfdpLimits.{name}: must be >= 1, got {getattr(self, name)}")
         if not 64 <= self.max_pdu_len <= MAX_PDU_LEN:
@@ -417,12 +469,25 @@ class TransferStats:
 # --- Source (file sender) ---------------------------------------------------------------
 
 
+class _SourceLane:
+    """One transaction of a :class:`FileSource`: a cfdp-py source handler and its file."""
+
+    def __init__(self, handler: SourceHandler, user: _User) -> None:
+        self.handler = handler
+        self.user = user
+        self.current: tuple[str, str] | None = None  # (path, dest name) in transfer
+        self.last_heard_us = 0
+        self.quiet_until_us = 0  # a handler that only waits is run again from then (or on a PDU)
+        self.timers: weakref.WeakSet[SimCountdown] = weakref.WeakSet()  # its handler's
+
+
 class FileSource:
     """The file sender of one CFDP entity towards one remote entity (class 2).
 
     ``state_path`` (JSON) keeps the next transaction seq and the unconfirmed files across
     restarts; without it the first seq is ``first_seq``, or random if None. ``offer``
-    returns at once, files go in order.
+    returns at once; files start in offer order, up to ``limits.max_transactions`` at once
+    (a new one only when those in progress have nothing to send within the poll's budget).
     """
 
     def __init__(self, local_id: int, remote_id: int, state_path: Path, limits: CfdpLimits | None = None,
@@ -439,26 +504,21 @@ class FileSource:
         # is unlikely to reuse a transaction id the receiver has closed (p ~ n/65536).
         start = state.get("next_seq", int.from_bytes(os.urandom(2), "big") if first_seq is None else first_seq)
         self._seq = _SeqCounter(int(start) % 0x10000, self._save)
-        self._user = _User()
-        self._handler = SourceHandler(
-            cfg=LocalEntityConfig(ByteFieldU16(local_id), IndicationConfig(), _Faults(self.stats.events)),
-            user=self._user,
-            remote_cfg_table=RemoteEntityConfigTable([_remote(remote_id, self.limits)]),
-            check_timer_provider=_SimCheckTimers(self.limits.check_interval_s),
-            seq_num_provider=self._seq,
-        )
-        self._current: tuple[str, str] | None = None
-        self._last_heard_us = 0
+        self._lanes: list[_SourceLane] = []
         # Finished PDUs answered already, so a repeat (our ACK lost) is acknowledged again.
         self._done: dict[int, bool] = {}
         self._out: deque[bytes] = deque()  # PDUs made, not yet handed out by poll
         self._retry_at_us = 0  # no new transaction before (after one ended unconfirmed)
 
     @property
+    def active(self) -> list[str]:
+        """Paths in transfer now (one per transaction in progress)."""
+        return [lane.current[0] for lane in self._lanes if lane.current is not None]
+
+    @property
     def pending(self) -> list[str]:
-        """Paths offered and not yet confirmed (the one in transfer first)."""
-        cur = [self._current[0]] if self._current else []
-        return cur + [p for p, _ in self._pending]
+        """Paths offered and not yet confirmed (those in transfer first)."""
+        return self.active + [p for p, _ in self._pending]
 
     def offer(self, path: Path, dest_name: str) -> None:
         """Queue ``path`` for delivery as ``dest_name`` (relative, in the receiver's folder)."""
@@ -479,15 +539,19 @@ class FileSource:
         packet = _parse(pdu, self.stats.rejected)
         if packet is None:
             return
+        seq = packet.transaction_seq_num.value
+        lane = next((ln for ln in self._lanes if ln.current is not None and ln.handler.state != CfdpState.IDLE
+                     and ln.handler.transaction_seq_num.value == seq), None)
         with _sim_time(now_us):
-            if getattr(packet, "directive_type", None) == DirectiveType.FINISHED_PDU and (
-                self._handler.state == CfdpState.IDLE
-                or packet.transaction_seq_num.value != self._handler.transaction_seq_num.value
-            ):
-                self._repeat_finished_ack(packet)
+            if lane is None:
+                if getattr(packet, "directive_type", None) == DirectiveType.FINISHED_PDU:
+                    self._repeat_finished_ack(packet)
+                else:
+                    self.stats.rejected[self._unmatched(packet)] += 1
                 return
             try:
-                self._handler.state_machine(packet)
+                with _timers_of(lane):
+                    lane.handler.state_machine(packet)
             except tuple(_REFUSALS) as exc:
                 self.stats.rejected[_refusal(exc)] += 1
                 return
@@ -495,32 +559,24 @@ class FileSource:
                 self.stats.rejected["refused"] += 1
                 return
             finally:
-                self._drain()
-            self._last_heard_us = now_us
-            self._settle(now_us)
+                self._drain(lane)
+            lane.last_heard_us = now_us
+            lane.quiet_until_us = 0
+            self._settle(lane, now_us)
 
     def poll(self, now_us: int, max_pdus: int) -> list[bytes]:
-        """Advance the transfer at ``now_us``; at most ``max_pdus`` PDUs (flow control)."""
+        """Advance the transfers at ``now_us``; at most ``max_pdus`` PDUs (flow control)."""
         with _sim_time(now_us):
-            while len(self._out) < max_pdus:
-                if self._handler.state == CfdpState.IDLE and not self._start(now_us):
+            for lane in self._lanes:  # the transactions in progress first
+                if len(self._out) >= max_pdus:
                     break
-                if (
-                    self._handler.state != CfdpState.IDLE
-                    and now_us - self._last_heard_us > self.limits.inactivity_s * 1e6
-                ):
-                    # No PDU from the receiver for the inactivity limit: give up this
-                    # transaction; the file stays pending and goes again.
-                    self.stats.events["inactivity"] += 1
-                    self._handler.reset()
-                    self._settle(now_us)
-                    continue
-                before = (self._handler.step, len(self._out))
-                self._handler.state_machine()
-                self._drain()
-                self._settle(now_us)
-                if (self._handler.step, len(self._out)) == before:
+                if lane.current is not None:
+                    self._run(lane, now_us, max_pdus)
+            while len(self._out) < max_pdus:  # then new ones, while the budget lasts
+                lane = self._free_lane()
+                if lane is None or not self._start(lane, now_us):
                     break
+                self._run(lane, now_us, max_pdus)
         n = min(max_pdus, len(self._out))
         out = [self._out.popleft() for _ in range(n)]
         self.stats.pdus_sent += len(out)
@@ -528,40 +584,91 @@ class FileSource:
 
     # internals
 
-    def _start(self, now_us: int) -> bool:
-        if not self._pending or now_us < self._retry_at_us:
-            return False
-        src, dest = self._pending.popleft()
-        self._current = (src, dest)
-        self._save()
-        if not Path(src).is_file():
-            self.stats.events["file_vanished"] += 1
-            self._current = None
-            self._save()
-            return bool(self._pending)
-        self._handler.put_request(
-            PutRequest(
-                destination_id=ByteFieldU16(self.remote_id),
-                source_file=Path(src),
-                dest_file=Path(dest),
-                trans_mode=TransmissionMode.ACKNOWLEDGED,
-                closure_requested=True,
-            )
-        )
-        self.stats.transactions_started += 1
-        self._last_heard_us = now_us
-        return True
+    def _run(self, lane: _SourceLane, now_us: int, max_pdus: int) -> None:
+        if now_us - lane.last_heard_us > self.limits.inactivity_s * 1e6:
+            # No PDU from the receiver for the inactivity limit: give up this transaction;
+            # the file stays pending and goes again.
+            self.stats.events["inactivity"] += 1
+            lane.handler.reset()
+            self._settle(lane, now_us)
+            return
+        if now_us < lane.quiet_until_us:
+            return
+        moved = False
+        while len(self._out) < max_pdus and lane.current is not None:
+            before = (lane.handler.step, len(self._out))
+            with _timers_of(lane):
+                lane.handler.state_machine()
+            self._drain(lane)
+            self._settle(lane, now_us)
+            if (lane.handler.step, len(self._out)) == before:
+                break
+            moved = True
+        if not moved and len(self._out) < max_pdus and lane.current is not None:
+            # waiting for the receiver: nothing moves before its next timer or a PDU
+            lane.quiet_until_us = _next_wake_us(lane, now_us)
 
-    def _drain(self) -> None:
+    def _free_lane(self) -> _SourceLane | None:
+        for lane in self._lanes:
+            if lane.current is None and lane.handler.state == CfdpState.IDLE:
+                return lane
+        if len(self._lanes) >= self.limits.max_transactions:
+            return None
+        lane = _SourceLane(None, _User())  # type: ignore[arg-type]  # its handler next, its timers kept
+        with _timers_of(lane):
+            lane.handler = SourceHandler(
+                cfg=LocalEntityConfig(ByteFieldU16(self.local_id), IndicationConfig(), _Faults(self.stats.events)),
+                user=lane.user,
+                remote_cfg_table=RemoteEntityConfigTable([_remote(self.remote_id, self.limits)]),
+                check_timer_provider=_SimCheckTimers(self.limits.check_interval_s),
+                seq_num_provider=self._seq,
+            )
+        self._lanes.append(lane)
+        return lane
+
+    def _start(self, lane: _SourceLane, now_us: int) -> bool:
+        while self._pending and now_us >= self._retry_at_us:
+            src, dest = self._pending.popleft()
+            if not Path(src).is_file():
+                self.stats.events["file_vanished"] += 1
+                self._save()
+                continue
+            lane.current = (src, dest)
+            with _timers_of(lane):
+                lane.handler.put_request(
+                    PutRequest(
+                        destination_id=ByteFieldU16(self.remote_id),
+                        source_file=Path(src),
+                        dest_file=Path(dest),
+                        trans_mode=TransmissionMode.ACKNOWLEDGED,
+                        closure_requested=True,
+                    )
+                )
+            self.stats.transactions_started += 1
+            lane.last_heard_us = now_us
+            lane.quiet_until_us = 0
+            self._save()
+            return True
+        return False
+
+    def _unmatched(self, packet: Any) -> str:
+        """The rejection cause of a PDU that belongs to no transaction in progress."""
+        if packet.pdu_header.direction != Direction.TOWARDS_SENDER:
+            return "wrong_direction"
+        if packet.source_entity_id.value != self.local_id or packet.dest_entity_id.value != self.remote_id:
+            return "wrong_entity"
+        return "other_transaction"
+
+    def _drain(self, lane: _SourceLane) -> None:
         # Always empty the handler's queue: cfdp-py refuses to run with PDUs left in it.
-        while self._handler.packets_ready:
-            holder = self._handler.get_next_packet()
+        while lane.handler.packets_ready:
+            holder = lane.handler.get_next_packet()
             assert holder is not None and holder.pdu is not None
             self._out.append(holder.pdu.pack())
 
-    def _settle(self, now_us: int) -> None:
-        """After the handler has run: account for a transaction that ended."""
-        for params in self._user.finished:
+    def _settle(self, lane: _SourceLane, now_us: int) -> None:
+        """After a handler has run: account for a transaction that ended."""
+        for params in lane.user.finished:
             fp = params.finished_params
             ok = (
                 fp.condition_code == ConditionCode.NO_ERROR
@@ -569,16 +676,16 @@ class FileSource:
                 and fp.file_status == FileStatus.FILE_RETAINED
             )
             self._done[params.transaction_id.seq_num.value] = ok
-            if self._current is not None and ok:
-                self.confirmed.append(self._current[0])
+            if lane.current is not None and ok:
+                self.confirmed.append(lane.current[0])
                 self.stats.transactions_completed += 1
-                self._current = None
-        self._user.finished.clear()
-        if self._handler.state == CfdpState.IDLE and self._current is not None:
+                lane.current = None
+        lane.user.finished.clear()
+        if lane.handler.state == CfdpState.IDLE and lane.current is not None:
             # Ended without confirmation (cancelled, abandoned, inactive): send it again.
             self.stats.events["retry"] += 1
-            self._pending.appendleft(self._current)
-            self._current = None
+            self._pending.appendleft(lane.current)
+            lane.current = None
             self._retry_at_us = now_us + int(self.limits.retry_delay_s * 1e6)
         self._save()
 
@@ -601,7 +708,8 @@ class FileSource:
         return data
 
     def _save(self) -> None:
-        pending = ([list(self._current)] if self._current else []) + [list(p) for p in self._pending]
+        lanes = getattr(self, "_lanes", [])
+        pending = [list(ln.current) for ln in lanes if ln.current is not None] + [list(p) for p in self._pending]
         state = {"next_seq": self._seq.next_value if hasattr(self, "_seq") else 0, "pending": pending,
                  "confirmed": self.confirmed}
         text = json.dumps(state)
@@ -633,8 +741,24 @@ class ReceivedFile:
     received_at_us: int
 
 
+class _DestLane:
+    """One transaction of a :class:`FileDestination`: a cfdp-py destination handler."""
+
+    def __init__(self, handler: DestHandler, user: _User, tid: tuple[int, int]) -> None:
+        self.handler = handler
+        self.user = user
+        self.tid = tid
+        self.dest_name: str | None = None
+        self.eof: Any = None  # its last EOF PDU
+        self.started = False
+        self.last_heard_us = 0
+        self.quiet_until_us = 0
+        self.timers: weakref.WeakSet[SimCountdown] = weakref.WeakSet()  # its handler's
+
+
 class FileDestination:
-    """The file receiver of one CFDP entity (class 2), writing into ``folder``."""
+    """The file receiver of one CFDP entity (class 2), writing into ``folder``: any number of
+    transactions at once, up to ``limits.max_receiving`` (one cfdp-py handler each)."""
 
     def __init__(self, local_id: int, remote_id: int, folder: Path, limits: CfdpLimits | None = None):
         self.limits = limits or CfdpLimits()
@@ -643,19 +767,15 @@ class FileDestination:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.stats = TransferStats()
         self.received: list[ReceivedFile] = []
-        self._user = _User(RestrictedFilestore(self.folder))
-        self._handler = DestHandler(
-            cfg=LocalEntityConfig(ByteFieldU16(local_id), IndicationConfig(), _Faults(self.stats.events)),
-            user=self._user,
-            remote_cfg_table=RemoteEntityConfigTable([_remote(remote_id, self.limits)]),
-            check_timer_provider=_SimCheckTimers(self.limits.check_interval_s),
-        )
+        self._vfs = RestrictedFilestore(self.folder)
         self._closed_tids: set[tuple[int, int]] = set()  # finished or superseded transactions
-        self._current_tid: tuple[int, int] | None = None
-        self._dest_name: dict[tuple[int, int], str] = {}
-        self._eof: dict[tuple[int, int], Any] = {}  # last EOF PDU per transaction
-        self._last_heard_us = 0
+        self._lanes: dict[tuple[int, int], _DestLane] = {}
         self._out: list[bytes] = []
+
+    @property
+    def active(self) -> list[tuple[int, int]]:
+        """The transactions in progress, ``(source entity, seq)``."""
+        return list(self._lanes)
 
     def receive(self, pdu: bytes, now_us: int) -> None:
         """Take one PDU from the sender (Metadata, file data, EOF, ACK of Finished, Prompt)."""
@@ -665,44 +785,50 @@ class FileDestination:
             return
         tid = _tid(packet)
         with _sim_time(now_us):
-            if tid in self._closed_tids and tid != self._current_tid:
+            lane = self._lanes.get(tid)
+            if lane is None and tid in self._closed_tids:
                 # A late PDU of a transaction finished or superseded: starting it again
                 # would make a second, bogus transaction.
                 self.stats.rejected["closed_transaction"] += 1
                 return
+            name = None
             if isinstance(packet, MetadataPdu):
+                name = packet.dest_file_name or ""
                 try:
-                    _check_name(packet.dest_file_name or "")
+                    _check_name(name)
                 except ValueError:
                     self.stats.rejected["bad_file_name"] += 1
                     return
-                self._dest_name[tid] = packet.dest_file_name or ""
-            if self._handler.state != CfdpState.IDLE and self._current_tid is not None and tid != self._current_tid:
-                if tid[0] == self._current_tid[0] and _newer(tid[1], self._current_tid[1]):
-                    # The source restarted and sends its unconfirmed file by a new transaction.
-                    self.stats.events["superseded"] += 1
-                    self._closed_tids.add(self._current_tid)
-                    self._handler.reset()
-                else:
-                    self.stats.rejected["other_transaction"] += 1
+            if lane is None:
+                if len(self._lanes) >= self.limits.max_receiving:
+                    self.stats.rejected["too_many_transactions"] += 1
                     return
+                lane = self._new_lane(tid)
+            if name is not None:
+                lane.dest_name = name
+                self._supersede(lane)
             try:
-                self._handler.state_machine(packet)
+                with _timers_of(lane):
+                    lane.handler.state_machine(packet)
             except tuple(_REFUSALS) as exc:
                 self.stats.rejected[_refusal(exc)] += 1
+                self._forget_if_idle(lane)
                 return
             except Exception:  # parsed, but unusable here (cfdp-py raises ValueError etc.)
                 self.stats.rejected["refused"] += 1
-                self._run(now_us)
+                self._run(lane, now_us)
+                self._forget_if_idle(lane)
                 return
-            if self._handler.state != CfdpState.IDLE and self._current_tid != tid:
-                self._current_tid = tid
+            if lane.handler.state != CfdpState.IDLE and not lane.started:
+                lane.started = True
+                self._lanes[tid] = lane
                 self.stats.transactions_started += 1
-            self._last_heard_us = now_us
+            lane.last_heard_us = now_us
+            lane.quiet_until_us = 0
             n_out = len(self._out)
-            self._run(now_us)
+            self._run(lane, now_us)
             if isinstance(packet, EofPdu):
-                self._eof[tid] = packet
+                lane.eof = packet
                 if not any(_is_eof_ack(p) for p in self._out[n_out:]):
                     # CFDP 4.7: every EOF is acknowledged, a repeat too (its sender repeats it
                     # because our ACK was lost). cfdp-py 0.7 acknowledges only the first, and
@@ -713,58 +839,92 @@ class FileDestination:
                     self.stats.events["eof_ack_repeated"] += 1
             elif (
                 isinstance(packet, MetadataPdu)
-                and tid in self._eof
-                and self._current_tid == tid
-                and self._handler.step == _DestStep.RECEIVING_FILE_DATA
+                and lane.eof is not None
+                and tid in self._lanes
+                and lane.handler.step == _DestStep.RECEIVING_FILE_DATA
             ):
                 # cfdp-py 0.7: a Metadata PDU arriving after the EOF (the first Metadata was
                 # lost) puts the receiver back to receiving data with the EOF forgotten, and
                 # nothing would ever ask for the missing data. Give it the EOF again.
                 self.stats.events["eof_replayed"] += 1
-                self._handler.state_machine(self._eof[tid])
-                self._run(now_us)
+                with _timers_of(lane):
+                    lane.handler.state_machine(lane.eof)
+                self._run(lane, now_us)
+            self._forget_if_idle(lane)
 
     def poll(self, now_us: int) -> list[bytes]:
-        """Run the receiver's timers at ``now_us``; the PDUs to send (ACK, NAK, Finished)."""
+        """Run the receivers' timers at ``now_us``; the PDUs to send (ACK, NAK, Finished)."""
         with _sim_time(now_us):
-            if (
-                self._handler.state != CfdpState.IDLE
-                and now_us - self._last_heard_us > self.limits.inactivity_s * 1e6
-            ):
-                self.stats.events["inactivity"] += 1
-                self._handler.reset()
-                self._current_tid = None
-            self._run(now_us)
+            for lane in list(self._lanes.values()):
+                if now_us - lane.last_heard_us > self.limits.inactivity_s * 1e6:
+                    self.stats.events["inactivity"] += 1
+                    lane.handler.reset()
+                    self._lanes.pop(lane.tid, None)
+                    continue
+                if now_us < lane.quiet_until_us:
+                    continue
+                n_out = len(self._out)
+                step = lane.handler.step
+                self._run(lane, now_us)
+                if len(self._out) == n_out and lane.handler.step == step:
+                    # waiting for the sender: nothing moves before its next timer or a PDU
+                    lane.quiet_until_us = _next_wake_us(lane, now_us)
+                self._forget_if_idle(lane)
         out, self._out = self._out, []
         self.stats.pdus_sent += len(out)
         return out
 
-    def _run(self, now_us: int) -> None:
+    def _new_lane(self, tid: tuple[int, int]) -> _DestLane:
+        lane = _DestLane(None, _User(self._vfs), tid)  # type: ignore[arg-type]  # its handler next
+        with _timers_of(lane):
+            lane.handler = DestHandler(
+                cfg=LocalEntityConfig(ByteFieldU16(self.local_id), IndicationConfig(), _Faults(self.stats.events)),
+                user=lane.user,
+                remote_cfg_table=RemoteEntityConfigTable([_remote(self.remote_id, self.limits)]),
+                check_timer_provider=_SimCheckTimers(self.limits.check_interval_s),
+            )
+        return lane
+
+    def _supersede(self, lane: _DestLane) -> None:
+        """A newer transaction from the same source for the same file (the source restarted and
+        sends its unconfirmed file again) ends an unfinished older one."""
+        for other in list(self._lanes.values()):
+            if (other is not lane and other.tid[0] == lane.tid[0] and other.dest_name == lane.dest_name
+                    and _newer(lane.tid[1], other.tid[1])):
+                self.stats.events["superseded"] += 1
+                self._closed_tids.add(other.tid)
+                other.handler.reset()
+                self._lanes.pop(other.tid, None)
+
+    def _forget_if_idle(self, lane: _DestLane) -> None:
+        if lane.handler.state == CfdpState.IDLE:
+            self._lanes.pop(lane.tid, None)
+
+    def _run(self, lane: _DestLane, now_us: int) -> None:
+        handler = lane.handler
         while True:
-            while self._handler.packets_ready:
-                holder = self._handler.get_next_packet()
+            while handler.packets_ready:
+                holder = handler.get_next_packet()
                 assert holder is not None and holder.pdu is not None
                 self._out.append(holder.pdu.pack())
-            if self._handler.state == CfdpState.IDLE:
+            if handler.state == CfdpState.IDLE:
                 break
-            before = (self._handler.step, self._handler.num_packets_ready)
-            self._handler.state_machine()
-            if not self._handler.packets_ready and self._handler.step == before[0]:
+            before = (handler.step, handler.num_packets_ready)
+            with _timers_of(lane):
+                handler.state_machine()
+            if not handler.packets_ready and handler.step == before[0]:
                 break
-        for params in self._user.finished:
+        for params in lane.user.finished:
             tid = (params.transaction_id.source_id.value, params.transaction_id.seq_num.value)
             self._closed_tids.add(tid)
-            self._eof.pop(tid, None)
             fp = params.finished_params
             if fp.condition_code == ConditionCode.NO_ERROR and fp.delivery_code == DeliveryCode.DATA_COMPLETE:
-                path = self.folder / self._dest_name.pop(tid, "")
+                path = self.folder / (lane.dest_name or "")
                 self.received.append(ReceivedFile(path, tid[0], tid[1], path.stat().st_size, now_us))
                 self.stats.transactions_completed += 1
             else:
                 self.stats.events[f"ended_{fp.condition_code.name.lower()}"] += 1
-        self._user.finished.clear()
-        if self._handler.state == CfdpState.IDLE:
-            self._current_tid = None
+        lane.user.finished.clear()
 
 
 def _is_eof_ack(pdu: bytes) -> bool:

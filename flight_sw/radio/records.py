@@ -34,7 +34,11 @@ How records come down
 A closed segment is offered to a :class:`protocols.file_delivery.FileSource` (CFDP class 2,
 acknowledged, deferred NAK; entity id = the vehicle's system id, the ground's = 255) as
 ``<vehicle system id>/rec-<first record>.seg``; its state file lives beside the segments,
-so a restarted flight software sends every unconfirmed segment again. PDUs go down only in
+so a restarted flight software sends every unconfirmed segment again. Up to ``REC_FD_TXN``
+segments are in flight at once (one CFDP transaction each; by default as many as close while
+one waits out the contact plan's longest gap and two round trips), so that on a link whose
+round trip is longer than a contact (relay) each contact carries every segment closed since
+the last, not one. PDUs go down only in
 contact (a ground HEARTBEAT within ``RAD_LOSS_S``: the link watch), as
 ``SAILPLANE_CFDP_PDU`` at no more than ``REC_FD_BPS`` (a token bucket of one second;
 0: the telemetry plan's margin, ``RAD_DL_BPS * RAD_DL_MARGIN / 2``, or unlimited without a
@@ -72,6 +76,9 @@ PARAMS = (
     Param("REC_FD_RTT_S", 10.0, "s", 0.0, 10000.0,
           "Round trip of the link (2 x light time + store-and-forward) for the file-delivery timers; "
           "derived by the launcher from the scenario."),
+    Param("REC_FD_TXN", 0, "", 0, 255,
+          "Record segments in flight at once (CFDP transactions). 0: what one contact-plan gap and two "
+          "round trips close, (MODE_LINK_GAP_S + 2 REC_FD_RTT_S) / REC_SEG_S + 4.", integer=True),
 )
 
 REC_SEGMENT = EventDef(0x0801, "REC_SEGMENT", Severity.INFO, "records {first}..{last} closed into a segment",
@@ -169,7 +176,16 @@ class RecordService(Service):
     def _limits(self) -> CfdpLimits:
         rtt = float(self.params["REC_FD_RTT_S"])
         gap = float(self.params["MODE_LINK_GAP_S"]) if "MODE_LINK_GAP_S" in self.params else 0.0
-        return CfdpLimits.for_link(rtt, gap)
+        return CfdpLimits.for_link(rtt, gap, max_transactions=self._in_flight(rtt, gap))
+
+    def _in_flight(self, rtt_s: float, gap_s: float) -> int:
+        """REC_FD_TXN, or (0) the segments closed while one waits out a gap and two round trips:
+        a contact then carries every segment closed since the last (plus a few being resent)."""
+        n = int(self.params["REC_FD_TXN"])
+        if n > 0:
+            return n
+        seg_s = float(self.params["REC_SEG_S"]) if "REC_SEG_S" in self.params else 600.0
+        return min(255, math.ceil((gap_s + 2.0 * rtt_s) / max(seg_s, 1.0)) + 4)
 
     def _rate_bps(self) -> float:
         rate = float(self.params["REC_FD_BPS"])
@@ -220,8 +236,7 @@ class RecordService(Service):
         self._offered.add(str(path))
 
     def _in_transfer(self, path: Path) -> bool:
-        pending = self.source.pending
-        return bool(pending) and pending[0] == str(path)
+        return str(path) in self.source.active
 
     def _settle_confirmed(self) -> None:
         while self.source.confirmed:

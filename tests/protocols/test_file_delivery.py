@@ -163,7 +163,7 @@ def test_transfer_resumes_after_source_restart(tmp_path):
     down, up = Channel(seed=31), Channel(seed=32)
     t_s = _fly(src, dst, down, up, 0.0, 10.0)
     assert dst.stats.transactions_started == 1 and not dst.received  # part-way
-    first_seq = dst._current_tid
+    (first_seq,) = dst.active
     del src  # the flight software restarts: nothing survives but the state file
     src = FileSource(VEHICLE, GROUND, state, LIMITS)
     assert src.pending == [str(path), str(second)]
@@ -275,6 +275,72 @@ def test_relay_like_link_with_limits_for_it(tmp_path):
     assert not src.pending and [_digest(r.path) for r in dst.received] == [_digest(path)]
     assert gap[1] < end_s < gap[1] + 4 * 2250.0
     assert src.stats.transactions_started == 1 and not src.stats.events["retry"]
+
+
+def _relay_passes(src: FileSource, dst: FileDestination, passes: int, *, pass_s: float = 480.0,
+                  period_s: float = 44_387.5, latency_s: float = 750.0, loss: float = 0.1, seed: int = 0,
+                  pdus_per_step: int = 5, dt_s: float = 2.0) -> list[int]:
+    """Relay-like contacts: the vehicle sends and hears only in ``pass_s`` passes every
+    ``period_s``; a PDU takes ``latency_s`` either way (down: reaches the ground after it; up:
+    waits on the orbiter for a pass); ``loss`` of the PDUs each way are lost. Returns the
+    number of files confirmed at the end of each pass."""
+    rng = random.Random(seed)
+    down: list[tuple[float, bytes]] = []
+    up: list[tuple[float, bytes]] = []
+    confirmed = []
+    for k in range(passes):
+        start = k * period_s
+        t = start
+        while t < start + pass_s:
+            t_us = int(t * 1e6)
+            for pdu in src.poll(t_us, pdus_per_step):
+                if rng.random() >= loss:
+                    down.append((t + latency_s, pdu))
+            for pdu in [p for at, p in up if at <= t]:
+                src.receive(pdu, t_us)
+            up = [(at, p) for at, p in up if at > t]
+            t += dt_s
+        confirmed.append(len(src.confirmed))
+        # between passes the ground hears what was sent and answers (into the orbiter's queue)
+        t = start + pass_s
+        while t < start + period_s:
+            t_us = int(t * 1e6)
+            for pdu in [p for at, p in down if at <= t]:
+                dst.receive(pdu, t_us)
+            down = [(at, p) for at, p in down if at > t]
+            for pdu in dst.poll(t_us):
+                if rng.random() >= loss:
+                    up.append((t + latency_s, pdu))
+            t += 20.0
+    return confirmed
+
+
+@pytest.mark.parametrize("in_flight", [1, 40])
+def test_files_in_flight_fill_each_pass(tmp_path, in_flight):
+    """A round trip (1500 s) longer than a pass (480 s), two passes a sol, 10 % loss each way:
+    with one transaction at a time a pass confirms at most one file; with 40 in flight most are
+    confirmed in the third pass (sent in the first, missing data asked for and sent again in the
+    second), every one by the seventh, intact. (Before cfdp-py's shared lost-segment tracker
+    was worked around, files in flight together failed their checksums.)"""
+    limits = CfdpLimits.for_link(round_trip_s=1500.0, longest_outage_s=43_908.0, max_transactions=in_flight)
+    src = FileSource(VEHICLE, GROUND, tmp_path / "src.json", limits)
+    dst = FileDestination(GROUND, VEHICLE, tmp_path / "ground", limits)
+    files = []
+    for i in range(40):
+        path = tmp_path / "onboard" / f"rec-{i:04d}.seg"
+        path.parent.mkdir(exist_ok=True)
+        path.write_bytes(random.Random(i).randbytes(3000))
+        src.offer(path, f"1/{path.name}")
+        files.append(path)
+    confirmed = _relay_passes(src, dst, passes=3 if in_flight == 1 else 7)
+    if in_flight == 1:
+        assert confirmed[-1] <= 3, confirmed
+    else:
+        assert confirmed[2] >= 30 and confirmed[-1] == 40, confirmed
+        # (a file whose Finished was lost both ways goes again: received twice, the same bytes)
+        assert {r.path.name for r in dst.received} == {p.name for p in files}
+        assert all(_digest(r.path) == _digest(tmp_path / "onboard" / r.path.name) for r in dst.received)
+        assert not dst.stats.events["fault_file_checksum_failure"]
 
 
 def test_repeated_finished_is_acknowledged_again(tmp_path):
