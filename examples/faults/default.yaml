@@ -105,10 +105,8 @@ cases:
     steps: *loiter60
 
   # -- the relay pass schedule over a whole sol (MRO passes at 03:00 and 15:00 local, 8 min each),
-  #    soaring in the shear. Released at 02:56 local, inside the 03:00 pass, with a light time of
-  #    1 s (latency has its own cases above), so that the soaring command reaches the vehicle in
-  #    that pass while it is high (released at 02:54 the command arrived at ~1,100 m: docs/faults.md,
-  #    "relay-sol"); between passes the vehicle soars on
+  #    soaring in the shear. Light time 1 s here (latency has its own cases above) so that the
+  #    soaring command reaches the vehicle in the first pass; between passes the vehicle soars on
   #    alone: the contact plan the launcher derives from the link (MODE_LINK_GAP_S, 43,908 s
   #    between passes) keeps it out of SAFE. A command for the 15:00 pass executes once; the
   #    vehicle is still soaring at the end of the sol.
@@ -118,7 +116,7 @@ cases:
     limits: {min_altitude_m: 5, max_load_factor: 2.5, max_bank_deg: 75}
     link:
       profile: relay
-      start_local_time_h: 2.94
+      start_local_time_h: 2.9
       light_time_s: 1
       store_forward_s: 60
       up: {store_forward_s: 0}
