@@ -373,8 +373,8 @@ class ModeManager:
     def _step_soar(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
         floor = self.params["SOAR_VA_MIN_K"] * self.stall_speed_m_s(est.density_kg_m3)
         if est.airspeed_m_s < floor:
-            self.soaring.disarm("airspeed floor")
-            self._enter(Mode.GLIDE, time_us, f"airspeed {est.airspeed_m_s:.1f} m/s below the SOAR floor {floor:.1f}")
+            why = self.soaring.leave(f"airspeed {est.airspeed_m_s:.1f} m/s below the SOAR floor {floor:.1f}", time_us)
+            self._enter(Mode.GLIDE, time_us, why)
             return self._step_glide(est, time_us)
         out = self.soaring.step(est, time_us)
         if isinstance(out, AttitudeSetpoint):

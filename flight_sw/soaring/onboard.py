@@ -42,6 +42,10 @@ end minus at the start) is recorded, the cycle is re-planned from the latest gra
 estimate (warm-started from the current cycle), and the vehicle leaves SOAR for GLIDE if the
 new plan loses energy, or at any time if the estimated energy falls ``SOAR_E_MARGIN`` below
 the energy at engagement, or the altitude leaves the band, or the ground disables soaring.
+Left on one of those tracking rules (not for a plan that loses energy, not by the ground),
+soaring stays armed (``SOAR_REARM``): the vehicle glides, waits for the gradient, plans and
+enters again, so that an autonomous vehicle between passes is not left gliding to the ground
+by one cycle it could not follow.
 The band's bottom is checked where a pull-out would end: the altitude minus the height lost
 levelling off from the present descent at ``CTL_N_FRAC * AF_NLIM`` g,
 ``Va^2 / (g (n - 1)) (1 - cos gamma)`` (at 100 m/s and 7 deg down about 25 m), so that the
@@ -108,6 +112,12 @@ PARAMS = (
     Param("SOAR_K_PSI", 0.5, "1/s", 0.0, 5.0, "air-relative heading tracking gain"),
     Param("SOAR_ALIGN_RAD", 0.15, "rad", 0.01, 1.0, "enter the cycle when the heading is within this of the entry"),
     Param("SOAR_ALIGN_BANK", 0.44, "rad", 0.05, 1.0, "bank limit while turning onto the entry heading"),
+    Param("SOAR_REARM", 1, "", 0, 1,
+          "1: after SOAR is left on a tracking rule (energy below the plan, altitude band, airspeed floor) "
+          "soaring stays armed and engages again when a cycle can be entered; 0: it is disarmed", integer=True),
+    Param("SOAR_REARM_S", 60.0, "s", 0.0, 3600.0,
+          "after SOAR is left on a tracking rule, glide this long before planning again (the gradient "
+          "estimate settles: planned at once it was 0.019 instead of 0.023 1/s)"),
     Param("SOAR_H_MARGIN", 50.0, "m", 0.0, 2000.0,
           "the onboard plan's floor is this far above the band's bottom and PL_H_MIN: room for the "
           "tracking error at the bottom of the cycle, where the airspeed is highest"),
@@ -181,6 +191,7 @@ class Soaring:
         self.anchor: _Anchor | None = None
         self.reason = ""
         self._armed_us = 0
+        self._hold_until_us = 0  # no plan before (after SOAR was left on a tracking rule)
         self._planner = planner  # (model, beta, options, guess) -> Cycle; default: plan_cycle
         self._entry_index = 0
         self.last_reference: CycleReference | None = None  # the cycle's references at the last step (for logs and tests)
@@ -209,6 +220,7 @@ class Soaring:
         self.request = request
         self.phase = SoarPhase.ARMED
         self._armed_us = time_us
+        self._hold_until_us = 0
         self.reason = "armed"
         band = ("" if not math.isfinite(request.alt_lower_m)
                 else f", band {request.alt_lower_m:.0f}..{request.alt_upper_m:.0f} m")
@@ -218,6 +230,19 @@ class Soaring:
         self.phase = SoarPhase.IDLE
         self.reason = reason
         self.anchor = None
+
+    def leave(self, why: str, time_us: int) -> str:
+        """SOAR is left on a tracking rule: armed again (``SOAR_REARM``; the gradient wait and
+        the plan start over) or disarmed. Returns the reason, saying which."""
+        if self.params["SOAR_REARM"] < 0.5 or self.request is None:
+            self.disarm(why)
+            return why
+        self.phase = SoarPhase.ARMED
+        self._hold_until_us = time_us + int(self.params["SOAR_REARM_S"] * 1e6)
+        self._armed_us = self._hold_until_us  # SOAR_ARM_S counts from the end of the hold
+        self.anchor = None
+        self.reason = f"{why}; soaring stays armed"
+        return self.reason
 
     @property
     def armed(self) -> bool:
@@ -269,7 +294,7 @@ class Soaring:
         if self.phase is SoarPhase.ARMED:
             waited = (time_us - self._armed_us) * 1e-6
             beta, sigma = est.wind_gradient_per_s, est.wind_gradient_sigma_per_s
-            if not (est.aligned and est.nav_valid):
+            if not (est.aligned and est.nav_valid) or time_us < self._hold_until_us:
                 return None
             if not (math.isfinite(beta) and beta >= self.min_gradient() and sigma <= self.params["SOAR_GRAD_SIG"]):
                 if waited > self.params["SOAR_ARM_S"]:
@@ -394,8 +419,7 @@ class Soaring:
         if deficit > p["SOAR_E_MARGIN"]:
             why = (f"energy {est.total_energy_j:.0f} J is {deficit:.0f} J below the plan "
                    f"(floor {p['SOAR_E_MARGIN']:.0f} J)")
-            self.disarm(why)
-            return "leave", why
+            return "leave", self.leave(why, time_us)
         band = self.request
         if band is not None:
             bottom = est.alt_m - self._pull_out_loss_m(est)
@@ -404,8 +428,7 @@ class Soaring:
                        if bottom == est.alt_m or est.alt_m > band.alt_upper_m else
                        f"a pull-out from {est.alt_m:.0f} m at {est.airspeed_m_s:.0f} m/s would end at {bottom:.0f} m, "
                        f"below the band's bottom {band.alt_lower_m:.0f} m")
-                self.disarm(why)
-                return "leave", why
+                return "leave", self.leave(why, time_us)
         if tau >= period:
             unusable = self._cycle_end(est, time_us)
             if unusable is not None:

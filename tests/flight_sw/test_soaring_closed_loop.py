@@ -186,3 +186,35 @@ def test_soaring_engaged_low_never_takes_the_vehicle_below_the_band():
     assert all(b > a for a, b in zip(full, full[1:])), full  # every full cycle gains
     assert watch.max_load_factor <= 2.0
     assert watch.max_bank_deg <= 60.0
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("rearm", [1, 0])
+def test_soaring_left_on_a_tracking_rule_stays_armed(rearm):
+    # An energy margin no tracker holds (50 J) makes SOAR leave on the energy rule at once. With
+    # SOAR_REARM (the default) soaring stays armed: the vehicle glides SOAR_REARM_S, then plans
+    # again (here at the gradient estimate after the turn, 0.018 1/s against 0.023 true, which
+    # loses energy: declined, said so). With 0 it is disarmed at once and never plans again. (A
+    # vehicle alone between relay passes was left gliding into the ground by one cycle it could
+    # not follow: relay-sol, 2026-12-25.)
+    cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0, "SOAR_E_MARGIN": 50.0, "SOAR_REARM": rearm})
+    cl.run(20.0)
+    assert cl.fsw.command(SOAR, (1, NAN, 30, 8000, NAN, 0), cl.plant.time_us)[0] == 0
+    soaring = cl.fsw.modes.soaring
+    watch = Watch()
+    left_at = []
+
+    def hook(c):
+        watch(c)
+        if not left_at and any("left SOAR" in why for _, _, why in watch.modes):
+            left_at.append(c.time_s)
+        return bool(left_at) and (soaring.status.plans >= 2 or c.time_s > left_at[0] + 90.0)
+
+    cl.run(400.0, hook=hook)
+    left = [why for _, mode, why in watch.modes if mode == "GLIDE" and "left SOAR" in why]
+    assert left and "below the plan" in left[0], watch.modes
+    if rearm:
+        assert "stays armed" in left[0] and soaring.status.plans == 2, (soaring.status.plans, soaring.reason)
+        assert cl.time_s >= left_at[0] + cl.fsw.params["SOAR_REARM_S"] - 0.1  # not before the hold ends
+    else:
+        assert soaring.status.plans == 1 and not soaring.armed, watch.modes
