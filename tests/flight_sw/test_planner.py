@@ -233,6 +233,18 @@ def test_rate_limits_bound_the_control_rates_between_points(cycles):
     assert 0.0 < c.energy_gain_J < free.energy_gain_J
 
 
+def test_a_ceiling_bounds_the_cycle_and_costs_gain(cycles):
+    free = cycles[0.023]
+    top = float(np.max(free.h))
+    ceiling = OPTS.h_min + 0.7 * (top - OPTS.h_min)
+    c = plan_cycle(MODEL, 0.023, replace(OPTS, h_max=ceiling))
+    assert c.converged
+    assert float(np.max(c.h)) <= ceiling + 1e-3 < top  # the ceiling is active (IPOPT tolerance)
+    assert 0.0 < c.energy_gain_J < free.energy_gain_J
+    with pytest.raises(ValueError, match="h_min < h_max"):
+        PlanOptions(h_min=100.0, h_max=100.0)
+
+
 # -- sign conventions ----------------------------------------------------------------------
 
 
