@@ -212,7 +212,7 @@ class _AckedModeParams(_cfdp_dest._AckedModeParams):
     lost_seg_tracker: _cfdp_dest.LostSegmentTracker = field(default_factory=_cfdp_dest.LostSegmentTracker)
 
 
-_cfdp_dest._AckedModeParams = _AckedModeParams  # type: ignore[misc]
+_cfdp_dest._AckedModeParams = _AckedModeParams
 
 
 @dataclass(frozen=True)
@@ -472,8 +472,9 @@ class TransferStats:
 class _SourceLane:
     """One transaction of a :class:`FileSource`: a cfdp-py source handler and its file."""
 
-    def __init__(self, handler: SourceHandler, user: _User) -> None:
-        self.handler = handler
+    handler: SourceHandler  # made inside the lane's timer collection (see FileSource._free_lane)
+
+    def __init__(self, user: _User) -> None:
         self.user = user
         self.current: tuple[str, str] | None = None  # (path, dest name) in transfer
         self.last_heard_us = 0
@@ -573,10 +574,10 @@ class FileSource:
                 if lane.current is not None:
                     self._run(lane, now_us, max_pdus)
             while len(self._out) < max_pdus:  # then new ones, while the budget lasts
-                lane = self._free_lane()
-                if lane is None or not self._start(lane, now_us):
+                free = self._free_lane()
+                if free is None or not self._start(free, now_us):
                     break
-                self._run(lane, now_us, max_pdus)
+                self._run(free, now_us, max_pdus)
         n = min(max_pdus, len(self._out))
         out = [self._out.popleft() for _ in range(n)]
         self.stats.pdus_sent += len(out)
@@ -614,7 +615,7 @@ class FileSource:
                 return lane
         if len(self._lanes) >= self.limits.max_transactions:
             return None
-        lane = _SourceLane(None, _User())  # type: ignore[arg-type]  # its handler next, its timers kept
+        lane = _SourceLane(_User())
         with _timers_of(lane):
             lane.handler = SourceHandler(
                 cfg=LocalEntityConfig(ByteFieldU16(self.local_id), IndicationConfig(), _Faults(self.stats.events)),
@@ -744,8 +745,9 @@ class ReceivedFile:
 class _DestLane:
     """One transaction of a :class:`FileDestination`: a cfdp-py destination handler."""
 
-    def __init__(self, handler: DestHandler, user: _User, tid: tuple[int, int]) -> None:
-        self.handler = handler
+    handler: DestHandler  # made inside the lane's timer collection (see FileDestination._new_lane)
+
+    def __init__(self, user: _User, tid: tuple[int, int]) -> None:
         self.user = user
         self.tid = tid
         self.dest_name: str | None = None
@@ -875,7 +877,7 @@ class FileDestination:
         return out
 
     def _new_lane(self, tid: tuple[int, int]) -> _DestLane:
-        lane = _DestLane(None, _User(self._vfs), tid)  # type: ignore[arg-type]  # its handler next
+        lane = _DestLane(_User(self._vfs), tid)
         with _timers_of(lane):
             lane.handler = DestHandler(
                 cfg=LocalEntityConfig(ByteFieldU16(self.local_id), IndicationConfig(), _Faults(self.stats.events)),
