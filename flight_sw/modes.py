@@ -301,7 +301,13 @@ class ModeManager:
     def _step_deploy(self, est: Estimate, time_us: int) -> AttitudeSetpoint:
         t_s = (time_us - (time_us if self.boot_us is None else self.boot_us)) * 1e-6  # step() set boot_us
         glide = self._cruise_speed(est)
-        if t_s < self.params["DEP_CTRL_S"] or not est.aligned:
+        # a wings-level pull-out needs roll and pitch, not heading: in straight flight the
+        # heading becomes observable only slowly (no magnetometer; one Monte Carlo draw took
+        # 57 s), and waiting for it held the release speed that long
+        tilt_sigma = max(est.attitude_sigma_rad[0], est.attitude_sigma_rad[1])
+        tilt_ok = est.aligned or tilt_sigma < (self.params["EST_ALIGN_SD"] if "EST_ALIGN_SD" in self.params
+                                               else math.radians(2.0))
+        if t_s < self.params["DEP_CTRL_S"] or not tilt_ok:
             self._speed_ref = est.airspeed_m_s
             return AttitudeSetpoint(roll_rad=0.0, airspeed_m_s=max(est.airspeed_m_s, glide))
         if self._speed_ref is None:
