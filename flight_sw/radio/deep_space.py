@@ -26,6 +26,7 @@ defaults otherwise). Counted in ``stats.command_statuses`` and ``stats.command_s
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from flight_sw.command_queue import CommandQueue, CommandStatus, Executor, State, sender_key
@@ -51,6 +52,8 @@ class DeepSpace(Service):
         self.queue = CommandQueue(port.params, execute)
         self._next_repeat_us: int | None = None
         self._cursor = 0
+        #: the repetitions hold while this is true (the streams' RAD_DL_PAUSE rule; set by RadioLink)
+        self.paused: Callable[[], bool] = lambda: False
         self.handlers = {"SAILPLANE_COMMAND": self._handle_sailplane_command}
         self.periodic = (Periodic(REPEAT_STATUS, _d.MAVLINK_MSG_ID_SAILPLANE_COMMAND_STATUS,
                                   self._requested_repeat_us),)
@@ -74,7 +77,9 @@ class DeepSpace(Service):
             self._send_status(status)
         n = int(self.queue.param("CMDQ_STAT_N"))
         interval = self._port.plan_interval_us(REPEAT_STATUS)  # CMDQ_STAT_HZ, unless the budget cuts it
-        if interval <= 0 or n <= 0:
+        if interval <= 0 or n <= 0 or self.paused():
+            # (an outage: repeats would queue in the radio ahead of the next fresh status; a
+            # status change still goes, above)
             self._next_repeat_us = None
             return
         due = self._next_repeat_us

@@ -30,6 +30,7 @@ reported as ``RADIO_ERROR`` at most once per :data:`ERROR_TEXT_INTERVAL_US` of s
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from flight_sw.events import Event, EventDef, EventLog, Severity
@@ -77,6 +78,8 @@ class EventsService(Service):
         self._sent: deque[Event] = deque(maxlen=64)  # the repetition cycle's material
         self._next_repeat_us: int | None = None
         self._cursor = 0
+        #: the repetitions hold while this is true (the streams' RAD_DL_PAUSE rule; set by RadioLink)
+        self.paused: Callable[[], bool] = lambda: False
         self.periodic = (Periodic(REPEAT_EVENT, _d.MAVLINK_MSG_ID_SAILPLANE_EVENT, self._requested_repeat_us),)
 
     def report(self, definition: EventDef, **args: Any) -> None:
@@ -154,7 +157,7 @@ class EventsService(Service):
         params = self._port.params
         n = int(params["RAD_EVT_N"]) if "RAD_EVT_N" in params else 0
         interval = self._port.plan_interval_us(REPEAT_EVENT)  # RAD_EVT_HZ, unless the budget cuts it
-        if interval <= 0 or n <= 0 or not self._sent:
+        if interval <= 0 or n <= 0 or not self._sent or self.paused():
             self._next_repeat_us = None
             return
         due = self._next_repeat_us

@@ -193,6 +193,8 @@ class RadioLink:
         builders = TelemetryBuilders(port, mission, self._deep_space.summary, lambda: self._commands.intended_mode)
         self._streams = Streams(port, builders, mission, self._deep_space.periodic + self._events.periodic,
                                 link_lost=lambda: self._link_watch.link_lost(port.now_us))
+        # repetitions of statuses and events hold in an outage as the streams do (blackout-2h)
+        self._deep_space.paused = self._events.paused = self._streams.paused
         port.wire(self._events, self._streams, builders)
         self._param_service = ParamService(port)
         #: Every service in poll order; the events service stays last (it drains what the others logged).

@@ -196,7 +196,7 @@ class Streams(Service):
         self._tell_plan()
         self._announce_mission_changes()
         self._announce_mode_changes()
-        if self._paused():
+        if self.paused():
             # an outage: what is due now would wait in the radio's queue and, on a slow link,
             # delay the fresh statuses and events after it by the whole backlog (blackout-2h);
             # the schedules resume with the link
@@ -204,7 +204,9 @@ class Streams(Service):
             return
         self._send_due_streams(now_us)
 
-    def _paused(self) -> bool:
+    def paused(self) -> bool:
+        """The link is lost and ``RAD_DL_PAUSE`` = 1: periodic downlink holds (the deep-space
+        status and event repetitions too, which read this)."""
         params = self._port.params
         return bool("RAD_DL_PAUSE" in params and int(params["RAD_DL_PAUSE"]) and self._link_lost())
 

@@ -467,7 +467,9 @@ def test_link_is_lost_after_rad_loss_s_of_sim_time_without_ground_heartbeat(rig)
 def test_with_rad_dl_pause_the_streams_stop_while_the_link_is_lost_and_events_still_go(pause):
     """An outage on a deep-space link: with RAD_DL_PAUSE = 1 nothing periodic goes into the
     radio's queue while the link is lost (blackout-2h: 24,838 stale frames queued ahead of the
-    fresh statuses); events still go, and the streams resume with the link. With 0, as before."""
+    fresh statuses), nor do the repetitions of events and command statuses (the re-run: 3,724
+    status and 1,502 event repeats from the 2-h outage arrived ahead of the fresh status, 1,216 s
+    late); a new event still goes, once, and everything resumes with the link. With 0, as before."""
     from flight_sw import tlm_plan
 
     rig = Rig({"RAD_DL_PAUSE": pause}, extra_params=tlm_plan.PARAMS)
@@ -476,13 +478,17 @@ def test_with_rad_dl_pause_the_streams_stop_while_the_link_is_lost_and_events_st
         loss_s = rig.params["RAD_LOSS_S"]
         rig.run(loss_s + 0.2)  # no ground heartbeat: the link is lost
         assert not rig.radio.link_ok(rig.now_us)
+        repeats = rig.radio.stats.event_repeats
         rig.radio.events.emit(radio_mod.LINK_UP, rig.now_us)  # any event: it still goes down
-        lost = rig.run(3.0)
+        lost = rig.run(12.0)  # RAD_EVT_HZ 0.2: two repetitions were due
         periodic = [m for _, m in lost if m.get_type() in ("HEARTBEAT", "SYS_STATUS", "ATTITUDE", "VFR_HUD")]
         assert bool(periodic) == (not pause)
-        assert of_type(lost, "SAILPLANE_EVENT")
+        events = of_type(lost, "SAILPLANE_EVENT")
+        assert events and (len(events) == 1) == bool(pause), len(events)
+        assert (rig.radio.stats.event_repeats == repeats) == bool(pause)
         rig.heartbeat()  # the link returns
-        assert of_type(rig.run(1.0), "HEARTBEAT")
+        back = rig.run(12.0)
+        assert of_type(back, "HEARTBEAT") and len(of_type(back, "SAILPLANE_EVENT")) >= 2  # repeats resume
     finally:
         rig.close()
 
