@@ -148,7 +148,7 @@ def _sim_time(now_us: int) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _timers_of(lane: Any) -> Iterator[None]:
+def _timers_of(lane: _Lane) -> Iterator[None]:
     token = _timer_sink.set(lane.timers)
     try:
         yield
@@ -156,7 +156,7 @@ def _timers_of(lane: Any) -> Iterator[None]:
         _timer_sink.reset(token)
 
 
-def _next_wake_us(lane: Any, now_us: int) -> int:
+def _next_wake_us(lane: _Lane, now_us: int) -> int:
     """When a transaction that made no progress at ``now_us`` can next move by itself: its
     earliest timer still running (a PDU from the peer wakes it anyway)."""
     now_ms = now_us // 1000
@@ -469,17 +469,25 @@ class TransferStats:
 # --- Source (file sender) ---------------------------------------------------------------
 
 
-class _SourceLane:
-    """One transaction of a :class:`FileSource`: a cfdp-py source handler and its file."""
-
-    handler: SourceHandler  # made inside the lane's timer collection (see FileSource._free_lane)
+class _Lane:
+    """One transaction's cfdp-py handler (made inside the lane's timer collection, see
+    :func:`_timers_of`), its user and the timers its handler made."""
 
     def __init__(self, user: _User) -> None:
         self.user = user
-        self.current: tuple[str, str] | None = None  # (path, dest name) in transfer
         self.last_heard_us = 0
         self.quiet_until_us = 0  # a handler that only waits is run again from then (or on a PDU)
-        self.timers: weakref.WeakSet[SimCountdown] = weakref.WeakSet()  # its handler's
+        self.timers: weakref.WeakSet[SimCountdown] = weakref.WeakSet()
+
+
+class _SourceLane(_Lane):
+    """One transaction of a :class:`FileSource`: a cfdp-py source handler and its file."""
+
+    handler: SourceHandler
+
+    def __init__(self, user: _User) -> None:
+        super().__init__(user)
+        self.current: tuple[str, str] | None = None  # (path, dest name) in transfer
 
 
 class FileSource:
@@ -742,20 +750,17 @@ class ReceivedFile:
     received_at_us: int
 
 
-class _DestLane:
+class _DestLane(_Lane):
     """One transaction of a :class:`FileDestination`: a cfdp-py destination handler."""
 
-    handler: DestHandler  # made inside the lane's timer collection (see FileDestination._new_lane)
+    handler: DestHandler
 
     def __init__(self, user: _User, tid: tuple[int, int]) -> None:
-        self.user = user
+        super().__init__(user)
         self.tid = tid
         self.dest_name: str | None = None
         self.eof: Any = None  # its last EOF PDU
         self.started = False
-        self.last_heard_us = 0
-        self.quiet_until_us = 0
-        self.timers: weakref.WeakSet[SimCountdown] = weakref.WeakSet()  # its handler's
 
 
 class FileDestination:
