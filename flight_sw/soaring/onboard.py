@@ -15,16 +15,18 @@ not yet soaring vehicle goes through :meth:`Soaring.poll_engage`:
    (the hard limits the tracker clamps to are ``SOAR_PHI_LIM`` and ``AF_NLIM``), above the
    band's bottom (and ``PL_H_MIN``). Every cycle is flown at least ``SOAR_H_MARGIN`` above that
    floor: its bottom, flown at its highest airspeed, keeps room for tracking error. A vehicle
-   below the cycle's entry node is declined (a smaller cycle entered from there, tried,
-   took a vehicle at 900 m down to 110 m and left it there on the energy rule). A plan that did not converge, that loses energy, or that does not fit the altitude
-   band is **declined** with the reason (a status text, and soaring disarmed);
+   more than ``SOAR_H_MARGIN`` below the cycle's entry node is declined (a smaller cycle
+   entered from there, tried, took a vehicle at 900 m down to 110 m and left it there on the
+   energy rule). A plan that did not converge, that loses energy, or that does not fit the
+   altitude band is **declined** with the reason (a status text, and soaring disarmed);
 3. **align**: the entry point is the node of the cycle whose airspeed and flight-path angle
    are nearest the vehicle's (at small bank); the vehicle turns its air-relative heading onto
    that node's heading wings-level-ish (``SOAR_ALIGN_RAD``), then enters SOAR there, with the
    cycle's altitudes shifted to the vehicle's (with a linear profile only the gradient
-   matters, not the absolute wind). Entered less than ``SOAR_H_MARGIN`` over its floor, the
-   first cycle's reference rises to the margin over its descent: the vehicle reaches the
-   bottom a little slower (~2 m/s for 50 m at 100 m/s), not lower.
+   matters, not the absolute wind). Entered less than ``SOAR_H_MARGIN`` over its floor (or
+   below the node: height lost in the turn), the first cycle's reference starts at the
+   vehicle and rises to the margin over its descent: the vehicle reaches the bottom a little
+   slower (~2 m/s for 50 m at 100 m/s), not lower.
 
 In SOAR, :meth:`Soaring.step` turns the cycle into attitude references every step (time
 ``tau`` since the cycle start, wrapped by the period)::
@@ -39,9 +41,12 @@ velocity minus the estimated wind; the cycle's frame has ``x`` along the estimat
 Flying the planned load factor rather than the planned CL keeps the turn geometry when the
 airspeed is off the plan. At each cycle end the measured gain (estimated total energy at the
 end minus at the start) is recorded, the cycle is re-planned from the latest gradient
-estimate (warm-started from the current cycle), and the vehicle leaves SOAR for GLIDE if the
-new plan loses energy, or at any time if the estimated energy falls ``SOAR_E_MARGIN`` below
-the energy at engagement, or the altitude leaves the band, or the ground disables soaring.
+estimate (warm-started from the current cycle); the next cycle starts at the vehicle's
+altitude and its reference moves over the period to where its start energy equals the
+vehicle's. The vehicle leaves SOAR for GLIDE if the new plan loses energy, or at any time if
+the estimated energy falls ``SOAR_E_MARGIN`` below the plan's lowest within ``SOAR_E_LAG_S``
+of the cycle's phase (a vehicle late in the climb is not losing energy), or the altitude
+leaves the band, or the ground disables soaring.
 Left on one of those tracking rules (not for a plan that loses energy, not by the ground),
 soaring stays armed (``SOAR_REARM``): the vehicle glides, waits for the gradient, plans and
 enters again, so that an autonomous vehicle between passes is not left gliding to the ground
@@ -100,6 +105,9 @@ PARAMS = (
     Param("SOAR_ARM_S", 900.0, "s", 1.0, 1e6, "armed soaring gives up waiting for the gradient after this"),
     Param("SOAR_E_MARGIN", 600.0, "J", 0.0, 1e6,
           "SOAR is left when the estimated energy falls this far below the plan's"),
+    Param("SOAR_E_LAG_S", 8.0, "s", 0.0, 60.0,
+          "the energy rule compares with the plan's lowest energy within this much of the cycle's "
+          "phase: a vehicle a few seconds behind its reference in the climb is late, not losing energy"),
     Param("SOAR_PLAN_PHI", 0.96, "rad", 0.1, 1.5, "bank bound of the onboard plan (margin to SOAR_PHI_LIM)"),
     Param("SOAR_PLAN_N", 1.75, "g", 1.0, 10.0,
           "load-factor bound of the onboard plan (the controller flies at most CTL_N_FRAC AF_NLIM)"),
@@ -374,11 +382,12 @@ class Soaring:
         k, mirror, wind_dir = self._entry(est, cycle)
         self._entry_index = k
         h_offset = est.alt_m - float(cycle.h[k])
-        if h_offset < 0.0:
+        margin = self.params["SOAR_H_MARGIN"]
+        if h_offset < -margin:
             return (f"the cycle is entered at {float(cycle.h[k]):.0f} m and {float(cycle.va[k]):.0f} m/s; "
-                    f"the vehicle will be {-h_offset:.0f} m lower (the cycle would go below its floor "
-                    f"{float(np.min(cycle.h)):.0f} m)")
-        h_offset = max(h_offset, self.params["SOAR_H_MARGIN"])
+                    f"the vehicle will be {-h_offset:.0f} m lower, more than SOAR_H_MARGIN {margin:.0f} m "
+                    f"(the cycle would go below its floor {float(np.min(cycle.h)):.0f} m)")
+        h_offset = max(h_offset, margin)
         band = self.request
         hi = band.alt_upper_m if band else math.inf
         h_hi = float(np.max(cycle.h)) + h_offset
@@ -391,10 +400,9 @@ class Soaring:
         cycle, a = self._flown()
         k = self._entry_index
         a.start_us = time_us
-        # from where the vehicle is (never below the floor: it lost more height in ALIGN than
-        # allowed for, it starts a little under the reference), to SOAR_H_MARGIN over the floor
-        # by the cycle's end
-        a.h_offset_start_m = max(0.0, est.alt_m - float(cycle.h[k]))
+        # from where the vehicle is (below the node when it lost height in ALIGN or was lower
+        # to start with) to SOAR_H_MARGIN over the floor by the cycle's end
+        a.h_offset_start_m = est.alt_m - float(cycle.h[k])
         a.h_offset_m = max(self.params["SOAR_H_MARGIN"], a.h_offset_start_m)
         a.ramp_end_s = float(cycle.period_s)
         a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(a.tau0_s))
@@ -415,7 +423,7 @@ class Soaring:
         tau = a.tau0_s + (time_us - a.start_us) * 1e-6
         period = float(self.cycle.period_s)
         ref = self.cycle.reference(min(tau, period))
-        deficit = self._plan_energy(ref) + a.energy_offset_j - est.total_energy_j
+        deficit = self._lowest_plan_energy(tau) + a.energy_offset_j - est.total_energy_j
         if deficit > p["SOAR_E_MARGIN"]:
             why = (f"energy {est.total_energy_j:.0f} J is {deficit:.0f} J below the plan "
                    f"(floor {p['SOAR_E_MARGIN']:.0f} J)")
@@ -459,6 +467,22 @@ class Soaring:
         _, a = self._flown()
         return m * (g * (ref.h_m + a.h_offset_start_m) + 0.5 * ref.va_m_s ** 2)
 
+    def _lowest_plan_energy(self, tau_s: float) -> float:
+        """The plan's lowest energy (as :meth:`_plan_energy`) within ``SOAR_E_LAG_S`` of ``tau_s``
+        in this cycle: at the nodes in the window and at its ends."""
+        cycle, a = self._flown()
+        period = float(cycle.period_s)
+        lag = self.params["SOAR_E_LAG_S"]
+        lo, hi = min(max(0.0, tau_s - lag), period), min(period, tau_s + lag)
+        lowest = min(self._plan_energy(cycle.reference(lo)), self._plan_energy(cycle.reference(hi)))
+        inside = (cycle.t > lo) & (cycle.t < hi)
+        if inside.any():
+            m = param_value(self.params, "AF_MASS")
+            g = param_value(self.params, "ENV_G")
+            e = m * (g * (cycle.h[inside] + a.h_offset_start_m) + 0.5 * cycle.va[inside] ** 2)
+            lowest = min(lowest, float(np.min(e)))
+        return lowest
+
     def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
         flown, a = self._flown()
         st = self.status
@@ -482,13 +506,17 @@ class Soaring:
         self.cycle = cycle
         st.planned_gain_j = float(cycle.energy_gain_J)
         a.start_us, a.tau0_s = time_us, 0.0
-        # the next cycle sits where its start energy equals the vehicle's: energy gained
-        # becomes height (never below the floor plus SOAR_H_MARGIN), not ever more speed
+        # the next cycle starts where the vehicle is and rises (or sinks) over its period to
+        # where its start energy equals the vehicle's: energy gained becomes height (never below
+        # the floor plus SOAR_H_MARGIN), not ever more speed. Put there at once, a bottom 4 m/s
+        # faster than the new cycle's was a reference 100 m higher, which the vehicle climbed
+        # late and left SOAR on the energy rule (relay-sol, 2026-12-25).
         g = param_value(self.params, "ENV_G")
         e_per_weight = est.total_energy_j / (param_value(self.params, "AF_MASS") * g)
-        a.h_offset_m = a.h_offset_start_m = max(self.params["SOAR_H_MARGIN"],
-                                                e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
-        a.ramp_end_s = 0.0
+        a.h_offset_m = max(self.params["SOAR_H_MARGIN"],
+                           e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
+        a.h_offset_start_m = est.alt_m - float(cycle.h[0])
+        a.ramp_end_s = float(cycle.period_s)
         a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(0.0))
         return None
 
