@@ -164,6 +164,10 @@ class RadioPort(Protocol):
         """The telemetry plan's interval for a periodic message (µs; -1 off), see :class:`Periodic`."""
         ...
 
+    def plan_spare_bps(self) -> float:
+        """What the telemetry plan leaves unused of its usable rate, bit/s (inf without a budget)."""
+        ...
+
     def build(self, msg_id: int) -> Any:
         """A telemetry message as the streams would send it now (None without data)."""
         ...

@@ -35,6 +35,7 @@ on the simulation time given to :meth:`RadioLink.poll`, no wall clock is read.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -138,6 +139,11 @@ class _Port:
     def plan_interval_us(self, name: str) -> int:
         assert self._streams is not None, "RadioLink wires the streams first"
         return self._streams.plan.interval_us(name)
+
+    def plan_spare_bps(self) -> float:
+        assert self._streams is not None, "RadioLink wires the streams first"
+        plan = self._streams.plan
+        return max(0.0, plan.usable_bps - plan.bps) if plan.budget_bps > 0 else math.inf
 
     def build(self, msg_id: int) -> Any:
         assert self._builders is not None, "RadioLink wires the builders first"

@@ -41,8 +41,8 @@ round trip is longer than a contact (relay) each contact carries every segment c
 the last, not one. PDUs go down only in
 contact (a ground HEARTBEAT within ``RAD_LOSS_S``: the link watch), as
 ``SAILPLANE_CFDP_PDU`` at no more than ``REC_FD_BPS`` (a token bucket of one second;
-0: the telemetry plan's margin, ``RAD_DL_BPS * RAD_DL_MARGIN / 2``, or unlimited without a
-budget). When the ground's Finished PDU confirms a segment, it is deleted. The CFDP timers
+0: what the telemetry plan leaves unused of its usable rate, ``port.plan_spare_bps()``, plus
+half its margin, ``RAD_DL_BPS * RAD_DL_MARGIN / 2``; unlimited without a budget). When the ground's Finished PDU confirms a segment, it is deleted. The CFDP timers
 come from ``REC_FD_RTT_S`` and the contact plan's longest gap ``MODE_LINK_GAP_S``
 (:meth:`protocols.file_delivery.CfdpLimits.for_link`), so one transaction outlives a gap
 between passes.
@@ -71,8 +71,9 @@ PARAMS = (
     Param("REC_PERIOD_S", 30.0, "s", 0.1, 3600.0,
           "One telemetry record (HIGH_LATENCY2, SYS_STATUS, SOARING_STATUS) is stored on board every this long."),
     Param("REC_FD_BPS", 0.0, "bit/s", 0.0, 1e9,
-          "Downlink rate file delivery of the records may use (0: half the telemetry plan's margin, "
-          "RAD_DL_BPS * RAD_DL_MARGIN / 2; unlimited without a budget)."),
+          "Downlink rate file delivery of the records may use (0: what the telemetry plan leaves unused "
+          "of its usable rate plus half its margin, RAD_DL_BPS * RAD_DL_MARGIN / 2; unlimited without a "
+          "budget)."),
     Param("REC_FD_RTT_S", 10.0, "s", 0.0, 10000.0,
           "Round trip of the link (2 x light time + store-and-forward) for the file-delivery timers; "
           "derived by the launcher from the scenario."),
@@ -193,7 +194,9 @@ class RecordService(Service):
             return rate
         budget = float(self.params["RAD_DL_BPS"]) if "RAD_DL_BPS" in self.params else 0.0
         margin = float(self.params["RAD_DL_MARGIN"]) if "RAD_DL_MARGIN" in self.params else 0.25
-        return budget * margin / 2 if budget > 0 else math.inf
+        if budget <= 0:
+            return math.inf
+        return self._port.plan_spare_bps() + budget * margin / 2
 
     def _send_pdus(self, now_us: int) -> None:
         if not self._in_contact():

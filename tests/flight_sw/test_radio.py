@@ -493,6 +493,30 @@ def test_with_rad_dl_pause_the_streams_stop_while_the_link_is_lost_and_events_st
         rig.close()
 
 
+@pytest.mark.parametrize("budget_bps", [32000.0, 2000.0])
+def test_record_files_get_what_the_telemetry_plan_leaves_unused(tmp_path, budget_bps):
+    """REC_FD_BPS = 0: the record files may use the telemetry plan's unused rate plus half its
+    margin. On relay (32 kbit/s at a pass's edge) the plan uses 11.2 of 24 kbit/s: with half
+    the margin alone (4 kbit/s, 0.48 MB over a sol's 960 s of passes) a sol's 0.6 MB of records
+    did not fit. On dte (2 kbit/s) the plan fills its 1.5 kbit/s: half the margin, as before."""
+    from flight_sw import tlm_plan
+    from flight_sw.radio import records
+
+    rig = Rig({"RAD_DL_BPS": budget_bps}, extra_params=tlm_plan.PARAMS + records.PARAMS)
+    try:
+        svc = rig.radio.attach_records(tmp_path)
+        plan = rig.radio.plan
+        spare = plan.usable_bps - plan.bps
+        assert plan.usable_bps == pytest.approx(0.75 * budget_bps) and spare >= 0.0
+        assert svc._rate_bps() == pytest.approx(spare + budget_bps * 0.25 / 2)
+        if budget_bps > 10000:
+            assert svc._rate_bps() > 3 * budget_bps * 0.25 / 2, plan.table()  # far more than half the margin
+        rig.params.set("REC_FD_BPS", 1234.0)
+        assert svc._rate_bps() == 1234.0  # set: as set
+    finally:
+        rig.close()
+
+
 def test_a_vehicle_heartbeat_does_not_count_as_the_ground(rig):
     rig.step()
     rig.ground.mav.heartbeat_send(d.MAV_TYPE_FIXED_WING, d.MAV_AUTOPILOT_GENERIC, 0, 0, 0)
