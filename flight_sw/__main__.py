@@ -142,6 +142,12 @@ def cmd_run(args: argparse.Namespace) -> int:
             "commands_refused": (cmdq.stats.expired + sum(cmdq.stats.refused_by_reason.values())
                                  if cmdq is not None else 0),
             "restarts": persist.restarts if persist is not None else 0,
+            # the uplink's signature check (this process): on (a key), and the frames it dropped
+            "uplink_signing": ({"checked": fsw.radio.signing_state() is not None,
+                                "dropped": {"unsigned": fsw.radio.stats.uplink_unsigned,
+                                            "bad_signature": fsw.radio.stats.uplink_bad_signature,
+                                            "replayed": fsw.radio.stats.uplink_replayed}}
+                               if fsw.radio is not None else None),
             # the on-board record store (cumulative over restarts): records numbered, closed into segments,
             # confirmed by the ground, lost on board (dropped or refused when full)
             "records": ({"generated": records.store.stats.next_record, "closed": records.store.stats.closed_records,

@@ -43,10 +43,12 @@ airspeed is off the plan. At each cycle end the measured gain (estimated total e
 end minus at the start) is recorded, the cycle is re-planned from the latest gradient
 estimate (warm-started from the current cycle); the next cycle starts at the vehicle's
 altitude and its reference moves over the period to where its start energy equals the
-vehicle's. The vehicle leaves SOAR for GLIDE if the new plan loses energy, or at any time if
-the estimated energy falls ``SOAR_E_MARGIN`` below the plan's lowest within ``SOAR_E_LAG_S``
-of the cycle's phase (a vehicle late in the climb is not losing energy), or the altitude
-leaves the band, or the ground disables soaring.
+vehicle's. The vehicle leaves SOAR for GLIDE if the new plan loses energy; from the top of a
+cycle on if the estimated energy is so far below the plan's lowest within ``SOAR_E_LAG_S`` of
+the cycle's phase (a vehicle late is not losing energy) that the cycle would lose more than
+``SOAR_E_MARGIN`` (a deficit beyond the planned gain; a smaller one only makes the next
+cycle, planned for the energy the vehicle has, a little slower); at any time if the altitude
+leaves the band; or when the ground disables soaring.
 Left on one of those tracking rules (not for a plan that loses energy, not by the ground),
 soaring stays armed (``SOAR_REARM``): the vehicle glides, waits for the gradient, plans and
 enters again, so that an autonomous vehicle between passes is not left gliding to the ground
@@ -104,7 +106,8 @@ PARAMS = (
     Param("SOAR_GRAD_SIG", 0.006, "1/s", 1e-4, 0.1, "engage only when the gradient's 1-sigma is below this"),
     Param("SOAR_ARM_S", 900.0, "s", 1.0, 1e6, "armed soaring gives up waiting for the gradient after this"),
     Param("SOAR_E_MARGIN", 600.0, "J", 0.0, 1e6,
-          "SOAR is left when the estimated energy falls this far below the plan's"),
+          "SOAR is left (from the top of a cycle on) when the estimated energy is so far below the plan's "
+          "that the cycle would lose more than this: deficit > planned gain + SOAR_E_MARGIN"),
     Param("SOAR_E_LAG_S", 8.0, "s", 0.0, 60.0,
           "the energy rule compares with the plan's lowest energy within this much of the cycle's "
           "phase: a vehicle a few seconds behind its reference in the climb is late, not losing energy"),
@@ -423,10 +426,18 @@ class Soaring:
         tau = a.tau0_s + (time_us - a.start_us) * 1e-6
         period = float(self.cycle.period_s)
         ref = self.cycle.reference(min(tau, period))
-        deficit = self._lowest_plan_energy(tau) + a.energy_offset_j - est.total_energy_j
-        if deficit > p["SOAR_E_MARGIN"]:
-            why = (f"energy {est.total_energy_j:.0f} J is {deficit:.0f} J below the plan "
-                   f"(floor {p['SOAR_E_MARGIN']:.0f} J)")
+        # the energy rule: from the top on (the reference descending), where whether to dive
+        # again is decided with the height still there, and only for a cycle that would lose
+        # energy (a deficit beyond its planned gain): the next cycle is planned for the energy
+        # the vehicle has. Left 600 J short of the plan (30 m of height) in the climb after a
+        # re-plan, a vehicle gaining 700 J a cycle could not enter again and glided to the
+        # ground (relay-sol, 2026-12-25)
+        gain = float(self.cycle.energy_gain_J)
+        deficit = (self._lowest_plan_energy(tau) + a.energy_offset_j - est.total_energy_j
+                   if ref.gamma_rad <= 0.0 else -math.inf)
+        if deficit > gain + p["SOAR_E_MARGIN"]:
+            why = (f"energy {est.total_energy_j:.0f} J is {deficit:.0f} J below the plan: the cycle would lose "
+                   f"{deficit - gain:.0f} J (floor {p['SOAR_E_MARGIN']:.0f} J)")
             return "leave", self.leave(why, time_us)
         band = self.request
         if band is not None:

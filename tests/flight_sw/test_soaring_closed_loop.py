@@ -198,30 +198,40 @@ def test_soaring_engaged_low_never_takes_the_vehicle_below_the_band():
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("rearm", [1, 0])
 def test_soaring_left_on_a_tracking_rule_stays_armed(rearm):
-    # An energy margin no tracker holds (50 J) makes SOAR leave on the energy rule at once. With
-    # SOAR_REARM (the default) soaring stays armed: the vehicle glides SOAR_REARM_S, then plans
-    # again (here at the gradient estimate after the turn, 0.018 1/s against 0.023 true, which
-    # loses energy: declined, said so). With 0 it is disarmed at once and never plans again. (A
-    # vehicle alone between relay passes was left gliding into the ground by one cycle it could
-    # not follow: relay-sol, 2026-12-25.)
-    cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0, "SOAR_E_MARGIN": 50.0, "SOAR_REARM": rearm})
+    # The shear weakens after the first bottom (the plant's dW/dh 0.023 -> 0.008 1/s over 30 s):
+    # the climb gains far less than planned and the vehicle runs short of energy near the top,
+    # so a tracking rule takes it out of SOAR there (here the airspeed floor; or the energy rule
+    # for a cycle that would lose energy), with its height. With SOAR_REARM (the default) soaring
+    # stays armed: the vehicle glides SOAR_REARM_S, then plans again. With 0 it is disarmed at
+    # once and never plans again. (A vehicle alone between relay passes was left gliding into
+    # the ground by one cycle it could not follow: relay-sol, 2026-12-25.)
+    cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0, "SOAR_REARM": rearm})
     cl.run(20.0)
     assert cl.fsw.command(SOAR, (1, NAN, 30, 8000, NAN, 0), cl.plant.time_us)[0] == 0
     soaring = cl.fsw.modes.soaring
     watch = Watch()
-    left_at = []
+    left_at: list = []
+    weakened: list = []
+    wind = cl.plant.wind  # the plant's own field: its linear profile's gradient, eased down
 
     def hook(c):
         watch(c)
-        if not left_at and any("left SOAR" in why for _, _, why in watch.modes):
-            left_at.append(c.time_s)
-        return bool(left_at) and (soaring.status.plans >= 2 or c.time_s > left_at[0] + 90.0)
+        if soaring.status.cycle_index >= 1 and not left_at:
+            if not weakened:
+                weakened.append(c.time_s)
+            wind._beta = 0.023 - 0.015 * min(1.0, (c.time_s - weakened[0]) / 30.0)
+        if not left_at and weakened and c.fsw.modes.mode is Mode.GLIDE:
+            left_at.append((c.time_s, -c.plant.state[2], soaring.status.plans))
+        return bool(left_at) and (soaring.status.plans > left_at[0][2] or c.time_s > left_at[0][0] + 90.0)
 
-    cl.run(400.0, hook=hook)
-    left = [why for _, mode, why in watch.modes if mode == "GLIDE" and "left SOAR" in why]
-    assert left and "below the plan" in left[0], watch.modes
+    cl.run(600.0, hook=hook)
+    assert left_at, watch.modes
+    t_left, h_left, plans = left_at[0]
+    left = [w for t, m, w in watch.modes if m == "GLIDE" and t >= t_left - 0.01]
+    assert left and ("below the plan" in left[0] or "below the SOAR floor" in left[0]), watch.modes
+    assert h_left > 500.0, (t_left, h_left)  # high in the cycle, with the height
     if rearm:
-        assert "stays armed" in left[0] and soaring.status.plans == 2, (soaring.status.plans, soaring.reason)
-        assert cl.time_s >= left_at[0] + cl.fsw.params["SOAR_REARM_S"] - 0.1  # not before the hold ends
+        assert "stays armed" in left[0] and soaring.status.plans == plans + 1, (soaring.status.plans, soaring.reason)
+        assert cl.time_s >= t_left + cl.fsw.params["SOAR_REARM_S"] - 0.1  # not before the hold ends
     else:
-        assert soaring.status.plans == 1 and not soaring.armed, watch.modes
+        assert soaring.status.plans == plans and not soaring.armed, watch.modes

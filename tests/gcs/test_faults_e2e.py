@@ -65,6 +65,11 @@ def test_ci_matrix_passes_under_two_local_jobs(jobs_run):
     assert [(r["unit"], r["type"], r["applied_s"]) for r in baro] == [("baro", "stuck", 15.0)]
     assert baro[0]["detected"] is True and 0 <= baro[0]["delay_s"] < 10.0
     assert doc["table"] and len(doc["table"][0]) == len(COLUMNS)
+    # every case's stack signs its uplink as `sailplane up` does, and the vehicle checked it:
+    # nothing the station sent was dropped
+    for c in doc["cases"]:
+        assert c["figures"]["uplink_signing"] == {"checked": True, "dropped": {"unsigned": 0, "bad_signature": 0,
+                                                                             "replayed": 0}}, c["case"]
 
 
 def test_a_dask_cluster_gives_the_same_verdicts_and_figures(jobs_run, dask_run):
