@@ -278,6 +278,7 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
     from gcs.sequence.schema import Sequence, SequenceError
     from gcs.station import Station, StationError
     from gcs.up import ProcessError, Stack, record_file_limits
+    from protocols.signing import new_key_file
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -306,10 +307,15 @@ def run_case(case: dict, run_dir: str | Path) -> dict:
     collected: dict[str, Any] = {}
     try:
         endpoints: list[str] = []
-        stack = Stack(run_dir, str(scenario), case.get("duration_s"), False, endpoints)
+        # signed as `sailplane up` and `run` are (every uplink frame, on every link): a key of the
+        # case's own, in its run folder (not the operator's vehicle key)
+        key_file = run_dir / "signing.key"
+        key = new_key_file(key_file)
+        stack = Stack(run_dir, str(scenario), case.get("duration_s"), False, endpoints,
+                      signing_key_file=str(key_file))
         sync_s = case.get("ground_sync_s")
         station = Station(stack.zenoh, ground_sync_s=sync_s, records_dir=run_dir / "records",
-                          file_limits=record_file_limits(str(scenario)))
+                          file_limits=record_file_limits(str(scenario)), signing_key=key)
         if not sync_s:  # under ground sync the station is on Zenoh itself
             endpoints.append(f"udp:127.0.0.1:{station.port}")  # the Stack reads this very list at start
         st = station
@@ -559,6 +565,11 @@ def figures(case: dict, summary: dict | None, collected: dict, run_dir: Path) ->
                              "up_corrupted": up.get("corrupted_frames")}
     else:
         out["link_drops"] = UNAVAILABLE
+
+    # the uplink's signature check on board: on, and what it dropped (the station signs every
+    # frame: anything dropped came from elsewhere or was replayed)
+    signing = fsw.get("uplink_signing")
+    out["uplink_signing"] = signing if isinstance(signing, dict) else UNAVAILABLE
 
     # sensor faults and their detection
     out["sensor_faults"] = _detections(case, collected, fsw)
