@@ -163,8 +163,9 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
         ``frames_sent``, ``frames_received`` (measured frames that reached the receiver
         byte-identical), ``frames_lost``, ``complete`` (none lost), ``frames_per_s`` (received
         frames over the time from the first put to the last arrival), ``latency_us`` (p50,
-        p90, p99, max), ``receiver`` (its socket's buffer and kernel drops), the bridge's
-        final stats (not in direct mode) and, in emulator mode, ``plant`` (the plant's radio
+        p90, p99, max), ``receiver`` (its socket's buffer and kernel drops),
+        ``warmup_until_path_up`` (warm-up frames put until one arrived), the bridge's final
+        stats (not in direct mode) and, in emulator mode, ``plant`` (the plant's radio
         counters from its final summary: frames read, the radio socket's kernel drops and
         buffer, and the emulator's downlink counts).
     """
@@ -245,6 +246,8 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
                     break
             except queue.Empty:
                 pass
+        path_up_after = i  # frames put until one reached the receiver: the earlier ones may have
+        # gone before a subscription on the path matched (a start-up race, not a loss of the link)
         while i < warmup:
             put(data[i])
             i += 1
@@ -287,6 +290,7 @@ def measure(frames: int = 20000, rate_hz: float | None = None, mode: str = "proc
             "frames_per_s": round(len(got) / max(1e-9, (t_end - t_start) / 1e9), 1),
             "latency_us": _percentiles(lat),
             "receiver": {k: result.get(k) for k in ("rx_buffer_bytes", "socket_drops", "foreign") if k in result},
+            "warmup_until_path_up": path_up_after,
         }
     finally:
         if rx.poll() is None:

@@ -25,7 +25,10 @@ def test_an_unpaced_burst_of_50000_frames_on_interactive_arrives_complete():
     plant = report["plant"]
     assert plant["radio_rx_socket_drops"] == 0 and plant["radio_rx_bad"] == 0
     assert plant["radio_rx_frames"] == plant["emulator_down"]["delivered_frames"] == plant["down_published"] >= 50_000
-    assert report["bridge_stats"]["down_frames"] == plant["down_published"]
+    # the bridge had every frame the plant published, but for warm-up frames published before its
+    # subscription matched (the path is up once one reaches the station: under load, 1 of 100)
+    early = report["warmup_until_path_up"] - 1
+    assert plant["down_published"] - early <= report["bridge_stats"]["down_frames"] <= plant["down_published"]
 
 
 def test_what_the_kernel_drops_at_the_radio_socket_is_counted():
