@@ -206,6 +206,7 @@ class Soaring:
         self._planner = planner  # (model, beta, options, guess) -> Cycle; default: plan_cycle
         self._entry_index = 0
         self.last_reference: CycleReference | None = None  # the cycle's references at the last step (for logs and tests)
+        self._node_energy: tuple | None = None  # (cycle, m (g h + va^2 / 2) at its nodes, m g)
 
     # -- the ground's command -----------------------------------------------------------------
     @staticmethod
@@ -480,19 +481,23 @@ class Soaring:
 
     def _lowest_plan_energy(self, tau_s: float) -> float:
         """The plan's lowest energy (as :meth:`_plan_energy`) within ``SOAR_E_LAG_S`` of ``tau_s``
-        in this cycle: at the nodes in the window and at its ends."""
+        in this cycle: at the nodes in the window and at its ends (linear between nodes). The
+        nodes' energies are computed once per cycle (every step of the descent asks)."""
         cycle, a = self._flown()
+        if self._node_energy is None or self._node_energy[0] is not cycle:
+            m = param_value(self.params, "AF_MASS")
+            g = param_value(self.params, "ENV_G")
+            self._node_energy = (cycle, m * (g * cycle.h + 0.5 * cycle.va ** 2), m * g)
+        _, e, weight = self._node_energy
+        t = cycle.t
         period = float(cycle.period_s)
         lag = self.params["SOAR_E_LAG_S"]
         lo, hi = min(max(0.0, tau_s - lag), period), min(period, tau_s + lag)
-        lowest = min(self._plan_energy(cycle.reference(lo)), self._plan_energy(cycle.reference(hi)))
-        inside = (cycle.t > lo) & (cycle.t < hi)
-        if inside.any():
-            m = param_value(self.params, "AF_MASS")
-            g = param_value(self.params, "ENV_G")
-            e = m * (g * (cycle.h[inside] + a.h_offset_start_m) + 0.5 * cycle.va[inside] ** 2)
-            lowest = min(lowest, float(np.min(e)))
-        return lowest
+        i, j = int(np.searchsorted(t, lo, side="right")), int(np.searchsorted(t, hi, side="left"))
+        lowest = min(float(np.interp(lo, t, e)), float(np.interp(hi, t, e)))
+        if j > i:
+            lowest = min(lowest, float(e[i:j].min()))
+        return lowest + weight * a.h_offset_start_m
 
     def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
         flown, a = self._flown()
