@@ -43,7 +43,9 @@ airspeed is off the plan. At each cycle end the measured gain (estimated total e
 end minus at the start) is recorded, the cycle is re-planned from the latest gradient
 estimate (warm-started from the current cycle); the next cycle starts at the vehicle's
 altitude and its reference moves over the period to where its start energy equals the
-vehicle's. The vehicle leaves SOAR for GLIDE if the new plan loses energy; from the top of a
+vehicle's, but no higher than keeps its top ``SOAR_H_MARGIN`` under the band's top (there
+the energy gained is flown as speed; the planner's ceiling is the band's top less twice the
+margin). The vehicle leaves SOAR for GLIDE if the new plan loses energy; from the top of a
 cycle on if the estimated energy is so far below the plan's lowest within ``SOAR_E_LAG_S`` of
 the cycle's phase (a vehicle late is not losing energy) that the cycle would lose more than
 ``SOAR_E_MARGIN`` (a deficit beyond the planned gain; a smaller one only makes the next
@@ -295,10 +297,12 @@ class Soaring:
         return max(pl_h_min, band_lo)
 
     def _plan_ceiling(self) -> float:
-        """The planned cycles' highest altitude: the band's top and ``PL_H_MAX``."""
+        """The planned cycles' highest altitude: ``PL_H_MAX``, and the band's top less twice
+        ``SOAR_H_MARGIN`` (a cycle flown the margin over its floor keeps the margin under the
+        top too)."""
         band_hi = self.request.alt_upper_m if self.request else math.inf
         pl_h_max = self.params["PL_H_MAX"] if "PL_H_MAX" in self.params else math.inf
-        return min(pl_h_max, band_hi)
+        return min(pl_h_max, band_hi - 2.0 * self.params["SOAR_H_MARGIN"])
 
     def poll_engage(self, est: Estimate, time_us: int) -> tuple[str, str] | AttitudeSetpoint | None:
         """For an armed vehicle not yet in SOAR: None (keep the current mode), a setpoint
@@ -529,8 +533,14 @@ class Soaring:
         # late and left SOAR on the energy rule (relay-sol, 2026-12-25).
         g = param_value(self.params, "ENV_G")
         e_per_weight = est.total_energy_j / (param_value(self.params, "AF_MASS") * g)
-        a.h_offset_m = max(self.params["SOAR_H_MARGIN"],
-                           e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g)))
+        margin = self.params["SOAR_H_MARGIN"]
+        by_energy = e_per_weight - (float(cycle.h[0]) + float(cycle.va[0]) ** 2 / (2.0 * g))
+        # ... up to the band's top less the margin: there the energy gained is flown as speed
+        # (and drag), not height. Raised without a cap, a vehicle soaring for hours climbed
+        # ~50 m a cycle toward the top, where the band rule would have taken it out of SOAR.
+        band_hi = self.request.alt_upper_m if self.request else math.inf
+        ceiling = band_hi - margin - float(np.max(cycle.h))
+        a.h_offset_m = max(margin, min(by_energy, ceiling))
         a.h_offset_start_m = est.alt_m - float(cycle.h[0])
         a.ramp_end_s = float(cycle.period_s)
         a.energy_offset_j = est.total_energy_j - self._plan_energy(cycle.reference(0.0))

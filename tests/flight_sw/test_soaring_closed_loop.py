@@ -235,3 +235,35 @@ def test_soaring_left_on_a_tracking_rule_stays_armed(rearm):
         assert cl.time_s >= t_left + cl.fsw.params["SOAR_REARM_S"] - 0.1  # not before the hold ends
     else:
         assert soaring.status.plans == plans and not soaring.armed, watch.modes
+
+
+@pytest.mark.timeout(600)
+def test_soaring_under_the_bands_top_flies_the_gain_as_speed_not_out_of_the_band():
+    # Every cycle gains ~50 m of height (energy gained becomes height). Soaring for hours (the
+    # stack's relay-sol: 83 cycles from 225 s to 10,080 s, 1.5 -> 4.5 km) that climbs toward the
+    # band's top, where the band rule would take the vehicle out of SOAR and a re-plan could no
+    # longer fit. Under a 1,400 m top the fourth cycle reached it (SOAR left at 1,400 m, entered
+    # again after SOAR_REARM_S): the cycles now stop SOAR_H_MARGIN under the top and the vehicle
+    # soars on there (truth 1,361 m at most), the gain flown as speed.
+    cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0})
+    cl.run(20.0)
+    top = 1400.0
+    assert cl.fsw.command(SOAR, (1, NAN, 30, top, NAN, 0), cl.plant.time_us)[0] == 0
+    watch = Watch()
+    highest = [0.0]
+
+    def hook(c):
+        watch(c)
+        if c.fsw.modes.mode is Mode.SOAR:
+            highest[0] = max(highest[0], -c.plant.state[2])
+        return len(watch.cycle_end_energy) >= 5
+
+    cl.run(900.0, hook=hook)
+    assert cl.fsw.modes.mode is Mode.SOAR, watch.modes
+    assert len(watch.cycle_end_energy) >= 5, watch.modes
+    assert [m for _, m, _ in watch.modes].count("SOAR") == 1, watch.modes  # never left (before: at the top)
+    assert highest[0] <= top - 0.5 * cl.fsw.params["SOAR_H_MARGIN"], highest[0]  # truth, in SOAR
+    margin = cl.fsw.params["SOAR_H_MARGIN"]
+    cyc, a = cl.fsw.modes.soaring.cycle, cl.fsw.modes.soaring.anchor
+    assert float(np.max(cyc.h)) + a.h_offset_m <= top - margin + 1e-6  # the reference's top
+    assert float(np.max(cyc.h)) + a.h_offset_m >= top - margin - 60.0, (np.max(cyc.h), a.h_offset_m)  # at the cap
