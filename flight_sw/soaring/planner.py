@@ -47,6 +47,7 @@ the bang-bang bank arcs against midpoint ringing; it moves the energy gain by ~1
 
 from __future__ import annotations
 
+import bisect
 import functools
 import json
 import math
@@ -301,14 +302,37 @@ class Cycle:
             out.append(_hermite(arr[2 * k], f[2 * k] * dt, arr[2 * k + 2], f[2 * k + 2] * dt, s))
         return tuple(out)
 
+    @functools.cached_property
+    def _scalar_tables(self) -> tuple[list[float], tuple[list[float], ...], list[list[float]]]:
+        """Node times, point values and state rates as Python lists, for :meth:`reference`."""
+        values = tuple(a.tolist() for a in (self.cl, self.phi, self.h, self.va, self.gamma, self.psi))
+        return self.t[0::2].tolist(), values, self.rates.tolist()
+
     def reference(self, t_s: float) -> CycleReference:
-        """Every reference at ``t_s`` seconds after the cycle's start (repeating every period)."""
-        phase, _, _, _ = self._locate(t_s)
-        cl, phi = self.controls_at(t_s)
-        h, va, gamma, psi = self.states_at(t_s)
-        return CycleReference(t_s=float(t_s), phase_s=float(phase), cycle_index=int(max(t_s, 0.0) // self.period_s),
-                              cl=float(cl), phi_rad=float(phi), gamma_rad=float(gamma), psi_rad=float(psi),
-                              va_m_s=float(va), h_m=float(h))
+        """Every reference at ``t_s`` seconds after the cycle's start (repeating every period).
+
+        The same pieces as :meth:`controls_at` and :meth:`states_at`, in scalar arithmetic:
+        the flight software asks once a control step, where numpy's per-call cost on arrays
+        of one would be most of the work (``tests/test_soaring.py`` holds the two equal).
+        """
+        t_nodes, (cl, phi, h, va, gamma, psi), rates = self._scalar_tables
+        t = float(t_s)
+        phase = t % self.period_s
+        k = min(max(bisect.bisect_right(t_nodes, phase) - 1, 0), len(t_nodes) - 2)
+        a, b = t_nodes[k], t_nodes[k + 1]
+        dt = b - a
+        s = (phase - a) / dt
+        i, m, j = 2 * k, 2 * k + 1, 2 * k + 2
+        s2, s3 = s * s, s * s * s
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+
+        def cubic(x: list[float], f: list[float]) -> float:  # _hermite with its basis computed once
+            return h00 * x[i] + h10 * (f[i] * dt) + h01 * x[j] + h11 * (f[j] * dt)
+
+        return CycleReference(t_s=t, phase_s=phase, cycle_index=int(max(t, 0.0) // self.period_s),
+                              cl=_quadratic(cl[i], cl[m], cl[j], s), phi_rad=_quadratic(phi[i], phi[m], phi[j], s),
+                              gamma_rad=cubic(gamma, rates[2]), psi_rad=cubic(psi, rates[3]),
+                              va_m_s=cubic(va, rates[1]), h_m=cubic(h, rates[0]))
 
     def initial_state(self) -> np.ndarray:
         """``[x, y, z, Va, gamma, psi]`` at the cycle's start (NED, ``z = -h``)."""

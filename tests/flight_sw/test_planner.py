@@ -347,6 +347,22 @@ def test_references_interpolate_the_collocation_and_repeat_every_period(cycles):
     assert len(json.loads(c.to_json(arrays=True))["phi"]) == 2 * c.nodes + 1
 
 
+def test_the_scalar_reference_is_the_vectorised_interpolation(cycles, imaging_cycle):
+    # the flight software's per-step reference is scalar arithmetic; the planner's
+    # re-integration uses controls_at/states_at on arrays: the two must be one interpolation
+    rng = np.random.default_rng(7)
+    for c in (cycles[0.023], imaging_cycle):
+        times = np.concatenate([rng.uniform(-c.period_s, 4 * c.period_s, 300), c.t, c.t + 2 * c.period_s,
+                                [0.0, c.period_s, np.nextafter(c.period_s, 0.0)]])
+        cl, phi = c.controls_at(times)
+        h, va, gamma, psi = c.states_at(times)
+        for j, t in enumerate(times):
+            ref = c.reference(float(t))
+            assert [ref.cl, ref.phi_rad, ref.h_m, ref.va_m_s, ref.gamma_rad, ref.psi_rad] == pytest.approx(
+                [cl[j], phi[j], h[j], va[j], gamma[j], psi[j]], rel=1e-12, abs=1e-12)
+            assert ref.phase_s == pytest.approx(float(np.mod(t, c.period_s)), abs=1e-12)
+
+
 def test_bad_input_is_refused_with_a_clear_error():
     with pytest.raises(ValueError, match="beta"):
         plan_cycle(MODEL, -0.01, OPTS)
