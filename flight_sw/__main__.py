@@ -14,6 +14,7 @@ import argparse
 import json
 import signal
 import sys
+import time
 
 from protocols import strict_json
 from protocols.prog import typed_prog
@@ -37,6 +38,7 @@ def _overrides(pairs: list[str]) -> dict[str, float]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from flight_sw.app import ActuatorEncoder, FlightSoftware
+    from flight_sw.rate_groups import AnswerTimes
     from flight_sw.app import all_params
     from flight_sw.params import ParamError, ParamStore
     from protocols.link import open_link
@@ -106,6 +108,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                       "state_dir": args.state_dir, "resuming": state is not None,
                       "restarts": persist.restarts if persist is not None else 0}), flush=True)
     encoder = ActuatorEncoder(hil.mav)
+    answer_times = AnswerTimes()
     try:
         while True:
             msgs = hil.recv(None)
@@ -113,9 +116,11 @@ def cmd_run(args: argparse.Namespace) -> int:
                 if not hil.connected():
                     break  # the plant ended the run (TCP closed); a serial line just goes quiet
                 continue
+            t0 = time.perf_counter()
             out = encoder.encode(fsw.on_hil_messages(msgs))
             if out:
                 hil.send_bytes(out)
+                answer_times.add(time.perf_counter() - t0)
     finally:
         hil.close()
         if persist is not None:
@@ -138,6 +143,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             # cumulative over restarts with --state-dir
             "mode_time_s": {m.name: us * 1e-6 for m, us in fsw.mode_time_us().items()},
             "radio_frames_sent": frames,
+            # polls that ran the radio's services (SCH_RADIO_HZ; this process)
+            "radio_service_polls": fsw.radio.stats.service_polls if fsw.radio is not None else 0,
+            # wall time from a sensor frame read to its answer sent (this process)
+            "answer_wall_us": answer_times.summary(),
             "commands_executed": cmdq.stats.executed if cmdq is not None else 0,
             "commands_refused": (cmdq.stats.expired + sum(cmdq.stats.refused_by_reason.values())
                                  if cmdq is not None else 0),

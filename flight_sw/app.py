@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from flight_sw import (command_queue, control, estimator, guidance, health, mission, model, modes, params, persist, radio,
-                       record_store, tlm_plan)
+                       rate_groups, record_store, tlm_plan)
 from flight_sw.radio import records as radio_records
 from flight_sw.control import AttitudeController
 from flight_sw.estimator import Estimator
@@ -59,7 +59,7 @@ __all__ = ["ActuatorEncoder", "FlightSoftware", "HilStats", "all_events", "all_p
 #: Modules whose ``PARAMS`` make the parameter table, in protocol index order (new modules go last:
 #: the indices of the others stay).
 PARAM_MODULES = (model, estimator, health, control, guidance, modes, onboard, planner, mission, radio, command_queue, persist,
-                 tlm_plan, record_store, radio_records)
+                 tlm_plan, record_store, radio_records, rate_groups)
 #: Modules whose ``EVENTS`` make the event catalogue (block 0x01 radio and commands, 0x02 modes,
 #: 0x03 estimator and sensor health, 0x04 mission, 0x05 soaring, 0x06 parameters, 0x07 persistence,
 #: 0x08 on-board records).

@@ -98,6 +98,7 @@ class RadioStats:
     events_unsent: int = 0  # ... that the link dropped at once (no peer): counted, not repeated
     events_overflowed: int = 0  # occurrences the event log discarded before the radio drained it
     event_repeats: int = 0  # SAILPLANE_EVENTs sent again by the repetition cycle (no STATUSTEXT)
+    service_polls: int = 0  # polls that ran the services (SCH_RADIO_HZ, or a frame or an event waiting)
     mission: MissionStats = field(default_factory=MissionStats)
 
 

@@ -54,6 +54,7 @@ from flight_sw.radio.records import RecordService
 from flight_sw.radio.signing import UplinkSigning
 from flight_sw.radio.streams import Streams
 from flight_sw.radio.telemetry import TelemetryBuilders
+from flight_sw.rate_groups import RateGroup
 from flight_sw.tlm_plan import Plan
 from flight_sw.types import Telemetry
 
@@ -186,6 +187,7 @@ class RadioLink:
         self.system_id = system_id
         self.component_id = component_id
         self.stats = RadioStats()
+        self._services_group = RateGroup()
         port = self._port = _Port(link, params, vehicle, self.stats, system_id, component_id)
         self._events = EventsService(port, self.events)
         self._signing = UplinkSigning(port, signing_key)
@@ -243,13 +245,30 @@ class RadioLink:
     # -- public API ---------------------------------------------------------------
 
     def poll(self, now_us: int) -> None:
-        """Handle everything received, run the timers, send what is due at ``now_us`` (sim µs)."""
+        """Handle everything received; run the services' timers and send what is due at
+        ``now_us`` (sim µs) when their rate group is due (``SCH_RADIO_HZ``,
+        :mod:`flight_sw.rate_groups`), when a frame arrived, or when an event waits."""
         self._port.begin_poll(now_us)
+        received = False
         for msg in self.link.recv(0.0):
             self._dispatch(msg)
+            received = True
         self.stats.rx_bad = self.link.stats.rx_bad
+        if not (received or self.events.pending or self._services_group.due(now_us)):
+            return
         for service in self._services:
             self._guard(service.poll, now_us)
+        self.stats.service_polls += 1
+        self._services_group.ran(now_us, self._services_interval_us())
+
+    def _services_interval_us(self) -> int:
+        """``1 / SCH_RADIO_HZ``, shortened to the fastest stream of the telemetry plan (0: every poll)."""
+        params = self.params
+        if "SCH_RADIO_HZ" not in params:
+            return 0  # a radio wired without the rate groups' parameters: every poll
+        interval = int(1e6 / params["SCH_RADIO_HZ"])
+        shortest = self._streams.shortest_interval_us()
+        return min(interval, shortest) if shortest > 0 else interval
 
     def link_ok(self, now_us: int) -> bool:
         """True if a ground-station HEARTBEAT arrived within ``RAD_LOSS_S`` of simulation time."""

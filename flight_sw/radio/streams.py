@@ -121,6 +121,8 @@ class Streams(Service):
         self._next_due_us: dict[int, int] = {}
         self._last_poll_us = 0
         self._plan: Plan | None = None  # the telemetry plan; None: to be made again (a rate changed)
+        self._shortest_for: Plan | None = None  # the plan _shortest_us was taken from
+        self._shortest_us = 0
         self._plan_told: tuple[tuple[str, int], ...] | None = None  # the intervals last told by TLM_PLAN
         self._last_mission = (-1, -1)  # (store version, current seq) last announced
         self._last_mode: Mode | None = None  # mode last announced in CURRENT_MODE
@@ -167,6 +169,15 @@ class Streams(Service):
         if self._plan is None:
             self._plan = self._make_plan()
         return self._plan
+
+    def shortest_interval_us(self) -> int:
+        """The shortest interval in the plan [µs] (0: no periodic message): how often the radio
+        must run its services to serve every stream at its rate."""
+        plan = self.plan
+        if plan is not self._shortest_for:
+            self._shortest_for = plan
+            self._shortest_us = min((e.interval_us for e in plan.entries if e.interval_us > 0), default=0)
+        return self._shortest_us
 
     def _make_plan(self) -> Plan:
         signed = self._port.signs_downlink

@@ -1,0 +1,94 @@
+"""Rate groups: which parts of the flight software run how often, in simulation time.
+
+The HIL step (the plant's rate, 250 Hz) drives everything, as a rate-group driver does
+(F´'s ``RateGroupDriver``, PX4's work queues). The estimator's INS propagation and the
+attitude controller run every step. A slower group runs on the first step whose sample time
+reaches its next due time; due times lie on a grid of its interval from sim time 0, so a
+group's schedule is the same in every run and after a restart.
+
+Public surface
+--------------
+``PARAMS``
+    ``SCH_RADIO_HZ``: the radio's services (telemetry streams, command statuses, event
+    repetition, file delivery, link timers). Frames received are handled every step, and a
+    step that received one, or has an event to tell, runs the services at once, so that an
+    answer does not wait for the group. A telemetry stream asked for faster than this makes
+    the group run at that stream's rate.
+:class:`RateGroup`
+    ``due(now_us)`` and ``ran(now_us, interval_us)``.
+:class:`AnswerTimes`
+    The wall time of each HIL step, from the sensor frame read to the answer sent: count,
+    mean, p50, p99 and max in µs (the ``finished`` record's ``answer_wall_us``). In lockstep
+    it is the flight software's share of the step; against real time, its deadline margin.
+"""
+
+from __future__ import annotations
+
+import math
+
+from flight_sw.params import Param
+
+__all__ = ["PARAMS", "AnswerTimes", "RateGroup"]
+
+PARAMS = (
+    Param("SCH_RADIO_HZ", 50.0, "Hz", 1.0, 1000.0,
+          "Rate of the radio's services in sim time (streams, statuses, file delivery); frames received "
+          "are handled every step. At or above the HIL rate: every step."),
+)
+
+
+class RateGroup:
+    """The due times of one group: multiples of its interval in sim time."""
+
+    __slots__ = ("_next_us", "_last_us")
+
+    def __init__(self) -> None:
+        self._next_us: int | None = None  # None: run at the next call
+        self._last_us = 0
+
+    def due(self, now_us: int) -> bool:
+        """True if the group should run at ``now_us`` (also when time went backwards: a new run)."""
+        nxt = self._next_us
+        return nxt is None or now_us >= nxt or now_us < self._last_us
+
+    def ran(self, now_us: int, interval_us: int) -> None:
+        """The group ran at ``now_us``; next due on the interval's grid (``interval_us`` <= 0: every call)."""
+        self._last_us = now_us
+        self._next_us = (now_us // interval_us + 1) * interval_us if interval_us > 0 else None
+
+
+class AnswerTimes:
+    """Step wall times in a histogram of 40 bins a decade from 1 µs to 100 s (percentiles to ~6 %)."""
+
+    BINS_PER_DECADE = 40
+    DECADES = 8
+
+    def __init__(self) -> None:
+        self._bins = [0] * (self.BINS_PER_DECADE * self.DECADES + 1)
+        self.count = 0
+        self.total_s = 0.0
+        self.max_s = 0.0
+
+    def add(self, wall_s: float) -> None:
+        self.count += 1
+        self.total_s += wall_s
+        if wall_s > self.max_s:
+            self.max_s = wall_s
+        k = int(self.BINS_PER_DECADE * math.log10(wall_s * 1e6)) if wall_s > 1e-6 else 0
+        self._bins[min(k, len(self._bins) - 1)] += 1
+
+    def percentile_us(self, q: float) -> float:
+        """The ``q`` quantile (0..1) [µs]: the upper edge of its bin (0 with no sample)."""
+        if not self.count:
+            return 0.0
+        rank, seen = q * self.count, 0
+        for k, n in enumerate(self._bins):
+            seen += n
+            if seen >= rank:
+                return min(10.0 ** ((k + 1) / self.BINS_PER_DECADE), self.max_s * 1e6)
+        return self.max_s * 1e6
+
+    def summary(self) -> dict:
+        mean = self.total_s / self.count * 1e6 if self.count else 0.0
+        return {"count": self.count, "mean": round(mean, 1), "p50": round(self.percentile_us(0.5), 1),
+                "p99": round(self.percentile_us(0.99), 1), "max": round(self.max_s * 1e6, 1)}
