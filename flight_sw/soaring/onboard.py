@@ -474,14 +474,16 @@ class Soaring:
         g = param_value(p, "ENV_G")
         return est.airspeed_m_s ** 2 / (g * max(n - 1.0, 0.05)) * (1.0 - math.cos(gamma))
 
+    def _energy_j(self, h_m, va_m_s):
+        """``m (g h + Va^2 / 2)`` [J] with the flight software's mass and gravity (floats or arrays)."""
+        return param_value(self.params, "AF_MASS") * (param_value(self.params, "ENV_G") * h_m + 0.5 * va_m_s ** 2)
+
     def _plan_energy(self, ref: CycleReference) -> float:
         """The plan's energy at a reference, at the altitude the vehicle flies it (offset).
         ``anchor.energy_offset_j`` (the vehicle's energy minus this at the cycle's start, as
         its airspeed is not the plan's) is added where it is compared."""
-        m = param_value(self.params, "AF_MASS")
-        g = param_value(self.params, "ENV_G")
         _, a = self._flown()
-        return m * (g * (ref.h_m + a.h_offset_start_m) + 0.5 * ref.va_m_s ** 2)
+        return self._energy_j(ref.h_m + a.h_offset_start_m, ref.va_m_s)
 
     def _lowest_plan_energy(self, tau_s: float) -> float:
         """The plan's lowest energy (as :meth:`_plan_energy`) within ``SOAR_E_LAG_S`` of ``tau_s``
@@ -489,10 +491,8 @@ class Soaring:
         nodes' energies are computed once per cycle (every step of the descent asks)."""
         cycle, a = self._flown()
         if self._node_energy is None or self._node_energy[0] is not cycle:
-            m = param_value(self.params, "AF_MASS")
-            g = param_value(self.params, "ENV_G")
-            self._node_energy = (cycle, m * (g * cycle.h + 0.5 * cycle.va ** 2), m * g)
-        _, e, weight = self._node_energy
+            self._node_energy = (cycle, self._energy_j(cycle.h, cycle.va), self._energy_j(1.0, 0.0))
+        _, e, weight = self._node_energy  # weight: J per metre of height
         t = cycle.t
         period = float(cycle.period_s)
         lag = self.params["SOAR_E_LAG_S"]
