@@ -38,6 +38,7 @@ def _overrides(pairs: list[str]) -> dict[str, float]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from flight_sw.app import ActuatorEncoder, FlightSoftware
+    from flight_sw.offload import Worker
     from flight_sw.rate_groups import AnswerTimes
     from flight_sw.app import all_params
     from flight_sw.params import ParamError, ParamStore
@@ -72,7 +73,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         radio = open_link(args.radio or args.radio_listen, listen=bool(args.radio_listen),
                           source_system=1, source_component=1)
     try:
-        fsw = FlightSoftware(params, radio, signing_key=key)  # designs the controller: before the plant waits
+        # designs the controller: before the plant waits; soaring plans run in a worker process
+        fsw = FlightSoftware(params, radio, signing_key=key, worker=Worker())
     except (ValueError, ArithmeticError) as exc:  # in range, but no control design exists for them
         print(f"flight_sw: error: boot parameters: {type(exc).__name__}: {exc}", file=sys.stderr)
         if radio is not None:
@@ -123,6 +125,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 answer_times.add(time.perf_counter() - t0)
     finally:
         hil.close()
+        fsw.offload.close()
         if persist is not None:
             persist.close(fsw.last_stamp_us)
         records = fsw.radio.records if fsw.radio is not None else None
@@ -147,6 +150,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             "radio_service_polls": fsw.radio.stats.service_polls if fsw.radio is not None else 0,
             # wall time from a sensor frame read to its answer sent (this process)
             "answer_wall_us": answer_times.summary(),
+            # work off the step path (soaring plans): requests, lockstep waits for late results and
+            # the wall time waited, real-time deadline misses, worker processes lost (this process)
+            "offload": {**fsw.offload.stats.summary(), "by_what": fsw.offload.stats.by_what},
             "commands_executed": cmdq.stats.executed if cmdq is not None else 0,
             "commands_refused": (cmdq.stats.expired + sum(cmdq.stats.refused_by_reason.values())
                                  if cmdq is not None else 0),

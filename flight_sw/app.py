@@ -33,8 +33,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from flight_sw import (command_queue, control, estimator, guidance, health, mission, model, modes, params, persist, radio,
-                       rate_groups, record_store, tlm_plan)
+from flight_sw import (command_queue, control, estimator, guidance, health, mission, model, modes, offload, params,
+                       persist, radio, rate_groups, record_store, tlm_plan)
 from flight_sw.radio import records as radio_records
 from flight_sw.control import AttitudeController
 from flight_sw.estimator import Estimator
@@ -42,6 +42,7 @@ from flight_sw.events import EventDef, EventLog, check_catalogue
 from flight_sw.mission import MissionStore
 from flight_sw.model import AirframeModel
 from flight_sw.modes import MAV_RESULT, ModeManager
+from flight_sw.offload import Offload, Worker
 from flight_sw.params import Param, ParamStore
 from flight_sw.radio import RadioLink, VehicleCalls
 from flight_sw.soaring import onboard, planner
@@ -59,12 +60,12 @@ __all__ = ["ActuatorEncoder", "FlightSoftware", "HilStats", "all_events", "all_p
 #: Modules whose ``PARAMS`` make the parameter table, in protocol index order (new modules go last:
 #: the indices of the others stay).
 PARAM_MODULES = (model, estimator, health, control, guidance, modes, onboard, planner, mission, radio, command_queue, persist,
-                 tlm_plan, record_store, radio_records, rate_groups)
+                 tlm_plan, record_store, radio_records, rate_groups, offload)
 #: Modules whose ``EVENTS`` make the event catalogue (block 0x01 radio and commands, 0x02 modes,
 #: 0x03 estimator and sensor health, 0x04 mission, 0x05 soaring, 0x06 parameters, 0x07 persistence,
-#: 0x08 on-board records).
+#: 0x08 on-board records, 0x09 work off the step path).
 EVENT_MODULES = (radio, tlm_plan, command_queue, modes, estimator, health, mission, onboard, params, persist,
-                 radio_records)
+                 radio_records, offload)
 
 
 def all_params() -> list[Param]:
@@ -155,7 +156,7 @@ class FlightSoftware:
     """All flight-software components for one vehicle, stepped by HIL stamps."""
 
     def __init__(self, params: ParamStore | None = None, radio_link: Link | None = None, *,
-                 signing_key: bytes | None = None) -> None:
+                 signing_key: bytes | None = None, worker: Worker | None = None) -> None:
         self.params = params or ParamStore(all_params())
         self.model = AirframeModel.from_params(self.params)
         self._glide_model: AirframeModel | None = None
@@ -164,13 +165,15 @@ class FlightSoftware:
         self._trim_command = SurfaceCommand()
         #: events of every component, drained by the radio
         self.events = EventLog()
+        #: work longer than a step (soaring plans): in ``worker``, or inline without one
+        self.offload = Offload(self.params, self.events, worker)
         self.estimator = Estimator(self.params, self.events)
         self.controller = AttitudeController(self.params)
         self.mission = MissionStore(self.params)
         self.modes = ModeManager(self.params, self.mission, self._glide_speed,
                                  on_item_reached=self._item_reached,
                                  stall_speed_m_s=lambda rho: self.model.stall_speed_m_s(rho),
-                                 events=self.events)
+                                 events=self.events, offload=self.offload)
         # the radio gets the two calls of the Vehicle API, not the flight software itself
         self.radio = (RadioLink(radio_link, self.params, VehicleCalls(self.telemetry, self.command), self.mission,
                                 signing_key=signing_key, events=self.events)

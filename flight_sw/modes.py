@@ -40,6 +40,7 @@ from flight_sw import guidance
 from flight_sw.events import EventDef, EventLog, Severity
 from flight_sw.mission import MISSION_COMPLETE, MISSION_ITEM_REACHED, MissionStore
 from flight_sw.params import Param, ParamStore
+from flight_sw.offload import Offload
 from flight_sw.soaring.onboard import SOAR_DISARMED, Soaring, SoarPhase
 from flight_sw.types import AttitudeSetpoint, Estimate, Mode
 
@@ -84,7 +85,7 @@ class ModeManager:
                  glide_speed_m_s: Callable[[float], float],
                  on_item_reached: Callable[[int], None] = lambda seq: None,
                  stall_speed_m_s: Callable[[float], float] | None = None,
-                 events: EventLog | None = None) -> None:
+                 events: EventLog | None = None, offload: Offload | None = None) -> None:
         self.params = params
         self.mission = mission
         self.glide_speed_m_s = glide_speed_m_s
@@ -98,7 +99,7 @@ class ModeManager:
         self.events = events if events is not None else EventLog()  # drained by the radio
         self.reason = "released"
         self.transitions = 0
-        self.soaring = Soaring(params, events=self.events)
+        self.soaring = Soaring(params, events=self.events, offload=offload)  # plans off the step path
         self._handlers = {m: getattr(self, f"_step_{m.name.lower()}") for m in Mode}  # per-step dispatch
         self._speed_ref: float | None = None
         self._heading_rad = 0.0

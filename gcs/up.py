@@ -621,6 +621,8 @@ class Stack:
                                              *sum((["--endpoint", e] for e in endpoints), [])])
         self.bridge.wait_event("ready", abort=self.ended)
         boot = sum((["--param", p] for p in scenario_fsw_params(scenario, allow_unsigned=self.allow_unsigned)), [])
+        if realtime:  # the plant does not wait: a plan late at its due time is a counted miss
+            boot += ["--param", "SCH_LOCKSTEP=0"]
         if self.signing_key_file:
             boot += ["--signing-key", str(self.signing_key_file)]
         self.fsw = self._start("flight_sw", [py, "-m", "flight_sw", "run", "--hil", listening["hil"],

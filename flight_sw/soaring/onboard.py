@@ -65,9 +65,15 @@ downwind direction, clockwise seen from above, bank positive right wing down. Th
 image of a cycle (``psi -> -psi``, ``phi -> -phi``) is the same cycle drifting to the other
 side of the wind; a preferred heading picks the mirror whose mean drift is nearest to it.
 
-Planning runs synchronously in the step that needs it (in lockstep the plant waits; warm
-solves take a fraction of a second of wall time, never of sim time). The planner is
-imported on first use so that a vehicle that never soars does not load CasADi.
+Planning runs off the step path (:mod:`flight_sw.offload`: a worker process in the flight
+software, inline in the in-process tests, with the same sim-time semantics). The first plan is
+requested when the gradient qualifies and taken ``SCH_PLAN_S`` of sim time later (the vehicle
+keeps its mode meanwhile; a cold solve is ~3 s of CPU); the next cycle is planned from the
+estimate ``SCH_REPLAN_S`` before the cycle's end (a warm solve is 0.05-0.3 s) and taken at the
+end. In lockstep a plan not done by then is waited for, so runs are deterministic; in real time
+it is a deadline miss (``SCH_LATE``): the cycle flown is flown once more and the next one is
+planned again. The planner is imported on first use so that a vehicle that never soars does not
+load CasADi (the worker imports it when it first plans).
 """
 
 from __future__ import annotations
@@ -83,6 +89,7 @@ import numpy as np
 from flight_sw.events import EventDef, EventLog, Severity
 from flight_sw.guidance import wrap_pi
 from flight_sw.model import param_value
+from flight_sw.offload import DONE, LATE, Deferred, Offload
 from flight_sw.params import Param, ParamStore
 from flight_sw.types import AttitudeSetpoint, Estimate
 
@@ -194,9 +201,12 @@ class SoarStatus:
 class Soaring:
     """Arming, planning, entry, tracking and re-planning of dynamic-soaring cycles."""
 
-    def __init__(self, params: ParamStore, planner=None, events: EventLog | None = None) -> None:
+    def __init__(self, params: ParamStore, planner=None, events: EventLog | None = None,
+                 offload: Offload | None = None) -> None:
         self.params = params
         self.events = events if events is not None else EventLog()  # SOAR_ARMED, SOAR_DECLINED go here
+        self.offload = offload if offload is not None else Offload(params, self.events)  # inline without a worker
+        self._pending: Deferred | None = None  # a plan requested, not taken yet
         self.phase = SoarPhase.IDLE
         self.request: SoarRequest | None = None
         self.status = SoarStatus()
@@ -205,7 +215,7 @@ class Soaring:
         self.reason = ""
         self._armed_us = 0
         self._hold_until_us = 0  # no plan before (after SOAR was left on a tracking rule)
-        self._planner = planner  # (model, beta, options, guess) -> Cycle; default: plan_cycle
+        self._planner = planner  # module-level (model, beta, options, guess) -> Cycle; default: plan_cycle
         self._entry_index = 0
         self.last_reference: CycleReference | None = None  # the cycle's references at the last step (for logs and tests)
         self._node_energy: tuple | None = None  # (cycle, m (g h + va^2 / 2) at its nodes, m g)
@@ -244,6 +254,11 @@ class Soaring:
         self.phase = SoarPhase.IDLE
         self.reason = reason
         self.anchor = None
+        self._drop_pending()
+
+    def _drop_pending(self) -> None:
+        self.offload.cancel(self._pending)
+        self._pending = None
 
     def leave(self, why: str, time_us: int) -> str:
         """SOAR is left on a tracking rule: armed again (``SOAR_REARM``; the gradient wait and
@@ -255,6 +270,7 @@ class Soaring:
         self._hold_until_us = time_us + int(self.params["SOAR_REARM_S"] * 1e6)
         self._armed_us = self._hold_until_us  # SOAR_ARM_S counts from the end of the hold
         self.anchor = None
+        self._drop_pending()
         self.reason = f"{why}; soaring stays armed"
         return self.reason
 
@@ -267,10 +283,19 @@ class Soaring:
         return g if math.isfinite(g) else self.params["SOAR_GRAD_MIN"]
 
     # -- planning -------------------------------------------------------------------------------
-    def _plan(self, est: Estimate, beta: float, guess: Cycle | None = None, va_max_m_s: float = math.inf) -> Cycle:
+    def _request_plan(self, what: str, est: Estimate, beta: float, time_us: int, budget_s: float,
+                      guess: Cycle | None = None, va_max_m_s: float = math.inf) -> Deferred:
+        """A plan at ``beta`` for the vehicle as estimated now, taken ``budget_s`` later."""
         from flight_sw.soaring import planner as pl
 
-        plan = self._planner or pl.plan_cycle
+        self.status.plans += 1
+        return self.offload.request(what, self._planner or pl.plan_cycle,
+                                    self._plan_args(est, beta, guess, va_max_m_s), time_us, budget_s)
+
+    def _plan_args(self, est: Estimate, beta: float, guess: Cycle | None, va_max_m_s: float) -> tuple:
+        """The planner's arguments: ``(model, beta, options, guess)``."""
+        from flight_sw.soaring import planner as pl
+
         p = self.params
         model = pl.PointMass.from_params(p, est.density_kg_m3, param_value(p, "ENV_G"))
         n_ctl = p["CTL_N_FRAC"] * model.n_max if "CTL_N_FRAC" in p else model.n_max
@@ -285,8 +310,7 @@ class Soaring:
                            h_max=max(h_max, h_min + 1.0))
         if va_max_m_s < options.va_max:
             options = dataclasses.replace(options, va_max=max(va_max_m_s, options.va_min + 1.0))
-        self.status.plans += 1
-        return plan(model, beta, options, guess)
+        return model, beta, options, guess
 
     def _plan_floor(self) -> float:
         """The planner's floor: the band's bottom or ``PL_H_MIN``. The cycle is flown at least
@@ -307,7 +331,7 @@ class Soaring:
     def poll_engage(self, est: Estimate, time_us: int) -> tuple[str, str] | AttitudeSetpoint | None:
         """For an armed vehicle not yet in SOAR: None (keep the current mode), a setpoint
         (turning onto the entry heading), ``("engage", why)`` or ``("decline", why)``."""
-        if self.phase is SoarPhase.ARMED:
+        if self.phase is SoarPhase.ARMED and self._pending is None:
             waited = (time_us - self._armed_us) * 1e-6
             beta, sigma = est.wind_gradient_per_s, est.wind_gradient_sigma_per_s
             if not (est.aligned and est.nav_valid) or time_us < self._hold_until_us:
@@ -320,9 +344,19 @@ class Soaring:
                 return None
             floor = self._plan_floor() + self.params["SOAR_H_MARGIN"]
             if est.alt_m <= floor + 1.0:
-                return self._decline(time_us, f"the vehicle at {est.alt_m:.0f} m is not above the cycles' floor "
-                                     f"{floor:.0f} m (band bottom or PL_H_MIN + SOAR_H_MARGIN)")
-            cycle = self._plan(est, beta)
+                return self._decline(time_us, f"the vehicle at {est.alt_m:.0f} m is not above the cycles' "
+                                     f"floor {floor:.0f} m (band bottom or PL_H_MIN + SOAR_H_MARGIN)")
+            # planned off the step: the vehicle keeps its mode until the plan is taken (SCH_PLAN_S on)
+            self._pending = self._request_plan("soaring plan", est, beta, time_us, self.params["SCH_PLAN_S"])
+        if self.phase is SoarPhase.ARMED and self._pending is not None:
+            got = self.offload.take(self._pending, time_us)
+            if got.state != DONE:
+                return None
+            self._pending = None
+            if not got.ok:
+                return self._decline(time_us, f"the planner failed: {got.value}")
+            cycle = got.value
+            beta = float(cycle.beta)
             why = self._unusable(cycle, beta)
             if why is None:
                 why = self._choose_entry(est, cycle, time_us)
@@ -460,6 +494,8 @@ class Soaring:
                 return "leave", unusable
             tau, period = 0.0, float(self.cycle.period_s)
             ref = self.cycle.reference(tau)
+        elif self._pending is None and tau >= period - p["SCH_REPLAN_S"]:
+            self._pending = self._request_replan(est, time_us, period - tau)  # taken at the cycle's end
         st.cycle_phase = tau / period
         return self._track(est, ref, self.anchor.offset_at(tau))
 
@@ -503,13 +539,9 @@ class Soaring:
             lowest = min(lowest, float(e[i:j].min()))
         return lowest + weight * a.h_offset_start_m
 
-    def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
-        flown, a = self._flown()
-        st = self.status
-        st.measured_gain_j = est.total_energy_j - st.cycle_start_energy_j
-        st.gains_j.append(st.measured_gain_j)
-        st.cycle_index += 1
-        st.cycle_start_energy_j = est.total_energy_j
+    def _request_replan(self, est: Estimate, time_us: int, budget_s: float) -> Deferred:
+        """The next cycle, planned from the estimate now (warm-started from the one flown)."""
+        flown, _ = self._flown()
         beta = est.wind_gradient_per_s
         if not math.isfinite(beta) or beta <= 0.0:
             beta = float(flown.beta)
@@ -519,10 +551,30 @@ class Soaring:
         e_height = est.total_energy_j / (param_value(self.params, "AF_MASS") * param_value(self.params, "ENV_G"))
         lowest = self._plan_floor() + self.params["SOAR_H_MARGIN"]
         va_cap = math.sqrt(2.0 * param_value(self.params, "ENV_G") * max(e_height - lowest, 1.0))
-        cycle = self._plan(est, beta, guess=flown, va_max_m_s=va_cap)
-        why = self._unusable(cycle, beta)
-        if why is not None:
-            return why
+        return self._request_plan("soaring re-plan", est, beta, time_us, max(budget_s, 0.0), guess=flown,
+                                  va_max_m_s=va_cap)
+
+    def _cycle_end(self, est: Estimate, time_us: int) -> str | None:
+        flown, a = self._flown()
+        st = self.status
+        st.measured_gain_j = est.total_energy_j - st.cycle_start_energy_j
+        st.gains_j.append(st.measured_gain_j)
+        st.cycle_index += 1
+        st.cycle_start_energy_j = est.total_energy_j
+        if self._pending is None:  # a first cycle entered less than SCH_REPLAN_S before its end
+            self._pending = self._request_replan(est, time_us, 0.0)
+        pending, self._pending = self._pending, None
+        got = self.offload.take(pending, time_us, at_due=True)  # the cycle's end is its due time
+        if got.state == LATE:  # real time: the cycle flown is flown again, the next is planned anew
+            self.offload.cancel(pending)
+            cycle = flown
+        else:
+            if not got.ok:
+                return f"the planner failed: {got.value}"
+            cycle = got.value
+            why = self._unusable(cycle, float(cycle.beta))
+            if why is not None:
+                return why
         self.cycle = cycle
         st.planned_gain_j = float(cycle.energy_gain_J)
         a.start_us, a.tau0_s = time_us, 0.0

@@ -182,6 +182,15 @@ def test_soaring_commanded_from_the_ground_engages_and_gains(tmp_path):
     last = soar[-1]
     assert last.measured_gain > 0 and 0.0 <= last.cycle_phase < 1.0
     assert last.wind_gradient == pytest.approx(0.023, rel=0.1)
+    # the plans ran in the flight software's worker process, off the step: the first and a
+    # re-plan per cycle, each taken at its due time (lockstep: none late), none failed
+    (run_dir,) = (tmp_path / "run" / "runs").iterdir()
+    fsw_log = (run_dir / "flight_sw.log").read_text().splitlines()
+    (finished,) = [json.loads(line) for line in fsw_log if line.startswith('{"event": "finished"')]
+    off = finished["offload"]
+    assert off["requested"] >= 1 + max(m.cycle_index for m in soar), off
+    assert off["taken"] >= off["requested"] - 1 and off["by_what"]["soaring plan"] == 1, off
+    assert (off["failed"], off["late"], off["worker_lost"]) == (0, 0, 0), off
 
 
 COMMAND_SEQUENCE = """\

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 from flight_sw.app import FlightSoftware
 from flight_sw.app import all_params
+from flight_sw.offload import Worker
 from flight_sw.params import ParamStore
 from protocols.mavlink import FrameParser, new_mav
 from sitl.faults import make_fault
@@ -41,13 +42,15 @@ class Record:
 
 
 class ClosedLoop:
-    def __init__(self, scenario: str | Scenario = "deploy", overrides: dict[str, float] | None = None) -> None:
+    def __init__(self, scenario: str | Scenario = "deploy", overrides: dict[str, float] | None = None,
+                 worker: Worker | None = None) -> None:
         sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
         self.plant = Plant(sc)
         # the scenario's [flight_software.params], as the launcher passes them, then overrides
         with open(sc.source, "rb") as f:
             boot = tomllib.load(f).get("flight_software", {}).get("params", {})
-        self.fsw = FlightSoftware(ParamStore(all_params(), {**boot, **(overrides or {})}))
+        # soaring plans inline, or in ``worker`` as the flight-software process runs them
+        self.fsw = FlightSoftware(ParamStore(all_params(), {**boot, **(overrides or {})}), worker=worker)
         self._mav = new_mav(1, 51)
         self._parser = FrameParser(new_mav(1, 1))
         self.record = Record()
