@@ -115,6 +115,10 @@ class HilStats:
     gate_wall_s: float = 0.0
     gate_clock_resends: int = 0
     gate_messages: int = 0
+    #: real time: steps integrated without the answer to the previous step's frame (the
+    #: client's deadline is one step), and the longest run of such steps
+    realtime_missed_steps: int = 0
+    realtime_longest_miss_steps: int = 0
     extra: dict = field(default_factory=dict)
 
 
@@ -248,6 +252,9 @@ class HilServer:
             link.watch(self._waker.link.fileno(), self._waker.wake)
             self._waker.publish_early = not self.ground_sync
         self.realtime = realtime
+        self._answered_us = -1  # real time: the newest stamp answered, the last frame's, the misses in a row
+        self._sent_us: int | None = None
+        self._miss_run = 0
         self.resend_idle_s = resend_idle_s
         self.stats = HilStats()
         self._mod = dialect()
@@ -325,12 +332,26 @@ class HilServer:
         for msg in self.link.recv(0.0):
             if msg.get_msgId() == id_controls:
                 latest = self._controls(msg)
+                self._answered_us = max(self._answered_us, msg.time_usec)
                 if self.stats.controls_accepted == 0:
                     self.stats.first_controls_step = self.stats.steps
                 self.stats.controls_accepted += 1
             else:
                 self.stats.other_messages += 1
         return latest
+
+    def _count_deadline(self, stamp_us: int) -> None:
+        """Real time: a step whose previous frame had no answer yet is a miss (from the first answer on)."""
+        prev, self._sent_us = self._sent_us, stamp_us
+        stats = self.stats
+        if prev is None or stats.controls_accepted == 0:
+            return
+        if self._answered_us < prev:
+            stats.realtime_missed_steps += 1
+            self._miss_run += 1
+            stats.realtime_longest_miss_steps = max(stats.realtime_longest_miss_steps, self._miss_run)
+        else:
+            self._miss_run = 0
 
     def run(self, duration_s: float | None = None, max_steps: int | None = None) -> dict:
         """Run until the duration (sim time), ``max_steps`` or the end of the flight.
@@ -374,6 +395,7 @@ class HilServer:
                 command = self._latest_controls()
                 if command is not None:
                     plant.set_controls(command)
+                self._count_deadline(frame.time_us)
             else:
                 self.link.send_bytes(self._frame)
                 waker = self._waker

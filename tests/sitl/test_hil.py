@@ -104,6 +104,27 @@ def test_realtime_mode_paces_to_the_wall_clock(plant_factory):
     assert summary["wall_time_s"] >= 0.5 - 0.004
 
 
+def test_realtime_counts_the_steps_flown_without_the_previous_frames_answer(plant_factory):
+    """Real time does not wait: a client that stops answering leaves every later step without
+    the answer to the frame before it, each counted, as one run of misses."""
+    mod = dialect()
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--realtime", "--duration", "0.4")
+    client = open_link(plant.listening["hil"], listen=False, source_system=1, source_component=1)
+    answered = 0
+    while answered < 10:  # the first ten frames, at once; then silence
+        for msg in client.recv(10.0):
+            if msg.get_msgId() == mod.MAVLINK_MSG_ID_HIL_SENSOR and answered < 10:
+                client.send(client.mav.hil_actuator_controls_encode(msg.time_usec, [0.0] * 16, 128, 1))
+                answered += 1
+    summary = plant.finished()
+    client.close()
+    stats = summary["stats"]
+    assert stats["controls_accepted"] == 10
+    # 100 steps: frames 10..99 unanswered, so at least the steps after frame 10 are misses in a row
+    assert stats["realtime_longest_miss_steps"] >= 100 - 12
+    assert stats["realtime_missed_steps"] >= stats["realtime_longest_miss_steps"]
+
+
 def test_wrong_stamps_and_garbage_are_counted_and_do_not_stall_the_plant(plant_factory):
     mod = dialect()
     plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "300")
