@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.matrix}: valid ({len(cases)} cases)")
         return OK
     from gcs.faults.executor import run_dask, run_local
-    from gcs.faults.report import print_table, write_html, write_json
+    from gcs.faults.report import print_table, write_html, write_json, write_markdown
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
     runs_dir = Path(args.runs_dir) / f"faults-{stamp}"
@@ -147,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             "summary": summary, "runs_dir": str(runs_dir), "passed": not unexpected}
     path = write_json(results, report_dir, info)
     html = write_html(results, report_dir, info)
+    write_markdown(results, report_dir, info)  # the table for the docs
     if args.json:
         print(path.read_text())
     else:

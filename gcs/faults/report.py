@@ -15,7 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["COLUMNS", "table_rows", "write_html", "write_json", "print_table", "deterministic_figures"]
+__all__ = ["COLUMNS", "table_rows", "markdown_table", "write_html", "write_json", "write_markdown", "print_table",
+           "deterministic_figures"]
 
 COLUMNS = ("#", "case", "expect", "verdict", "survived", "modes (s)", "frames gen/dlv/rcv",
            "cmds sent/exec/2x/ref", "drops down/up", "sensor faults")
@@ -130,6 +131,25 @@ def print_table(results: list[dict], footer: str, console: Any = None) -> None:
             console.print(f"  {r['case']}: {r['verdict']} (expected {r['expect']}): {why}", markup=False,
                           highlight=False)
     console.print(footer, markup=False, highlight=False)
+
+
+def markdown_table(results: list[dict], info: dict) -> str:
+    """The verdict table as Markdown (the columns, then each case's sim and wall time), with
+    the command, the date and the summary that produced it: for the docs."""
+    head = [*COLUMNS[1:], "sim", "wall"]
+    lines = [f"`{info.get('command', 'sailplane faults')}`, {info.get('date', '')}: {info.get('summary', '')}", "",
+             "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for r, row in zip(results, table_rows(results)):
+        cells = [*row[1:], _n(r.get("sim_s"), "{:.0f} s"), _n(r.get("wall_s"), "{:.0f} s")]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_markdown(results: list[dict], directory: Path, info: dict) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / "faults.md"
+    path.write_text(markdown_table(results, info))
+    return path
 
 
 def write_json(results: list[dict], directory: Path, info: dict) -> Path:

@@ -207,6 +207,11 @@ def test_the_command_exits_0_when_every_verdict_is_expected_and_orders_results_b
     assert [row[3] for row in doc["table"]] == ["pass", "fail", "pass"]
     assert (tmp_path / "report" / "index.html").is_file()
     assert "3 cases, 3 as expected, 0 not" in capsys.readouterr().out
+    # the same table in Markdown for the docs, with the command and date that made it
+    md = (tmp_path / "report" / "faults.md").read_text().splitlines()
+    assert md[0].startswith(f"`{doc['command']}`, {doc['date']}: 3 cases, 3 as expected")
+    assert md[2].startswith("| case | expect | verdict |") and md[2].endswith("| sim | wall |")
+    assert [line.split(" | ")[2] for line in md[4:]] == ["pass", "fail", "pass"] and len(md) == 7
 
 
 def test_a_case_whose_expectation_is_wrong_makes_the_command_exit_1(monkeypatch, tmp_path, capsys):
