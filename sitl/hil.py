@@ -387,7 +387,18 @@ class HilServer:
             if frame.fields_updated != ALL_FIELDS_UPDATED:
                 self.stats.frames_degraded += 1
             self._publish_truth(step)
-            if self.realtime:
+            if self.realtime and self.stats.controls_accepted == 0:
+                # real time starts with the client: the first frame waits for its answer (as in
+                # lockstep), then the pacing starts from there. Paced from the plant's start, the
+                # vehicle fell for the seconds the flight software took to boot, uncontrolled,
+                # and it came up in a dive it never pulled out of (found by sailplane bench
+                # realtime, 2026-12-25)
+                self.link.send_bytes(self._frame)
+                plant.set_controls(self._await_controls(frame.time_us))
+                self._answered_us = frame.time_us
+                wall0 = time.monotonic() - plant.time_us * 1e-6
+                self._count_deadline(frame.time_us)
+            elif self.realtime:
                 delay = wall0 + plant.time_us * 1e-6 - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)

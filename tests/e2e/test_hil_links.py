@@ -45,9 +45,10 @@ def test_flight_software_runs_against_the_plants_real_time_mode():
     plant, fsw = _run(["--hil", "tcp:127.0.0.1:0", "--realtime", "--duration", "8"])
     stats = plant["stats"]
     assert plant["wall_time_s"] >= 8.0 - 0.01
-    # non-lockstep: the plant never waits, it applies the latest answer. Once the flight
-    # software is up (its control design takes a moment), nearly every step gets one.
+    # non-lockstep: the plant waits only for the first answer (the flight software's boot, its
+    # control design, takes a moment), then never; it applies the latest answer and nearly every
+    # step gets one
     first = stats["first_controls_step"]
-    assert 0 <= first < stats["steps"] - 250
+    assert first == 0
     assert stats["controls_accepted"] >= 0.9 * (stats["steps"] - first)
     assert fsw["steps"] >= 0.9 * (stats["steps"] - first)

@@ -94,14 +94,44 @@ def test_lockstep_over_udp(plant_factory):
     assert summary["stats"]["controls_accepted"] == 2000
 
 
+def _answer_all(client, mod, until_stamp_us: int, skip_first: bool = False) -> list[int]:
+    """Answer every HIL_SENSOR up to ``until_stamp_us``; the stamps seen, in order. ``skip_first``:
+    leave the first frame unanswered (the client was not ready for it)."""
+    seen: list[int] = []
+    while not seen or seen[-1] < until_stamp_us:
+        msgs = client.recv(10.0)
+        assert msgs, "plant stalled"
+        for msg in msgs:
+            if msg.get_msgId() != mod.MAVLINK_MSG_ID_HIL_SENSOR:
+                continue
+            seen.append(msg.time_usec)
+            if not (skip_first and len(seen) == 1):
+                client.send(client.mav.hil_actuator_controls_encode(msg.time_usec, [0.0] * 16, 128, 1))
+    return seen
+
+
 def test_realtime_mode_paces_to_the_wall_clock(plant_factory):
     """0.5 s of sim time may not finish in less than 0.5 s of wall time (lockstep would)."""
     plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--realtime", "--duration", "0.5")
     client = open_link(plant.listening["hil"], listen=False, source_system=1, source_component=1)
+    _answer_all(client, dialect(), 496_000)
     summary = plant.finished()
     client.close()
     assert summary["sim_time_s"] == pytest.approx(0.5)
     assert summary["wall_time_s"] >= 0.5 - 0.004
+
+
+def test_realtime_starts_with_the_clients_first_answer(plant_factory):
+    """The plant does not fly the vehicle before the flight software is there: the first frame
+    is sent again (not the next step's) until it is answered, and the pacing starts from then."""
+    plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--realtime", "--duration", "0.2")
+    client = open_link(plant.listening["hil"], listen=False, source_system=1, source_component=1)
+    seen = _answer_all(client, dialect(), 196_000, skip_first=True)
+    summary = plant.finished()
+    client.close()
+    assert seen[:2] == [0, 0]  # the first frame, unanswered, then its resend: time stood still
+    assert summary["stats"]["first_controls_step"] == 0 and summary["stats"]["resends"] >= 1
+    assert summary["sim_time_s"] == pytest.approx(0.2)
 
 
 def test_realtime_counts_the_steps_flown_without_the_previous_frames_answer(plant_factory):
