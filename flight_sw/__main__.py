@@ -124,8 +124,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                 hil.send_bytes(out)
                 answer_times.add(time.perf_counter() - t0)
     finally:
+        # shutting down already: a SIGTERM now (the launcher stops every process as the run
+        # ends) must not cut the finished record short
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         hil.close()
-        fsw.offload.close()
         if persist is not None:
             persist.close(fsw.last_stamp_us)
         records = fsw.radio.records if fsw.radio is not None else None
@@ -171,6 +173,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                          "pdus_sent": records.pdus_sent, "pdus_received": records.pdus_received}
                         if records is not None else None),
         }), flush=True)
+        fsw.offload.close()  # last: it may wait for a worker mid-plan
     return 0
 
 

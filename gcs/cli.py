@@ -28,6 +28,7 @@ BENCHMARKS = {
     "link": ["-m", "gcs.bench_link"],
     "plan": ["-m", "flight_sw", "bench-plan"],
     "fuzz": ["-m", "gcs.bench_fuzz"],
+    "realtime": ["-m", "gcs.bench_realtime"],
 }
 
 
@@ -112,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         return _exec(["-m", "flight_sw", "run", *rest], prog="sailplane fsw")
     if argv[:2] == ["bench", "link"]:  # its own options (--rate, --only, --in-process) pass through
         return _exec([*BENCHMARKS["link"], *argv[2:]], prog="sailplane bench link")
+    if argv[:2] == ["bench", "realtime"]:  # its own options (--keep) pass through
+        return _exec([*BENCHMARKS["realtime"], *argv[2:]], prog="sailplane bench realtime")
     if argv and argv[0] == "bridge":
         return _exec(["-m", "gcs.bridge", *argv[1:]])
     if argv and argv[0] == "demo":
