@@ -165,6 +165,8 @@ class Worker:
         jobs it held)."""
         out: list[tuple[int, bool, Any]] = []
         if self._conn is None:
+            if block:  # waited on with no process to answer: as if it had died
+                raise WorkerLost("no worker process", out)
             return out
         try:
             while (block and not out) or self._conn.poll():
@@ -261,8 +263,12 @@ class Offload:
                 d.value, d.ok = f"{type(exc).__name__}: {exc}", False
             d.done = True
             return d
+        try:
+            self.worker.submit(d.job, fn, args)
+        except OSError as exc:  # the worker could not be started: the request fails, the flight goes on
+            d.done, d.ok, d.value = True, False, f"worker process not started: {exc}"
+            return d
         self._pending[d.job] = d
-        self.worker.submit(d.job, fn, args)
         return d
 
     def cancel(self, d: Deferred | None) -> None:

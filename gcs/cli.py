@@ -29,6 +29,7 @@ BENCHMARKS = {
     "plan": ["-m", "flight_sw", "bench-plan"],
     "fuzz": ["-m", "gcs.bench_fuzz"],
     "realtime": ["-m", "gcs.bench_realtime"],
+    "stack": ["-m", "gcs.bench_stack"],
 }
 
 
@@ -115,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         return _exec([*BENCHMARKS["link"], *argv[2:]], prog="sailplane bench link")
     if argv[:2] == ["bench", "realtime"]:  # its own options (--keep) pass through
         return _exec([*BENCHMARKS["realtime"], *argv[2:]], prog="sailplane bench realtime")
+    if argv[:2] == ["bench", "stack"]:  # its own options (--repeats, --duration, --floor-steps) pass through
+        return _exec([*BENCHMARKS["stack"], *argv[2:]], prog="sailplane bench stack")
     if argv and argv[0] == "bridge":
         return _exec(["-m", "gcs.bridge", *argv[1:]])
     if argv and argv[0] == "demo":

@@ -107,7 +107,8 @@ def test_the_cli_knows_every_flight_software_command():
 
 
 @pytest.mark.parametrize("command", ["sitl", "fsw", "fsw run", "fsw design", "fsw params", "fsw plan",
-                                     "fsw bench-plan", "plan", "up", "run", "demo", "bridge"])
+                                     "fsw bench-plan", "plan", "up", "run", "demo", "bridge", "bench realtime",
+                                     "bench stack"])
 def test_a_usage_line_names_the_command_the_user_typed(command):
     run = subprocess.run([SAILPLANE, *command.split(), "--help"], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr
