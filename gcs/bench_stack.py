@@ -60,9 +60,18 @@ def measure_stack(runs_dir: Path, duration_s: float) -> dict[str, Any]:
             "fsw_answer_wall_us": fsw.get("answer_wall_us") if fsw else None}
 
 
+def measure_floor(steps: int) -> float:
+    """The plant and a minimal client in lockstep: ``sailplane bench plant``'s lockstep figure
+    (run as its own process: the ground side does not import the plant)."""
+    proc = subprocess.run([sys.executable, "-m", "sitl", "bench", "--json", "--scenario", SCENARIO,
+                           "--steps", str(steps)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"sailplane bench plant exited {proc.returncode}: {proc.stderr[-2000:]}")
+    return float(json.loads(proc.stdout)["lockstep"]["real_time_factor"])
+
+
 def main(argv: list[str] | None = None) -> int:
     from protocols.prog import typed_prog
-    from sitl.bench import bench_lockstep
 
     prog = typed_prog() or "python -m gcs.bench_stack"
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
@@ -79,27 +88,26 @@ def main(argv: list[str] | None = None) -> int:
     started = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     with tempfile.TemporaryDirectory(prefix="bench-stack-") as tmp:
         runs = []
-        for _ in range(args.repeats):
-            try:
+        try:
+            for _ in range(args.repeats):
                 runs.append(measure_stack(Path(tmp), args.duration))
-            except RuntimeError as exc:
-                print(f"{prog}: error: {exc}", file=sys.stderr)
-                return 1
-    floor = bench_lockstep(SCENARIO, args.floor_steps)
+            floor = measure_floor(args.floor_steps)
+        except RuntimeError as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            return 1
     median = statistics.median(r["real_time_factor"] for r in runs)
     report = {"benchmark": "stack", "command": " ".join(["sailplane bench stack",
                                                           *(sys.argv[1:] if argv is None else argv)]),
               "date": started, "scenario": SCENARIO, "duration_s": args.duration, "runs": runs,
               "real_time_factor_median": round(median, 2),
-              "floor_real_time_factor": round(floor["real_time_factor"], 2),
-              "stack_over_floor": round(median / floor["real_time_factor"], 3)}
+              "floor_real_time_factor": round(floor, 2), "stack_over_floor": round(median / floor, 3)}
     if args.json:
         print(json.dumps(report))
     else:
         for r in runs:
             print(f"stack run: {r['real_time_factor']:5.1f}x real time ({r['sim_time_s']:.0f} s of sim in "
                   f"{r['wall_time_s']:.0f} s)")
-        print(f"stack median: {median:5.1f}x; floor (plant + minimal client): {floor['real_time_factor']:5.1f}x; "
+        print(f"stack median: {median:5.1f}x; floor (plant + minimal client): {floor:5.1f}x; "
               f"ratio {report['stack_over_floor']:.3f}")
     return 0
 
