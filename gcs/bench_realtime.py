@@ -33,19 +33,6 @@ __all__ = ["main", "measure"]
 SEQUENCE = "bench_realtime"
 
 
-def _finished(log: Path) -> dict[str, Any] | None:
-    """The process's ``finished`` record (its last JSON line with that event), if it wrote one."""
-    if not log.exists():
-        return None
-    for line in reversed(log.read_text(errors="replace").splitlines()):
-        if line.startswith("{") and '"event": "finished"' in line:
-            try:
-                return json.loads(line)
-            except json.JSONDecodeError:
-                return None
-    return None
-
-
 def measure(workdir: Path) -> dict[str, Any]:
     runs, report_dir = workdir / "runs", workdir / "report"
     t0 = time.monotonic()
@@ -57,7 +44,9 @@ def measure(workdir: Path) -> dict[str, Any]:
     if not run_dirs:
         raise RuntimeError(f"sailplane run made no run folder (exit {proc.returncode}): {proc.stderr[-2000:]}")
     run_dir = run_dirs[-1]
-    plant, fsw = _finished(run_dir / "sitl.log"), _finished(run_dir / "flight_sw.log")
+    summary_file = run_dir / "summary.json"
+    summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
+    plant, fsw = summary.get("plant"), summary.get("fsw")  # the processes' finished records
     if plant is None or fsw is None:
         missing = [n for n, r in (("sitl", plant), ("flight_sw", fsw)) if r is None]
         raise RuntimeError(f"no finished record from {', '.join(missing)} in {run_dir} (sailplane run exit "

@@ -31,15 +31,6 @@ __all__ = ["main", "measure_stack"]
 SCENARIO = "interactive"
 
 
-def _finished(log: Path) -> dict[str, Any] | None:
-    if not log.exists():
-        return None
-    for line in reversed(log.read_text(errors="replace").splitlines()):
-        if line.startswith("{") and '"event": "finished"' in line:
-            return json.loads(line)
-    return None
-
-
 def measure_stack(runs_dir: Path, duration_s: float) -> dict[str, Any]:
     """One ``sailplane up`` run: the plant's speed, the wall time, the flight software's answer times."""
     before = set(runs_dir.iterdir()) if runs_dir.exists() else set()
@@ -52,7 +43,7 @@ def measure_stack(runs_dir: Path, duration_s: float) -> dict[str, Any]:
         raise RuntimeError(f"sailplane up exited {proc.returncode}: {proc.stderr[-2000:] or proc.stdout[-2000:]}")
     run_dir = new[0]
     summary = json.loads((run_dir / "summary.json").read_text())
-    plant, fsw = _finished(run_dir / "sitl.log"), _finished(run_dir / "flight_sw.log")
+    plant, fsw = summary.get("plant"), summary.get("fsw")  # the processes' finished records
     if summary.get("verdict") != "completed" or plant is None or plant.get("ended") is not None:
         raise RuntimeError(f"the run did not complete: {summary.get('verdict')}: {summary.get('reason')}")
     return {"real_time_factor": plant["real_time_factor"], "sim_time_s": plant["sim_time_s"],
