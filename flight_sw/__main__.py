@@ -72,11 +72,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.radio or args.radio_listen:
         radio = open_link(args.radio or args.radio_listen, listen=bool(args.radio_listen),
                           source_system=1, source_component=1)
+    # soaring plans and controller redesigns run in a worker process, started at boot as the
+    # flight software's other tasks (a first plan or redesign waits for no spawn)
+    worker = Worker()
+    worker.start()
     try:
-        # designs the controller: before the plant waits; soaring plans run in a worker process
-        fsw = FlightSoftware(params, radio, signing_key=key, worker=Worker())
+        fsw = FlightSoftware(params, radio, signing_key=key, worker=worker)  # designs the controller: before the plant waits
     except (ValueError, ArithmeticError) as exc:  # in range, but no control design exists for them
         print(f"flight_sw: error: boot parameters: {type(exc).__name__}: {exc}", file=sys.stderr)
+        worker.close()
         if radio is not None:
             radio.close()
         return 2
@@ -90,6 +94,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 persist.resume(state)
             except StateError as exc:
                 print(f"flight_sw: error: --state-dir: {exc} (remove the file to boot afresh)", file=sys.stderr)
+                worker.close()
                 if radio is not None:
                     radio.close()
                 return 2

@@ -37,13 +37,14 @@ from flight_sw import (command_queue, control, estimator, guidance, health, miss
                        persist, radio, rate_groups, record_store, tlm_plan)
 from flight_sw.radio import records as radio_records
 from flight_sw.control import AttitudeController
+from flight_sw.control.design import DESIGN_PARAMS, design_schedule
 from flight_sw.estimator import Estimator
 from flight_sw.events import EventDef, EventLog, check_catalogue
 from flight_sw.mission import MissionStore
 from flight_sw.model import AirframeModel
 from flight_sw.modes import MAV_RESULT, ModeManager
-from flight_sw.offload import Offload, Worker
-from flight_sw.params import Param, ParamStore
+from flight_sw.offload import DONE, Deferred, Offload, Worker
+from flight_sw.params import PARAM_REVERTED, Param, ParamStore
 from flight_sw.radio import RadioLink, VehicleCalls
 from flight_sw.soaring import onboard, planner
 from flight_sw.types import (UPDATED_ALL, AirData, Estimate, ImuSample, Mode, NavFix, SensorFault, SensorSample,
@@ -80,6 +81,9 @@ def all_events() -> tuple[EventDef, ...]:
     """Every declared event of the flight software, by id; ValueError on a repeated id or name."""
     defs = [d for module in EVENT_MODULES for d in getattr(module, "EVENTS", ())]
     return tuple(sorted(check_catalogue(defs), key=lambda d: d.id))
+
+#: the CTL_* parameters the gain schedule is designed from (with every AF_*): a change redesigns it
+_DESIGN_NAMES = frozenset(p.name for p in DESIGN_PARAMS)
 
 _DEG7 = math.pi / 180.0 * 1e-7
 
@@ -178,6 +182,12 @@ class FlightSoftware:
         self.radio = (RadioLink(radio_link, self.params, VehicleCalls(self.telemetry, self.command), self.mission,
                                 signing_key=signing_key, events=self.events)
                       if radio_link else None)
+        #: the controller redesign a PARAM_SET asked for: wanted (requested at the next step),
+        #: in the worker, and the design values the flown gains belong to (restored on a failure)
+        self._redesign_wanted = False
+        self._design: Deferred | None = None
+        self._designed = self._design_values()
+        self._reverting = False
         self.params.on_change(self._param_changed)
         self.stats = HilStats()
         self.estimate: Estimate | None = None
@@ -217,8 +227,49 @@ class FlightSoftware:
     def _param_changed(self, name: str, value: float) -> None:
         if name.startswith("AF_"):
             self.model = AirframeModel.from_params(self.params)
-        if name.startswith(("AF_", "CTL_")):
-            self.controller = AttitudeController(self.params)
+        if self._reverting or not name.startswith(("AF_", "CTL_")):
+            return
+        if name.startswith("AF_") or name in _DESIGN_NAMES:
+            if self._last_stamp is None:  # booting: designed at once, a failure refuses the value
+                self.controller = AttitudeController(self.params)
+                self._designed = self._design_values()
+                return
+            # in flight: redesigned off the step from the next one on (SCH_DESIGN_S), the old gains fly
+            self.offload.cancel(self._design)
+            self._design = None
+            self._redesign_wanted = True
+        else:  # a run-time limit or gain: the same schedule, at once
+            self.controller = AttitudeController(self.params, schedule=self.controller.schedule)
+
+    def _design_values(self) -> dict[str, float]:
+        return {n: v for n, v in self.params.snapshot().items() if n.startswith("AF_") or n in _DESIGN_NAMES}
+
+    def _poll_design(self, stamp: int) -> None:
+        """Request the redesign a PARAM_SET asked for; take it when due (lockstep: waited for)."""
+        if self._redesign_wanted:
+            self._redesign_wanted = False
+            self._design = self.offload.request("controller redesign", design_schedule, (self.params.snapshot(),),
+                                                stamp, self.params["SCH_DESIGN_S"])
+        if self._design is None:
+            return
+        got = self.offload.take(self._design, stamp)
+        if got.state != DONE:
+            return
+        self._design = None
+        if got.ok:
+            self.controller = AttitudeController(self.params, schedule=got.value)
+            self._designed = self._design_values()
+            return
+        # no design for these values: back to those the gains flown were designed for
+        restore = {n: v for n, v in self._designed.items() if self.params[n] != v}
+        self._reverting = True
+        try:
+            for n, v in restore.items():
+                self.params.set(n, v)
+        finally:
+            self._reverting = False
+        self.events.emit(PARAM_REVERTED, stamp, values=", ".join(f"{n}={v:g}" for n, v in restore.items()),
+                         why=got.value)
 
     def _item_reached(self, seq: int) -> None:
         if self.radio is not None:
@@ -411,6 +462,8 @@ class FlightSoftware:
         dt_s = 0.004 if self._last_stamp is None else (stamp - self._last_stamp) * 1e-6
         self._last_stamp = stamp
         self.stats.steps += 1
+        if self._redesign_wanted or self._design is not None:
+            self._poll_design(stamp)
         est = self.estimator.update(sample)
         self.estimate = est
         if self._resume is not None and not self._resume_ready(est, stamp):

@@ -16,7 +16,8 @@ result is *taken* at the request time plus the budget:
   the first poll after it is ready.
 
 The worker is one child process (``multiprocessing``, spawned: nothing of the flight
-software's state is shared), started on the first request and kept, so that what it caches
+software's state is shared), started at boot by the flight-software process (or on the first
+request) and kept, so that what it caches
 (the planner's compiled problems, its warm starts) stays warm. It is watched: a worker that
 dies fails the requests it held with the reason (``SCH_WORKER_LOST``), and the next request
 starts a new one. It dies with the flight software (its parent-death signal, and a closed
@@ -27,14 +28,14 @@ due-time semantics.
 Public surface
 --------------
 ``PARAMS``, ``EVENTS``
-    ``SCH_LOCKSTEP``, the compute budgets ``SCH_PLAN_S`` and ``SCH_REPLAN_S``;
+    ``SCH_LOCKSTEP``, the compute budgets ``SCH_PLAN_S``, ``SCH_REPLAN_S`` and ``SCH_DESIGN_S``;
     ``SCH_LATE``, ``SCH_WORKER_LOST``.
 :class:`Offload`
     ``request(what, fn, args, now_us, budget_s) -> Deferred``, ``take(deferred, now_us)``,
     ``cancel(deferred)``, ``stats``, ``close()``. ``fn`` is a module-level function (it is
     sent to the worker by reference) and ``args`` are picklable.
 :class:`Worker`
-    The child process: ``submit``, ``results(block_for=None)``, ``close``.
+    The child process: ``start``, ``submit``, ``results(block=False)``, ``close``.
 """
 
 from __future__ import annotations
@@ -67,6 +68,9 @@ PARAMS = (
     Param("SCH_REPLAN_S", 3.0, "s", 0.0, 60.0,
           "the next soaring cycle is planned from the estimate this long before the cycle's end and taken "
           "at the end (its compute budget; a warm solve is 0.05-0.3 s; real time: late, the cycle is flown again)"),
+    Param("SCH_DESIGN_S", 2.0, "s", 0.0, 60.0,
+          "compute budget of a controller redesign (sim time) after a PARAM_SET of an AF_* or design CTL_* "
+          "parameter (27 LQR designs: ~0.5 s of CPU): the old gains fly until the new ones are taken"),
 )
 
 SCH_LATE = EventDef(0x0901, "SCH_LATE", Severity.WARNING,
@@ -142,6 +146,11 @@ class Worker:
     @property
     def pid(self) -> int | None:
         return self._proc.pid if self._proc is not None else None
+
+    def start(self) -> None:
+        """Start the process now (at boot: the first request then does not wait for a spawn)."""
+        if self._proc is None:
+            self._start()
 
     def _start(self) -> None:
         parent, child = self._ctx.Pipe()

@@ -18,14 +18,20 @@ from dataclasses import dataclass
 
 from flight_sw.events import EventDef, Severity
 
-__all__ = ["EVENTS", "PARAM_SET_REFUSED", "PARAM_UNKNOWN", "Param", "ParamError", "ParamStore"]
+__all__ = ["EVENTS", "PARAM_REVERTED", "PARAM_SET_REFUSED", "PARAM_UNKNOWN", "Param", "ParamError", "ParamStore"]
 
 PARAM_SET_REFUSED = EventDef(0x0601, "PARAM_SET_REFUSED", Severity.WARNING, "param set refused: {text}",
                              "A PARAM_SET out of range, mistyped or unusable: name, text (why); the old value "
                              "is echoed.")
 PARAM_UNKNOWN = EventDef(0x0602, "PARAM_UNKNOWN", Severity.WARNING, "{text}",
                          "A parameter read or set named an unknown id or index: text.")
-EVENTS = (PARAM_SET_REFUSED, PARAM_UNKNOWN)
+PARAM_REVERTED = EventDef(0x0603, "PARAM_REVERTED", Severity.WARNING,
+                          "params back to {values}: no control design for them ({why})",
+                          "Parameters accepted by a PARAM_SET (or DO_SET_PARAMETER) were set back: the "
+                          "controller redesign they asked for failed, and the gains flown are still those "
+                          "of the old values: values (name=value, as restored), why. PARAM_VALUE announces "
+                          "each restored value.")
+EVENTS = (PARAM_SET_REFUSED, PARAM_UNKNOWN, PARAM_REVERTED)
 
 _NAME_RE = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
 

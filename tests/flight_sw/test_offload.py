@@ -172,3 +172,19 @@ def test_soaring_with_plans_in_the_worker_flies_exactly_as_inline():
     np.testing.assert_array_equal(x_a, x_b)
     assert rec_a == rec_b
     assert gains_a == gains_b and plan_a == plan_b
+
+
+def test_a_controller_redesign_in_the_worker_is_the_inline_one():
+    from flight_sw.control.design import design_schedule
+
+    values = ParamStore(all_params()).snapshot()
+    values["CTL_SCH_N_SPD"] = 9
+    worker = Offload(ParamStore(all_params()), worker=Worker())
+    try:
+        got = worker.take(worker.request("controller redesign", design_schedule, (values,), 0, 0.0), 0)
+    finally:
+        worker.close()
+    assert got.ok, got.value
+    inline = design_schedule(values)
+    assert len(got.value.points[0]) == 9
+    assert got.value._k == inline._k and got.value._v == inline._v and got.value._rho == inline._rho
