@@ -206,7 +206,9 @@ def refresh_timestamp(mav: Any) -> None:
 
     pymavlink adds one per frame from where it started; a sender that shares its stream
     with another (the same system, component and link id) calls this before each frame so
-    that the two interleave in time and the vehicle's window accepts both.
+    that the two interleave in time and the vehicle's window accepts both. Two frames of two
+    senders inside one tick of the timestamp (10 µs) carry the same stamp, and the vehicle
+    rightly takes the second for a replay.
     """
     s = mav.signing
     s.timestamp = max(int(s.timestamp or 0), _wall_timestamp())

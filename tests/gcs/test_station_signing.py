@@ -12,10 +12,18 @@ d = dialect()
 KEY = bytes(range(32))
 
 
-def test_two_stations_on_one_stream_and_every_command_repeat_pass_the_vehicle_window():
+def test_two_stations_on_one_stream_and_every_command_repeat_pass_the_vehicle_window(monkeypatch):
     """``sailplane up``'s station and a ``sailplane run --connect`` one are both system 255,
     component 190, link id 0: the vehicle must accept both, interleaved, and each repeat of a
-    command (re-signed, new timestamp), never taking a genuine frame for a replay."""
+    command (re-signed, new timestamp), never taking a genuine frame for a replay. The wall
+    clock ticks (10 µs) once a frame: two processes' frames further apart than that (a tight
+    loop in one process sends two inside one tick, and the second is rightly a replay)."""
+    import itertools
+
+    from protocols import signing
+
+    ticks = itertools.count(signing._wall_timestamp())
+    monkeypatch.setattr(signing, "_wall_timestamp", lambda: next(ticks))
     bridge = open_link("udp:127.0.0.1:0", listen=True, source_system=1, source_component=1)
     first, second = (Station("tcp/127.0.0.1:9", signing_key=KEY) for _ in range(2))
     try:

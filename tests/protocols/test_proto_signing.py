@@ -124,10 +124,19 @@ def test_the_verifier_drops_unsigned_wrong_key_and_replayed_and_tolerates_reorde
     assert v.check(late[0]) is Verdict.REPLAYED  # REPLAY_WINDOW newer ones already in
 
 
-def test_two_senders_on_one_stream_that_keep_to_the_wall_clock_are_both_accepted():
+def test_two_senders_on_one_stream_that_keep_to_the_wall_clock_are_both_accepted(monkeypatch):
     """Two station processes (same system, component, link id) each stamp at least the wall
-    clock before a frame (refresh_timestamp): their interleaved frames pass the window."""
+    clock before a frame (refresh_timestamp): their interleaved frames pass the window. The
+    clock ticks once a frame (10 µs: frames of two processes further apart than that); on the
+    real clock a tight loop sends two frames inside one tick, which the window must take for
+    a replay (2026-12-25: this test failed so on a fast run)."""
+    import itertools
+
+    from protocols import signing
     from protocols.signing import REPLAY_WINDOW, UplinkVerifier, Verdict, refresh_timestamp
+
+    ticks = itertools.count(signing._wall_timestamp())
+    monkeypatch.setattr(signing, "_wall_timestamp", lambda: next(ticks))
 
     v = UplinkVerifier(KEY)
     first, second = new_mav(255, 190), new_mav(255, 190)
