@@ -146,8 +146,9 @@ def test_a_plan_in_the_worker_is_the_plan_inline():
 
 @pytest.mark.timeout(900)
 def test_soaring_with_plans_in_the_worker_flies_exactly_as_inline():
-    """Lockstep: the plans are taken at their due sim times whatever the wall time they took,
-    so the flight (truth and the vehicle's account) is the same, step for step."""
+    """Lockstep: the plans and a controller redesign are taken at their due sim times whatever
+    the wall time they took, so the flight (truth and the vehicle's account) is the same, step
+    for step."""
     from flight_sw.types import Mode
     from protocols.mavlink import dialect
     from support.closed_loop import ClosedLoop
@@ -159,13 +160,15 @@ def test_soaring_with_plans_in_the_worker_flies_exactly_as_inline():
         cl = ClosedLoop("soar_shear", overrides={"MODE_LOSS_S": 0.0}, worker=worker)
         try:
             cl.run(20.0)
+            cl.fsw.params.set("CTL_SCH_N_SPD", 9)  # a redesign, taken SCH_DESIGN_S later
             cl.fsw.command(soar, (1, nan, 30, 8000, nan, 0), cl.plant.time_us)
             cl.run(1400.0, hook=lambda c: c.fsw.modes.soaring.status.cycle_index >= 1, record_every=5)
         finally:
             cl.fsw.offload.close()
         st = cl.fsw.modes.soaring.status
         assert cl.fsw.modes.mode is Mode.SOAR and st.cycle_index == 1, cl.fsw.modes.reason
-        assert cl.fsw.offload.stats.taken == st.plans == 2  # the first plan and a re-plan
+        assert st.plans == 2 and cl.fsw.offload.stats.taken == 3  # the redesign, the first plan, a re-plan
+        assert len(cl.fsw.controller.schedule.points[0]) == 9
         flights.append((cl.time_s, np.array(cl.plant.state), cl.record, st.gains_j, st.planned_gain_j))
     (t_a, x_a, rec_a, gains_a, plan_a), (t_b, x_b, rec_b, gains_b, plan_b) = flights
     assert t_a == t_b
