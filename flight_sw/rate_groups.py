@@ -25,10 +25,14 @@ Public surface
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import TypeVar
 
 from flight_sw.params import Param
 
-__all__ = ["PARAMS", "AnswerTimes", "RateGroup"]
+T = TypeVar("T")
+
+__all__ = ["PARAMS", "AnswerTimes", "RateGroup", "RoundRobin"]
 
 PARAMS = (
     Param("SCH_RADIO_HZ", 50.0, "Hz", 1.0, 1000.0,
@@ -55,6 +59,39 @@ class RateGroup:
         """The group ran at ``now_us``; next due on the interval's grid (``interval_us`` <= 0: every call)."""
         self._last_us = now_us
         self._next_us = (now_us // interval_us + 1) * interval_us if interval_us > 0 else None
+
+
+class RoundRobin:
+    """One of a list of recent items every ``interval_us`` of sim time, in turn (the repeats of
+    command statuses and of events). The first is due one interval after the first call; a
+    shorter interval, or time gone back, starts the count again; a late call does not bunch
+    the next ones."""
+
+    __slots__ = ("_next_us", "_cursor")
+
+    def __init__(self) -> None:
+        self._next_us: int | None = None
+        self._cursor = 0
+
+    def stop(self) -> None:
+        """No repeats for now (the next call to :meth:`take` starts a new interval)."""
+        self._next_us = None
+
+    def take(self, now_us: int, interval_us: int, items: Sequence[T]) -> T | None:
+        """The item due at ``now_us``, or None (not due yet, or no items)."""
+        due = self._next_us
+        if due is None or due - now_us > interval_us:
+            due = self._next_us = now_us + interval_us
+        if now_us < due:
+            return None
+        due += interval_us
+        self._next_us = due if due > now_us else now_us + interval_us
+        if not items:
+            return None
+        self._cursor %= len(items)
+        item = items[self._cursor]
+        self._cursor += 1
+        return item
 
 
 class AnswerTimes:

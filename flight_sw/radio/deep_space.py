@@ -32,6 +32,7 @@ from typing import Any
 from flight_sw.command_queue import CommandQueue, CommandStatus, Executor, State, sender_key
 from flight_sw.events import EventDef, Severity
 from flight_sw.radio.interface import Periodic, RadioPort, Service
+from flight_sw.rate_groups import RoundRobin
 from flight_sw.tlm_plan import REPEAT_STATUS
 from protocols.mavlink import dialect
 
@@ -50,8 +51,7 @@ class DeepSpace(Service):
     def __init__(self, port: RadioPort, execute: Executor) -> None:
         self._port = port
         self.queue = CommandQueue(port.params, execute)
-        self._next_repeat_us: int | None = None
-        self._cursor = 0
+        self._repeats = RoundRobin()  # the CMDQ_STAT_N most recent statuses, in turn
         #: the repetitions hold while this is true (the streams' RAD_DL_PAUSE rule; set by RadioLink)
         self.paused: Callable[[], bool] = lambda: False
         self.handlers = {"SAILPLANE_COMMAND": self._handle_sailplane_command}
@@ -80,20 +80,11 @@ class DeepSpace(Service):
         if interval <= 0 or n <= 0 or self.paused():
             # (an outage: repeats would queue in the radio ahead of the next fresh status; a
             # status change still goes, above)
-            self._next_repeat_us = None
+            self._repeats.stop()
             return
-        due = self._next_repeat_us
-        if due is None or due - now_us > interval:  # first time, a faster rate, or time went back
-            due = self._next_repeat_us = now_us + interval
-        if now_us < due:
-            return
-        recent = self.queue.recent(n)
-        if recent:
-            status = recent[self._cursor % len(recent)]
-            self._cursor = (self._cursor + 1) % len(recent)
-            self._send_status(status, repeat=True)
-        due += interval
-        self._next_repeat_us = due if due > now_us else now_us + interval
+        again = self._repeats.take(now_us, interval, self.queue.recent(n))
+        if again is not None:
+            self._send_status(again, repeat=True)
 
     def _requested_repeat_us(self) -> int:
         rate_hz = self.queue.param("CMDQ_STAT_HZ")

@@ -36,6 +36,7 @@ from typing import Any
 from flight_sw.events import Event, EventDef, EventLog, Severity
 from flight_sw.params import Param
 from flight_sw.radio.interface import Periodic, RadioPort, Service
+from flight_sw.rate_groups import RoundRobin
 from flight_sw.tlm_plan import REPEAT_EVENT
 from protocols.events import encode_args
 from protocols.mavlink import dialect
@@ -76,8 +77,7 @@ class EventsService(Service):
         self._statustext_id = 0
         self._last_error_text_us: int | None = None
         self._sent: deque[Event] = deque(maxlen=64)  # the repetition cycle's material
-        self._next_repeat_us: int | None = None
-        self._cursor = 0
+        self._repeats = RoundRobin()  # the RAD_EVT_N most recent events, in turn
         #: the repetitions hold while this is true (the streams' RAD_DL_PAUSE rule; set by RadioLink)
         self.paused: Callable[[], bool] = lambda: False
         self.periodic = (Periodic(REPEAT_EVENT, _d.MAVLINK_MSG_ID_SAILPLANE_EVENT, self._requested_repeat_us),)
@@ -158,17 +158,9 @@ class EventsService(Service):
         n = int(params["RAD_EVT_N"]) if "RAD_EVT_N" in params else 0
         interval = self._port.plan_interval_us(REPEAT_EVENT)  # RAD_EVT_HZ, unless the budget cuts it
         if interval <= 0 or n <= 0 or not self._sent or self.paused():
-            self._next_repeat_us = None
+            self._repeats.stop()
             return
-        due = self._next_repeat_us
-        if due is None or due - now_us > interval:  # first time, a faster rate, or time went back
-            due = self._next_repeat_us = now_us + interval
-        if now_us < due:
-            return
-        recent = list(self._sent)[-n:]
-        self._cursor %= len(recent)
-        self._port.send(event_message(recent[self._cursor]))
-        self._cursor += 1
-        self._port.stats.event_repeats += 1
-        due += interval
-        self._next_repeat_us = due if due > now_us else now_us + interval
+        event = self._repeats.take(now_us, interval, list(self._sent)[-n:])
+        if event is not None:
+            self._port.send(event_message(event))
+            self._port.stats.event_repeats += 1

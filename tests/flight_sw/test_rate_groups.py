@@ -96,3 +96,19 @@ def test_answer_times_give_the_quantiles_of_what_was_added():
     assert s["mean"] == pytest.approx(500.5, rel=1e-3)
     assert s["p50"] == pytest.approx(500.0, rel=0.06)  # a bin's upper edge: within 6 %
     assert s["p99"] == pytest.approx(990.0, rel=0.06)
+
+
+def test_the_round_robin_gives_the_recent_items_in_turn_one_an_interval():
+    from flight_sw.rate_groups import RoundRobin
+
+    rr = RoundRobin()
+    items = ["a", "b", "c"]
+    assert rr.take(0, 100, items) is None  # the first is due one interval on
+    got = [rr.take(t, 100, items) for t in range(50, 1000, 50)]
+    assert [g for g in got if g is not None] == ["a", "b", "c", "a", "b", "c", "a", "b", "c"]
+    assert got[:3] == [None, "a", None]  # at 100, 200, ...: one an interval
+    assert rr.take(5000, 100, items) == "a"  # late: one item, not the missed ones bunched
+    assert rr.take(5050, 100, items) is None and rr.take(5100, 100, items) == "b"
+    rr.stop()
+    assert rr.take(6000, 100, items) is None and rr.take(6100, 100, items) == "c"
+    assert rr.take(6200, 100, []) is None  # nothing to repeat: the time still passes
