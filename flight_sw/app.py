@@ -169,7 +169,7 @@ class FlightSoftware:
         self._trim_command = SurfaceCommand()
         #: events of every component, drained by the radio
         self.events = EventLog()
-        #: work longer than a step (soaring plans): in ``worker``, or inline without one
+        #: work longer than a step (soaring plans, controller redesigns): in ``worker``, or inline without one
         self.offload = Offload(self.params, self.events, worker)
         self.estimator = Estimator(self.params, self.events)
         self.controller = AttitudeController(self.params)
