@@ -341,10 +341,11 @@ class HilServer:
         return latest
 
     def _count_deadline(self, stamp_us: int) -> None:
-        """Real time: a step whose previous frame had no answer yet is a miss (from the first answer on)."""
+        """Real time: a step whose previous frame had no answer yet is a miss (the first frame
+        is waited for: there is none before it)."""
         prev, self._sent_us = self._sent_us, stamp_us
         stats = self.stats
-        if prev is None or stats.controls_accepted == 0:
+        if prev is None:
             return
         if self._answered_us < prev:
             stats.realtime_missed_steps += 1
@@ -387,25 +388,25 @@ class HilServer:
             if frame.fields_updated != ALL_FIELDS_UPDATED:
                 self.stats.frames_degraded += 1
             self._publish_truth(step)
-            if self.realtime and self.stats.controls_accepted == 0:
+            if self.realtime:
                 # real time starts with the client: the first frame waits for its answer (as in
                 # lockstep), then the pacing starts from there. Paced from the plant's start, the
                 # vehicle fell for the seconds the flight software took to boot, uncontrolled,
                 # and it came up in a dive it never pulled out of (found by sailplane bench
                 # realtime, 2026-12-25)
-                self.link.send_bytes(self._frame)
-                plant.set_controls(self._await_controls(frame.time_us))
-                self._answered_us = frame.time_us
-                wall0 = time.monotonic() - plant.time_us * 1e-6
-                self._count_deadline(frame.time_us)
-            elif self.realtime:
+                first = self.stats.controls_accepted == 0
                 delay = wall0 + plant.time_us * 1e-6 - time.monotonic()
-                if delay > 0:
+                if delay > 0 and not first:
                     time.sleep(delay)
                 self.link.send_bytes(self._frame)
-                command = self._latest_controls()
-                if command is not None:
-                    plant.set_controls(command)
+                if first:
+                    plant.set_controls(self._await_controls(frame.time_us))
+                    self._answered_us = frame.time_us
+                    wall0 = time.monotonic() - plant.time_us * 1e-6
+                else:
+                    command = self._latest_controls()
+                    if command is not None:
+                        plant.set_controls(command)
                 self._count_deadline(frame.time_us)
             else:
                 self.link.send_bytes(self._frame)
