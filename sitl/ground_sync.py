@@ -6,7 +6,11 @@ The wire contract is :mod:`protocols.ground_sync`. Here:
   ``sim/clock``, ``link/stats``, ``link/ack``, ``fault/ack`` and ``sim/held``: one ``seq``
   per plant run (0, 1, 2, ... in publication order), sent with the sim time of the
   publication as the attachment :func:`protocols.ground_sync.encode_plant_tag`. It is always
-  on; a ground that ignores attachments sees the same payloads as before.
+  on; a ground that ignores attachments sees the same payloads as before. Its publishers
+  come from :meth:`PlantStream.declare`, with congestion control ``BLOCK``: a synchronised
+  ground waits for every ``seq``, so a sample Zenoh dropped under load would stall it (and,
+  after its wall-time guard, cost the run its exactness). The plant waits for the network
+  instead; nothing it numbers is lost.
 - :class:`GroundSync` receives the tagged ``radio/up`` samples (from the Zenoh callback of
   :class:`sitl.radio.RadioBridge`): a ``GRANT`` raises :attr:`GroundSync.granted_us`
   (monotone) and wakes :meth:`GroundSync.wait_granted`; a ``FRAME``, ``LINK_SET``,
@@ -28,6 +32,8 @@ import threading
 from collections import deque
 from typing import Any
 
+import zenoh
+
 from protocols.ground_sync import (FAULT_SET, FRAME, GRANT, HOLD, LINK_SET, SyncTagError, decode_up_tag,
                                    encode_plant_tag)
 
@@ -43,9 +49,24 @@ class PlantStream:
     def __init__(self) -> None:
         #: the ``seq`` of the next publication (= the number of publications so far)
         self.seq = 0
+        #: every publisher :meth:`declare` made, in order
+        self.publishers: list[Any] = []
+
+    def declare(self, session: Any, key: str, *, express: bool = False) -> Any:
+        """A Zenoh publisher on ``key`` for this stream: congestion control ``BLOCK``, never ``DROP``.
+
+        ``express`` sends each sample at once rather than batched (``radio/down``).
+        """
+        publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                              express=express)
+        self.publishers.append(publisher)
+        return publisher
 
     def put(self, publisher: Any, payload: bytes, t_us: int) -> None:
-        """Publish ``payload`` with the attachment ``(seq, t_us)``; ``t_us`` is sim time [us]."""
+        """Publish ``payload`` with the attachment ``(seq, t_us)``; ``t_us`` is sim time [us].
+
+        ``publisher`` is one :meth:`declare` made (``BLOCK``).
+        """
         publisher.put(payload, attachment=encode_plant_tag(self.seq, int(t_us)))
         self.seq += 1
 

@@ -87,8 +87,8 @@ class Harness:
         self.hold_log: list[dict] = []
         if zenoh_session is not None:
             keys = Keys(vehicle_id)
-            self._fault_pub = zenoh_session.declare_publisher(keys.fault_ack)
-            self._held_pub = zenoh_session.declare_publisher(keys.sim_held)
+            self._fault_pub = self.stream.declare(zenoh_session, keys.fault_ack)
+            self._held_pub = self.stream.declare(zenoh_session, keys.sim_held)
             self._subs.append(zenoh_session.declare_subscriber(
                 keys.fault_set, lambda s: self._fault_inbox.append(s.payload.to_bytes())))
             self._subs.append(zenoh_session.declare_subscriber(

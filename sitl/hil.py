@@ -55,6 +55,8 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 
+import zenoh
+
 from protocols.framing import Framer, pack
 from protocols.link import Link
 from protocols.mavlink import dialect, new_mav
@@ -262,8 +264,10 @@ class HilServer:
         self._clock_pub = self._truth_pub = None
         if zenoh_session is not None:
             keys = Keys(vehicle_id)
-            self._clock_pub = zenoh_session.declare_publisher(keys.sim_clock)
-            self._truth_pub = zenoh_session.declare_publisher(keys.sim_truth)
+            self._clock_pub = self.stream.declare(zenoh_session, keys.sim_clock)
+            # sim/truth is not numbered, but the verdicts are computed from it: it blocks too
+            self._truth_pub = zenoh_session.declare_publisher(
+                keys.sim_truth, congestion_control=zenoh.CongestionControl.BLOCK)
         hil = plant.scenario.hil
         self._truth_every = _every(hil.truth_rate_hz, hil.rate_hz)
         self._clock_every = _every(hil.clock_rate_hz, hil.rate_hz)

@@ -46,9 +46,10 @@ it outside the wait) the frames read are kept and offered by the next poll.
 
 Every publication (``radio/down``, ``link/stats``, ``link/ack``) goes through the plant's
 :class:`sitl.ground_sync.PlantStream`, tagged with its sim time: for a downlink frame the
-``now_us`` of the poll that delivered it. ``radio/down`` blocks rather than drops under
-congestion (a synchronised ground waits for every ``seq``) and is ``express`` (Zenoh sends each
-sample at once instead of waiting to fill a transport batch: the plant batches itself).
+``now_us`` of the poll that delivered it. All three block rather than drop under congestion
+(:meth:`sitl.ground_sync.PlantStream.declare`: a synchronised ground waits for every ``seq``);
+``radio/down`` is also ``express`` (Zenoh sends each sample at once instead of waiting to fill
+a transport batch: the plant batches itself).
 
 With nothing to do a poll costs one ``epoll`` with zero timeout and a few comparisons.
 Zenoh callbacks only append to deques (thread-safe) and raise the ground-sync grant;
@@ -60,8 +61,6 @@ from __future__ import annotations
 import select
 from collections import OrderedDict, deque
 from typing import Any
-
-import zenoh
 
 from protocols.ground_sync import FAULT_SET, FRAME, HOLD, LINK_SET
 from protocols.link import Link
@@ -145,10 +144,9 @@ class RadioBridge:
         self._next_stats_us = 0
         if zenoh_session is not None:
             keys = Keys(vehicle_id)
-            self._down_pub = zenoh_session.declare_publisher(
-                keys.radio_down, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
-            self._stats_pub = zenoh_session.declare_publisher(keys.link_stats)
-            self._ack_pub = zenoh_session.declare_publisher(keys.link_ack)
+            self._down_pub = self.stream.declare(zenoh_session, keys.radio_down, express=True)
+            self._stats_pub = self.stream.declare(zenoh_session, keys.link_stats)
+            self._ack_pub = self.stream.declare(zenoh_session, keys.link_ack)
             self._subs.append(zenoh_session.declare_subscriber(
                 keys.radio_up, self._on_radio_up))
             self._subs.append(zenoh_session.declare_subscriber(

@@ -19,6 +19,7 @@ from protocols.zenoh_net import (Keys, decode_clock, decode_fault_ack, decode_li
                                  encode_fault_set, encode_link_set, encode_sim_hold, free_tcp_endpoint,
                                  session_config)
 from sitl.config import ConfigError
+from sitl.ground_sync import PlantStream
 from sitl.hil import HilServer
 from sitl.link_emulator import LinkParams
 from sitl.plant import ALL_FIELDS_UPDATED, Plant
@@ -39,11 +40,14 @@ class Bus:
     def __init__(self) -> None:
         self.published: list[tuple[str, bytes, object]] = []
         self.callbacks: dict[str, Callable] = {}
+        #: the options each publisher was declared with, by key
+        self.publisher_options: dict[str, dict] = {}
         self.cond = threading.Condition()
         #: called in the publisher's thread after each put: on_put(key, payload, attachment)
         self.on_put: Callable | None = None
 
-    def declare_publisher(self, key, **_options):
+    def declare_publisher(self, key, **options):
+        self.publisher_options[key] = options
         return SimpleNamespace(put=lambda payload, attachment=None: self._put(key, payload, attachment),
                                undeclare=lambda: None)
 
@@ -224,6 +228,24 @@ def test_every_publication_but_truth_is_tagged_with_one_contiguous_seq_in_public
     assert [t for _, (_, t) in s.bus.on(KEYS.radio_down)] == [9 * DT_US, 41 * DT_US]
 
 
+def test_every_plant_publication_blocks_rather_than_drops_under_congestion(stacks):
+    # a synchronised ground waits for every seq: one sample Zenoh dropped stalls it (and the verdicts
+    # are computed from sim/truth, untagged); under CI load the default DROP lost link/stats samples
+    s = stacks(ground_sync=False)
+    assert set(s.bus.publisher_options) == TAGGED_KEYS | {KEYS.sim_truth}
+    for key, options in s.bus.publisher_options.items():
+        assert options.get("congestion_control") == zenoh.CongestionControl.BLOCK, key
+    assert s.bus.publisher_options[KEYS.radio_down].get("express") is True
+
+
+def test_the_stream_declares_real_blocking_publishers():
+    with zenoh.open(session_config(listen=[free_tcp_endpoint()])) as session:
+        stream = PlantStream()
+        pubs = [stream.declare(session, KEYS.sim_clock), stream.declare(session, KEYS.radio_down, express=True)]
+        assert stream.publishers == pubs
+        assert all(p.congestion_control == zenoh.CongestionControl.BLOCK for p in pubs)
+
+
 def test_attachments_survive_a_real_zenoh_session(stacks):
     endpoint = free_tcp_endpoint()
     with zenoh.open(session_config(listen=[endpoint])) as session:
@@ -234,7 +256,7 @@ def test_attachments_survive_a_real_zenoh_session(stacks):
         radio = RadioBridge(LinkParams.defaults("interactive"), link, zenoh_session=session, seed=0)
         try:
             radio.poll(0)
-            radio.stream.put(session.declare_publisher(KEYS.sim_clock), b"x", 7)
+            radio.stream.put(radio.stream.declare(session, KEYS.sim_clock), b"x", 7)
             assert sorted([got.get(timeout=WALL_S), got.get(timeout=WALL_S)]) == [(0, 0), (1, 7)]
         finally:
             radio.close()
