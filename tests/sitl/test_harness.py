@@ -77,7 +77,7 @@ class FakeSession:
         self.published: list[tuple[str, bytes]] = []
         self.callbacks: dict[str, object] = {}
 
-    def declare_publisher(self, key):
+    def declare_publisher(self, key, **_options):
         return SimpleNamespace(put=lambda payload, attachment=None: self.published.append((key, payload)),
                                undeclare=lambda: None)
 
