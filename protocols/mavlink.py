@@ -32,6 +32,12 @@ a process that only forwards frames needs, several times faster).
 dialect (known message id, payload no longer than the message's, no unknown incompat flags)
 and the CRC-16/MCRF4XX with the message's CRC_EXTRA, on raw bytes, without decoding (~1 µs).
 :class:`FrameParser` uses it, and so does the ground bridge on every downlink frame.
+
+:class:`FastDecoder` is the decode of the frames every HIL step carries (``HIL_SENSOR``,
+``HIL_GPS``, ``HIL_ACTUATOR_CONTROLS``; :data:`FAST_MESSAGES`): the check above, one
+``struct`` unpack with the layout pymavlink generated, and the same message object
+pymavlink's ``decode`` builds, in about a third of its time. Signed frames, and any frame a
+``mav`` with a signing key decodes, go through pymavlink (its signature checks and counters).
 A signature, when present, is not verified here (that needs the key: the decoding ``mav``
 checks it in :class:`FrameParser`'s default mode, :mod:`protocols.signing` elsewhere).
 """
@@ -61,6 +67,8 @@ os.environ.setdefault("MAVLINK20", "1")
 __all__ = [
     "DIALECT_NAME",
     "DIALECT_XML",
+    "FAST_MESSAGES",
+    "FastDecoder",
     "FrameChecker",
     "FrameParser",
     "bindings_path",
@@ -427,6 +435,72 @@ class FrameChecker:
         return bool(mcrf(entry[1], mcrf(bytes(frame[1:end]), 0xFFFF)) == frame[end] | frame[end + 1] << 8)
 
 
+#: the messages :class:`FastDecoder` decodes itself: every HIL step's frames
+FAST_MESSAGES = ("HIL_SENSOR", "HIL_GPS", "HIL_ACTUATOR_CONTROLS")
+
+
+class FastDecoder:
+    """Fixed-layout decode of :data:`FAST_MESSAGES` frames into pymavlink's message objects.
+
+    :meth:`decode` returns what ``mav.decode(frame)`` returns for an unsigned MAVLink 2 frame
+    of one of these messages (the fields, ``_header``, ``_msgbuf``, ``_payload``, ``_crc``,
+    ``_signed``; tested against pymavlink for every field), None for a frame that fails the
+    :class:`FrameChecker` check, and :data:`NotImplemented` for a frame it leaves to
+    pymavlink (another message, MAVLink 1, signed, or a ``mav`` holding a signing key).
+    The layouts are pymavlink's own (``unpacker``, ``orders``, ``lengths``), read once.
+    """
+
+    __slots__ = ("_mav", "_check", "_layouts", "_header")
+
+    def __init__(self, mav: Any, check: FrameChecker | None = None) -> None:
+        d = dialect()
+        self._mav = mav
+        self._check = check if check is not None else FrameChecker()
+        self._header = d.MAVLink_header
+        #: message id -> (message class, unpacker, payload size, field layout)
+        self._layouts: dict[int, tuple[Any, Any, int, tuple | None]] = {}
+        for name in FAST_MESSAGES:
+            cls = d.mavlink_map[getattr(d, f"MAVLINK_MSG_ID_{name}")]
+            lengths, orders = list(cls.lengths), list(cls.orders)
+            if sum(lengths) == len(lengths):
+                layout = None if orders == list(range(len(orders))) else tuple(orders)
+            else:  # arrays: (start, length) of each field in wire order, in declaration order
+                starts = [sum(lengths[:o]) for o in orders]
+                layout = tuple((start, lengths[o]) for start, o in zip(starts, orders))
+            if any(t == "char" for t in cls.fieldtypes):  # pragma: no cover - none of FAST_MESSAGES
+                raise ValueError(f"{name} has a char field: not a fixed layout")
+            self._layouts[cls.id] = (cls, cls.unpacker, cls.unpacker.size, layout)
+
+    def decode(self, frame: bytearray) -> Any:
+        """The message of ``frame``; None if it fails the check; NotImplemented: use pymavlink."""
+        if frame[0] != _STX_V2 or frame[2] or self._mav.signing.secret_key is not None:
+            return NotImplemented
+        msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        entry = self._layouts.get(msg_id)
+        if entry is None:
+            return NotImplemented
+        if not self._check.valid(frame):
+            return None
+        cls, unpacker, size, layout = entry
+        mlen = frame[1]
+        payload = bytes(frame[10:10 + mlen])
+        if mlen < size:  # MAVLink 2 drops the payload's trailing zeros
+            payload += bytes(size - mlen)
+        t = unpacker.unpack(payload)
+        if layout is None:
+            msg = cls(*t)
+        elif isinstance(layout[0], int):
+            msg = cls(*[t[o] for o in layout])
+        else:
+            msg = cls(*[t[s] if n == 1 else list(t[s:s + n]) for s, n in layout])
+        msg._signed = False
+        msg._msgbuf = frame
+        msg._payload = frame[6:-2]  # (pymavlink's own slice, kept as it is)
+        msg._crc = frame[-2] | frame[-1] << 8
+        msg._header = self._header(msg_id, 0, frame[3], mlen, frame[4], frame[5], frame[6])
+        return msg
+
+
 class FrameParser:
     """Byte stream to MAVLink messages, resynchronising after bad bytes.
 
@@ -457,13 +531,15 @@ class FrameParser:
         Dialect instance used to decode (and check signatures, if set up).
     """
 
-    __slots__ = ("_mav", "_unknown_type", "_check", "_buf", "_synced", "_in_bad", "frames", "bad", "bad_bytes")
+    __slots__ = ("_mav", "_unknown_type", "_check", "_fast", "_buf", "_synced", "_in_bad", "frames", "bad",
+                 "bad_bytes")
 
     def __init__(self, mav: Any) -> None:
         d = dialect()
         self._mav = mav
         self._unknown_type = d.MAVLink_unknown
         self._check = FrameChecker()
+        self._fast = FastDecoder(mav, self._check).decode
         self._buf = bytearray()
         self._synced = False
         self._in_bad = False
@@ -496,6 +572,9 @@ class FrameParser:
         return self._try_decode(frame)
 
     def _try_decode(self, frame: bytearray) -> Any:
+        msg = self._fast(frame)
+        if msg is not NotImplemented:
+            return msg
         try:
             msg = self._mav.decode(frame)
         except Exception:  # MAVError, struct errors, bad signatures: all are bad bytes
