@@ -47,11 +47,19 @@ clock, gate, ``radio.poll``, ``harness.poll``, hold check, sample, send, await c
 
 Real-time mode paces each step to the wall clock and applies the latest controls received
 without waiting (non-lockstep HIL, for real hardware).
+
+The ``finished`` report's ``hil_sha256`` is the SHA-256 of the run's HIL streams: each step's
+sensor frame bytes (``HIL_SENSOR``, and ``HIL_GPS`` when one went with it) as first sent, and
+the controls applied to that step (three little-endian doubles), in step order; ``hil_steps``
+counts them. Two lockstep runs of one scenario and seed with the same inputs give the same
+digest: a run that differs anywhere in what the plant sent or was told gives another.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+import struct
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -81,6 +89,8 @@ FIELDS_UPDATED = ALL_FIELDS_UPDATED
 #: ground-sync gate lasts at most (transport polling, not a model timeout).
 HOLD_POLL_S = 0.02
 _MG_M_S2 = 9.80665e-3  # one milli-g (Earth g) in m/s^2, the unit of HIL_STATE_QUATERNION acc
+#: the controls applied to a step, as ``hil_sha256`` digests them
+_CONTROLS = struct.Struct("<3d")
 _RHO_SEA_LEVEL_EARTH = 1.225  # equivalent airspeed reference density, kg/m^3
 
 
@@ -272,6 +282,7 @@ class HilServer:
         self._truth_every = _every(hil.truth_rate_hz, hil.rate_hz)
         self._clock_every = _every(hil.clock_rate_hz, hil.rate_hz)
         self._frame: bytes = b""
+        self._digest = hashlib.sha256()  # the HIL streams (module docstring: hil_sha256)
         self._last_clock_us = 0  # the time of the latest sim/clock sample published
 
     # -- the loop -------------------------------------------------------------------------
@@ -373,6 +384,7 @@ class HilServer:
         radio_poll = self.radio.poll if self.radio is not None else None
         harness = self.harness
         sync = self.sync if self.ground_sync else None
+        digest, pack_controls = self._digest.update, _CONTROLS.pack
         while plant.ended is None and plant.time_us < end_us and (max_steps is None or step < max_steps):
             if step % self._clock_every == 0:
                 self._publish_clock(plant.time_us)
@@ -388,6 +400,7 @@ class HilServer:
             out = plant.current_outputs()
             frame = plant.sample_sensors(out)
             self._frame = encode_sensor_frame(self.link.mav, plant, frame)
+            digest(self._frame)
             self.stats.nav_fixes_sent += frame.nav is not None
             if frame.fields_updated != ALL_FIELDS_UPDATED:
                 self.stats.frames_degraded += 1
@@ -412,6 +425,8 @@ class HilServer:
                     if command is not None:
                         plant.set_controls(command)
                 self._count_deadline(frame.time_us)
+                c = plant.command
+                digest(pack_controls(c.roll, c.pitch, c.yaw))
             else:
                 self.link.send_bytes(self._frame)
                 waker = self._waker
@@ -420,7 +435,9 @@ class HilServer:
                     t_next = plant.time_us + plant.dt_us
                     waker.next_poll_us = t_next if t_next < end_us and (
                         max_steps is None or step + 1 < max_steps) else None
-                plant.set_controls(self._await_controls(frame.time_us))
+                c = self._await_controls(frame.time_us)
+                plant.set_controls(c)
+                digest(pack_controls(c.roll, c.pitch, c.yaw))
                 if waker is not None:
                     waker.next_poll_us = None
             plant.step()
@@ -519,6 +536,8 @@ class HilServer:
             "max_load_factor": finite_or_none(plant.max_load_factor),
             "final_altitude_m": finite_or_none(-plant.state[2]),
             "stats": {k: v for k, v in asdict(self.stats).items() if k != "extra"},
+            "hil_sha256": self._digest.hexdigest(),
+            "hil_steps": self.stats.steps,
         }
         if self.radio is not None:
             summary["radio"] = self.radio.snapshot(plant.time_us)

@@ -432,7 +432,8 @@ def figures(case: dict, summary: dict | None, collected: dict, run_dir: Path) ->
       refused with reasons;
     - ``link_drops``: the plant's radio snapshot, per direction and cause;
     - ``sensor_faults``: per injected device failure, the first matching event (C3) after it
-      took effect, and the delay in onboard time.
+      took effect, and the delay in onboard time;
+    - ``streams``: the plant's ``hil_sha256`` and ``hil_steps`` (:mod:`sitl.hil`).
     """
     plant = (summary or {}).get("plant") or {}
     fsw = (summary or {}).get("fsw") or {}
@@ -514,6 +515,11 @@ def figures(case: dict, summary: dict | None, collected: dict, run_dir: Path) ->
                               "exact": gaps == 0 and late == 0}
     else:
         out["ground_sync"] = {"turnaround_s": None, "exact": False}
+
+    # the HIL streams (the plant's hil_sha256: every step's sensor frame and the controls applied
+    # to it): equal for two runs of one case and seed exactly when the flights are byte-identical
+    out["streams"] = {"hil_sha256": plant.get("hil_sha256", UNAVAILABLE) if plant else UNAVAILABLE,
+                      "hil_steps": plant.get("hil_steps", UNAVAILABLE) if plant else UNAVAILABLE}
 
     # commands
     cmds = collected.get("commands") or []

@@ -80,6 +80,9 @@ def test_a_dask_cluster_gives_the_same_verdicts_and_figures(jobs_run, dask_run):
     for x, y in zip(a_cases, b["cases"], strict=True):
         fx, fy = deterministic_figures(x), deterministic_figures(y)
         assert fx["figures"]["ground_sync"]["exact"] is True, fx["figures"]["ground_sync"]
+        # byte-identical flights: the plant's digest of every step's sensor frame and controls
+        streams = fx["figures"]["streams"]
+        assert len(streams["hil_sha256"]) == 64 and streams["hil_steps"] > 0, streams
         assert fx == fy, x["case"]
     # the same table, but for the case's number in the matrix
     keep = [i for i, c in enumerate(COLUMNS) if c != "#"]

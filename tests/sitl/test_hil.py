@@ -1,7 +1,9 @@
 """The plant as a real process: lockstep over TCP and a pty serial pair, bad input, Zenoh."""
 
+import hashlib
 import json
 import os
+import struct
 import subprocess
 import sys
 
@@ -208,6 +210,47 @@ def test_same_seed_gives_byte_identical_sensor_streams_over_the_wire(plant_facto
         plant.finished()
     assert len(streams[0]) == 2000
     assert streams[0] == streams[1]
+
+
+def _wire_digest(address: str, steps: int, script) -> str:
+    """SHA-256 of what crossed the wire, as the plant's ``hil_sha256`` states it: per step the
+    HIL_GPS (when one came) and HIL_SENSOR bytes, then the controls answered (float32 on the wire)."""
+    link = open_link(address, listen=False, source_system=1, source_component=1)
+    link.spin_s = 0.001
+    mav, d = link.mav, dialect()
+    link.send(mav.heartbeat_encode(d.MAV_TYPE_FIXED_WING, d.MAV_AUTOPILOT_GENERIC, 0, 0, d.MAV_STATE_ACTIVE))
+    h, answered, pending = hashlib.sha256(), 0, b""
+    try:
+        while answered < steps:
+            msgs = link.recv(30.0)
+            assert msgs, "no frame from the plant"
+            for msg in msgs:
+                pending += bytes(msg.get_msgbuf())
+                if msg.get_msgId() != d.MAVLINK_MSG_ID_HIL_SENSOR:
+                    continue
+                roll, pitch, yaw = (struct.unpack("<f", struct.pack("<f", v))[0] for v in script(msg.time_usec))
+                h.update(pending + struct.pack("<3d", roll, pitch, yaw))
+                pending = b""
+                link.send(mav.hil_actuator_controls_encode(msg.time_usec, [roll, pitch, yaw] + [0.0] * 13, 128, 1))
+                answered += 1
+    finally:
+        link.close()
+    return h.hexdigest()
+
+
+def test_the_hil_digest_is_what_crossed_the_wire_and_differs_when_anything_does(plant_factory):
+    def run(*args, script=lambda t: (0.1, -0.05, 0.0)):
+        plant = plant_factory("--hil", "tcp:127.0.0.1:0", "--no-zenoh", "--steps", "1500", *args)
+        seen = _wire_digest(plant.listening["hil"], 1500, script)
+        summary = plant.finished()
+        assert summary["hil_steps"] == 1500
+        assert summary["hil_sha256"] == seen  # the plant's digest is the wire's
+        return seen
+
+    a, b = run(), run()
+    assert a == b
+    assert run(script=lambda t: (0.1, -0.05, 0.0) if t != 800 * 4000 else (0.1, -0.05, 1e-3)) != a  # one step
+    assert run("--scenario", "cruise") != a
 
 
 def test_clock_and_truth_are_published_on_zenoh(plant_factory):
