@@ -3,12 +3,19 @@
 The scheduler (:mod:`flight_sw.app`) wires components with these; components do not
 reach into each other. Time is the HIL stamp in microseconds of simulation time
 (``time_us``); nothing in the flight software reads a wall clock for behaviour.
+
+The messages made every HIL step (the samples, :class:`Estimate`, the setpoint and the
+command) are :func:`step_message` dataclasses: frozen like the others, built by an
+``__init__`` that stores all fields at once (a frozen dataclass's own stores each field with
+``object.__setattr__``: 9 us instead of 4 for an :class:`Estimate` on the project machine).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
+from typing import TypeVar
 
 __all__ = [
     "AirData",
@@ -29,6 +36,36 @@ __all__ = [
 ]
 
 Vec3 = tuple[float, float, float]
+
+_T = TypeVar("_T")
+
+
+def step_message(cls: type[_T]) -> type[_T]:
+    """A frozen dataclass whose ``__init__`` sets its instance dict in one store.
+
+    Everything else is the dataclass's own (``FrozenInstanceError`` on assignment, ``==``,
+    ``hash``, ``repr``, :func:`dataclasses.replace`); the signature, defaults included, is the
+    one :func:`dataclasses.dataclass` would generate. No ``__post_init__``, no slots.
+    """
+    cls = dataclass(frozen=True)(cls)
+    fields = dataclasses.fields(cls)
+    namespace: dict = {"_set": object.__setattr__}
+    params = []
+    for f in fields:
+        if f.default_factory is not dataclasses.MISSING or f.init is False:
+            raise TypeError(f"{cls.__name__}.{f.name}: step messages take plain defaults only")
+        if f.default is dataclasses.MISSING:
+            params.append(f.name)
+        else:
+            namespace[f"_default_{f.name}"] = f.default
+            params.append(f"{f.name}=_default_{f.name}")
+    stores = ", ".join(f"{f.name!r}: {f.name}" for f in fields)
+    exec(f"def __init__(self, {', '.join(params)}):\n    _set(self, '__dict__', {{{stores}}})\n", namespace)
+    init = namespace["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    init.__annotations__ = {**{f.name: f.type for f in fields}, "return": None}
+    cls.__init__ = init  # type: ignore[misc]
+    return cls
 
 # HIL_SENSOR fields_updated bit groups (contract C2): a cleared group = no new sample
 UPDATED_ACCEL = 0x7
@@ -60,14 +97,14 @@ class Mode(IntEnum):
     SAFE = 5
 
 
-@dataclass(frozen=True)
+@step_message
 class ImuSample:
     time_us: int
     accel_body_m_s2: Vec3  # specific force, body FRD
     gyro_body_rad_s: Vec3
 
 
-@dataclass(frozen=True)
+@step_message
 class AirData:
     time_us: int
     abs_pressure_pa: float
@@ -76,7 +113,7 @@ class AirData:
     pressure_alt_m: float
 
 
-@dataclass(frozen=True)
+@step_message
 class NavFix:
     """Navigation fix (terrain-relative vision / relay ranging): Mars-local geodetic."""
 
@@ -87,7 +124,7 @@ class NavFix:
     vel_ned_m_s: Vec3
 
 
-@dataclass(frozen=True)
+@step_message
 class SensorSample:
     """Everything one HIL step delivers (nav is None between fixes).
 
@@ -105,7 +142,7 @@ class SensorSample:
         return self.imu.time_us
 
 
-@dataclass(frozen=True)
+@step_message
 class Estimate:
     """The flight software's belief about its state (never ground truth)."""
 
@@ -137,7 +174,7 @@ class Estimate:
     airspeed_synthetic: bool = False  # airspeed_m_s and dynamic_pressure_pa from |v - wind|, not the pitot
 
 
-@dataclass(frozen=True)
+@step_message
 class AttitudeSetpoint:
     """What guidance asks of the attitude controller.
 
@@ -151,7 +188,7 @@ class AttitudeSetpoint:
     cl: float | None = None
 
 
-@dataclass(frozen=True)
+@step_message
 class SurfaceCommand:
     """Normalised commands in [-1, 1]: HIL_ACTUATOR_CONTROLS controls[0..2].
 

@@ -90,9 +90,17 @@ class AttitudeController:
             integrator_frac=v("CTL_I_FRAC"), speed_tau_s=v("CTL_SPD_TAU"))
         self.path_pitch = True
         self.status = ControllerStatus()
+        #: gains by (airspeed cell, density cell) of ``schedule`` (fixed for the controller's life)
+        self._gain_cells: dict[tuple[int, int], Gains] = {}
 
-    _gains_key: tuple[int, int] | None = None
-    _gains: Gains | None = None
+    def _cell_gains(self, key: tuple[int, int]) -> Gains:
+        """The gains of one cell of :meth:`update`'s cache (as lists of floats: the loops'
+        arithmetic on numpy scalars costs ~4x more)."""
+        cells = self._gain_cells
+        if len(cells) >= _GAIN_CELLS_KEPT:
+            cells.clear()
+        gains = cells[key] = Gains(*self.schedule.gain_lists(key[0] * 0.5, key[1] / _RHO_CELLS))
+        return gains
 
     def reset(self) -> None:
         """Forget integrators and the servo model (e.g. on entering a controlled mode)."""
@@ -116,14 +124,13 @@ class AttitudeController:
         qbar_s = qbar * m.wing_area_m2
         beta, gamma = self._air_angles(est)
         alpha, cl = self._alpha_from_load(est.load_factor, qbar_s, q * m.chord_m / (2 * va))
-        # the schedule is smooth (8 airspeeds over 36-100 m/s): reuse its interpolation
-        # within 0.5 m/s and ~0.5 % of density instead of redoing it every step
-        key = (round(va * 2.0), round(rho * 1.5e4))
-        gains = self._gains
-        if key != self._gains_key or gains is None:
-            # as lists of floats: the loops' arithmetic on numpy scalars costs ~4x more
-            gains = self._gains = Gains(*self.schedule.gain_lists(va, rho))
-            self._gains_key = key
+        # the schedule is smooth (8 airspeeds over 36-100 m/s): its gains at the centre of
+        # the 0.5 m/s x ~0.5 %-of-density cell of the flight condition, interpolated once per
+        # cell and kept (so the same condition always flies the same gains, whatever came before)
+        key = (round(va * 2.0), round(rho * _RHO_CELLS))
+        gains = self._gain_cells.get(key)
+        if gains is None:
+            gains = self._cell_gains(key)
 
         phi_ref = max(-self.roll_max_rad, min(self.roll_max_rad, sp.roll_rad if math.isfinite(sp.roll_rad) else 0.0))
         da, dr = self.lateral.update(gains.k_lat, phi_ref, va, rho, beta, p, r, phi, theta, cl, dt_s)
@@ -186,5 +193,10 @@ class AttitudeController:
             alpha = (cl - cl0 - cl_q * qhat - cl_de * de) / cl_alpha
         return alpha, cl
 
+
+#: density cells per kg/m^3 of the gain cache (~0.5 % of Mars density near 500 m)
+_RHO_CELLS = 1.5e4
+#: cells kept at most (a soaring cycle visits ~130 airspeed cells at one density)
+_GAIN_CELLS_KEPT = 4096
 
 _RT_DEFAULTS = {p.name: p.default for p in RUNTIME_PARAMS + DESIGN_PARAMS}
