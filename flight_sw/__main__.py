@@ -39,7 +39,7 @@ def _overrides(pairs: list[str]) -> dict[str, float]:
 def cmd_run(args: argparse.Namespace) -> int:
     from flight_sw.app import ActuatorEncoder, FlightSoftware
     from flight_sw.offload import Worker
-    from flight_sw.rate_groups import AnswerTimes
+    from flight_sw.rate_groups import AnswerTimes, GcPauses
     from flight_sw.app import all_params
     from flight_sw.params import ParamError, ParamStore
     from protocols.link import open_link
@@ -116,6 +116,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                       "restarts": persist.restarts if persist is not None else 0}), flush=True)
     encoder = ActuatorEncoder(hil.mav)
     answer_times = AnswerTimes()
+    gc_pauses = GcPauses()
+    gc_pauses.install()
     try:
         while True:
             msgs = hil.recv(None)
@@ -157,6 +159,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             "radio_service_polls": fsw.radio.stats.service_polls if fsw.radio is not None else 0,
             # wall time from a sensor frame read to its answer sent (this process)
             "answer_wall_us": answer_times.summary(),
+            # the garbage collector's pauses, per generation (this process)
+            "gc": gc_pauses.summary(),
             # work off the step path (soaring plans): requests, lockstep waits for late results and
             # the wall time waited, real-time deadline misses, worker processes lost (this process)
             "offload": {**fsw.offload.stats.summary(), "by_what": fsw.offload.stats.by_what},

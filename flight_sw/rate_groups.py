@@ -24,7 +24,9 @@ Public surface
 
 from __future__ import annotations
 
+import gc
 import math
+import time
 from collections.abc import Sequence
 from typing import TypeVar
 
@@ -32,7 +34,7 @@ from flight_sw.params import Param
 
 T = TypeVar("T")
 
-__all__ = ["PARAMS", "AnswerTimes", "RateGroup", "RoundRobin"]
+__all__ = ["PARAMS", "AnswerTimes", "GcPauses", "RateGroup", "RoundRobin"]
 
 PARAMS = (
     Param("SCH_RADIO_HZ", 50.0, "Hz", 1.0, 1000.0,
@@ -129,3 +131,35 @@ class AnswerTimes:
         mean = self.total_s / self.count * 1e6 if self.count else 0.0
         return {"count": self.count, "mean": round(mean, 1), "p50": round(self.percentile_us(0.5), 1),
                 "p99": round(self.percentile_us(0.99), 1), "max": round(self.max_s * 1e6, 1)}
+
+
+class GcPauses:
+    """The collector's pauses while installed (``gc.callbacks``), by generation."""
+
+    def __init__(self) -> None:
+        self.count = [0, 0, 0]
+        self.total_s = [0.0, 0.0, 0.0]
+        self.max_s = [0.0, 0.0, 0.0]
+        self._t0 = 0.0
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        g, dt = info["generation"], time.perf_counter() - self._t0
+        self.count[g] += 1
+        self.total_s[g] += dt
+        if dt > self.max_s[g]:
+            self.max_s[g] = dt
+
+    def install(self) -> None:
+        if self._callback not in gc.callbacks:
+            gc.callbacks.append(self._callback)
+
+    def remove(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+    def summary(self) -> dict:
+        return {"collections": list(self.count), "total_ms": [round(t * 1e3, 3) for t in self.total_s],
+                "max_ms": [round(t * 1e3, 3) for t in self.max_s], "frozen": gc.get_freeze_count()}

@@ -63,7 +63,7 @@ def measure(workdir: Path) -> dict[str, Any]:
                   "missed_steps": stats["realtime_missed_steps"],
                   "longest_miss_steps": stats["realtime_longest_miss_steps"],
                   "longest_miss_ms": stats["realtime_longest_miss_steps"] * step_ms},
-        "flight_sw": {"answer_wall_us": fsw.get("answer_wall_us"), "offload": fsw.get("offload"),
+        "flight_sw": {"answer_wall_us": fsw.get("answer_wall_us"), "gc": fsw.get("gc"), "offload": fsw.get("offload"),
                       "mode": fsw.get("mode")},
         "run_dir": str(run_dir), "sailplane_run_exit": proc.returncode,
     }

@@ -6,7 +6,7 @@ import pytest
 
 from flight_sw import rate_groups
 from flight_sw.events import EventDef, Severity
-from flight_sw.rate_groups import AnswerTimes, RateGroup
+from flight_sw.rate_groups import AnswerTimes, GcPauses, RateGroup
 from protocols.mavlink import dialect
 
 from test_radio import DT_US, Rig
@@ -112,3 +112,20 @@ def test_the_round_robin_gives_the_recent_items_in_turn_one_an_interval():
     rr.stop()
     assert rr.take(6000, 100, items) is None and rr.take(6100, 100, items) == "c"
     assert rr.take(6200, 100, []) is None  # nothing to repeat: the time still passes
+
+
+def test_gc_pauses_count_each_collection_by_generation_while_installed():
+    import gc
+
+    pauses = GcPauses()
+    pauses.install()
+    pauses.install()  # once only
+    try:
+        gc.collect(2)
+        gc.collect(0)
+    finally:
+        pauses.remove()
+    gc.collect(2)  # not counted: removed
+    s = pauses.summary()
+    assert s["collections"][2] == 1 and s["collections"][0] >= 1
+    assert 0.0 < s["max_ms"][2] <= s["total_ms"][2] and s["max_ms"][0] <= s["total_ms"][0]
