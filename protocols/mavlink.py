@@ -36,8 +36,9 @@ and the CRC-16/MCRF4XX with the message's CRC_EXTRA, on raw bytes, without decod
 :class:`FastDecoder` is the decode of the frames every HIL step carries (``HIL_SENSOR``,
 ``HIL_GPS``, ``HIL_ACTUATOR_CONTROLS``; :data:`FAST_MESSAGES`): the check above, one
 ``struct`` unpack with the layout pymavlink generated, and the same message object
-pymavlink's ``decode`` builds, in about a third of its time. Signed frames, and any frame a
-``mav`` with a signing key decodes, go through pymavlink (its signature checks and counters).
+pymavlink's ``decode`` builds, in about half its time (6 µs against 11 on this machine).
+Signed frames, and any frame a ``mav`` with a signing key decodes, go through pymavlink (its
+signature checks and counters).
 A signature, when present, is not verified here (that needs the key: the decoding ``mav``
 checks it in :class:`FrameParser`'s default mode, :mod:`protocols.signing` elsewhere).
 """
