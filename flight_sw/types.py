@@ -5,7 +5,7 @@ reach into each other. Time is the HIL stamp in microseconds of simulation time
 (``time_us``); nothing in the flight software reads a wall clock for behaviour.
 
 The messages made every HIL step (the samples, :class:`Estimate`, the setpoint and the
-command) are :func:`step_message` dataclasses: frozen like the others, built by an
+command) are frozen dataclasses like the others, given by :func:`step_message` an
 ``__init__`` that stores all fields at once (a frozen dataclass's own stores each field with
 ``object.__setattr__``: 9 us instead of 4 for an :class:`Estimate` on the project machine).
 """
@@ -41,14 +41,17 @@ _T = TypeVar("_T")
 
 
 def step_message(cls: type[_T]) -> type[_T]:
-    """A frozen dataclass whose ``__init__`` sets its instance dict in one store.
+    """Give a frozen dataclass an ``__init__`` that sets its instance dict in one store.
 
-    Everything else is the dataclass's own (``FrozenInstanceError`` on assignment, ``==``,
-    ``hash``, ``repr``, :func:`dataclasses.replace`); the signature, defaults included, is the
-    one :func:`dataclasses.dataclass` would generate. No ``__post_init__``, no slots.
+    Applied above ``@dataclass(frozen=True)``. Everything else is the dataclass's own
+    (``FrozenInstanceError`` on assignment, ``==``, ``hash``, ``repr``,
+    :func:`dataclasses.replace`); the signature, defaults included, is the one the dataclass
+    generated. No ``__post_init__``, no slots, no default factories.
     """
-    cls = dataclass(frozen=True)(cls)
-    fields = dataclasses.fields(cls)
+    params_ = getattr(cls, "__dataclass_params__", None)
+    if params_ is None or not params_.frozen or "__slots__" in cls.__dict__:
+        raise TypeError(f"{cls.__name__}: step_message goes above @dataclass(frozen=True) (no slots)")
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]  # a dataclass: checked above
     namespace: dict = {"_set": object.__setattr__}
     params = []
     for f in fields:
@@ -64,7 +67,7 @@ def step_message(cls: type[_T]) -> type[_T]:
     init = namespace["__init__"]
     init.__qualname__ = f"{cls.__qualname__}.__init__"
     init.__annotations__ = {**{f.name: f.type for f in fields}, "return": None}
-    cls.__init__ = init  # type: ignore[misc]
+    setattr(cls, "__init__", init)
     return cls
 
 # HIL_SENSOR fields_updated bit groups (contract C2): a cleared group = no new sample
@@ -98,6 +101,7 @@ class Mode(IntEnum):
 
 
 @step_message
+@dataclass(frozen=True)
 class ImuSample:
     time_us: int
     accel_body_m_s2: Vec3  # specific force, body FRD
@@ -105,6 +109,7 @@ class ImuSample:
 
 
 @step_message
+@dataclass(frozen=True)
 class AirData:
     time_us: int
     abs_pressure_pa: float
@@ -114,6 +119,7 @@ class AirData:
 
 
 @step_message
+@dataclass(frozen=True)
 class NavFix:
     """Navigation fix (terrain-relative vision / relay ranging): Mars-local geodetic."""
 
@@ -125,6 +131,7 @@ class NavFix:
 
 
 @step_message
+@dataclass(frozen=True)
 class SensorSample:
     """Everything one HIL step delivers (nav is None between fixes).
 
@@ -143,6 +150,7 @@ class SensorSample:
 
 
 @step_message
+@dataclass(frozen=True)
 class Estimate:
     """The flight software's belief about its state (never ground truth)."""
 
@@ -175,6 +183,7 @@ class Estimate:
 
 
 @step_message
+@dataclass(frozen=True)
 class AttitudeSetpoint:
     """What guidance asks of the attitude controller.
 
@@ -189,6 +198,7 @@ class AttitudeSetpoint:
 
 
 @step_message
+@dataclass(frozen=True)
 class SurfaceCommand:
     """Normalised commands in [-1, 1]: HIL_ACTUATOR_CONTROLS controls[0..2].
 

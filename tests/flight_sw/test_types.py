@@ -50,8 +50,14 @@ def test_a_step_message_is_frozen_comparable_hashable_replaceable_and_pickles():
         AttitudeSetpoint()  # type: ignore[call-arg]
 
 
-def test_a_default_factory_is_refused():
+def test_a_default_factory_and_a_class_that_is_not_a_frozen_dataclass_are_refused():
     with pytest.raises(TypeError, match="plain defaults"):
         @step_message
+        @dataclasses.dataclass(frozen=True)
         class Bad:
             xs: list = dataclasses.field(default_factory=list)
+    with pytest.raises(TypeError, match="frozen"):
+        @step_message
+        @dataclasses.dataclass
+        class Thawed:
+            x: float = 0.0
