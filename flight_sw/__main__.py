@@ -129,7 +129,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             out = encoder.encode(fsw.on_hil_messages(msgs))
             if out:
                 hil.send_bytes(out)
-                answer_times.add(time.perf_counter() - t0)
+                answer_times.add(time.perf_counter() - t0, fsw.last_stamp_us)
     finally:
         # shutting down already: a SIGTERM now (the launcher stops every process as the run
         # ends) must not cut the finished record short

@@ -25,6 +25,7 @@ Public surface
 from __future__ import annotations
 
 import gc
+import heapq
 import math
 import time
 from collections.abc import Sequence
@@ -102,17 +103,25 @@ class AnswerTimes:
     BINS_PER_DECADE = 40
     DECADES = 8
 
+    #: how many of the longest steps :meth:`summary` names, with their sim times
+    LONGEST = 5
+
     def __init__(self) -> None:
         self._bins = [0] * (self.BINS_PER_DECADE * self.DECADES + 1)
         self.count = 0
         self.total_s = 0.0
         self.max_s = 0.0
+        self._longest: list[tuple[float, int]] = []  # a min-heap of (wall_s, stamp_us)
 
-    def add(self, wall_s: float) -> None:
+    def add(self, wall_s: float, stamp_us: int | None = None) -> None:
+        """One step's wall time; ``stamp_us``, its HIL stamp, names it among the longest."""
         self.count += 1
         self.total_s += wall_s
         if wall_s > self.max_s:
             self.max_s = wall_s
+        longest = self._longest
+        if stamp_us is not None and (len(longest) < self.LONGEST or wall_s > longest[0][0]):
+            (heapq.heappush if len(longest) < self.LONGEST else heapq.heapreplace)(longest, (wall_s, stamp_us))
         k = int(self.BINS_PER_DECADE * math.log10(wall_s * 1e6)) if wall_s > 1e-6 else 0
         self._bins[min(k, len(self._bins) - 1)] += 1
 
@@ -130,7 +139,9 @@ class AnswerTimes:
     def summary(self) -> dict:
         mean = self.total_s / self.count * 1e6 if self.count else 0.0
         return {"count": self.count, "mean": round(mean, 1), "p50": round(self.percentile_us(0.5), 1),
-                "p99": round(self.percentile_us(0.99), 1), "max": round(self.max_s * 1e6, 1)}
+                "p99": round(self.percentile_us(0.99), 1), "max": round(self.max_s * 1e6, 1),
+                # the longest steps, longest first: [sim time s, wall µs]
+                "longest": [[round(t * 1e-6, 3), round(w * 1e6, 1)] for w, t in sorted(self._longest, reverse=True)]}
 
 
 class GcPauses:

@@ -88,7 +88,7 @@ def test_an_event_goes_down_in_the_poll_after_it_is_logged():
 
 def test_answer_times_give_the_quantiles_of_what_was_added():
     times = AnswerTimes()
-    assert times.summary() == {"count": 0, "mean": 0.0, "p50": 0.0, "p99": 0.0, "max": 0.0}
+    assert times.summary() == {"count": 0, "mean": 0.0, "p50": 0.0, "p99": 0.0, "max": 0.0, "longest": []}
     for k in range(1, 1001):
         times.add(k * 1e-6)  # 1 .. 1000 us
     s = times.summary()
@@ -96,6 +96,17 @@ def test_answer_times_give_the_quantiles_of_what_was_added():
     assert s["mean"] == pytest.approx(500.5, rel=1e-3)
     assert s["p50"] == pytest.approx(500.0, rel=0.06)  # a bin's upper edge: within 6 %
     assert s["p99"] == pytest.approx(990.0, rel=0.06)
+    assert s["longest"] == []  # no stamps given
+
+
+def test_answer_times_name_the_longest_steps_by_their_sim_time():
+    times = AnswerTimes()
+    for k in range(1000):
+        times.add((300 + (k * 7919) % 1000) * 1e-6, k * 4000)  # 300 .. 1299 us, shuffled
+    times.add(0.0452, 4_000_000)
+    assert times.summary()["longest"] == [[4.0, 45200.0]] + [
+        [round(k * 0.004, 3), round(us, 1)] for us, k in sorted(
+            ((300 + (k * 7919) % 1000, k) for k in range(1000)), reverse=True)[:4]]
 
 
 def test_the_round_robin_gives_the_recent_items_in_turn_one_an_interval():
